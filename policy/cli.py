@@ -131,13 +131,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_milp(args: argparse.Namespace) -> int:
     from uavlink.world import WorldParams
 
-    from .evaluate import EvalError, milp_report
+    from .evaluate import EvalError, milp_report, planner_report
 
     try:
         p = WorldParams(num_uavs=args.num_uavs, num_nodes=args.num_nodes,
                         **({"coverage_radius_m": args.r_cov} if args.r_cov is not None else {}))
-        out = milp_report(p, episodes=args.episodes, alpha=args.alpha,
-                          cache_dir=None if args.no_cache else Path(args.cache_dir))
+        cache = None if args.no_cache else Path(args.cache_dir)
+        out = milp_report(p, episodes=args.episodes, alpha=args.alpha, cache_dir=cache)
+        if args.planner:
+            out["planner"] = planner_report(p, episodes=args.episodes, replan_every=args.replan_every,
+                                            cache_dir=cache, progress=not args.json)
     except (ValueError, EvalError) as exc:
         return _fail(str(exc))
     if args.json:
@@ -149,6 +152,11 @@ def cmd_milp(args: argparse.Namespace) -> int:
               f" all optimal: {out['alpha0']['all_optimal']})")
         print(f"  MILP alpha={out['alpha']:<10g} {out['alpha_pos']['mean_coverage']:.3f}")
         print(f"  greedy                {out['greedy']['mean_coverage']:.3f}  (greedy <= MILP: {out['greedy_le_milp']})")
+        if "planner" in out:
+            pl = out["planner"]
+            print(f"  re-planner (flown)    {pl['coverage_mean']:.3f} +- {pl['coverage_std']:.3f}, ratio {pl['milp_ratio']:.3f}"
+                  f" (after 5 s: {pl['coverage_after_5s']:.3f}, ratio {pl['milp_ratio_after_5s']:.3f};"
+                  f" MILP every {pl['replan_every']} step(s), {pl['wall_s']:.0f} s)")
     return 0
 
 
@@ -225,6 +233,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=_positive_int, default=50)
     p.add_argument("--alpha", type=float, default=0.01, help="relocation penalty (node weight per metre) for alpha > 0")
     p.add_argument("--r-cov", type=float, default=None, help="coverage radius in metres (default 12)")
+    p.add_argument("--planner", action="store_true",
+                   help="also fly the full-information MILP re-planner on the same episodes and report its ratio")
+    p.add_argument("--replan-every", type=_positive_int, default=1, metavar="K",
+                   help="re-planner: steps between MILP solves (default 1, every step)")
     p.add_argument("--cache-dir", default="runs/cache")
     p.add_argument("--no-cache", action="store_true")
     p.add_argument("--json", action="store_true")

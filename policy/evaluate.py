@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any, Optional
@@ -225,4 +226,41 @@ def milp_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, alpha: floa
         "alpha0": strip(a0), "alpha": alpha, "alpha_pos": strip(ap), "greedy": strip(gr),
         "greedy_le_milp": bool(np.all(gr["per_snapshot"] <= a0["per_snapshot"] + 1e-9)),
         "static_uav_coverage": float(r["coverage"].mean()),
+    }
+
+
+def planner_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, replan_every: int = 1,
+                   seed_base: int = EVAL_SEED_BASE, snapshot_every: int = SNAPSHOT_EVERY,
+                   cache_dir: Optional[Path] = DEFAULT_CACHE, progress: bool = False) -> dict[str, Any]:
+    """`uavlink milp --planner`: the full-information MILP re-planner (policy.planner) flown on the
+    evaluation episodes, with its ratio to the alpha = 0 bound of the same episodes (the bound an
+    `uavlink eval` of a policy divides by, so the two ratios compare directly)."""
+    from .planner import PlannerConfig, rollout_planner
+
+    if episodes < 1:
+        raise EvalError(f"episodes must be >= 1, got {episodes}")
+    cfg = PlannerConfig(replan_every=replan_every)
+    seeds = list(range(seed_base, seed_base + episodes))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=p.episode_steps, unit="step", desc="re-planner", file=sys.stderr, dynamic_ncols=True)
+    t0 = time.perf_counter()
+    out = rollout_planner(p, seeds, cfg, progress=(lambda t, _total: bar.update(1)) if bar else None)
+    wall = time.perf_counter() - t0
+    if bar is not None:
+        bar.close()
+    r = rollout(None, p, episodes, seed_base, snapshot_every)
+    bound = snapshot_bound(r["snapshots"], p, cache_dir=cache_dir, cache_tag=(episodes, seed_base, snapshot_every))
+    per_ep = out.coverage_per_episode
+    late = int(round(5.0 / p.dt_s))  # "after the first 5 s": the transit from the random start is over
+    cov, cov_late = float(per_ep.mean()), float(out.coverage_per_step[:, late:].mean())
+    return {
+        "replan_every": replan_every, "episodes": episodes, "seeds": [seed_base, seed_base + episodes - 1],
+        "coverage_mean": cov, "coverage_std": float(per_ep.std()),
+        "coverage_after_5s": cov_late, "overlap_rate": float(out.overlap_rate.mean()),
+        "reward_per_step": float(out.reward.mean()),
+        "milp_bound": bound["mean_coverage"], "milp_ratio": cov / max(bound["mean_coverage"], 1e-12),
+        "milp_ratio_after_5s": cov_late / max(bound["mean_coverage"], 1e-12),
+        "wall_s": round(wall, 2),
     }

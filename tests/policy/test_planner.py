@@ -46,3 +46,27 @@ def test_bad_planner_config():
         PlannerConfig(replan_every=0)
     with pytest.raises(ValueError, match="brake_margin"):
         PlannerConfig(brake_margin=1.5)
+
+
+def test_milp_cli_reports_the_planner_on_the_eval_episodes(capsys, tmp_path):
+    """`uavlink milp --planner`: the re-planner's ratio divides by the same bound as the MILP line,
+    and its coverage equals rollout_planner on the evaluation seeds (the episodes `uavlink eval` uses)."""
+    import json
+
+    from policy.evaluate import EVAL_SEED_BASE
+    from uavlink.cli import main as uavlink_main
+
+    rc = uavlink_main(["milp", "--num-uavs", "2", "--num-nodes", "4", "--episodes", "2", "--planner",
+                       "--replan-every", "10", "--json", "--cache-dir", str(tmp_path / "c")])
+    out = capsys.readouterr().out
+    assert rc == 0 and out.count("\n") == 1
+    data = json.loads(out)
+    pl = data["planner"]
+    assert pl["milp_bound"] == pytest.approx(data["alpha0"]["mean_coverage"])
+    assert pl["milp_ratio"] == pytest.approx(pl["coverage_mean"] / pl["milp_bound"])
+    ref = rollout_planner(WorldParams(num_uavs=2, num_nodes=4), [EVAL_SEED_BASE, EVAL_SEED_BASE + 1],
+                          PlannerConfig(replan_every=10))
+    assert pl["coverage_mean"] == pytest.approx(float(ref.coverage_per_episode.mean()))
+    assert pl["coverage_after_5s"] == pytest.approx(float(ref.coverage_per_step[:, 50:].mean()))
+    with pytest.raises(SystemExit):
+        uavlink_main(["milp", "--num-uavs", "2", "--num-nodes", "4", "--planner", "--replan-every", "0"])
