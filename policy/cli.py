@@ -172,6 +172,22 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_table(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from .table import TableError, aggregate, load_evals, markdown
+
+    try:
+        rows = aggregate(load_evals(args.eval_json))
+    except TableError as exc:
+        return _fail(str(exc))
+    if args.json:
+        _print_json({"rows": [dataclasses.asdict(r) for r in rows]})
+    else:
+        print(markdown(rows))
+    return 0
+
+
 def _hline(text: str) -> tuple[str, float]:
     label, sep, value = text.rpartition("=")
     try:
@@ -252,6 +268,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--title", default="")
     p.add_argument("--out", required=True, metavar="PNG")
     p.set_defaults(func=cmd_plot_curves)
+
+    p = subparsers.add_parser("table", help="results table (mean +- std over training seeds) from eval JSONs")
+    p.add_argument("eval_json", nargs="+", help="files written by `uavlink eval --out`")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_table)
 
     p = subparsers.add_parser("export", help="TorchScript export of the decentralized actor")
     p.add_argument("checkpoint")

@@ -38,7 +38,7 @@ from uavlink.env.vector_env import DroneConnectVectorEnv
 from uavlink.world import WorldParams
 from uavlink.world.observation import decode_global_positions_m
 
-from .checkpoint import load_actor
+from .checkpoint import load_actor, load_checkpoint
 
 EVAL_SEED_BASE = 10_000
 DEFAULT_EPISODES = 50
@@ -157,7 +157,8 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
     """Evaluate a checkpoint (path or loaded dict); see the module docstring for the fields."""
     if episodes < 1:
         raise EvalError(f"episodes must be >= 1, got {episodes}")
-    actor, cfg, train_world = load_actor(checkpoint)
+    data = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+    actor, cfg, train_world = load_actor(data)
     changes = {k: v for k, v in dict(num_uavs=num_uavs, num_nodes=num_nodes, comm=comm, obs=obs).items()
                if v is not None}
     try:
@@ -177,7 +178,7 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
     out: dict[str, Any] = {
         "preset": cfg.preset, "trained": {"num_uavs": train_world.num_uavs, "num_nodes": train_world.num_nodes,
                                           "comm": train_world.comm, "obs": train_world.obs,
-                                          "global_step": None},
+                                          "seed": cfg.seed, "global_step": int(data.get("global_step", 0))},
         "num_uavs": world.num_uavs, "num_nodes": world.num_nodes, "comm": world.comm, "obs": world.obs,
         "episodes": episodes, "seeds": [seed_base, seed_base + episodes - 1],
         "coverage_mean": float(ep_cov.mean()), "coverage_std": float(ep_cov.std()),
@@ -188,9 +189,7 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
         "mean_degree": float(r["edges"].mean() / world.num_uavs),
         "rollout_s": round(time.perf_counter() - t0, 3),
     }
-    if isinstance(checkpoint, dict):
-        out["trained"]["global_step"] = int(checkpoint.get("global_step", 0))
-    else:
+    if not isinstance(checkpoint, dict):
         out["checkpoint"] = str(checkpoint)
     if milp:
         b = snapshot_bound(r["snapshots"], world, cache_dir=cache_dir,

@@ -222,9 +222,16 @@ def test_eval_transfer_and_json_cli(trained, capsys, tmp_path):
     data = json.loads(out)  # exactly one JSON object and nothing else
     assert out.count("\n") == 1
     assert (data["num_uavs"], data["num_nodes"], data["comm"], data["obs"]) == (5, 7, "rc", "po")
+    # the training side of the record, which `uavlink table` groups seeds by
+    assert data["trained"]["seed"] == result_cfg_seed(result) and data["trained"]["global_step"] == result.global_step
+    assert (data["trained"]["num_uavs"], data["trained"]["num_nodes"]) != (5, 7)
     assert 0 < data["milp_bound"] <= 1 and data["milp_ratio"] == pytest.approx(data["coverage_mean"] / data["milp_bound"])
     assert data["comm_bytes_per_step"] == pytest.approx(4 * 64 * data["mean_degree"] * 5)
     assert list((tmp_path / "cache").glob("milp_*.json"))
+
+
+def result_cfg_seed(result) -> int:
+    return json.loads((result.run_dir / "config.json").read_text())["seed"]
 
 
 def test_cli_errors_and_milp_json(capsys, tmp_path):

@@ -1,0 +1,108 @@
+"""The paper's results table from `uavlink eval --out` JSON files: mean +- std over seeds.
+
+``uavlink table results/*_eval.json`` groups evaluations that differ only in
+the training seed (same preset, training world, evaluation world and step
+budget) and prints one Markdown row per group, with the across-seed mean and
+std of the per-seed coverage means (the paper's "mean +- std over 3 seeds").
+Nothing is computed here but that aggregation: every number comes from an
+eval JSON that `uavlink eval` wrote, so the table is as reproducible as they are.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+
+class TableError(ValueError):
+    """An input file is not an `uavlink eval` JSON."""
+
+
+REQUIRED = ("preset", "trained", "num_uavs", "num_nodes", "comm", "obs", "episodes", "coverage_mean")
+
+
+@dataclass(frozen=True)
+class Row:
+    preset: str
+    num_uavs: int
+    num_nodes: int
+    comm: str
+    obs: str
+    trained: str
+    """'' when trained on the evaluation world, else e.g. '5x10 RC+PO' (zero-shot transfer)."""
+    steps: int
+    seeds: tuple[int, ...]
+    coverage: tuple[float, float]
+    overlap: tuple[float, float]
+    ratio: tuple[float, float] | None
+    bytes_per_step: float
+
+
+def _mean_std(xs: Sequence[float]) -> tuple[float, float]:
+    m = sum(xs) / len(xs)
+    # population std, as numpy's default and the per-episode std of `uavlink eval`
+    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
+
+
+def load_evals(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
+    out = []
+    for path in paths:
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise TableError(f"{path}: cannot read an eval JSON ({exc})") from None
+        missing = [k for k in REQUIRED if k not in data] if isinstance(data, dict) else list(REQUIRED)
+        if missing:
+            raise TableError(f"{path}: not an `uavlink eval` JSON (missing {', '.join(missing)})")
+        tr = data["trained"]
+        if not isinstance(tr, dict) or tr.get("seed") is None or tr.get("global_step") is None:
+            raise TableError(f"{path}: has no training seed and step count (written by an older `uavlink eval`; "
+                             f"re-run it on the checkpoint)")
+        data["_path"] = str(path)
+        out.append(data)
+    return out
+
+
+def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
+    """One Row per (preset, eval world, training world, step budget), in first-seen order."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for e in evals:
+        tr = e["trained"]
+        key = (e["preset"], e["num_uavs"], e["num_nodes"], e["comm"], e["obs"],
+               tr.get("num_uavs"), tr.get("num_nodes"), tr.get("comm"), tr.get("obs"), tr.get("global_step"),
+               e["episodes"], tuple(e.get("seeds", ())))
+        groups.setdefault(key, []).append(e)
+    rows = []
+    for key, es in groups.items():
+        preset, m, n, comm, obs, tm, tn, tc, to, steps = key[:10]
+        seeds = [int(e["trained"]["seed"]) for e in es]
+        if len(set(seeds)) != len(seeds):
+            dup = sorted(e["_path"] for e in es)
+            raise TableError(f"the same training seed appears twice in one group: {dup}")
+        trained = "" if (tm, tn, tc, to) == (m, n, comm, obs) else f"{tm}x{tn} {str(tc).upper()}+{str(to).upper()}"
+        ratios = [e["milp_ratio"] for e in es if "milp_ratio" in e]
+        rows.append(Row(
+            preset=preset, num_uavs=m, num_nodes=n, comm=comm, obs=obs, trained=trained, steps=steps,
+            seeds=tuple(seeds),
+            coverage=_mean_std([e["coverage_mean"] for e in es]),
+            overlap=_mean_std([e.get("overlap_rate", float("nan")) for e in es]),
+            ratio=_mean_std(ratios) if len(ratios) == len(es) else None,
+            bytes_per_step=sum(e.get("comm_bytes_per_step", 0.0) for e in es) / len(es),
+        ))
+    return rows
+
+
+def markdown(rows: Sequence[Row]) -> str:
+    lines = ["| method | M | N | comm | obs | trained on | env steps | seeds | coverage | overlap | ratio to MILP | bytes/step |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        steps = f"{r.steps / 1e6:.3g}e6"
+        seeds = ",".join(map(str, r.seeds))
+        pm = lambda ms: f"{ms[0]:.3f} ± {ms[1]:.3f}" if len(r.seeds) > 1 else f"{ms[0]:.3f}"  # noqa: E731
+        ratio = pm(r.ratio) if r.ratio else "-"
+        lines.append(f"| {r.preset} | {r.num_uavs} | {r.num_nodes} | {r.comm.upper()} | {r.obs.upper()} | "
+                     f"{r.trained or 'same'} | {steps} | {seeds} | {pm(r.coverage)} | {r.overlap[0]:.3f} | "
+                     f"{ratio} | {r.bytes_per_step:.0f} |")
+    return "\n".join(lines)

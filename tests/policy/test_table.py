@@ -1,0 +1,54 @@
+"""`uavlink table`: seeds of one setting are pooled into mean +- std; anything else stays apart."""
+import json
+
+import pytest
+
+from policy.table import TableError, aggregate, load_evals, markdown
+from uavlink.cli import main as uavlink_main
+
+
+def _eval(tmp_path, name, *, preset="ours", seed=1, cov=0.5, ratio=0.6, m=5, n=10, comm="rc", obs="po",
+          trained=None, steps=2_000_000):
+    tr = dict(num_uavs=m, num_nodes=n, comm=comm, obs=obs) if trained is None else dict(trained)
+    tr.update(seed=seed, global_step=steps)
+    data = dict(preset=preset, trained=tr, num_uavs=m, num_nodes=n, comm=comm, obs=obs, episodes=50,
+                seeds=[10000, 10049], coverage_mean=cov, overlap_rate=0.2, milp_ratio=ratio,
+                comm_bytes_per_step=100.0)
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_seeds_pool_and_settings_stay_apart(tmp_path):
+    paths = [_eval(tmp_path, "a1", seed=1, cov=0.4, ratio=0.5), _eval(tmp_path, "a2", seed=2, cov=0.6, ratio=0.7),
+             _eval(tmp_path, "m1", preset="mappo", cov=0.3),
+             _eval(tmp_path, "fo", obs="fo", cov=0.55),
+             _eval(tmp_path, "short", seed=1, steps=1_024_000, cov=0.45),
+             _eval(tmp_path, "xfer", m=3, n=6, trained=dict(num_uavs=5, num_nodes=10, comm="rc", obs="po"))]
+    rows = aggregate(load_evals(paths))
+    assert len(rows) == 5
+    ours = rows[0]
+    assert ours.seeds == (1, 2)
+    assert ours.coverage == pytest.approx((0.5, 0.1))       # population std over the two seeds
+    assert ours.ratio == pytest.approx((0.6, 0.1))
+    assert rows[-1].trained == "5x10 RC+PO" and rows[0].trained == ""
+    text = markdown(rows)
+    assert "0.500 ± 0.100" in text and "| 1,2 |" in text
+    assert text.count("\n") == len(rows) + 1
+
+
+def test_bad_inputs_are_named(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(TableError, match="bad.json"):
+        load_evals([bad])
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(dict(preset="ours", trained={"num_uavs": 5}, num_uavs=5, num_nodes=10, comm="rc",
+                                   obs="po", episodes=50, coverage_mean=0.5)))
+    with pytest.raises(TableError, match="re-run"):
+        load_evals([old])
+    dup = [_eval(tmp_path, "d1", seed=3), _eval(tmp_path, "d2", seed=3)]
+    with pytest.raises(TableError, match="same training seed"):
+        aggregate(load_evals(dup))
+    assert uavlink_main(["table", str(bad)]) == 2
+    assert "bad.json" in capsys.readouterr().err
