@@ -91,8 +91,9 @@ class TrainConfig:
     """'mse' or 'huber' on the normalized value targets."""
     huber_delta: float = 10.0
     """Huber delta when value_loss == 'huber' (MAPPO: 10)."""
-    ent_coef: float = 0.003
-    """Entropy bonus coefficient (per action dimension, averaged over agents)."""
+    ent_coef: float = 0.01
+    """Entropy bonus coefficient (per action dimension, averaged over agents). 0.01 beat 0.003 by about
+    0.04 coverage on two seeds at 2e6 steps (results/README.md); 0.03 let the pre-tanh std run away."""
     vf_coef: float = 0.5
     """Value loss coefficient."""
     max_grad_norm: float = 0.5

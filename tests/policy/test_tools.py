@@ -3,7 +3,7 @@ import pytest
 
 from policy.cli import _parse_sets
 from policy.config import ConfigError
-from policy.plots import plot_curves, read_progress, smooth
+from policy.plots import group_runs, plot_curves, read_progress, smooth
 from uavlink.cli import main as uavlink_main
 
 
@@ -17,6 +17,22 @@ def test_plot_curves_writes_a_png(tmp_path):
     assert uavlink_main(["plot-curves", str(csv), "--hline", "MILP=0.9", "--out", str(tmp_path / "d.png")]) == 0
     assert (tmp_path / "d.png").is_file()
     assert uavlink_main(["plot-curves", str(csv), "--metric", "nope", "--out", str(tmp_path / "e.png")]) == 2
+
+
+def test_seeds_sharing_a_label_are_one_band(tmp_path):
+    a, b, c = tmp_path / "a.csv", tmp_path / "b.csv", tmp_path / "c.csv"
+    a.write_text("global_step,charts/episode_coverage\n100,0.2\n200,0.4\n300,0.6\n")
+    b.write_text("global_step,charts/episode_coverage\n100,0.4\n200,0.6\n")
+    c.write_text("global_step,charts/episode_coverage\n100,0.1\n")
+    groups = group_runs([a, b, c], ["ours", "ours", "mappo"], "charts/episode_coverage", 1)
+    assert [g[0] for g in groups] == ["ours", "mappo"]
+    label, x, ys = groups[0]
+    assert x == [1e-4, 2e-4] and ys == [[0.2, 0.4], [0.4, 0.6]]   # cut to the steps both seeds reached
+    assert plot_curves([a, b, c], ["ours", "ours", "mappo"], tmp_path / "p.png").stat().st_size > 0
+    d = tmp_path / "d.csv"
+    d.write_text("global_step,charts/episode_coverage\n150,0.2\n")
+    with pytest.raises(ValueError, match="different env steps"):
+        group_runs([a, d], ["x", "x"], "charts/episode_coverage", 1)
 
 
 def test_train_set_overrides_are_typed():
