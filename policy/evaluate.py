@@ -178,7 +178,8 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
     out: dict[str, Any] = {
         "preset": cfg.preset, "trained": {"num_uavs": train_world.num_uavs, "num_nodes": train_world.num_nodes,
                                           "comm": train_world.comm, "obs": train_world.obs,
-                                          "seed": cfg.seed, "global_step": int(data.get("global_step", 0))},
+                                          "seed": cfg.seed, "global_step": int(data.get("global_step", 0)),
+                                          "config": cfg.to_dict()},
         "num_uavs": world.num_uavs, "num_nodes": world.num_nodes, "comm": world.comm, "obs": world.obs,
         "episodes": episodes, "seeds": [seed_base, seed_base + episodes - 1],
         "coverage_mean": float(ep_cov.mean()), "coverage_std": float(ep_cov.std()),

@@ -57,7 +57,7 @@ def load_evals(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
         if missing:
             raise TableError(f"{path}: not an `uavlink eval` JSON (missing {', '.join(missing)})")
         tr = data["trained"]
-        if not isinstance(tr, dict) or tr.get("seed") is None or tr.get("global_step") is None:
+        if not isinstance(tr, dict) or any(tr.get(k) is None for k in ("seed", "global_step", "config")):
             raise TableError(f"{path}: has no training seed and step count (written by an older `uavlink eval`; "
                              f"re-run it on the checkpoint)")
         data["_path"] = str(path)
@@ -65,18 +65,40 @@ def load_evals(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
     return out
 
 
+#: TrainConfig fields that do not make a different method: the seed (pooled over), where and how the
+#: run was written, and what the other key parts already hold (worlds, step budget, derived sizes).
+NOT_METHOD = frozenset({"seed", "run_name", "out_dir", "progress", "torch_threads", "checkpoint_every",
+                        "total_steps", "num_updates", "batch_size", "minibatch_size",
+                        "num_uavs", "num_nodes", "comm", "obs"})
+
+
+def method_overrides(config: dict[str, Any]) -> dict[str, Any]:
+    """The hyperparameters where a run's stored config differs from its preset's current defaults."""
+    from .presets import make_config
+
+    base = make_config(config["preset"], num_uavs=config["num_uavs"], num_nodes=config["num_nodes"],
+                       comm=config["comm"], obs=config["obs"]).to_dict()
+    return {k: v for k, v in sorted(config.items()) if k not in NOT_METHOD and base.get(k) != v}
+
+
 def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
-    """One Row per (preset, eval world, training world, step budget), in first-seen order."""
+    """One Row per (method, eval world, training world, step budget), in first-seen order. The method
+    is the preset plus any hyperparameter that differs from the preset's defaults, so seeds of one
+    configuration pool and a tuning variant gets a row (and a label) of its own."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for e in evals:
         tr = e["trained"]
+        over = method_overrides(tr["config"])
         key = (e["preset"], e["num_uavs"], e["num_nodes"], e["comm"], e["obs"],
                tr.get("num_uavs"), tr.get("num_nodes"), tr.get("comm"), tr.get("obs"), tr.get("global_step"),
-               e["episodes"], tuple(e.get("seeds", ())))
+               json.dumps(over, sort_keys=True), e["episodes"], tuple(e.get("seeds", ())))
         groups.setdefault(key, []).append(e)
     rows = []
     for key, es in groups.items():
-        preset, m, n, comm, obs, tm, tn, tc, to, steps = key[:10]
+        preset, m, n, comm, obs, tm, tn, tc, to, steps, over = key[:11]
+        over = json.loads(over)
+        if over:
+            preset += " (" + ", ".join(f"{k}={v}" for k, v in over.items()) + ")"
         seeds = [int(e["trained"]["seed"]) for e in es]
         if len(set(seeds)) != len(seeds):
             dup = sorted(e["_path"] for e in es)

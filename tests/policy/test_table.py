@@ -3,14 +3,17 @@ import json
 
 import pytest
 
+from policy.presets import make_config
 from policy.table import TableError, aggregate, load_evals, markdown
 from uavlink.cli import main as uavlink_main
 
 
 def _eval(tmp_path, name, *, preset="ours", seed=1, cov=0.5, ratio=0.6, m=5, n=10, comm="rc", obs="po",
-          trained=None, steps=2_000_000):
+          trained=None, steps=2_000_000, overrides=None):
     tr = dict(num_uavs=m, num_nodes=n, comm=comm, obs=obs) if trained is None else dict(trained)
-    tr.update(seed=seed, global_step=steps)
+    cfg = make_config(preset, num_uavs=tr["num_uavs"], num_nodes=tr["num_nodes"], comm=tr["comm"], obs=tr["obs"],
+                      seed=seed, run_name=name, **(overrides or {}))
+    tr.update(seed=seed, global_step=steps, config=cfg.to_dict())
     data = dict(preset=preset, trained=tr, num_uavs=m, num_nodes=n, comm=comm, obs=obs, episodes=50,
                 seeds=[10000, 10049], coverage_mean=cov, overlap_rate=0.2, milp_ratio=ratio,
                 comm_bytes_per_step=100.0)
@@ -24,14 +27,16 @@ def test_seeds_pool_and_settings_stay_apart(tmp_path):
              _eval(tmp_path, "m1", preset="mappo", cov=0.3),
              _eval(tmp_path, "fo", obs="fo", cov=0.55),
              _eval(tmp_path, "short", seed=1, steps=1_024_000, cov=0.45),
-             _eval(tmp_path, "xfer", m=3, n=6, trained=dict(num_uavs=5, num_nodes=10, comm="rc", obs="po"))]
+             _eval(tmp_path, "xfer", m=3, n=6, trained=dict(num_uavs=5, num_nodes=10, comm="rc", obs="po")),
+             _eval(tmp_path, "tuned", seed=1, overrides=dict(ent_coef=0.5, lr=1e-4), cov=0.1)]
     rows = aggregate(load_evals(paths))
-    assert len(rows) == 5
+    assert len(rows) == 6
+    assert rows[-1].preset == "ours (ent_coef=0.5, lr=0.0001)" and rows[-1].seeds == (1,)
     ours = rows[0]
     assert ours.seeds == (1, 2)
     assert ours.coverage == pytest.approx((0.5, 0.1))       # population std over the two seeds
     assert ours.ratio == pytest.approx((0.6, 0.1))
-    assert rows[-1].trained == "5x10 RC+PO" and rows[0].trained == ""
+    assert rows[-2].trained == "5x10 RC+PO" and rows[0].trained == ""
     text = markdown(rows)
     assert "0.500 ± 0.100" in text and "| 1,2 |" in text
     assert text.count("\n") == len(rows) + 1

@@ -225,6 +225,7 @@ def test_eval_transfer_and_json_cli(trained, capsys, tmp_path):
     # the training side of the record, which `uavlink table` groups seeds by
     assert data["trained"]["seed"] == result_cfg_seed(result) and data["trained"]["global_step"] == result.global_step
     assert (data["trained"]["num_uavs"], data["trained"]["num_nodes"]) != (5, 7)
+    assert data["trained"]["config"]["seed"] == data["trained"]["seed"]   # the whole TrainConfig rides along
     assert 0 < data["milp_bound"] <= 1 and data["milp_ratio"] == pytest.approx(data["coverage_mean"] / data["milp_bound"])
     assert data["comm_bytes_per_step"] == pytest.approx(4 * 64 * data["mean_degree"] * 5)
     assert list((tmp_path / "cache").glob("milp_*.json"))
