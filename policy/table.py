@@ -120,7 +120,7 @@ def markdown(rows: Sequence[Row]) -> str:
     lines = ["| method | M | N | comm | obs | trained on | env steps | seeds | coverage | overlap | ratio to MILP | bytes/step |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        steps = f"{r.steps / 1e6:.3g}e6"
+        steps = f"{r.steps / 1e6:g}M" if r.steps >= 1_000_000 else f"{r.steps / 1e3:g}k"
         seeds = ",".join(map(str, r.seeds))
         pm = lambda ms: f"{ms[0]:.3f} ± {ms[1]:.3f}" if len(r.seeds) > 1 else f"{ms[0]:.3f}"  # noqa: E731
         ratio = pm(r.ratio) if r.ratio else "-"

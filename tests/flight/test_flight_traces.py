@@ -143,6 +143,20 @@ def test_replay_detects_a_tampered_trace(relay, tmp_path):
     assert r.returncode == 1 and json.loads(r.stdout)["reproduced"] == 5 * 80 - 1
 
 
+def test_replay_refuses_an_actor_the_run_did_not_fly(relay, tmp_path):
+    import shutil
+
+    bad = tmp_path / "other_actor"
+    shutil.copytree(relay, bad)
+    run = json.loads((bad / "run.json").read_text())
+    run["actor_digest"] = "0" * 16          # as if the export had been replaced since the flight
+    (bad / "run.json").write_text(json.dumps(run))
+    r = subprocess.run([sys.executable, "-m", "uavlink", "replay", str(bad), "--json"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and r.stdout == ""
+    assert "is not the actor this run flew" in r.stderr and "--checkpoint" in r.stderr
+
+
 def test_agent_failure_vehicle_holds(tmp_path_factory, standin_actor):
     out = _fly(tmp_path_factory, standin_actor, "agent_failure", 10.0, 1)
     m = load_mission(out / "mission.toml")

@@ -23,10 +23,21 @@ from .summary import read_jsonl
 from .traces import read_tlog, sample_near
 
 
+class ReplayError(RuntimeError):
+    """The run cannot be replayed as asked (e.g. its actor file has changed since it flew)."""
+
+
 def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
     out = Path(out)
     mission = load_mission(out / "mission.toml")
     actor = Actor(checkpoint or mission.checkpoint_path())
+    run_json = out / "run.json"
+    flown = json.loads(run_json.read_text()).get("actor_digest") if run_json.exists() else None
+    # A different actor would "mismatch" every decision; say why instead of reporting 0 reproduced.
+    if flown is not None and flown != actor.digest:
+        raise ReplayError(f"{actor.path} (digest {actor.digest}) is not the actor this run flew (digest {flown}, "
+                          f"recorded in {run_json}); the file has changed since the run. Pass the original "
+                          f"export with --checkpoint.")
     p = mission.world
     events = [e for e in read_jsonl(out / "events.jsonl") if "step" in e]
     sent = {(e["uav"], e["step"]): e["sent_digest"] for e in events}
@@ -92,7 +103,11 @@ def register(sub: Any) -> None:
     p.add_argument("--json", action="store_true")
 
     def run(a: Any) -> int:
-        r = replay(Path(a.dir), a.checkpoint)
+        try:
+            r = replay(Path(a.dir), a.checkpoint)
+        except ReplayError as exc:
+            print(f"uavlink replay: {exc}", file=sys.stderr)
+            return 2
         if a.json:
             print(json.dumps(r))
         else:
