@@ -10,6 +10,7 @@ their senders' own digests.
 """
 from __future__ import annotations
 
+import bisect
 import json
 import sys
 from pathlib import Path
@@ -46,12 +47,13 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
         path = out / f"vehicle-{i}.tlog"
         if path.exists():
             traces[i] = read_tlog(path, 1 + i)
-    sp_index: dict[int, dict[int, list]] = {}
+    # A setpoint is stamped with the agent's newest view of vehicle time when it is sent: the period's
+    # t_ms in lockstep, up to a period later in real time (telemetry keeps arriving while it decides).
+    period_ms = int(round(p.dt_s * 1000))
+    sp_index: dict[int, tuple[list[int], list]] = {}
     for i, tr in traces.items():
-        d: dict[int, list] = {}
-        for m in tr.setpoints:
-            d.setdefault(int(m.time_boot_ms), []).append(m)
-        sp_index[i] = d
+        sps = sorted(tr.setpoints, key=lambda m: int(m.time_boot_ms))
+        sp_index[i] = ([int(m.time_boot_ms) for m in sps], sps)
     res = {"decisions": len(events), "reproduced": 0, "mismatches": [], "tlog_inputs_checked": 0,
            "tlog_input_mismatches": [], "tlog_setpoints_checked": 0, "tlog_setpoint_mismatches": [],
            "neighbour_checked": 0, "neighbour_mismatches": []}
@@ -88,7 +90,9 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
                 or [f32(v) for v in (m.vx, m.vy, m.vz)] != [f32(v) for v in e["vel_ned"]]:
             res["tlog_input_mismatches"].append({"uav": i, "step": k, "telemetry_ms": e["telemetry_ms"]})
         res["tlog_setpoints_checked"] += 1
-        cands = sp_index[i].get(int(e["t_ms"]), [])
+        stamps, sps = sp_index[i]
+        t0 = int(e["t_ms"])
+        cands = sps[bisect.bisect_left(stamps, t0):bisect.bisect_left(stamps, t0 + period_ms)]
         if not any([f32(c.vx), f32(c.vy), f32(c.vz)] == [f32(v) for v in e["setpoint"]] for c in cands):
             res["tlog_setpoint_mismatches"].append({"uav": i, "step": k})
     res["ok"] = (res["decisions"] > 0 and res["reproduced"] == res["decisions"] and not res["tlog_input_mismatches"]
