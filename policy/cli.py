@@ -109,7 +109,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     try:
         out = evaluate(args.checkpoint, episodes=args.episodes, num_uavs=args.num_uavs, num_nodes=args.num_nodes,
                        comm=args.comm, obs=args.obs, milp=not args.no_milp,
-                       cache_dir=None if args.no_cache else Path(args.cache_dir))
+                       cache_dir=None if args.no_cache else Path(args.cache_dir), no_messages=args.no_messages)
     except (CheckpointError, EvalError) as exc:
         return _fail(str(exc))
     if args.out:
@@ -237,6 +237,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--comm", choices=("uc", "rc"), default=None)
     p.add_argument("--obs", choices=("fo", "po"), default=None)
     p.add_argument("--no-milp", action="store_true", help="skip the MILP bound")
+    p.add_argument("--no-messages", action="store_true",
+                   help="fly the trained actor with every link down (an eval-time ablation of communication)")
     p.add_argument("--cache-dir", default="runs/cache")
     p.add_argument("--no-cache", action="store_true")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON to FILE")

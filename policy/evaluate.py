@@ -153,8 +153,11 @@ def _check_transfer(cfg, train_world: WorldParams, world: WorldParams) -> None:
 def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Optional[int] = None,
              num_nodes: Optional[int] = None, comm: Optional[str] = None, obs: Optional[str] = None,
              seed_base: int = EVAL_SEED_BASE, milp: bool = True, snapshot_every: int = SNAPSHOT_EVERY,
-             cache_dir: Optional[Path] = DEFAULT_CACHE) -> dict[str, Any]:
-    """Evaluate a checkpoint (path or loaded dict); see the module docstring for the fields."""
+             cache_dir: Optional[Path] = DEFAULT_CACHE, no_messages: bool = False) -> dict[str, Any]:
+    """Evaluate a checkpoint (path or loaded dict); see the module docstring for the fields.
+
+    ``no_messages`` runs the trained actor with every link down (each UAV attends to its own
+    message only): how much the policy leans on communication, without retraining."""
     if episodes < 1:
         raise EvalError(f"episodes must be >= 1, got {episodes}")
     data = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
@@ -170,7 +173,8 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
     msg_dim = int(getattr(actor, "message_dim", 0))
 
     def policy(o):
-        return actor(o["self"], o["nodes"], o["node_mask"], o["comm_mask"])
+        comm = torch.zeros_like(o["comm_mask"]) if no_messages else o["comm_mask"]
+        return actor(o["self"], o["nodes"], o["node_mask"], comm)
 
     t0 = time.perf_counter()
     r = rollout(policy, world, episodes, seed_base, snapshot_every)
@@ -186,7 +190,8 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
         "coverage_last_5s_mean": float(r["coverage"][:, -int(round(5.0 / world.dt_s)):].mean()),
         "overlap_rate": float(r["overlap"].mean()),
         "reward_per_step": float(r["reward"].mean()), "episode_return": float(r["reward"].sum(1).mean()),
-        "comm_bytes_per_step": float(4 * msg_dim * rounds * r["edges"].mean()),
+        "no_messages": no_messages,
+        "comm_bytes_per_step": 0.0 if no_messages else float(4 * msg_dim * rounds * r["edges"].mean()),
         "mean_degree": float(r["edges"].mean() / world.num_uavs),
         "rollout_s": round(time.perf_counter() - t0, 3),
     }

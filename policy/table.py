@@ -91,7 +91,8 @@ def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
         over = method_overrides(tr["config"])
         key = (e["preset"], e["num_uavs"], e["num_nodes"], e["comm"], e["obs"],
                tr.get("num_uavs"), tr.get("num_nodes"), tr.get("comm"), tr.get("obs"), tr.get("global_step"),
-               json.dumps(over, sort_keys=True), e["episodes"], tuple(e.get("seeds", ())))
+               json.dumps(over, sort_keys=True), e["episodes"], tuple(e.get("seeds", ())),
+               bool(e.get("no_messages", False)))
         groups.setdefault(key, []).append(e)
     rows = []
     for key, es in groups.items():
@@ -99,6 +100,8 @@ def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
         over = json.loads(over)
         if over:
             preset += " (" + ", ".join(f"{k}={v}" for k, v in over.items()) + ")"
+        if key[-1]:
+            preset += ", links down at eval"
         seeds = [int(e["trained"]["seed"]) for e in es]
         if len(set(seeds)) != len(seeds):
             dup = sorted(e["_path"] for e in es)

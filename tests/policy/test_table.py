@@ -57,3 +57,13 @@ def test_bad_inputs_are_named(tmp_path, capsys):
         aggregate(load_evals(dup))
     assert uavlink_main(["table", str(bad)]) == 2
     assert "bad.json" in capsys.readouterr().err
+
+
+def test_a_links_down_eval_is_its_own_row(tmp_path):
+    a = _eval(tmp_path, "a", seed=1)
+    b = _eval(tmp_path, "b", seed=1, cov=0.3)
+    data = json.loads(b.read_text())
+    data["no_messages"] = True
+    b.write_text(json.dumps(data))
+    rows = aggregate(load_evals([a, b]))
+    assert [r.preset for r in rows] == ["ours", "ours, links down at eval"]

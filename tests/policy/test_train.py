@@ -223,7 +223,7 @@ def test_eval_transfer_and_json_cli(trained, capsys, tmp_path):
     assert out.count("\n") == 1
     assert (data["num_uavs"], data["num_nodes"], data["comm"], data["obs"]) == (5, 7, "rc", "po")
     # the training side of the record, which `uavlink table` groups seeds by
-    assert data["trained"]["seed"] == result_cfg_seed(result) and data["trained"]["global_step"] == result.global_step
+    assert data["trained"]["seed"] == result_cfg_seed(result) and data["trained"]["global_step"] == load_checkpoint(result.checkpoint)["global_step"]
     assert (data["trained"]["num_uavs"], data["trained"]["num_nodes"]) != (5, 7)
     assert data["trained"]["config"]["seed"] == data["trained"]["seed"]   # the whole TrainConfig rides along
     assert 0 < data["milp_bound"] <= 1 and data["milp_ratio"] == pytest.approx(data["coverage_mean"] / data["milp_bound"])
@@ -248,3 +248,16 @@ def test_cli_errors_and_milp_json(capsys, tmp_path):
     assert data["alpha_pos"]["mean_coverage"] <= data["alpha0"]["mean_coverage"] + 1e-9
     with pytest.raises(SystemExit):
         uavlink_main(["train", "--preset", "nope"])
+
+
+def test_eval_with_links_down_sends_nothing_and_matches_an_empty_graph(trained):
+    """--no-messages: the actor attends to itself only, exactly as under an RC graph with no edges."""
+    result, _ = trained
+    ev = evaluate(result.checkpoint, episodes=3, milp=False, comm="uc", no_messages=True)
+    assert ev["no_messages"] is True and ev["comm_bytes_per_step"] == 0.0
+    actor, _, world = load_actor(str(result.checkpoint))
+    p = world.replace(comm="uc")
+    ref = rollout(lambda o: actor(o["self"], o["nodes"], o["node_mask"], torch.zeros_like(o["comm_mask"])), p, 3)
+    assert ev["coverage_mean"] == pytest.approx(float(ref["coverage"].mean(1).mean()))
+    full = evaluate(result.checkpoint, episodes=3, milp=False, comm="uc")
+    assert full["comm_bytes_per_step"] > 0 and full["no_messages"] is False
