@@ -32,8 +32,12 @@ ev runs/nocomm_2m_5x10_rc_po_s1/checkpoints/latest.pt    nocomm_2m_5x10_rc_po_s1
 ev runs/meanpool_2m_5x10_rc_po_s1/checkpoints/latest.pt  meanpool_2m_5x10_rc_po_s1_eval.json
 ev runs/central_5x10_fo_s1/checkpoints/latest.pt         central_5x10_fo_s1_eval.json
 # other settings of the paper's table
-ev runs/ours_5x10_uc_fo_s1/checkpoints/latest.pt         ours_5x10_uc_fo_eval.json
-ev runs/ours_3x6_rc_po_s1/checkpoints/latest.pt          ours_3x6_rc_po_eval.json
+ev runs/ours_5x10_uc_fo_s1/checkpoints/latest.pt         ours_5x10_uc_fo_s1_eval.json
+ev runs/ours_3x6_rc_po_s1/checkpoints/latest.pt          ours_3x6_rc_po_s1_eval.json
+ev runs/ours_ent003_5x10_uc_fo_s1/checkpoints/latest.pt  ours_ent003_5x10_uc_fo_s1_eval.json
+ev runs/ours_ent003_3x6_rc_po_s1/checkpoints/latest.pt   ours_ent003_3x6_rc_po_s1_eval.json
+# an eval-time ablation: the committed actor with every link down
+ev results/ours_5x10_rc_po.pt ours_5x10_rc_po_s1_nomsg_eval.json --no-messages
 # zero-shot transfer of the committed 5x10 actor
 ev results/ours_5x10_rc_po.pt ours_transfer_3x6_rc_po_eval.json --num-uavs 3 --num-nodes 6
 ev results/ours_5x10_rc_po.pt ours_transfer_4x8_rc_po_eval.json --num-uavs 4 --num-nodes 8
