@@ -24,6 +24,9 @@ ev runs/ours_ent003_5x10_rc_po_s2/checkpoints/latest.pt ours_ent003_5x10_rc_po_s
 ev runs/ours_ent03_5x10_rc_po_s1/checkpoints/latest.pt   ours_ent03_5x10_rc_po_s1_eval.json
 ev runs/ours_v1_ent0_5x10_rc_po_s1/checkpoints/latest.pt ours_v1_ent0_5x10_rc_po_eval.json
 ev runs/ours_k2_5x10_rc_po_s1/checkpoints/latest.pt      ours_k2_5x10_rc_po_s1_eval.json
+ev runs/ours_env128_5x10_rc_po_s1/checkpoints/latest.pt  ours_env128_5x10_rc_po_s1_eval.json
+ev runs/ours_ep4_5x10_rc_po_s1/checkpoints/latest.pt     ours_ep4_5x10_rc_po_s1_eval.json
+ev runs/ours_env128_4m_5x10_rc_po_s1/checkpoints/latest.pt ours_env128_4m_5x10_rc_po_s1_eval.json
 # ablations and the centralized baseline
 ev runs/ours_ent003_5x10_rc_po_s1/checkpoints/step_001024000.pt ours_ent003_1024k_5x10_rc_po_s1_eval.json
 ev runs/nocomm_5x10_rc_po_s1/checkpoints/latest.pt       nocomm_5x10_rc_po_eval.json
