@@ -139,8 +139,8 @@ def cmd_milp(args: argparse.Namespace) -> int:
         cache = None if args.no_cache else Path(args.cache_dir)
         out = milp_report(p, episodes=args.episodes, alpha=args.alpha, cache_dir=cache)
         if args.planner:
-            out["planner"] = planner_report(p, episodes=args.episodes, replan_every=args.replan_every,
-                                            cache_dir=cache, progress=not args.json)
+            out["planner"] = planner_report(p, out["alpha0"]["mean_coverage"], episodes=args.episodes,
+                                            replan_every=args.replan_every, progress=not args.json)
     except (ValueError, EvalError) as exc:
         return _fail(str(exc))
     if args.json:

@@ -234,12 +234,12 @@ def milp_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, alpha: floa
     }
 
 
-def planner_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, replan_every: int = 1,
-                   seed_base: int = EVAL_SEED_BASE, snapshot_every: int = SNAPSHOT_EVERY,
-                   cache_dir: Optional[Path] = DEFAULT_CACHE, progress: bool = False) -> dict[str, Any]:
+def planner_report(p: WorldParams, bound: float, *, episodes: int = DEFAULT_EPISODES, replan_every: int = 1,
+                   seed_base: int = EVAL_SEED_BASE, progress: bool = False) -> dict[str, Any]:
     """`uavlink milp --planner`: the full-information MILP re-planner (policy.planner) flown on the
-    evaluation episodes, with its ratio to the alpha = 0 bound of the same episodes (the bound an
-    `uavlink eval` of a policy divides by, so the two ratios compare directly)."""
+    evaluation episodes, with its ratio to ``bound``, the alpha = 0 bound of the same episodes
+    (``milp_report(...)["alpha0"]["mean_coverage"]``, the bound an `uavlink eval` of a policy divides
+    by, so the two ratios compare directly)."""
     from .planner import PlannerConfig, rollout_planner
 
     if episodes < 1:
@@ -255,8 +255,6 @@ def planner_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, replan_e
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    r = rollout(None, p, episodes, seed_base, snapshot_every)
-    bound = snapshot_bound(r["snapshots"], p, cache_dir=cache_dir, cache_tag=(episodes, seed_base, snapshot_every))
     per_ep = out.coverage_per_episode
     late = int(round(5.0 / p.dt_s))  # "after the first 5 s": the transit from the random start is over
     cov, cov_late = float(per_ep.mean()), float(out.coverage_per_step[:, late:].mean())
@@ -265,7 +263,7 @@ def planner_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, replan_e
         "coverage_mean": cov, "coverage_std": float(per_ep.std()),
         "coverage_after_5s": cov_late, "overlap_rate": float(out.overlap_rate.mean()),
         "reward_per_step": float(out.reward.mean()),
-        "milp_bound": bound["mean_coverage"], "milp_ratio": cov / max(bound["mean_coverage"], 1e-12),
-        "milp_ratio_after_5s": cov_late / max(bound["mean_coverage"], 1e-12),
+        "milp_bound": bound, "milp_ratio": cov / max(bound, 1e-12),
+        "milp_ratio_after_5s": cov_late / max(bound, 1e-12),
         "wall_s": round(wall, 2),
     }
