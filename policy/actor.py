@@ -4,27 +4,33 @@
 UAV runs by itself (A is any number of UAVs handled at once; the flight
 stack uses A = 1):
 
-    h0 = encode(self_feat [A,4], node_feat [A,N,5], node_mask [A,N])      -> [A,d]
-        h^a_i = f_a(S_i), e_il = f_e(x_il)            (one-hidden-layer ReLU MLPs, width d/2)
+    h0 = encode(self_feat [A,4], node_feat [A,N,5], node_mask [A,N], uav_feat [A,M,5], uav_mask [A,M]) -> [A,d]
+        h^a_i = f_a(S_i), e_il = f_e(x_il), e_ik = f_u(y_ik)   (one-hidden-layer ReLU MLPs, width d/2)
+        the sensed nodes and the sensed other UAVs (``uav_entities``; SPEC 3) form one entity set:
         q = W_q h^a, k = W_k e, v = W_v e; alpha = softmax_l(q.k / sqrt(d_k)) over sensed l
         E^agg = sum_l alpha_l v_l   (a UAV that senses nothing gets E^agg = 0, never NaN)
         h0 = [h^a; E^agg]
-    h_k = aggregate(k, h_{k-1} [A,d], neigh_h [A,J,d], neigh_mask [A,J]) -> [A,d]    k = 0..K-1
-        neighbour self-attention over the received messages (the senders' h_{k-1})
-        plus the self-loop, with per-round W_q^c, W_k^c, W_v^c, then h_k = f_upd(h_{k-1}, m_k)
-        (f_upd a GRUCell, or an MLP). J may be 0: the UAV then attends to itself only.
+    h_k = aggregate(k, h_{k-1} [A,d], neigh_h [A,J,d], neigh_mask [A,J], pos [A,2], neigh_pos [A,J,2]) -> [A,d]
+        neighbour self-attention over the received messages (the senders' h_{k-1} and, with
+        ``message_pos``, their positions) plus the self-loop, with per-round W_q^c, W_k^c, W_v^c,
+        then h_k = f_upd(h_{k-1}, m_k) (f_upd a GRUCell, or an MLP). With ``message_pos`` the edge
+        feature e_ij = [p_j - p_i, |p_j - p_i|] / r_s enters keys and values through a small MLP g:
+        k_j = W_k^c h_j + g_k(e_ij), v_j = W_v^c h_j + g_v(e_ij) (e_ii = 0 for the self-loop).
+        J may be 0: the UAV then attends to itself only.
     force = head(h0, h_K) -> [A,2]
         mean of the Gaussian policy over [o_i embedding h0; h_K], in newtons:
         F_max * tanh(MLP([h0; h_K])), so it lies in [-F_max, F_max] (and is clamped to it).
 
-The policy's std is state independent (``log_std``). ``forward_pre`` gives the
+The policy's std is state independent: ``action_log_std()``, which with ``bounded_std`` is squeezed
+into [log_std_min, log_std_max] by a sigmoid, so an entropy bonus on the unsquashed Gaussian cannot
+widen it without bound (it did: 0.61 -> 1.35 in the first version). ``forward_pre`` gives the
 Gaussian's mean mu before the squash; with ``action_dist='tanh'`` (default)
 training samples u ~ N(mu, exp(log_std)) and flies F_max tanh(u), with
 'clip' it samples N(F_max tanh(mu), F_max exp(log_std)) and the env clips
 (policy.ppo.sample_action). Evaluation and the flight stack use the
-deterministic action F_max tanh(mu) = ``forward`` = ``head``. ``forward`` is the batched training path over
-[B, M, ...] with the comm mask; it runs exactly the same parts (a test holds
-it equal to the per-UAV path).
+deterministic action F_max tanh(mu) = ``forward`` = ``head``. ``forward`` is the batched training path
+over the env's observation dict ([B, M, ...] entries, ``uavlink.world.Observation.as_dict``); it runs
+exactly the same parts (a test holds it equal to the per-UAV path).
 
 ``MLPActor`` (preset 'mappo') has the same three parts with no messages
 (num_rounds = 0). ``JointActor`` (preset 'central') maps the joint
@@ -32,13 +38,16 @@ observation of all M UAVs to the joint action, so it has no per-UAV parts.
 Every module here is TorchScript-compatible (``policy.export``).
 """
 import math
-from typing import List, Optional
+from typing import Dict, List, Optional
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from uavlink.world import NODE_DIM, SELF_DIM
+from uavlink.world import NODE_DIM, SELF_DIM, UAV_DIM
+
+EDGE_DIM = 3
+"""e_ij = [dx, dy, |d|] / r_s, the neighbour-attention edge feature."""
 
 #: Added to masked attention scores. Finite (not -inf), so an all-masked row
 #: gives a finite softmax, which the mask then zeroes: no NaN values or gradients.
@@ -106,46 +115,96 @@ class MLPUpdate(nn.Module):
 
 
 class NeighbourRound(nn.Module):
-    """One round k of neighbour self-attention with its own W_q^c, W_k^c, W_v^c and f_upd."""
+    """One round k of neighbour self-attention with its own W_q^c, W_k^c, W_v^c and f_upd; with ``edge``,
+    the sender's relative offset enters its key and value through g (one hidden ReLU layer)."""
 
-    def __init__(self, d: int, update_fn: str, generator: Optional[torch.Generator]) -> None:
+    edge: bool
+    d: int
+
+    def __init__(self, d: int, update_fn: str, generator: Optional[torch.Generator], edge: bool = False) -> None:
         super().__init__()
+        self.d = int(d)
+        self.edge = bool(edge)
         self.wq = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
         self.wk = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
         self.wv = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
         self.upd = GRUUpdate(d, generator) if update_fn == "gru" else MLPUpdate(d, generator)
+        # nn.Identity keeps old (edge-free) checkpoints' state dicts unchanged.
+        self.g = MLP1(EDGE_DIM, d, 2 * d, generator) if edge else nn.Identity()
 
-    def forward(self, h_self: Tensor, h_all: Tensor, mask: Tensor) -> Tensor:
-        """h_self [A,d]; h_all [A,J,d] (self-loop included); mask [A,J] bool -> h_k [A,d]."""
-        m = masked_attention(self.wq(h_self), self.wk(h_all), self.wv(h_all), mask)
+    def forward(self, h_self: Tensor, h_all: Tensor, mask: Tensor, e_all: Tensor) -> Tensor:
+        """h_self [A,d]; h_all [A,J,d] (self-loop included); mask [A,J] bool; e_all [A,J,3] -> h_k [A,d]."""
+        k, v = self.wk(h_all), self.wv(h_all)
+        if self.edge:
+            g = self.g(e_all)
+            k = k + g[..., :self.d]
+            v = v + g[..., self.d:]
+        m = masked_attention(self.wq(h_self), k, v, mask)
         return self.upd(h_self, m)
 
-    def forward_team(self, h: Tensor, mask: Tensor) -> Tensor:
-        """The same round for a whole team at once: h [B,M,d], mask [B,M,M] (self-loop included).
+    def forward_team(self, h: Tensor, mask: Tensor, e: Tensor) -> Tensor:
+        """The same round for a whole team at once: h [B,M,d], mask [B,M,M] (self-loop included),
+        e [B,M,M,3] (receiver i, sender j).
 
         Identical math to ``forward`` with h_all = the team's h, but each UAV's
         key/value is computed once instead of once per receiver."""
         q, k, v = self.wq(h), self.wk(h), self.wv(h)
-        scores = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(q.shape[-1]))
+        scores = torch.matmul(q, k.transpose(-1, -2))
+        g = e
+        if self.edge:
+            g = self.g(e)                                                       # [B,M,M,2d]
+            scores = scores + (g[..., :self.d] * q.unsqueeze(-2)).sum(-1)
+        scores = scores * (1.0 / math.sqrt(q.shape[-1]))
         scores = scores.masked_fill(~mask, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
         beta = torch.softmax(scores, dim=-1) * mask.to(h.dtype)
         m = torch.matmul(beta, v)
+        if self.edge:
+            m = m + (beta.unsqueeze(-1) * g[..., self.d:]).sum(-2)
         b, n, d = h.shape[0], h.shape[1], h.shape[2]
         return self.upd(h.reshape(b * n, d), m.reshape(b * n, d)).reshape(b, n, d)
 
 
+def edge_features(offset_m: Tensor, inv_scale: float) -> Tensor:
+    """[..., 2] sender-minus-receiver offsets in metres -> e = [dx, dy, |d|] * inv_scale, [..., 3]."""
+    off = offset_m * inv_scale
+    dist = torch.sqrt(off[..., 0:1] * off[..., 0:1] + off[..., 1:2] * off[..., 1:2])
+    return torch.cat([off, dist], dim=-1)
+
+
+def squeeze_log_std(raw: Tensor, bounded: bool, lo: float, hi: float) -> Tensor:
+    """The action log std from its raw parameter: itself, or with ``bounded`` lo + (hi - lo) sigmoid(raw)."""
+    if bounded:
+        return lo + (hi - lo) * torch.sigmoid(raw)
+    return raw
+
+
+def bounded_raw_log_std(init_log_std: float, lo: float, hi: float) -> float:
+    """The raw parameter whose squeezed value is ``init_log_std``."""
+    frac = min(max((init_log_std - lo) / (hi - lo), 1e-3), 1.0 - 1e-3)
+    return math.log(frac / (1.0 - frac))
+
+
 class DualAttentionActor(nn.Module):
-    """The paper's actor; also the 'nocomm' (num_rounds = 0) and 'meanpool' (mean over sensed nodes) variants."""
+    """The paper's actor; also the 'nocomm' (num_rounds = 0) and 'meanpool' (mean over sensed entities) variants."""
 
     num_rounds: int
     message_dim: int
     max_force_n: float
     mean_pool: bool
+    uav_entities: bool
+    message_pos: bool
+    bounded_std: bool
+    log_std_min: float
+    log_std_max: float
+    edge_scale: float
+    actor_api: int
     config_json: str
 
     def __init__(self, d_model: int = 64, num_rounds: int = 1, update_fn: str = "gru", entity_agg: str = "attention",
                  max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
-                 generator: Optional[torch.Generator] = None, config_json: str = "{}") -> None:
+                 generator: Optional[torch.Generator] = None, config_json: str = "{}", uav_entities: bool = False,
+                 message_pos: bool = False, bounded_std: bool = False, log_std_min: float = -3.0,
+                 log_std_max: float = -0.25, sensing_radius_m: float = 30.0) -> None:
         super().__init__()
         if d_model % 2:
             raise ValueError(f"d_model must be even, got {d_model}")
@@ -154,23 +213,41 @@ class DualAttentionActor(nn.Module):
         self.message_dim = int(d_model)
         self.max_force_n = float(max_force_n)
         self.mean_pool = entity_agg == "mean"
+        self.uav_entities = bool(uav_entities)
+        self.message_pos = bool(message_pos) and self.num_rounds > 0
+        self.bounded_std = bool(bounded_std)
+        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
+        self.edge_scale = 1.0 / float(sensing_radius_m)
+        self.actor_api = 2
+        """2: encode takes the UAV entities and aggregate the positions (1: the node-only first version)."""
         self.config_json = config_json
         self.f_a = MLP1(SELF_DIM, half, half, generator)
         self.f_e = MLP1(NODE_DIM, half, half, generator)
         self.w_q = init_linear(nn.Linear(half, half, bias=False), 1.0, generator)
         self.w_k = init_linear(nn.Linear(half, half, bias=False), 1.0, generator)
         self.w_v = init_linear(nn.Linear(half, half, bias=False), 1.0, generator)
-        self.rounds = nn.ModuleList([NeighbourRound(d_model, update_fn, generator) for _ in range(self.num_rounds)])
+        self.rounds = nn.ModuleList([NeighbourRound(d_model, update_fn, generator, self.message_pos)
+                                     for _ in range(self.num_rounds)])
         self.pi = MLP1(2 * d_model, d_model, 2, generator, out_gain=head_gain)
-        self.log_std = nn.Parameter(torch.full((2,), float(init_log_std)))
+        raw = bounded_raw_log_std(init_log_std, log_std_min, log_std_max) if bounded_std else float(init_log_std)
+        self.log_std = nn.Parameter(torch.full((2,), raw))
+        # Created last, so that a node-only actor draws exactly the first version's initial weights.
+        self.f_u = MLP1(UAV_DIM, half, half, generator) if uav_entities else nn.Identity()
+
+    @torch.jit.export
+    def action_log_std(self) -> Tensor:
+        """The Gaussian's log std (pre-squash), [2]."""
+        return squeeze_log_std(self.log_std, self.bounded_std, self.log_std_min, self.log_std_max)
 
     # --- the per-UAV parts ---------------------------------------------------------------
     @torch.jit.export
-    def encode(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor) -> Tensor:
-        """h0 = [h^a; E^agg] for [..., 4], [..., N, 5], [..., N] bool -> [..., d].
+    def encode(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor,
+               uav_mask: Tensor) -> Tensor:
+        """h0 = [h^a; E^agg] for [..., 4], [..., N, 5], [..., N] bool, [..., K, 5], [..., K] bool -> [..., d].
 
-        f_e, W_k and W_v run on the sensed nodes only (gathered), which is exactly
-        the paper's sum over l in N_s(i) and several times cheaper under PO.
+        f_e / f_u, W_k and W_v run on the sensed entities only (gathered), which is exactly
+        the paper's sum over l in N_s(i) and several times cheaper under PO. A node-only actor
+        (``uav_entities`` False) ignores uav_feat and uav_mask.
         """
         lead = self_feat.shape[:-1]
         n = node_feat.shape[-2]
@@ -179,6 +256,17 @@ class DualAttentionActor(nn.Module):
         idx = mask.nonzero()                                          # [S, 2] (row-major, like boolean indexing)
         owner, slot = idx[:, 0], idx[:, 1]
         e = self.f_e(node_feat.reshape(-1, n, node_feat.shape[-1])[owner, slot])  # [S, d/2], sensed nodes only
+        width = n
+        if self.uav_entities:
+            k = uav_feat.shape[-2]
+            umask = uav_mask.reshape(-1, k).to(torch.bool)
+            uidx = umask.nonzero()
+            eu = self.f_u(uav_feat.reshape(-1, k, uav_feat.shape[-1])[uidx[:, 0], uidx[:, 1]])
+            e = torch.cat([e, eu], dim=0)
+            owner = torch.cat([owner, uidx[:, 0]])
+            slot = torch.cat([slot, uidx[:, 1] + n])
+            mask = torch.cat([mask, umask], dim=-1)
+            width = n + k
         v = self.w_v(e)
         a = ha.shape[0]
         if self.mean_pool:
@@ -187,7 +275,7 @@ class DualAttentionActor(nn.Module):
         else:
             q = self.w_q(ha)
             score = (self.w_k(e) * q[owner]).sum(-1) * (1.0 / math.sqrt(q.shape[-1]))    # [S]
-            scores = torch.full((a, n), -1.0e9, dtype=v.dtype, device=v.device).index_put((owner, slot), score)
+            scores = torch.full((a, width), -1.0e9, dtype=v.dtype, device=v.device).index_put((owner, slot), score)
             w = torch.softmax(scores, dim=-1) * mask.to(v.dtype)      # all-masked rows -> exactly 0
             agg = torch.zeros(a, v.shape[-1], dtype=v.dtype, device=v.device).index_add(
                 0, owner, w[owner, slot].unsqueeze(-1) * v)
@@ -195,18 +283,22 @@ class DualAttentionActor(nn.Module):
         return h0.reshape(lead + (h0.shape[-1],))
 
     @torch.jit.export
-    def aggregate(self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor) -> Tensor:
+    def aggregate(self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor, pos: Tensor,
+                  neigh_pos: Tensor) -> Tensor:
         """Round k (0-based) at one UAV: h_self [A,d] is its h_{k-1}, h_neigh [A,J,d] the received
-        h_{k-1} of its neighbours, neigh_mask [A,J] bool which of those slots are real. -> h_k [A,d]."""
+        h_{k-1} of its neighbours, neigh_mask [A,J] bool which of those slots are real, pos [A,2] its own
+        position and neigh_pos [A,J,2] the senders' (env metres; unused without ``message_pos``). -> h_k [A,d]."""
         if k < 0 or k >= self.num_rounds:
             raise RuntimeError("aggregate: round index out of range")
         h_all = torch.cat([h_self.unsqueeze(-2), h_neigh.to(h_self.dtype)], dim=-2)
         ones = torch.ones(neigh_mask.shape[:-1] + (1,), dtype=torch.bool, device=neigh_mask.device)
         mask = torch.cat([ones, neigh_mask.to(torch.bool)], dim=-1)
+        p_all = torch.cat([pos.unsqueeze(-2), neigh_pos.to(pos.dtype)], dim=-2)
+        e_all = edge_features(p_all - pos.unsqueeze(-2), self.edge_scale)
         out = h_self
         for i, rnd in enumerate(self.rounds):
             if i == k:
-                out = rnd(h_self, h_all, mask)
+                out = rnd(h_self, h_all, mask, e_all)
         return out
 
     @torch.jit.export
@@ -221,24 +313,36 @@ class DualAttentionActor(nn.Module):
         return mean.clamp(-self.max_force_n, self.max_force_n)
 
     # --- the batched training path ---------------------------------------------------------
-    def forward(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, comm_mask: Tensor) -> Tensor:
-        """[B,M,4], [B,M,N,5], [B,M,N], [B,M,M] (no self loop) -> mean force [B,M,2]."""
-        mean = torch.tanh(self.forward_pre(self_feat, node_feat, node_mask, comm_mask)) * self.max_force_n
+    def forward(self, obs: Dict[str, Tensor]) -> Tensor:
+        """The env's observation dict ([B,M,...] entries) -> mean force [B,M,2]."""
+        mean = torch.tanh(self.forward_pre(obs)) * self.max_force_n
         return mean.clamp(-self.max_force_n, self.max_force_n)
 
     @torch.jit.export
-    def forward_pre(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, comm_mask: Tensor) -> Tensor:
+    def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
         """The batched path up to the squash: mu [B,M,2] (``forward`` = F_max * tanh(mu))."""
+        self_feat, node_feat, node_mask = obs["self"], obs["nodes"], obs["node_mask"]
         b, m = self_feat.shape[0], self_feat.shape[1]
+        if self.uav_entities:
+            uav_feat, uav_mask = obs["uavs"].reshape(b * m, m, -1), obs["uav_mask"].reshape(b * m, m)
+        else:
+            uav_feat = torch.zeros(b * m, 0, 5, dtype=self_feat.dtype, device=self_feat.device)  # UAV_DIM (TorchScript needs the literal)
+            uav_mask = torch.zeros(b * m, 0, dtype=torch.bool, device=self_feat.device)
         h0 = self.encode(self_feat.reshape(b * m, self_feat.shape[-1]),
                          node_feat.reshape(b * m, node_feat.shape[2], node_feat.shape[-1]),
-                         node_mask.reshape(b * m, node_mask.shape[2]))
+                         node_mask.reshape(b * m, node_mask.shape[2]), uav_feat, uav_mask)
         h = h0.reshape(b, m, h0.shape[-1])
         if self.num_rounds > 0:
+            comm_mask = obs["comm_mask"]
             eye = torch.eye(m, dtype=torch.bool, device=comm_mask.device)
             mask = comm_mask.to(torch.bool) | eye
+            if self.message_pos:
+                pos = obs["pos"]
+                e = edge_features(pos.unsqueeze(-3) - pos.unsqueeze(-2), self.edge_scale)   # [B,M(recv),M(send),3]
+            else:
+                e = torch.zeros(b, m, m, 3, dtype=h.dtype, device=h.device)  # EDGE_DIM
             for rnd in self.rounds:
-                h = rnd.forward_team(h, mask)
+                h = rnd.forward_team(h, mask, e)
         return self.head_pre(h0, h.reshape(b * m, h.shape[-1])).reshape(b, m, 2)
 
 
@@ -249,39 +353,78 @@ def _mlp_stack(d_in: int, hidden: int, layers: int, generator: Optional[torch.Ge
     return nn.Sequential(*mods)
 
 
+def padded_obs_dim(num_uavs: int, num_nodes: int, uav_entities: bool) -> int:
+    """Size of one UAV's padded local observation [S_i; x_i1..x_iN; node mask; (y_i1..y_iM; UAV mask)]."""
+    return SELF_DIM + num_nodes * (NODE_DIM + 1) + (num_uavs * (UAV_DIM + 1) if uav_entities else 0)
+
+
+def padded_obs(self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor, uav_mask: Tensor,
+               uav_entities: bool) -> Tensor:
+    """The padded local observation over the leading dims (MAPPO's flat input)."""
+    parts = [self_feat, node_feat.flatten(-2), node_mask.to(self_feat.dtype)]
+    if uav_entities:
+        parts += [uav_feat.flatten(-2), uav_mask.to(self_feat.dtype)]
+    return torch.cat(parts, dim=-1)
+
+
 class MLPActor(nn.Module):
-    """MAPPO's actor: an MLP over the padded local observation [S_i; x_i1..x_iN; mask], no messages."""
+    """MAPPO's actor: an MLP over the padded local observation [S_i; x_i1..x_iN; mask; (y_i1..y_iM; mask)],
+    no messages."""
 
     num_rounds: int
     message_dim: int
     max_force_n: float
     num_nodes: int
+    num_uavs: int
+    uav_entities: bool
+    message_pos: bool
+    bounded_std: bool
+    log_std_min: float
+    log_std_max: float
+    actor_api: int
     config_json: str
 
     def __init__(self, num_nodes: int, hidden: int = 64, layers: int = 2, feature_norm: bool = True,
                  max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
-                 generator: Optional[torch.Generator] = None, config_json: str = "{}") -> None:
+                 generator: Optional[torch.Generator] = None, config_json: str = "{}", num_uavs: int = 1,
+                 uav_entities: bool = False, bounded_std: bool = False, log_std_min: float = -3.0,
+                 log_std_max: float = -0.25) -> None:
         super().__init__()
-        d_in = SELF_DIM + num_nodes * (NODE_DIM + 1)
+        d_in = padded_obs_dim(num_uavs, num_nodes, uav_entities)
         self.num_rounds = 0
         self.message_dim = int(hidden)
         self.max_force_n = float(max_force_n)
         self.num_nodes = int(num_nodes)
+        self.num_uavs = int(num_uavs)
+        self.uav_entities = bool(uav_entities)
+        self.message_pos = False
+        self.bounded_std = bool(bounded_std)
+        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
+        self.actor_api = 2
         self.config_json = config_json
         self.norm = nn.LayerNorm(d_in) if feature_norm else nn.Identity()
         self.body = _mlp_stack(d_in, hidden, layers, generator)
         self.pi = init_linear(nn.Linear(hidden, 2), head_gain, generator)
-        self.log_std = nn.Parameter(torch.full((2,), float(init_log_std)))
+        raw = bounded_raw_log_std(init_log_std, log_std_min, log_std_max) if bounded_std else float(init_log_std)
+        self.log_std = nn.Parameter(torch.full((2,), raw))
 
     @torch.jit.export
-    def encode(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor) -> Tensor:
+    def action_log_std(self) -> Tensor:
+        return squeeze_log_std(self.log_std, self.bounded_std, self.log_std_min, self.log_std_max)
+
+    @torch.jit.export
+    def encode(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor,
+               uav_mask: Tensor) -> Tensor:
         if node_feat.shape[-2] != self.num_nodes:
             raise RuntimeError("MLPActor: the padded observation has a fixed number of nodes")
-        x = torch.cat([self_feat, node_feat.flatten(-2), node_mask.to(self_feat.dtype)], dim=-1)
+        if self.uav_entities and uav_feat.shape[-2] != self.num_uavs:
+            raise RuntimeError("MLPActor: the padded observation has a fixed number of UAVs")
+        x = padded_obs(self_feat, node_feat, node_mask, uav_feat, uav_mask, self.uav_entities)
         return self.body(self.norm(x))
 
     @torch.jit.export
-    def aggregate(self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor) -> Tensor:
+    def aggregate(self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor, pos: Tensor,
+                  neigh_pos: Tensor) -> Tensor:
         raise RuntimeError("MLPActor has no message rounds (num_rounds = 0)")
 
     @torch.jit.export
@@ -293,13 +436,13 @@ class MLPActor(nn.Module):
         mean = torch.tanh(self.head_pre(h0, hk)) * self.max_force_n
         return mean.clamp(-self.max_force_n, self.max_force_n)
 
-    def forward(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, comm_mask: Tensor) -> Tensor:
-        h0 = self.encode(self_feat, node_feat, node_mask)
-        return self.head(h0, h0)
+    def forward(self, obs: Dict[str, Tensor]) -> Tensor:
+        mean = torch.tanh(self.forward_pre(obs)) * self.max_force_n
+        return mean.clamp(-self.max_force_n, self.max_force_n)
 
     @torch.jit.export
-    def forward_pre(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, comm_mask: Tensor) -> Tensor:
-        h0 = self.encode(self_feat, node_feat, node_mask)
+    def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
+        h0 = self.encode(obs["self"], obs["nodes"], obs["node_mask"], obs["uavs"], obs["uav_mask"])
         return self.head_pre(h0, h0)
 
 
@@ -309,41 +452,61 @@ class JointActor(nn.Module):
     num_uavs: int
     num_nodes: int
     max_force_n: float
+    uav_entities: bool
+    bounded_std: bool
+    log_std_min: float
+    log_std_max: float
 
     def __init__(self, num_uavs: int, num_nodes: int, hidden: int = 256, layers: int = 2, feature_norm: bool = False,
                  max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
-                 generator: Optional[torch.Generator] = None) -> None:
+                 generator: Optional[torch.Generator] = None, uav_entities: bool = False, bounded_std: bool = False,
+                 log_std_min: float = -3.0, log_std_max: float = -0.25) -> None:
         super().__init__()
-        d_in = num_uavs * (SELF_DIM + num_nodes * (NODE_DIM + 1))
+        d_in = num_uavs * padded_obs_dim(num_uavs, num_nodes, uav_entities)
         self.num_uavs = int(num_uavs)
         self.num_nodes = int(num_nodes)
         self.max_force_n = float(max_force_n)
+        self.uav_entities = bool(uav_entities)
+        self.bounded_std = bool(bounded_std)
+        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
         self.norm = nn.LayerNorm(d_in) if feature_norm else nn.Identity()
         self.body = _mlp_stack(d_in, hidden, layers, generator)
         self.pi = init_linear(nn.Linear(hidden, 2 * num_uavs), head_gain, generator)
-        self.log_std = nn.Parameter(torch.full((2,), float(init_log_std)))
+        raw = bounded_raw_log_std(init_log_std, log_std_min, log_std_max) if bounded_std else float(init_log_std)
+        self.log_std = nn.Parameter(torch.full((2,), raw))
 
-    def forward(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, comm_mask: Tensor) -> Tensor:
-        return torch.tanh(self.forward_pre(self_feat, node_feat, node_mask, comm_mask)) * self.max_force_n
+    def action_log_std(self) -> Tensor:
+        return squeeze_log_std(self.log_std, self.bounded_std, self.log_std_min, self.log_std_max)
 
-    def forward_pre(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, comm_mask: Tensor) -> Tensor:
+    def forward(self, obs: Dict[str, Tensor]) -> Tensor:
+        return torch.tanh(self.forward_pre(obs)) * self.max_force_n
+
+    def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
+        self_feat, node_feat = obs["self"], obs["nodes"]
         b, m = self_feat.shape[0], self_feat.shape[1]
         if m != self.num_uavs or node_feat.shape[2] != self.num_nodes:
             raise ValueError(f"JointActor was built for M={self.num_uavs}, N={self.num_nodes}; "
                              f"got M={m}, N={node_feat.shape[2]}")
-        x = torch.cat([self_feat, node_feat.flatten(-2), node_mask.to(self_feat.dtype)], dim=-1).reshape(b, -1)
+        x = padded_obs(self_feat, node_feat, obs["node_mask"], obs["uavs"], obs["uav_mask"],
+                       self.uav_entities).reshape(b, -1)
         return self.pi(self.body(self.norm(x))).reshape(b, m, 2)
 
 
-def build_actor(cfg, max_force_n: float, generator: Optional[torch.Generator] = None) -> nn.Module:
+def build_actor(cfg, max_force_n: float, generator: Optional[torch.Generator] = None,
+                sensing_radius_m: float = 30.0) -> nn.Module:
     """The actor a TrainConfig describes (``cfg`` is a policy.config.TrainConfig)."""
+    std = dict(bounded_std=cfg.bounded_std, log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max)
     if cfg.actor == "attention":
         return DualAttentionActor(cfg.d_model, cfg.num_rounds, cfg.update_fn, cfg.entity_agg, max_force_n,
-                                  cfg.init_log_std, cfg.head_gain, generator, cfg.to_json())
+                                  cfg.init_log_std, cfg.head_gain, generator, cfg.to_json(),
+                                  uav_entities=cfg.uav_entities, message_pos=cfg.message_pos,
+                                  sensing_radius_m=sensing_radius_m, **std)
     if cfg.actor == "mlp":
         return MLPActor(cfg.num_nodes, cfg.mlp_hidden, cfg.mlp_layers, cfg.feature_norm, max_force_n,
-                        cfg.init_log_std, cfg.head_gain, generator, cfg.to_json())
+                        cfg.init_log_std, cfg.head_gain, generator, cfg.to_json(), num_uavs=cfg.num_uavs,
+                        uav_entities=cfg.uav_entities, **std)
     if cfg.actor == "joint":
         return JointActor(cfg.num_uavs, cfg.num_nodes, cfg.mlp_hidden, cfg.mlp_layers, cfg.feature_norm,
-                          max_force_n, cfg.init_log_std, cfg.head_gain, generator)
+                          max_force_n, cfg.init_log_std, cfg.head_gain, generator, uav_entities=cfg.uav_entities,
+                          **std)
     raise ValueError(f"unknown actor kind {cfg.actor!r}")

@@ -110,7 +110,7 @@ def load_actor(path_or_data: Any) -> tuple[nn.Module, TrainConfig, WorldParams]:
     data = path_or_data if isinstance(path_or_data, dict) else load_checkpoint(path_or_data)
     src = "<dict>" if isinstance(path_or_data, dict) else path_or_data
     cfg, world = config_of(data)
-    actor = build_actor(cfg, world.max_force_n)
+    actor = build_actor(cfg, world.max_force_n, sensing_radius_m=world.sensing_radius_m)
     _load_state(actor, data["actor"], "actor", src)
     return actor.eval(), cfg, world
 

@@ -25,6 +25,10 @@ UPDATE_FNS = ("gru", "mlp")
 VALUE_LOSSES = ("mse", "huber")
 ACTION_DISTS = ("tanh", "clip")
 
+#: Fields added after the first checkpoints were written, with the value that reproduces those
+#: checkpoints when a stored config lacks them (a missing field otherwise takes today's default).
+LEGACY_DEFAULTS: dict[str, Any] = {"uav_entities": False, "message_pos": False, "bounded_std": False}
+
 #: Seeds of the training envs: env i of a run with seed K resets with
 #: ``TRAIN_SEED_BASE + K * 2**32 + i`` (plus num_envs * update on resume), far
 #: from the evaluation seeds ``policy.evaluate.EVAL_SEED_BASE + k`` (10_000 .. 10_049).
@@ -130,6 +134,23 @@ class TrainConfig:
     """Initial log of the state-independent std: of u for 'tanh', in units of F_max for 'clip'."""
     head_gain: float = 0.01
     """Orthogonal-init gain of the action head's last layer (MAPPO/CleanRL: 0.01)."""
+    bounded_std: bool = True
+    """Squeeze the log std into [log_std_min, log_std_max] by a sigmoid of its raw parameter, so that the
+    entropy bonus (on the unsquashed Gaussian) cannot widen the exploration noise without bound. Off (the
+    first version), the std grew from 0.61 to 1.35 during a 2e6-step run."""
+    log_std_min: float = -3.0
+    """Lower bound of the log std with ``bounded_std`` (std 0.05)."""
+    log_std_max: float = -0.25
+    """Upper bound of the log std with ``bounded_std`` (std 0.78: about where the entropy of the
+    tanh-squashed action peaks, so more noise would only push actions to the box edges)."""
+
+    # --- observation and messages (SPEC 3) --------------------------------------------
+    uav_entities: bool = True
+    """The other UAVs within r_s (all under FO) are entities of the actor's observation, beside the
+    nodes (SPEC 3). Off: the node-only encoding of the first version."""
+    message_pos: bool = True
+    """Messages carry the sender's position; the receiver uses the relative offset as an edge feature
+    of the neighbour attention (SPEC 3). Off: the paper's position-free message."""
 
     # --- critic ---------------------------------------------------------------------
     critic_hidden: int = 32
@@ -177,6 +198,12 @@ class TrainConfig:
             raise bad("num_rounds", "must be an integer >= 0")
         if self.d_model % 2:
             raise bad("d_model", "must be even (h^a and E^agg take d/2 each)")
+        if self.bounded_std and not self.log_std_min < self.log_std_max:
+            raise ConfigError("TrainConfig.log_std_min must be < log_std_max, got "
+                              f"{self.log_std_min!r} and {self.log_std_max!r}")
+        if self.bounded_std and not self.log_std_min < self.init_log_std < self.log_std_max:
+            raise bad("init_log_std", f"must lie inside (log_std_min, log_std_max) = "
+                      f"({self.log_std_min}, {self.log_std_max})")
         for name in ("lr", "critic_lr", "adam_eps", "clip_coef", "max_grad_norm", "huber_delta"):
             if not float(getattr(self, name)) > 0:
                 raise bad(name, "must be > 0")
@@ -237,7 +264,9 @@ class TrainConfig:
         unknown = sorted(set(data) - init - derived)
         if unknown:
             raise ConfigError(f"TrainConfig: unknown field(s) {unknown}")
-        cfg = cls(**{k: v for k, v in data.items() if k in init})
+        values = {k: v for k, v in LEGACY_DEFAULTS.items() if k not in data}
+        values.update({k: v for k, v in data.items() if k in init})
+        cfg = cls(**values)
         for k in derived & set(data):
             if data[k] != getattr(cfg, k):
                 raise ConfigError(f"TrainConfig: stored derived field {k}={data[k]!r} disagrees with {getattr(cfg, k)!r}")

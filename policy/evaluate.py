@@ -173,8 +173,9 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
     msg_dim = int(getattr(actor, "message_dim", 0))
 
     def policy(o):
-        comm = torch.zeros_like(o["comm_mask"]) if no_messages else o["comm_mask"]
-        return actor(o["self"], o["nodes"], o["node_mask"], comm)
+        if no_messages:
+            o = dict(o, comm_mask=torch.zeros_like(o["comm_mask"]))
+        return actor(o)
 
     t0 = time.perf_counter()
     r = rollout(policy, world, episodes, seed_base, snapshot_every)

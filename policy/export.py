@@ -5,13 +5,18 @@ that loads with ``torch.jit.load`` alone (no ``policy`` import). Per
 vehicle (A = 1; float32 tensors)::
 
     m = torch.jit.load("actor.pt")
-    h0 = m.encode(self_feat [1,4], node_feat [1,N,5], node_mask [1,N] bool)   # -> [1, d]
+    h0 = m.encode(self_feat [1,4], node_feat [1,N,5], node_mask [1,N] bool,
+                  uav_feat [1,M,5], uav_mask [1,M] bool)                       # -> [1, d]
     h = h0
-    for k in range(m.num_rounds):            # send h (m.message_dim floats) to neighbours,
-        h = m.aggregate(k, h, neigh_h [1,J,d], neigh_mask [1,J] bool)   # J >= 0 received messages
+    for k in range(m.num_rounds):            # send h (m.message_dim floats) and own position to neighbours,
+        h = m.aggregate(k, h, neigh_h [1,J,d], neigh_mask [1,J] bool,
+                        pos [1,2], neigh_pos [1,J,2])                          # J >= 0 received messages
     force_n = m.head(h0, h)                  # -> [1, 2] newtons, in [-max_force_n, max_force_n]
 
-Attributes: ``num_rounds`` (K; 0 = no messages), ``message_dim`` (d),
+Attributes: ``num_rounds`` (K; 0 = no messages), ``message_dim`` (d), ``uav_entities`` (whether
+encode reads the UAV entities), ``message_pos`` (whether messages carry positions), ``actor_api`` (2;
+files of the first version have no such attribute and take encode(self, nodes, mask) and
+aggregate(k, h, neigh_h, neigh_mask)),
 ``max_force_n``, ``config_json`` (a JSON string: the TrainConfig, the
 training WorldParams, the global step and this interface). The same JSON is
 stored as the extra file ``config.json`` (``torch.jit.load(path,
@@ -30,12 +35,14 @@ import torch
 from .checkpoint import CheckpointError, load_actor, load_checkpoint
 
 INTERFACE = {
-    "encode": "encode(self_feat float32 [A,4], node_feat float32 [A,N,5], node_mask bool [A,N]) -> h0 float32 [A,d]",
-    "aggregate": "aggregate(k int, h_self [A,d], neigh_h [A,J,d], neigh_mask bool [A,J]) -> h_k [A,d]; "
-                 "neigh_h are the neighbours' h_{k-1}; J may be 0",
+    "encode": "encode(self_feat float32 [A,4], node_feat float32 [A,N,5], node_mask bool [A,N], "
+              "uav_feat float32 [A,M,5], uav_mask bool [A,M]) -> h0 float32 [A,d]",
+    "aggregate": "aggregate(k int, h_self [A,d], neigh_h [A,J,d], neigh_mask bool [A,J], pos [A,2], "
+                 "neigh_pos [A,J,2]) -> h_k [A,d]; neigh_h are the neighbours' h_{k-1}, neigh_pos their "
+                 "positions (env metres); J may be 0",
     "head": "head(h0 [A,d], h_K [A,d]) -> force_n float32 [A,2], clipped to [-max_force_n, max_force_n]",
     "loop": "h = encode(...); for k in range(num_rounds): h = aggregate(k, h, neigh_h, neigh_mask); force = head(h0, h)",
-    "features": "uavlink.world.observation.encode_self / encode_nodes (SPEC section 3)",
+    "features": "uavlink.world.observation.encode_self / encode_nodes / encode_uav_pairs (SPEC section 3)",
 }
 
 
@@ -48,9 +55,10 @@ def export_actor(checkpoint: Any, out: str | os.PathLike) -> Path:
     actor, cfg, world = load_actor(data)
     if not cfg.decentralized:
         raise ExportError(f"preset {cfg.preset!r} has a joint (centralized) actor; only per-UAV actors export")
-    meta = {"format": "uavlink-actor", "version": 1, "train_config": cfg.to_dict(), "world": world.to_dict(),
+    meta = {"format": "uavlink-actor", "version": 2, "train_config": cfg.to_dict(), "world": world.to_dict(),
             "global_step": int(data.get("global_step", 0)), "num_rounds": int(actor.num_rounds),
             "message_dim": int(actor.message_dim), "max_force_n": float(actor.max_force_n),
+            "uav_entities": bool(actor.uav_entities), "message_pos": bool(actor.message_pos), "actor_api": 2,
             "interface": INTERFACE}
     text = json.dumps(meta, sort_keys=True)
     actor.config_json = text

@@ -199,7 +199,7 @@ class TrainResult:
 
 def build_run(cfg: TrainConfig, generator: torch.Generator):
     world = cfg.world_params()
-    actor = build_actor(cfg, world.max_force_n, generator)
+    actor = build_actor(cfg, world.max_force_n, generator, world.sensing_radius_m)
     critic = build_critic(cfg, generator, world.coverage_radius_m, world.area_m)
     value_norm = ValueNorm(cfg.value_norm_beta)
     opt_a = torch.optim.Adam(actor.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
@@ -262,10 +262,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     squash = cfg.action_dist == "tanh"
 
     # rollout storage; index t holds the obs/state acted on at step t
-    s_self = torch.zeros(T, B, M, 4)
-    s_nodes = torch.zeros(T, B, M, N, 5)
-    s_nmask = torch.zeros(T, B, M, N, dtype=torch.bool)
-    s_cmask = torch.zeros(T, B, M, M, dtype=torch.bool)
+    s_obs = {k: torch.zeros((T,) + tuple(v.shape), dtype=v.dtype) for k, v in obs.items()}
     s_guav = torch.zeros(T, B, M, 4)
     s_gnodes = torch.zeros(T, B, N, 4)
     s_action = torch.zeros(T, B, M, 2)
@@ -302,12 +299,13 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
         finals = []                      # (t, done mask [B], final global state) of truncated envs
         actor.eval(); critic.eval()
         with torch.inference_mode():
-            log_std = actor.log_std.detach().clone()
+            log_std = actor.action_log_std().detach().clone()
             std = torch.exp(log_std)
             for t in range(T):
-                s_self[t], s_nodes[t], s_nmask[t], s_cmask[t] = obs["self"], obs["nodes"], obs["node_mask"], obs["comm_mask"]
+                for k, v in obs.items():
+                    s_obs[k][t] = v
                 s_guav[t], s_gnodes[t] = gstate
-                mu = actor.forward_pre(obs["self"], obs["nodes"], obs["node_mask"], obs["comm_mask"])
+                mu = actor.forward_pre(obs)
                 sample, force = sample_action(mu, log_std, std, f_max, squash, gen)
                 s_action[t] = sample
                 s_logp[t] = action_logp(sample, mu, log_std, f_max, squash)
@@ -348,7 +346,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
 
         # ---- 3. PPO update ------------------------------------------------------------------
         flat = lambda x: x.reshape(T * B, *x.shape[2:])  # noqa: E731
-        b_self, b_nodes, b_nmask, b_cmask = flat(s_self), flat(s_nodes), flat(s_nmask), flat(s_cmask)
+        b_obs = {k: flat(v) for k, v in s_obs.items()}
         b_guav, b_gnodes, b_action, b_logp = flat(s_guav), flat(s_gnodes), flat(s_action), flat(s_logp)
         b_adv, b_ret = adv.reshape(-1), returns.reshape(-1)
         # Targets and the old predictions (for value clipping) on the same, just-updated scale:
@@ -361,8 +359,8 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
             perm = torch.randperm(T * B, generator=gen)
             for start in range(0, T * B, cfg.minibatch_size):
                 idx = perm[start:start + cfg.minibatch_size]
-                mu = actor.forward_pre(b_self[idx], b_nodes[idx], b_nmask[idx], b_cmask[idx])
-                log_std = actor.log_std
+                mu = actor.forward_pre({k: v[idx] for k, v in b_obs.items()})
+                log_std = actor.action_log_std()
                 logp = action_logp(b_action[idx], mu, log_std, f_max, squash)     # [mb, M]
                 old = b_logp[idx]
                 if cfg.joint_ratio:
@@ -414,7 +412,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
             "charts/reward": float(roll_rew / T),
             "charts/episode_return": float(torch.cat(done_ret).mean()) if done_ret else float("nan"),
             "charts/overlap_rate": float(roll_ovl / T), "charts/lr": lr_a,
-            "charts/action_std": float(torch.exp(actor.log_std.detach()).mean()),
+            "charts/action_std": float(torch.exp(actor.action_log_std().detach()).mean()),
             "losses/policy": pg_l.item(), "losses/value": v_l.item(), "losses/entropy": ent_l.item(),
             "losses/approx_kl": float(torch.stack(kls).mean()), "losses/clipfrac": float(torch.stack(clipfracs).mean()),
             "losses/explained_variance": ev, "losses/actor_grad_norm": float(gn_a),

@@ -73,11 +73,14 @@ class DroneConnectEnv(gymnasium.Env):
     | "self"      | (M, 4)      | float32 | S_i = [(p_x - A/2)/(A/2), (p_y - A/2)/(A/2), v_x / v_max, v_y / v_max] |
     | "nodes"     | (M, N, 5)   | float32 | x_il = [(u_x - p_x)/r_s, (u_y - p_y)/r_s, v_lx / v_node_max, v_ly / v_node_max, abs(u_l - p_i)/r_s] |
     | "node_mask" | (M, N)      | int8    | 1 where UAV i senses node l: always under FO, abs(u_l - p_i) <= r_s under PO |
+    | "uavs"      | (M, M, 5)   | float32 | y_ik = [(p_kx - p_ix)/r_s, (p_ky - p_iy)/r_s, (v_kx - v_ix)/(2 v_max), (v_ky - v_iy)/(2 v_max), abs(p_k - p_i)/r_s] |
+    | "uav_mask"  | (M, M)      | int8    | 1 where UAV i senses UAV k != i: every other UAV under FO, abs(p_k - p_i) <= r_s under PO |
     | "comm_mask" | (M, M)      | int8    | 1 where i and j can exchange messages: SNR_ij >= tau under RC, every pair under UC; 0 on the diagonal |
+    | "pos"       | (M, 2)      | float32 | p_i in m (x east, y north): what UAV i puts in its messages (SPEC 3) |
 
     Positions p, u are in m, velocities in m/s; A = area (100 m), v_max =
     10 m/s, v_node_max = 2 m/s, r_s = sensing radius (30 m). Under PO the
-    features of unsensed nodes are zero. The Box bounds are the exact
+    features of unsensed nodes and UAVs are zero. The Box bounds are the exact
     feature bounds widened by 1e-5 (relative) for float32 rounding.
 
     ## Rewards
@@ -230,12 +233,10 @@ class DroneConnectEnv(gymnasium.Env):
     # -- helpers ---------------------------------------------------------------
     @staticmethod
     def _obs(obs) -> dict[str, np.ndarray]:
-        return {
-            "self": obs.self_feat[0],
-            "nodes": obs.node_feat[0],
-            "node_mask": obs.node_mask[0].view(np.int8),
-            "comm_mask": obs.comm_mask[0].view(np.int8),
-        }
+        out = {k: v[0] for k, v in obs.as_dict().items()}
+        for k in ("node_mask", "uav_mask", "comm_mask"):
+            out[k] = out[k].view(np.int8)
+        return out
 
     def _info(self, stats, obs) -> dict[str, Any]:
         directed = int(np.count_nonzero(obs.comm_mask))

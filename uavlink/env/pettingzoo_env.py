@@ -24,7 +24,10 @@ class DroneConnectParallelEnv(ParallelEnv):
     | "self"      | (4,)   | float32 | S_i, scaled own position and velocity |
     | "nodes"     | (N, 5) | float32 | x_il for every node l (zero where not sensed) |
     | "node_mask" | (N,)   | int8    | 1 where node l is sensed |
+    | "uavs"      | (M, 5) | float32 | y_ik for every UAV k (zero where not sensed, and for k = i) |
+    | "uav_mask"  | (M,)   | int8    | 1 where UAV k != i is sensed |
     | "comm_mask" | (M,)   | int8    | 1 where UAV j is a communication neighbour (0 for j = i) |
+    | "pos"       | (2,)   | float32 | own position in m (what the agent's messages carry) |
 
     Its action is a ``Box(-F_max, F_max, (2,))`` force in N (x east, y
     north), clipped to the box; a non-finite force raises ``ValueError``
@@ -110,6 +113,5 @@ class DroneConnectParallelEnv(ParallelEnv):
             raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
 
     def _split(self, obs: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-        return {a: {"self": obs["self"][i], "nodes": obs["nodes"][i], "node_mask": obs["node_mask"][i],
-                    "comm_mask": obs["comm_mask"][i]}
+        return {a: {k: v[i] for k, v in obs.items()}
                 for a, i in ((a, self._index[a]) for a in self.possible_agents)}

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from gymnasium import spaces
 
-from uavlink.world import NODE_DIM, SELF_DIM, WorldParams
+from uavlink.world import NODE_DIM, SELF_DIM, UAV_DIM, WorldParams
 
 BOUND_MARGIN = 1e-5
 """Relative widening of every Box bound (float32 has about 1.2e-7 resolution)."""
@@ -38,18 +38,33 @@ def node_bounds(p: WorldParams) -> tuple[np.ndarray, np.ndarray]:
     return _widen(low), _widen(high)
 
 
+def uav_bounds(p: WorldParams) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of y_ik = [dx/r_s, dy/r_s, dv_x/(2 v_max), dv_y/(2 v_max), |d|/r_s]: the node
+    feature's ranges (offsets and distance in r_s units, velocities scaled into [-1, 1])."""
+    return node_bounds(p)
+
+
+def _pos_box(shape: tuple[int, ...], p: WorldParams) -> spaces.Box:
+    return spaces.Box(np.float32(0.0), _widen(np.float64(p.area_m)), shape=shape + (2,), dtype=np.float32)
+
+
 def observation_space(p: WorldParams) -> spaces.Dict:
     """The team observation: a leading agent axis of size M on every entry."""
     m, n = p.num_uavs, p.num_nodes
     s = self_bounds()
     lo, hi = node_bounds(p)
+    ulo, uhi = uav_bounds(p)
     return spaces.Dict({
         "self": spaces.Box(np.broadcast_to(-s, (m, SELF_DIM)), np.broadcast_to(s, (m, SELF_DIM)),
                            dtype=np.float32),
         "nodes": spaces.Box(np.broadcast_to(lo, (m, n, NODE_DIM)), np.broadcast_to(hi, (m, n, NODE_DIM)),
                             dtype=np.float32),
         "node_mask": spaces.MultiBinary([m, n]),
+        "uavs": spaces.Box(np.broadcast_to(ulo, (m, m, UAV_DIM)), np.broadcast_to(uhi, (m, m, UAV_DIM)),
+                           dtype=np.float32),
+        "uav_mask": spaces.MultiBinary([m, m]),
         "comm_mask": spaces.MultiBinary([m, m]),
+        "pos": _pos_box((m,), p),
     })
 
 
@@ -58,12 +73,16 @@ def agent_observation_space(p: WorldParams) -> spaces.Dict:
     m, n = p.num_uavs, p.num_nodes
     s = self_bounds()
     lo, hi = node_bounds(p)
+    ulo, uhi = uav_bounds(p)
     return spaces.Dict({
         "self": spaces.Box(-s, s, dtype=np.float32),
         "nodes": spaces.Box(np.broadcast_to(lo, (n, NODE_DIM)), np.broadcast_to(hi, (n, NODE_DIM)),
                             dtype=np.float32),
         "node_mask": spaces.MultiBinary(n),
+        "uavs": spaces.Box(np.broadcast_to(ulo, (m, UAV_DIM)), np.broadcast_to(uhi, (m, UAV_DIM)), dtype=np.float32),
+        "uav_mask": spaces.MultiBinary(m),
         "comm_mask": spaces.MultiBinary(m),
+        "pos": _pos_box((), p),
     })
 
 

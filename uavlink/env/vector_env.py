@@ -42,7 +42,10 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
     | obs["self"]          | [B, M, 4]    | float32 |
     | obs["nodes"]         | [B, M, N, 5] | float32 |
     | obs["node_mask"]     | [B, M, N]    | bool    |
+    | obs["uavs"]          | [B, M, M, 5] | float32 |
+    | obs["uav_mask"]      | [B, M, M]    | bool    |
     | obs["comm_mask"]     | [B, M, M]    | bool    |
+    | obs["pos"]           | [B, M, 2]    | float32 |
     | reward (team)        | [B]          | float32 |
     | terminated/truncated | [B]          | bool    |
 
@@ -227,5 +230,4 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
 
     @staticmethod
     def _obs(obs) -> dict[str, torch.Tensor]:
-        return {"self": obs.self_feat, "nodes": obs.node_feat, "node_mask": obs.node_mask,
-                "comm_mask": obs.comm_mask}
+        return obs.as_dict()

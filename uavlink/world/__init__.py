@@ -3,13 +3,13 @@ coverage metrics, observation encoding and frames. Pure functions over
 numpy or torch arrays with leading batch dimensions."""
 from .params import ChannelParams, WorldParams, COMM_MODES, OBS_MODES
 from .core import WorldState, initial_state, step, observe, comm_graph, global_state, step_nodes
-from .observation import Observation, SELF_DIM, NODE_DIM, GLOBAL_UAV_DIM, GLOBAL_NODE_DIM
+from .observation import Observation, SELF_DIM, NODE_DIM, UAV_DIM, GLOBAL_UAV_DIM, GLOBAL_NODE_DIM
 from .metrics import CoverageStats, coverage_stats, uav_node_distance_m
 from .rng import scenario_key
 
 __all__ = [
     "ChannelParams", "WorldParams", "COMM_MODES", "OBS_MODES", "WorldState", "initial_state", "step",
-    "observe", "comm_graph", "global_state", "step_nodes", "Observation", "SELF_DIM", "NODE_DIM",
+    "observe", "comm_graph", "global_state", "step_nodes", "Observation", "SELF_DIM", "NODE_DIM", "UAV_DIM",
     "GLOBAL_UAV_DIM", "GLOBAL_NODE_DIM", "CoverageStats", "coverage_stats", "uav_node_distance_m",
     "scenario_key",
 ]

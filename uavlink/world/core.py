@@ -21,7 +21,7 @@ from . import rng
 from .channel import adjacency, complete_graph, link_snr_db, pair_adjacency, pair_snr_db
 from .dynamics import node_move, node_velocity, uav_step
 from .metrics import CoverageStats, coverage_from_distance, uav_node_geometry
-from .observation import Observation, encode_global, encode_nodes_xy, encode_self
+from .observation import Observation, encode_global, encode_nodes_xy, encode_self, encode_uavs
 from .params import WorldParams
 from .xp import backend, device, is_torch, namespace
 
@@ -238,7 +238,8 @@ def observe(state: WorldState, p: WorldParams, geometry: Any = None) -> Observat
     self_feat = encode_self(state.uav_pos_m, state.uav_vel_m_s, p)
     node_vel = node_velocity(state.node_pos_m, state.node_wp_m, state.node_speed_m_s)
     node_feat, node_mask = encode_nodes_xy(dx, dy, dist, node_vel, p)
-    return Observation(self_feat, node_feat, node_mask, comm_mask(state, p))
+    uav_feat, uav_mask = encode_uavs(state.uav_pos_m, state.uav_vel_m_s, p)
+    return Observation(self_feat, node_feat, node_mask, comm_mask(state, p), uav_feat, uav_mask, state.uav_pos_m)
 
 
 def global_state(state: WorldState, p: WorldParams) -> tuple[Any, Any]:

@@ -4,8 +4,12 @@ Per UAV i:
   self features  S_i  = [p_x, p_y, v_x, v_y], scaled to about [-1, 1]
   node features  x_il = [u_x - p_x, u_y - p_y, v_lx, v_ly, |u_l - p_i|], scaled
   node mask      1 where node l is sensed (always under FO, within r_s under PO)
+  UAV features   y_ik = [p_kx - p_ix, p_ky - p_iy, v_kx - v_ix, v_ky - v_iy, |p_k - p_i|], scaled,
+                 one slot per UAV k (the own slot i is always masked)
+  UAV mask       1 where UAV k != i is sensed (every other UAV under FO, within r_s under PO)
   comm mask      the channel adjacency (no self-loop; the policy adds it)
-Masked node slots are zeroed, so padding never leaks information.
+  position       the UAV's own position in env metres (what it puts in its messages, SPEC 3)
+Masked node and UAV slots are zeroed, so padding never leaks information.
 """
 from __future__ import annotations
 
@@ -15,12 +19,13 @@ from typing import Any
 import numpy as np
 
 from . import gather
-from .metrics import hypot_xy, uav_node_offset_xy
+from .metrics import hypot_xy, uav_node_geometry, uav_node_offset_xy
 from .params import WorldParams
-from .xp import backend, float_to_bool, le_float, numel
+from .xp import astype, backend, float_to_bool, le_float, numel
 
 SELF_DIM = 4
 NODE_DIM = 5
+UAV_DIM = 5
 GLOBAL_UAV_DIM = 4
 GLOBAL_NODE_DIM = 4
 
@@ -34,6 +39,18 @@ class Observation:
     """[..., M, N] bool, True where sensed."""
     comm_mask: Any
     """[..., M, M] bool adjacency, False on the diagonal."""
+    uav_feat: Any = None
+    """[..., M, M, 5] scaled features of the other UAVs, zero where not sensed (and on the diagonal)."""
+    uav_mask: Any = None
+    """[..., M, M] bool, True where UAV k != i is sensed."""
+    pos_m: Any = None
+    """[..., M, 2] own positions in env metres (carried by the messages)."""
+
+    def as_dict(self) -> dict[str, Any]:
+        """The env's observation dict (the keys every env adapter and the actor's batched path use)."""
+        return {"self": self.self_feat, "nodes": self.node_feat, "node_mask": self.node_mask,
+                "uavs": self.uav_feat, "uav_mask": self.uav_mask, "comm_mask": self.comm_mask,
+                "pos": self.pos_m}
 
 
 def encode_self(uav_pos_m: Any, uav_vel_m_s: Any, p: WorldParams) -> Any:
@@ -128,6 +145,63 @@ def encode_nodes_xy(dx: Any, dy: Any, dist_m: Any, node_vel_m_s: Any, p: WorldPa
         feat[..., 3] = (node_vy * inv_v)[..., None, :]
         feat[..., 4] = dist_m * inv
     return feat, mask
+
+
+def encode_uav_pairs(pos_m: Any, vel_m_s: Any, other_pos_m: Any, other_vel_m_s: Any,
+                     p: WorldParams) -> tuple[Any, Any]:
+    """Raw (unmasked) UAV entity features of every (observer, other) pair and their distances.
+
+    pos_m, vel_m_s [..., A, 2] of the observers; other_* [..., K, 2] -> ([..., A, K, 5], [..., A, K]).
+    The env passes the team twice (A = K = M); a flight agent passes itself (A = 1) and the other UAVs.
+    """
+    xp = backend(pos_m)
+    dx, dy, dist = uav_node_geometry(pos_m, other_pos_m)
+    inv = 1.0 / p.sensing_radius_m
+    inv_v = 1.0 / (2.0 * p.max_speed_m_s)   # relative speeds lie in [-2 v_max, 2 v_max]
+    dvx = other_vel_m_s[..., None, :, 0] - vel_m_s[..., :, None, 0]
+    dvy = other_vel_m_s[..., None, :, 1] - vel_m_s[..., :, None, 1]
+    feat = xp.stack([dx * inv, dy * inv, dvx * inv_v, dvy * inv_v, dist * inv], -1)
+    return feat, dist
+
+
+def uav_sensing_mask(dist_m: Any, p: WorldParams) -> Any:
+    """[..., M, M] bool from the UAV-UAV distances: which other UAVs each UAV senses (never itself)."""
+    xp = backend(dist_m)
+    m = dist_m.shape[-1]
+    eye = np.eye(m, dtype=bool) if xp is np else xp.eye(m, dtype=xp.bool, device=dist_m.device)
+    return sensing_mask(dist_m, p) & ~eye
+
+
+def encode_uavs(uav_pos_m: Any, uav_vel_m_s: Any, p: WorldParams) -> tuple[Any, Any]:
+    """The team's UAV entity features [..., M, M, 5] (zero where not sensed) and mask [..., M, M]."""
+    m = uav_pos_m.shape[-2]
+    shape = tuple(uav_pos_m.shape[:-1]) + (m,)
+    rows = numel(uav_pos_m) // 2 * m
+    if len(shape) == 3 and gather.enabled(uav_pos_m, 5 * rows):
+        # The batched env's path: five contiguous planes and one exact matmul interleave, as in
+        # encode_nodes_xy (torch's kernels over a trailing axis of 5 are several times slower).
+        planes = gather.scratch("uav_planes", (5,) + shape, uav_pos_m)
+        gather.outer_xy(uav_pos_m, uav_pos_m, out=planes[0:2])
+        gather.outer_xy(uav_vel_m_s, uav_vel_m_s, out=planes[2:4])
+        hypot_xy(planes[0], planes[1], out=planes[4])
+        mf = _uav_mask_float(planes[4], p)
+        planes *= mf
+        inv, inv_v = 1.0 / p.sensing_radius_m, 1.0 / (2.0 * p.max_speed_m_s)
+        return gather.interleave(planes, (inv, inv, inv_v, inv_v, inv)), float_to_bool(mf)
+    feat, dist = encode_uav_pairs(uav_pos_m, uav_vel_m_s, uav_pos_m, uav_vel_m_s, p)
+    mask = uav_sensing_mask(dist, p)
+    return feat * astype(mask, feat.dtype)[..., None], mask
+
+
+def _uav_mask_float(dist_m: Any, p: WorldParams) -> Any:
+    """``uav_sensing_mask`` as 0/1 floats (CPU torch fast path)."""
+    import torch
+    m = dist_m.shape[-1]
+    off_diag = gather._matrix("off_diag", (m, m), lambda: [(i, j, 1.0) for i in range(m) for j in range(m) if i != j],
+                              dist_m)
+    if p.obs == "fo":
+        return off_diag.expand(dist_m.shape)
+    return torch.mul(le_float(dist_m, p.sensing_radius_m), off_diag)
 
 
 def encode_global(uav_pos_m: Any, uav_vel_m_s: Any, node_pos_m: Any, node_vel_m_s: Any,
