@@ -170,7 +170,7 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
         raise EvalError(str(exc)) from None
     _check_transfer(cfg, train_world, world)
     rounds = int(getattr(actor, "num_rounds", 0)) if cfg.decentralized else 0
-    msg_dim = int(getattr(actor, "message_dim", 0))
+    msg_dim = int(getattr(actor, "message_dim", 0)) + (2 if getattr(actor, "message_pos", False) else 0)
 
     def policy(o):
         if no_messages:

@@ -74,7 +74,8 @@ def test_metadata_spaces_and_types():
     obs, info = venv.reset(seed=0)
     assert {k: (tuple(v.shape), v.dtype) for k, v in obs.items()} == {
         "self": ((5, 2, 4), torch.float32), "nodes": ((5, 2, 3, 5), torch.float32),
-        "node_mask": ((5, 2, 3), torch.bool), "comm_mask": ((5, 2, 2), torch.bool)}
+        "node_mask": ((5, 2, 3), torch.bool), "comm_mask": ((5, 2, 2), torch.bool),
+        "uavs": ((5, 2, 2, 5), torch.float32), "uav_mask": ((5, 2, 2), torch.bool), "pos": ((5, 2, 2), torch.float32)}
     assert info["coverage"].shape == (5,) and info["overlap_rate"].shape == (5,)
     uav, nodes = venv.global_state()
     assert uav.shape == (5, 2, 4) and nodes.shape == (5, 3, 4)

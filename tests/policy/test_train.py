@@ -66,7 +66,7 @@ def test_checkpoint_round_trip(trained, tmp_path):
     a2, _, _ = load_actor(again)
     obs = rollout_obs(cfg)
     with torch.no_grad():
-        assert torch.equal(a1(*obs), a2(*obs))
+        assert torch.equal(a1(obs), a2(obs))
 
 
 def rollout_obs(cfg, b=4):
@@ -75,7 +75,7 @@ def rollout_obs(cfg, b=4):
     obs, _ = env.reset(seed=123)
     for _ in range(5):
         obs, *_ = env.step(torch.ones(b, cfg.num_uavs, 2))
-    return obs["self"], obs["nodes"], obs["node_mask"], obs["comm_mask"]
+    return obs
 
 
 def test_malformed_checkpoints_raise_clear_errors(trained, tmp_path):
@@ -128,18 +128,22 @@ EXPORT_CHECK = textwrap.dedent("""
     torch.jit.load(sys.argv[1], _extra_files=ex)
     cfg = json.loads(ex["config.json"])
     assert json.loads(m.config_json) == cfg and cfg["num_rounds"] == m.num_rounds
-    s, nf, nm, c = torch.load(sys.argv[2])
+    o = torch.load(sys.argv[2])
+    s, c, pos = o["self"], o["comm_mask"], o["pos"]
     B, M = s.shape[:2]
     out = torch.zeros(B, M, 2)
+    row = lambda k, e, i: o[k][e, i:i+1]
     for e in range(B):
-        h0 = [m.encode(s[e, i:i+1], nf[e, i:i+1], nm[e, i:i+1]) for i in range(M)]
+        h0 = [m.encode(row("self", e, i), row("nodes", e, i), row("node_mask", e, i), row("uavs", e, i),
+                       row("uav_mask", e, i)) for i in range(M)]
         h = list(h0)
         for k in range(m.num_rounds):
             new = []
             for i in range(M):
                 nb = [j for j in range(M) if bool(c[e, i, j])]
                 neigh = torch.stack([h[j][0] for j in nb])[None] if nb else torch.zeros(1, 0, m.message_dim)
-                new.append(m.aggregate(k, h[i], neigh, torch.ones(1, len(nb), dtype=torch.bool)))
+                npos = pos[e, nb][None] if nb else torch.zeros(1, 0, 2)
+                new.append(m.aggregate(k, h[i], neigh, torch.ones(1, len(nb), dtype=torch.bool), row("pos", e, i), npos))
             h = new
         for i in range(M):
             f = m.head(h0[i], h[i])
@@ -155,7 +159,7 @@ def test_exported_actor_matches_checkpoint_without_policy_import(trained, tmp_pa
     path = export_actor(result.checkpoint, tmp_path / "actor.pt")
     actor, _, _ = load_actor(result.checkpoint)
     obs = rollout_obs(cfg)
-    obs = (obs[0], obs[1], obs[2], torch.zeros_like(obs[3]) | (torch.rand(obs[3].shape) < 0.5) & obs[3])
+    obs = dict(obs, comm_mask=torch.zeros_like(obs["comm_mask"]) | (torch.rand(obs["comm_mask"].shape) < 0.5) & obs["comm_mask"])
     torch.save(obs, tmp_path / "obs.pt")
     script = tmp_path / "check.py"
     script.write_text(EXPORT_CHECK)
@@ -163,7 +167,7 @@ def test_exported_actor_matches_checkpoint_without_policy_import(trained, tmp_pa
                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     with torch.no_grad():
-        expected = actor(*obs)
+        expected = actor(obs)
     torch.testing.assert_close(torch.load(tmp_path / "out.pt"), expected, rtol=1e-5, atol=1e-5)
 
 
@@ -186,7 +190,7 @@ def test_every_preset_trains_one_update(preset, tmp_path):
     if preset in ("nocomm", "mappo"):
         assert ev["comm_bytes_per_step"] == 0.0
     else:
-        assert ev["comm_bytes_per_step"] == pytest.approx(4 * 64 * ev["mean_degree"] * 2)
+        assert ev["comm_bytes_per_step"] == pytest.approx((4 * 64 + 8) * ev["mean_degree"] * 2)   # h and the position (SPEC 3)
     assert 0.0 <= ev["coverage_mean"] <= 1.0
 
 
@@ -227,7 +231,7 @@ def test_eval_transfer_and_json_cli(trained, capsys, tmp_path):
     assert (data["trained"]["num_uavs"], data["trained"]["num_nodes"]) != (5, 7)
     assert data["trained"]["config"]["seed"] == data["trained"]["seed"]   # the whole TrainConfig rides along
     assert 0 < data["milp_bound"] <= 1 and data["milp_ratio"] == pytest.approx(data["coverage_mean"] / data["milp_bound"])
-    assert data["comm_bytes_per_step"] == pytest.approx(4 * 64 * data["mean_degree"] * 5)
+    assert data["comm_bytes_per_step"] == pytest.approx((4 * 64 + 8) * data["mean_degree"] * 5)
     assert list((tmp_path / "cache").glob("milp_*.json"))
 
 
@@ -257,7 +261,7 @@ def test_eval_with_links_down_sends_nothing_and_matches_an_empty_graph(trained):
     assert ev["no_messages"] is True and ev["comm_bytes_per_step"] == 0.0
     actor, _, world = load_actor(str(result.checkpoint))
     p = world.replace(comm="uc")
-    ref = rollout(lambda o: actor(o["self"], o["nodes"], o["node_mask"], torch.zeros_like(o["comm_mask"])), p, 3)
+    ref = rollout(lambda o: actor(dict(o, comm_mask=torch.zeros_like(o["comm_mask"]))), p, 3)
     assert ev["coverage_mean"] == pytest.approx(float(ref["coverage"].mean(1).mean()))
     full = evaluate(result.checkpoint, episodes=3, milp=False, comm="uc")
     assert full["comm_bytes_per_step"] > 0 and full["no_messages"] is False

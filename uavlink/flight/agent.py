@@ -100,7 +100,7 @@ class Agent:
         self.i = cfg.index
         self.link = MavLink(cfg.url, on_message=self._on_mav)
         self.mission_id = mission_id_of(mission.name, mission.seed)
-        self.rx = MeshReceiver(cfg.key, self.mission_id, actor.message_dim, mission.mesh.replay_window_steps)
+        self.rx = MeshReceiver(cfg.key, self.mission_id, actor.payload_dim, mission.mesh.replay_window_steps)
         self.mesh_tr: asyncio.DatagramTransport | None = None
         self._changed = asyncio.Event()
         self._parked: tuple[str, asyncio.Future, Any] | None = None
@@ -437,11 +437,14 @@ class Agent:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
         xy, alt = ned_to_env(np.asarray(s.pos_ned_m, np.float32), self.p.area_m)
         vel = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32))
-        n = len(tick.get("node_idx", []))
+        n, u = len(tick.get("node_idx", [])), len(tick.get("uav_idx", []))
         inp = StepInputs(k, xy.astype(np.float32), vel.astype(np.float32), float(alt),
                          np.asarray(tick.get("node_idx", []), np.int64),
                          np.asarray(tick.get("node_pos", []), np.float32).reshape(n, 2),
-                         np.asarray(tick.get("node_vel", []), np.float32).reshape(n, 2))
+                         np.asarray(tick.get("node_vel", []), np.float32).reshape(n, 2),
+                         np.asarray(tick.get("uav_idx", []), np.int64),
+                         np.asarray(tick.get("uav_pos", []), np.float32).reshape(u, 2),
+                         np.asarray(tick.get("uav_vel", []), np.float32).reshape(u, 2))
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         dec = AgentDecision(self.actor, self.p, self.i, inp)
         received, heard = [], []
@@ -455,7 +458,7 @@ class Agent:
             rec = self._inbox.pop((k, r), {})
             received.append({str(sdr): b64_f32(e) for sdr, e in sorted(rec.items())})
             heard.append(sorted(rec))
-            dec.receive(*neighbour_slots(rec, self.i, self.p.num_uavs, self.actor.message_dim))
+            dec.receive(*neighbour_slots(rec, self.i, self.p.num_uavs, self.actor))
         if self.killed:
             return
         t_mesh = time.monotonic()

@@ -7,11 +7,15 @@ recorded embeddings; env reference: the other agents' h in memory).
 
 The exported TorchScript actor is used exactly as::
 
-    h0 = m.encode(self_feat[1,4], node_feat[1,N,5], node_mask[1,N])
+    h0 = m.encode(self_feat[1,4], node_feat[1,N,5], node_mask[1,N], uav_feat[1,M,5], uav_mask[1,M])
     h = h0
     for k in range(m.num_rounds):
-        h = m.aggregate(k, h, neigh_h[1,J,d], neigh_mask[1,J])   # neighbours' h_{k}
+        h = m.aggregate(k, h, neigh_h[1,J,d], neigh_mask[1,J], pos[1,2], neigh_pos[1,J,2])   # neighbours' h_{k}
     force = m.head(h0, h)
+
+A message's payload is float32: the sender's h (d values) followed, for an actor with ``message_pos``,
+by the sender's own position (x, y in env metres, from its own telemetry; SPEC 3). Actor files of the
+first version (no ``actor_api`` attribute) take the node-only encode and the position-free aggregate.
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ import base64
 import functools
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -27,7 +31,7 @@ import numpy as np
 
 from uavlink.world.dynamics import clip_force, velocity_setpoint
 from uavlink.world.frames import env_vel_to_ned
-from uavlink.world.observation import encode_nodes, encode_self
+from uavlink.world.observation import encode_nodes, encode_self, encode_uav_pairs
 from uavlink.world.params import WorldParams
 
 ALT_GAIN_1_S = 1.0
@@ -61,6 +65,11 @@ class Actor:
                 raise ActorLoadError(f"{path}: the actor has no method {name!r}")
         self.num_rounds = int(self.m.num_rounds)
         self.message_dim = int(self.m.message_dim)
+        self.api = int(getattr(self.m, "actor_api", 1))
+        self.uav_entities = bool(getattr(self.m, "uav_entities", False))
+        self.message_pos = bool(getattr(self.m, "message_pos", False))
+        self.payload_dim = self.message_dim + (2 if self.message_pos else 0)
+        """float32 values in one message: h, then the position when the actor uses it."""
         self.path = path
         self.config: dict[str, Any] = {}
         raw = extra.get("config.json") or getattr(self.m, "config_json", "")
@@ -80,19 +89,29 @@ class Actor:
             d = AgentDecision(self, p, 0, inp)
             for _ in range(self.num_rounds):
                 d.message()
-                d.receive(*neighbour_slots({}, 0, p.num_uavs, self.message_dim))
+                d.receive(*neighbour_slots({}, 0, p.num_uavs, self))
             d.finish()
 
     def _t(self, x: np.ndarray) -> Any:
         return self._torch.from_numpy(np.ascontiguousarray(x))
 
-    def encode(self, self_feat: np.ndarray, node_feat: np.ndarray, node_mask: np.ndarray) -> np.ndarray:
+    def encode(self, self_feat: np.ndarray, node_feat: np.ndarray, node_mask: np.ndarray, uav_feat: np.ndarray,
+               uav_mask: np.ndarray) -> np.ndarray:
+        t = self._t
         with self._torch.no_grad():
-            return self.m.encode(self._t(self_feat), self._t(node_feat), self._t(node_mask)).numpy().astype(np.float32)
+            if self.api == 1:
+                return self.m.encode(t(self_feat), t(node_feat), t(node_mask)).numpy().astype(np.float32)
+            return self.m.encode(t(self_feat), t(node_feat), t(node_mask), t(uav_feat), t(uav_mask)
+                                 ).numpy().astype(np.float32)
 
-    def aggregate(self, k: int, h: np.ndarray, neigh_h: np.ndarray, neigh_mask: np.ndarray) -> np.ndarray:
+    def aggregate(self, k: int, h: np.ndarray, neigh_h: np.ndarray, neigh_mask: np.ndarray, pos: np.ndarray,
+                  neigh_pos: np.ndarray) -> np.ndarray:
+        t = self._t
         with self._torch.no_grad():
-            return self.m.aggregate(k, self._t(h), self._t(neigh_h), self._t(neigh_mask)).numpy().astype(np.float32)
+            if self.api == 1:
+                return self.m.aggregate(k, t(h), t(neigh_h), t(neigh_mask)).numpy().astype(np.float32)
+            return self.m.aggregate(k, t(h), t(neigh_h), t(neigh_mask), t(pos), t(neigh_pos)
+                                    ).numpy().astype(np.float32)
 
     def head(self, h0: np.ndarray, h: np.ndarray) -> np.ndarray:
         with self._torch.no_grad():
@@ -110,21 +129,29 @@ class StepInputs:
     node_idx: np.ndarray        # [n] int, sensed nodes
     node_pos_m: np.ndarray      # [n, 2]
     node_vel_m_s: np.ndarray    # [n, 2]
+    uav_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))   # [u] int, sensed other UAVs
+    uav_pos_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))      # [u, 2]
+    uav_vel_m_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))    # [u, 2]
 
     def to_json(self) -> dict[str, Any]:
+        pairs = lambda a: [[float(x), float(y)] for x, y in a]  # noqa: E731
         return {"step": self.step, "pos_xy_m": [float(v) for v in self.pos_xy_m],
                 "vel_xy_m_s": [float(v) for v in self.vel_xy_m_s], "alt_m": float(self.alt_m),
                 "node_idx": [int(i) for i in self.node_idx],
-                "node_pos_m": [[float(a), float(b)] for a, b in self.node_pos_m],
-                "node_vel_m_s": [[float(a), float(b)] for a, b in self.node_vel_m_s]}
+                "node_pos_m": pairs(self.node_pos_m), "node_vel_m_s": pairs(self.node_vel_m_s),
+                "uav_idx": [int(i) for i in self.uav_idx],
+                "uav_pos_m": pairs(self.uav_pos_m), "uav_vel_m_s": pairs(self.uav_vel_m_s)}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "StepInputs":
-        n = len(d["node_idx"])
+        n, u = len(d["node_idx"]), len(d.get("uav_idx", []))
         return cls(int(d["step"]), np.asarray(d["pos_xy_m"], np.float32), np.asarray(d["vel_xy_m_s"], np.float32),
                    float(d["alt_m"]), np.asarray(d["node_idx"], np.int64),
                    np.asarray(d["node_pos_m"], np.float32).reshape(n, 2),
-                   np.asarray(d["node_vel_m_s"], np.float32).reshape(n, 2))
+                   np.asarray(d["node_vel_m_s"], np.float32).reshape(n, 2),
+                   np.asarray(d.get("uav_idx", []), np.int64),
+                   np.asarray(d.get("uav_pos_m", []), np.float32).reshape(u, 2),
+                   np.asarray(d.get("uav_vel_m_s", []), np.float32).reshape(u, 2))
 
 
 @functools.lru_cache(maxsize=16)
@@ -132,10 +159,22 @@ def _fo(p: WorldParams) -> WorldParams:
     return p.replace(obs="fo")
 
 
-def observation(inp: StepInputs, p: WorldParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """([1,4], [1,N,5], [1,N]) through the shared encoding. The sensed set is the world's (FO: all, PO: r_s);
-    unsensed slots are zero and masked, as in the env."""
-    n = p.num_nodes
+@dataclass(frozen=True)
+class AgentObservation:
+    """One agent's encoded observation, shaped as one row of the env's (A = 1)."""
+
+    self_feat: np.ndarray   # [1, 4]
+    node_feat: np.ndarray   # [1, N, 5]
+    node_mask: np.ndarray   # [1, N] bool
+    uav_feat: np.ndarray    # [1, M, 5]
+    uav_mask: np.ndarray    # [1, M] bool
+
+
+def observation(inp: StepInputs, p: WorldParams) -> AgentObservation:
+    """The agent's observation through the shared encoding. The sensed sets are the world's (FO: all, PO: r_s);
+    unsensed slots are zero and masked, as in the env. The features are relative to the agent's own
+    measured state (its telemetry), the entities' states are the world feed's."""
+    n, m = p.num_nodes, p.num_uavs
     pos = inp.pos_xy_m.reshape(1, 1, 2).astype(np.float32)
     vel = inp.vel_xy_m_s.reshape(1, 1, 2).astype(np.float32)
     node_pos = np.zeros((1, n, 2), np.float32)
@@ -148,12 +187,21 @@ def observation(inp: StepInputs, p: WorldParams) -> tuple[np.ndarray, np.ndarray
     self_feat = encode_self(pos, vel, p)                                  # [1,1,4]
     feat, _ = encode_nodes(pos, node_pos, node_vel, _fo(p))               # raw features, the world's mask below
     feat = feat * mask[..., None].astype(np.float32)
-    return self_feat[:, 0], feat[:, 0], mask[:, 0]
+    uav_pos = np.zeros((1, m, 2), np.float32)
+    uav_vel = np.zeros((1, m, 2), np.float32)
+    umask = np.zeros((1, 1, m), bool)
+    if len(inp.uav_idx):
+        uav_pos[0, inp.uav_idx] = inp.uav_pos_m
+        uav_vel[0, inp.uav_idx] = inp.uav_vel_m_s
+        umask[0, 0, inp.uav_idx] = True
+    ufeat, _ = encode_uav_pairs(pos, vel, uav_pos, uav_vel, p)            # [1,1,M,5]
+    ufeat = ufeat * umask[..., None].astype(np.float32)
+    return AgentObservation(self_feat[:, 0], feat[:, 0], mask[:, 0], ufeat[:, 0], umask[:, 0])
 
 
-def obs_digest(self_feat: np.ndarray, node_feat: np.ndarray, node_mask: np.ndarray) -> str:
+def obs_digest(o: AgentObservation) -> str:
     h = hashlib.sha256()
-    for a in (self_feat, node_feat, node_mask.astype(np.float32)):
+    for a in (o.self_feat, o.node_feat, o.node_mask.astype(np.float32), o.uav_feat, o.uav_mask.astype(np.float32)):
         h.update(np.ascontiguousarray(a, dtype="<f4").tobytes())
     return h.hexdigest()[:32]
 
@@ -202,20 +250,24 @@ class AgentDecision:
 
     def __init__(self, actor: Actor, p: WorldParams, index: int, inp: StepInputs) -> None:
         self.actor, self.p, self.index, self.inp = actor, p, index, inp
-        self.self_feat, self.node_feat, self.node_mask = observation(inp, p)
-        self.digest = obs_digest(self.self_feat, self.node_feat, self.node_mask)
-        self.h0 = actor.encode(self.self_feat, self.node_feat, self.node_mask)
+        self.obs = o = observation(inp, p)
+        self.digest = obs_digest(o)
+        self.h0 = actor.encode(o.self_feat, o.node_feat, o.node_mask, o.uav_feat, o.uav_mask)
         self.h = self.h0
+        self.pos = inp.pos_xy_m.reshape(1, 2).astype(np.float32)
         self.round = 0
         self.sent: list[np.ndarray] = []
 
     def message(self) -> np.ndarray:
-        """The embedding to broadcast in the current round (h_{round})."""
-        self.sent.append(self.h[0].copy())
-        return self.h[0]
+        """The payload to broadcast in the current round: h_{round}, then the own position if the actor uses it."""
+        payload = self.h[0].copy()
+        if self.actor.message_pos:
+            payload = np.concatenate([payload, self.pos[0]]).astype(np.float32)
+        self.sent.append(payload)
+        return payload
 
-    def receive(self, neigh_h: np.ndarray, neigh_mask: np.ndarray) -> None:
-        self.h = self.actor.aggregate(self.round, self.h, neigh_h, neigh_mask)
+    def receive(self, neigh_h: np.ndarray, neigh_mask: np.ndarray, neigh_pos: np.ndarray) -> None:
+        self.h = self.actor.aggregate(self.round, self.h, neigh_h, neigh_mask, self.pos, neigh_pos)
         self.round += 1
 
     def finish(self) -> Decision:
@@ -228,19 +280,24 @@ class AgentDecision:
         return Decision(f[0], v, ned, self.sent)
 
 
-def neighbour_slots(received: dict[int, np.ndarray], index: int, num_uavs: int, dim: int
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """{sender: h} -> ([1, J, d], [1, J]) with J = max(M - 1, 1), slots by sender index skipping ``index``."""
+def neighbour_slots(received: dict[int, np.ndarray], index: int, num_uavs: int, actor: Actor
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """{sender: payload} -> (h [1, J, d], mask [1, J], positions [1, J, 2]) with J = max(M - 1, 1), slots by
+    sender index skipping ``index``. Positions stay 0 for an actor without ``message_pos``."""
     j = max(num_uavs - 1, 1)
-    h = np.zeros((1, j, dim), np.float32)
+    d = actor.message_dim
+    h = np.zeros((1, j, d), np.float32)
     mask = np.zeros((1, j), bool)
+    pos = np.zeros((1, j, 2), np.float32)
     for s, e in received.items():
         if s == index or not 0 <= s < num_uavs:
             continue
         slot = s if s < index else s - 1
-        h[0, slot] = e
+        h[0, slot] = e[:d]
+        if actor.message_pos:
+            pos[0, slot] = e[d:d + 2]
         mask[0, slot] = True
-    return h, mask
+    return h, mask, pos
 
 
 def decide_all(actor: Actor, p: WorldParams, inputs: Sequence[StepInputs], adjacency: np.ndarray
@@ -254,5 +311,5 @@ def decide_all(actor: Actor, p: WorldParams, inputs: Sequence[StepInputs], adjac
         msgs = [d.message().copy() for d in ds]
         for j, d in enumerate(ds):
             rec = {i: msgs[i] for i in range(m) if i != j and adjacency[i, j]}
-            d.receive(*neighbour_slots(rec, j, m, actor.message_dim))
+            d.receive(*neighbour_slots(rec, j, m, actor))
     return [d.finish() for d in ds], ds

@@ -11,7 +11,7 @@ import numpy as np
 
 from uavlink.world import core
 from uavlink.world.metrics import uav_node_distance_m
-from uavlink.world.observation import sensing_mask
+from uavlink.world.observation import sensing_mask, uav_sensing_mask
 from uavlink.world.params import WorldParams
 from uavlink.world.rng import scenario_key
 
@@ -20,14 +20,17 @@ from .policy import Actor, StepInputs, decide_all
 
 def sensed_inputs(step: int, uav_xy: np.ndarray, uav_vel: np.ndarray, alt_m: float, node_xy: np.ndarray,
                   node_vel: np.ndarray, p: WorldParams) -> list[StepInputs]:
-    """Per-UAV inputs from [M,2] UAV and [N,2] node arrays (the sensing rule of the shared observation)."""
+    """Per-UAV inputs from [M,2] UAV and [N,2] node arrays (the sensing rules of the shared observation)."""
     dist = uav_node_distance_m(uav_xy[None], node_xy[None])[0]     # [M, N]
     mask = sensing_mask(dist, p)
+    umask = uav_sensing_mask(uav_node_distance_m(uav_xy, uav_xy), p)   # [M, M]
     out = []
     for i in range(uav_xy.shape[0]):
         idx = np.nonzero(mask[i])[0].astype(np.int64)
+        uidx = np.nonzero(umask[i])[0].astype(np.int64)
         out.append(StepInputs(step, uav_xy[i].astype(np.float32), uav_vel[i].astype(np.float32), float(alt_m), idx,
-                              node_xy[idx].astype(np.float32), node_vel[idx].astype(np.float32)))
+                              node_xy[idx].astype(np.float32), node_vel[idx].astype(np.float32),
+                              uidx, uav_xy[uidx].astype(np.float32), uav_vel[uidx].astype(np.float32)))
     return out
 
 

@@ -70,7 +70,7 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
                 if want is None or r >= len(want) or emb_digest(h) != want[r]:
                     res["neighbour_mismatches"].append({"uav": i, "step": k, "round": r, "sender": s})
             dec.message()
-            dec.receive(*neighbour_slots(emb, i, p.num_uavs, actor.message_dim))
+            dec.receive(*neighbour_slots(emb, i, p.num_uavs, actor))
         d = dec.finish()
         sp = np.zeros(3, f32) if e["stale"] else d.v_sp_ned_m_s
         ok = (dec.digest == e["obs_digest"]

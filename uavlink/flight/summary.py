@@ -55,6 +55,8 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
     deg = [edges.get(str(k), 0) / p.num_uavs for k in range(steps)] if steps else []
     delivered = radio.get("delivered", 0)
     mission_steps = max(world.get("steps", 0), 1)
+    # SPEC 3: the payload size (h, plus 8 bytes of position for an actor that sends it) per delivered message
+    msg_bytes = 4 * actor.payload_dim if actor is not None else p.bytes_per_message
     s: dict[str, Any] = {
         "mission": mission.name, "seed": mission.seed, "num_uavs": p.num_uavs, "num_nodes": p.num_nodes,
         "comm": p.comm, "obs": p.obs, "checkpoint": str(mission.checkpoint_path()),
@@ -64,7 +66,7 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
         "mesh": {"sent": radio.get("sent", 0), "delivered": delivered, "dropped_snr": radio.get("dropped_snr", 0),
                  "dropped_loss": radio.get("dropped_loss", 0), "late": late, "rejected": rejected,
                  "mean_degree": float(np.mean(deg)) if deg else 0.0,
-                 "bytes_per_step": p.bytes_per_message * delivered / mission_steps},
+                 "bytes_per_step": msg_bytes * delivered / mission_steps},
         "setpoints_sent": sum(a["setpoints_sent"] for a in agents),
         "setpoints_policy": len([e for e in events if "step" in e]),
         "setpoints_accepted_by_vehicles": sum(v["counters"]["setpoints_accepted"] for v in host.get("vehicles", [])),

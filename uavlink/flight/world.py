@@ -27,7 +27,7 @@ from uavlink.world.channel import adjacency, link_snr_db
 from uavlink.world.dynamics import node_velocity
 from uavlink.world.frames import ned_to_env, ned_vel_to_env
 from uavlink.world.metrics import coverage_stats, uav_node_distance_m
-from uavlink.world.observation import sensing_mask
+from uavlink.world.observation import sensing_mask, uav_sensing_mask
 from uavlink.world.rng import scenario_key
 
 from .mission import Event, Mission
@@ -164,6 +164,8 @@ class WorldCore:
         ticks: dict[int, dict[str, Any]] = {}
         dist = uav_node_distance_m(uav_xy[None], self.node_pos)[0]
         sensed = sensing_mask(dist, p)
+        # Other UAVs are sensed like nodes, from true positions (SPEC 3); a vehicle that is down is not.
+        sensed_uav = uav_sensing_mask(uav_node_distance_m(uav_xy, uav_xy), p) & flying[None, :]
         for i in range(len(truths)):
             if i in self.dead_agents:
                 continue
@@ -176,6 +178,10 @@ class WorldCore:
                 tick["node_idx"] = idx.tolist()
                 tick["node_pos"] = self.node_pos[0, idx].tolist()
                 tick["node_vel"] = node_vel[0, idx].tolist()
+                uidx = np.nonzero(sensed_uav[i])[0]
+                tick["uav_idx"] = uidx.tolist()
+                tick["uav_pos"] = uav_xy[uidx].tolist()
+                tick["uav_vel"] = uav_vel[uidx].tolist()
             ticks[i] = tick
         return PeriodOutput(ticks, record, actions, out_pos, score)
 
