@@ -104,13 +104,23 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from .checkpoint import CheckpointError
-    from .evaluate import EvalError, evaluate
+    from .evaluate import EvalError, evaluate, evaluate_reference
 
+    if (args.checkpoint is None) == (args.reference is None):
+        return _fail("eval takes a CHECKPOINT or --reference {greedy,replanner}, not both and not neither")
+    cache = None if args.no_cache else Path(args.cache_dir)
     try:
-        out = evaluate(args.checkpoint, episodes=args.episodes, num_uavs=args.num_uavs, num_nodes=args.num_nodes,
-                       comm=args.comm, obs=args.obs, milp=not args.no_milp,
-                       cache_dir=None if args.no_cache else Path(args.cache_dir), no_messages=args.no_messages)
-    except (CheckpointError, EvalError) as exc:
+        if args.reference:
+            from uavlink.world import WorldParams
+            world = WorldParams(**{k: v for k, v in dict(num_uavs=args.num_uavs, num_nodes=args.num_nodes,
+                                                         comm=args.comm, obs=args.obs).items() if v is not None})
+            out = evaluate_reference(args.reference, world, episodes=args.episodes, milp=not args.no_milp,
+                                     cache_dir=cache, progress=not args.json)
+        else:
+            out = evaluate(args.checkpoint, episodes=args.episodes, num_uavs=args.num_uavs,
+                           num_nodes=args.num_nodes, comm=args.comm, obs=args.obs, milp=not args.no_milp,
+                           cache_dir=cache, no_messages=args.no_messages)
+    except (CheckpointError, EvalError, ValueError) as exc:
         return _fail(str(exc))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -229,8 +239,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=cmd_train)
 
-    p = subparsers.add_parser("eval", help="evaluate a checkpoint on fixed seeds, with the MILP ratio")
-    p.add_argument("checkpoint")
+    p = subparsers.add_parser("eval", help="evaluate a checkpoint (or a reference controller) on fixed seeds, "
+                                           "with the MILP ratio")
+    p.add_argument("checkpoint", nargs="?", default=None, help="a training checkpoint (.pt from uavlink train)")
+    p.add_argument("--reference", choices=("greedy", "replanner"), default=None,
+                   help="score a reference controller instead of a checkpoint, on the same episodes and bound: "
+                        "the greedy Lloyd heuristic or the full-information MILP re-planner (world from "
+                        "--num-uavs/--num-nodes/--comm/--obs, SPEC defaults otherwise)")
     p.add_argument("--episodes", type=_positive_int, default=50)
     p.add_argument("--num-uavs", type=_positive_int, default=None, metavar="M")
     p.add_argument("--num-nodes", type=_positive_int, default=None, metavar="N")

@@ -61,8 +61,9 @@ def uav_xy_m(uav_global: torch.Tensor, p: WorldParams) -> np.ndarray:
 
 
 def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BASE,
-            snapshot_every: int = SNAPSHOT_EVERY) -> dict[str, Any]:
-    """Run ``episodes`` episodes of ``policy(obs) -> force [E,M,2]`` (None = zero force).
+            snapshot_every: int = SNAPSHOT_EVERY, state_policy=None) -> dict[str, Any]:
+    """Run ``episodes`` episodes of ``policy(obs) -> force [E,M,2]`` (None = zero force), or of
+    ``state_policy(numpy WorldState) -> force`` (a reference controller that reads the true state).
 
     Returns per-step arrays [E, T] of coverage, overlap and reward, the
     directed comm edges per step [E, T], node snapshots [E, S, N, 2] (m) of the
@@ -79,7 +80,10 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
     with torch.no_grad():
         for t in range(T):
             edges[:, t] = obs["comm_mask"].sum(dim=(1, 2)).numpy()
-            force = torch.zeros(episodes, p.num_uavs, 2) if policy is None else policy(obs)
+            if state_policy is not None:
+                force = torch.as_tensor(state_policy(_numpy_state(env.state)))
+            else:
+                force = torch.zeros(episodes, p.num_uavs, 2) if policy is None else policy(obs)
             obs, reward, _, truncated, info = env.step(force)
             cov[:, t] = info["coverage"].numpy(); ovl[:, t] = info["overlap_rate"].numpy()
             rew[:, t] = reward.numpy()
@@ -89,6 +93,11 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
     env.close()
     return {"coverage": cov, "overlap": ovl, "reward": rew, "edges": edges,
             "snapshots": np.stack(snaps, 1), "snapshot_uav": np.stack(snap_uav, 1), "uav0": uav0}
+
+
+def _numpy_state(state):
+    return state.replace(**{k: getattr(state, k).numpy() for k in
+                            ("uav_pos_m", "uav_vel_m_s", "node_pos_m", "node_wp_m", "node_speed_m_s", "key", "step")})
 
 
 def _cache_key(p: WorldParams, episodes: int, seed_base: int, snapshot_every: int, kind: str, alpha: float) -> str:
@@ -179,25 +188,35 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
 
     t0 = time.perf_counter()
     r = rollout(policy, world, episodes, seed_base, snapshot_every)
+    trained = {"num_uavs": train_world.num_uavs, "num_nodes": train_world.num_nodes, "comm": train_world.comm,
+               "obs": train_world.obs, "seed": cfg.seed, "global_step": int(data.get("global_step", 0)),
+               "config": cfg.to_dict()}
+    out = _report(cfg.preset, trained, r, world, episodes, seed_base, snapshot_every, time.perf_counter() - t0,
+                  milp, cache_dir)
+    out["no_messages"] = no_messages
+    out["comm_bytes_per_step"] = 0.0 if no_messages else float(4 * msg_dim * rounds * r["edges"].mean())
+    if not isinstance(checkpoint, dict):
+        out["checkpoint"] = str(checkpoint)
+    return out
+
+
+def _report(preset: str, trained: dict[str, Any], r: dict[str, Any], world: WorldParams, episodes: int,
+            seed_base: int, snapshot_every: int, rollout_s: float, milp: bool,
+            cache_dir: Optional[Path]) -> dict[str, Any]:
+    """The eval JSON of a rollout (``rollout``'s arrays; ``snapshots`` are needed for the bound)."""
     ep_cov = r["coverage"].mean(1)
     out: dict[str, Any] = {
-        "preset": cfg.preset, "trained": {"num_uavs": train_world.num_uavs, "num_nodes": train_world.num_nodes,
-                                          "comm": train_world.comm, "obs": train_world.obs,
-                                          "seed": cfg.seed, "global_step": int(data.get("global_step", 0)),
-                                          "config": cfg.to_dict()},
+        "preset": preset, "trained": trained,
         "num_uavs": world.num_uavs, "num_nodes": world.num_nodes, "comm": world.comm, "obs": world.obs,
         "episodes": episodes, "seeds": [seed_base, seed_base + episodes - 1],
         "coverage_mean": float(ep_cov.mean()), "coverage_std": float(ep_cov.std()),
         "coverage_last_5s_mean": float(r["coverage"][:, -int(round(5.0 / world.dt_s)):].mean()),
         "overlap_rate": float(r["overlap"].mean()),
         "reward_per_step": float(r["reward"].mean()), "episode_return": float(r["reward"].sum(1).mean()),
-        "no_messages": no_messages,
-        "comm_bytes_per_step": 0.0 if no_messages else float(4 * msg_dim * rounds * r["edges"].mean()),
-        "mean_degree": float(r["edges"].mean() / world.num_uavs),
-        "rollout_s": round(time.perf_counter() - t0, 3),
+        "no_messages": False, "comm_bytes_per_step": 0.0,
+        "mean_degree": float(r["edges"].mean() / world.num_uavs) if "edges" in r else 0.0,
+        "rollout_s": round(rollout_s, 3),
     }
-    if not isinstance(checkpoint, dict):
-        out["checkpoint"] = str(checkpoint)
     if milp:
         b = snapshot_bound(r["snapshots"], world, cache_dir=cache_dir,
                            cache_tag=(episodes, seed_base, snapshot_every))
@@ -209,6 +228,52 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
             "milp_snapshot_every": snapshot_every, "milp_cached": b["cached"],
         })
     return out
+
+
+#: The reference controllers that `uavlink eval --reference` scores like a policy (SPEC 5).
+REFERENCES = ("greedy", "replanner")
+
+
+def evaluate_reference(name: str, world: WorldParams, *, episodes: int = DEFAULT_EPISODES,
+                       seed_base: int = EVAL_SEED_BASE, milp: bool = True, snapshot_every: int = SNAPSHOT_EVERY,
+                       cache_dir: Optional[Path] = DEFAULT_CACHE, progress: bool = False) -> dict[str, Any]:
+    """A reference controller on the evaluation episodes, as an eval JSON (same fields, same bound):
+
+    * ``greedy``: ``uavlink.env.heuristics.greedy_forces``, the Lloyd-style heuristic (sensed nodes under
+      PO, and the other UAVs' true positions);
+    * ``replanner``: the full-information MILP re-planner (``policy.planner``, centroid sites).
+    """
+    if episodes < 1:
+        raise EvalError(f"episodes must be >= 1, got {episodes}")
+    if name not in REFERENCES:
+        raise EvalError(f"unknown reference {name!r}; choose one of {REFERENCES}")
+    t0 = time.perf_counter()
+    if name == "greedy":
+        from uavlink.env.heuristics import greedy_forces
+        r = rollout(None, world, episodes, seed_base, snapshot_every,
+                    state_policy=lambda st: greedy_forces(st, world))
+        cfg: dict[str, Any] = {"controller": "uavlink.env.heuristics.greedy_forces"}
+    else:
+        from .planner import PlannerConfig, rollout_planner
+        pc = PlannerConfig()
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=world.episode_steps, unit="step", desc="re-planner", file=sys.stderr, dynamic_ncols=True)
+        pr = rollout_planner(world, list(range(seed_base, seed_base + episodes)), pc,
+                             progress=(lambda t, _total: bar.update(1)) if bar else None)
+        if bar is not None:
+            bar.close()
+        idx = np.arange(snapshot_every - 1, world.episode_steps, snapshot_every)
+        r = {"coverage": pr.coverage_per_step, "overlap": pr.overlap_rate, "reward": pr.reward,
+             "snapshots": pr.node_snapshots[:, idx]}
+        cfg = {"controller": "policy.planner.rollout_planner", **{k: getattr(pc, k) for k in
+                                                                   ("replan_every", "spacing_m", "brake_margin",
+                                                                    "alpha", "placement")}}
+    trained = {"reference": True, "num_uavs": world.num_uavs, "num_nodes": world.num_nodes, "comm": world.comm,
+               "obs": world.obs, "seed": 0, "global_step": 0, "config": cfg}
+    return _report(name, trained, r, world, episodes, seed_base, snapshot_every, time.perf_counter() - t0, milp,
+                   cache_dir)
 
 
 def milp_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, alpha: float = 0.01,

@@ -64,6 +64,7 @@ __all__ = [
 ]
 
 Reduction = Literal["none", "dedup", "dominance"]
+Placement = Literal["nearest", "centroid"]
 
 #: Squared-distance slack so that a node exactly on the coverage circle counts
 #: as covered regardless of float rounding.
@@ -143,12 +144,15 @@ class ReducedColumns:
         class_of_site: int [K], class index per grid site, -1 for sites whose
             class was dropped (empty or dominated).
         num_before: K, the number of grid sites.
+        centroid_xy: float [U, 2], the centroid of each class's grid sites (the
+            re-planner's site: SPEC section 5's centroid rule).
     """
 
     cover: NDArray[np.bool_]
     site_ids: NDArray[np.int64]
     class_of_site: NDArray[np.int64]
     num_before: int
+    centroid_xy: NDArray[np.float64] | None = None
 
     @property
     def num_after(self) -> int:
@@ -337,6 +341,7 @@ def reduce_columns(
             site_ids=np.arange(k, dtype=np.int64),
             class_of_site=np.arange(k, dtype=np.int64),
             num_before=k,
+            centroid_xy=np.asarray(sites_xy, dtype=np.float64).copy(),
         )
     codes = _column_codes(cover)
     _, first, inverse = np.unique(codes, return_index=True, return_inverse=True)
@@ -366,6 +371,7 @@ def reduce_columns(
         site_ids=site_ids,
         class_of_site=class_of_site,
         num_before=k,
+        centroid_xy=np.stack([cx, cy], axis=1),
     )
 
 
@@ -432,14 +438,28 @@ def _place_classes(
     grid: NDArray[np.float64],
     m: int,
     uav_xy0: NDArray[np.float64] | None,
+    placement: Placement = "nearest",
 ) -> NDArray[np.float64]:
     """Turn chosen column classes into one position per UAV (alpha == 0).
 
     Without start positions: representatives in order, surplus UAVs double
     up on the first chosen site (or the area centre if nothing is useful).
     With start positions: Hungarian assignment on per-class nearest-site
-    distance; UAVs left without a class stay where they are.
+    distance; UAVs left without a class stay where they are. With
+    ``placement="centroid"`` each chosen class is placed at the centroid of
+    its grid sites instead (assigned by distance to the centroids): many
+    cells share a column, and the middle of their region keeps the covered
+    set covered longest while the nodes move (SPEC section 5).
     """
+    if placement == "centroid" and uav_xy0 is not None:
+        out = uav_xy0.copy()
+        if not chosen:
+            return out
+        cent = red.centroid_xy[np.asarray(chosen)]
+        dist = np.hypot(uav_xy0[:, None, 0] - cent[None, :, 0], uav_xy0[:, None, 1] - cent[None, :, 1])
+        rows, cols = linear_sum_assignment(dist)
+        out[rows] = cent[cols]
+        return out
     if uav_xy0 is None:
         if not chosen:
             centre = grid.max(axis=0) / 2.0
@@ -624,8 +644,13 @@ def solve_max_coverage(
     weights: ArrayLike | None = None,
     time_limit_s: float = 30.0,
     reduction: Reduction = "dominance",
+    placement: Placement = "nearest",
 ) -> MilpResult:
     """Optimal (on the grid) static placement of ``num_uavs`` UAVs.
+
+    ``placement`` (alpha == 0 with ``uav_xy0``): "nearest" puts each UAV on the
+    chosen class's grid site nearest to it; "centroid" on the centroid of the
+    class's grid sites (the re-planner's rule, SPEC section 5).
 
     alpha == 0 is the pure teleport bound of SPEC section 5: binary x_k per
     reduced column, ``sum x_k <= M``. alpha > 0 is the paper's eq.
@@ -656,6 +681,8 @@ def solve_max_coverage(
     tl = _check_positive("time_limit_s", time_limit_s)
     a = _check_alpha(alpha)
     reduction = _check_reduction(reduction)
+    if placement not in ("nearest", "centroid"):
+        raise ValueError(f"placement must be 'nearest' or 'centroid', got {placement!r}")
     nodes = _check_points("nodes_xy", nodes_xy, area)
     w = _check_weights(weights, nodes.shape[0])
     xy0 = None if uav_xy0 is None else _check_points("uav_xy0", uav_xy0, area, rows=m)
@@ -669,7 +696,7 @@ def solve_max_coverage(
         chosen, status, bound = _solve_alpha0(red, w, m, tl)
         if chosen is None:  # timed out before any incumbent: greedy placement
             chosen = _greedy_classes(red.cover, w, m)
-        sites = _place_classes(chosen, red, grid, m, xy0)
+        sites = _place_classes(chosen, red, grid, m, xy0, placement)
         return _finish(
             nodes=nodes, sites_xy=sites, r_cov=r_cov, w=w, alpha=0.0, uav_xy0=xy0, status=status,
             t0=t0, before=grid.shape[0], after=red.num_after, upper_bound=bound,

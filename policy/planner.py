@@ -1,8 +1,9 @@
 """The full-information MILP re-planner of SPEC section 5.
 
 A centralized oracle, not a learned policy: every ``replan_every`` steps it
-solves the static max-coverage MILP on the true node positions, assigns
-UAVs to the chosen sites by the Hungarian method (inside
+solves the static max-coverage MILP on the true node positions, places each
+chosen coverage column at the centroid of the grid cells that share it,
+assigns UAVs to those sites by the Hungarian method (inside
 ``solve_max_coverage`` when ``uav_xy0`` is given), and flies each UAV to its
 site with a brake-limited controller. It shows what the teleport bound
 costs once UAVs must actually fly there, and it is the baseline the
@@ -31,12 +32,17 @@ class PlannerConfig:
     alpha: float = 0.0
     """Relocation penalty (node weight per metre) of the per-step MILP; a small
     value keeps the plan from jumping between equally good site sets."""
+    placement: str = "centroid"
+    """Where a chosen coverage column puts its UAV: "centroid" of the grid cells that share the column
+    (SPEC section 5), or "nearest" of those cells to the UAV (the first version)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.replan_every, int) or self.replan_every < 1:
             raise ValueError(f"PlannerConfig.replan_every must be an integer >= 1, got {self.replan_every!r}")
         if not 0 < self.brake_margin <= 1:
             raise ValueError(f"PlannerConfig.brake_margin must be in (0, 1], got {self.brake_margin!r}")
+        if self.placement not in ("nearest", "centroid"):
+            raise ValueError(f"PlannerConfig.placement must be 'nearest' or 'centroid', got {self.placement!r}")
         if self.spacing_m <= 0:
             raise ValueError(f"PlannerConfig.spacing_m must be > 0, got {self.spacing_m!r}")
 
@@ -90,7 +96,8 @@ def rollout_planner(p: WorldParams, seeds: Sequence[int], cfg: PlannerConfig = P
         if t % cfg.replan_every == 0:
             for b in range(e):
                 res = solve_max_coverage(state.node_pos_m[b], m, p.coverage_radius_m, spacing_m=cfg.spacing_m,
-                                         area_m=p.area_m, uav_xy0=state.uav_pos_m[b], alpha=cfg.alpha)
+                                         area_m=p.area_m, uav_xy0=state.uav_pos_m[b], alpha=cfg.alpha,
+                                         placement=cfg.placement)
                 # Keep the current plan while it is still optimal: the MILP optimum is rarely
                 # unique, and jumping between equally good site sets wastes flight time.
                 if _covered_count(state.node_pos_m[b], sites[b], p) < res.num_covered:

@@ -72,6 +72,11 @@ NOT_METHOD = frozenset({"seed", "run_name", "out_dir", "progress", "torch_thread
                         "num_uavs", "num_nodes", "comm", "obs"})
 
 
+#: Row labels of the reference controllers (`uavlink eval --reference`), which are not trained.
+REFERENCE_LABELS = {"greedy": "greedy heuristic (reference)",
+                    "replanner": "full-information MILP re-planner (reference)"}
+
+
 def method_overrides(config: dict[str, Any]) -> dict[str, Any]:
     """The hyperparameters where a run's stored config differs from its preset's current defaults."""
     from .presets import make_config
@@ -88,7 +93,7 @@ def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for e in evals:
         tr = e["trained"]
-        over = method_overrides(tr["config"])
+        over = {} if tr.get("reference") else method_overrides(tr["config"])
         key = (e["preset"], e["num_uavs"], e["num_nodes"], e["comm"], e["obs"],
                tr.get("num_uavs"), tr.get("num_nodes"), tr.get("comm"), tr.get("obs"), tr.get("global_step"),
                json.dumps(over, sort_keys=True), e["episodes"], tuple(e.get("seeds", ())),
@@ -102,6 +107,8 @@ def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
             preset += " (" + ", ".join(f"{k}={v}" for k, v in over.items()) + ")"
         if key[-1]:
             preset += ", links down at eval"
+        if es[0]["trained"].get("reference"):
+            preset = REFERENCE_LABELS.get(preset, preset)
         seeds = [int(e["trained"]["seed"]) for e in es]
         if len(set(seeds)) != len(seeds):
             dup = sorted(e["_path"] for e in es)

@@ -70,3 +70,31 @@ def test_milp_cli_reports_the_planner_on_the_eval_episodes(capsys, tmp_path):
     assert pl["coverage_after_5s"] == pytest.approx(float(ref.coverage_per_step[:, 50:].mean()))
     with pytest.raises(SystemExit):
         uavlink_main(["milp", "--num-uavs", "2", "--num-nodes", "4", "--planner", "--replan-every", "0"])
+
+
+def test_planner_site_choice_is_the_centroid_rule():
+    """SPEC 5: each chosen coverage column is placed at the centroid of every grid cell that covers exactly
+    that node set, computed here independently from the grid and the coverage discs."""
+    from policy.milp import solve_max_coverage
+
+    g = np.random.default_rng(3)
+    p = WorldParams(num_uavs=3, num_nodes=8)
+    for _ in range(5):
+        nodes = g.uniform(0, 100, (8, 2))
+        start = g.uniform(0, 100, (3, 2))
+        nearest = solve_max_coverage(nodes, 3, p.coverage_radius_m, spacing_m=2.0, uav_xy0=start)
+        cent = solve_max_coverage(nodes, 3, p.coverage_radius_m, spacing_m=2.0, uav_xy0=start, placement="centroid")
+        assert cent.num_covered == nearest.num_covered                # same optimum, other sites
+        xs = np.arange(0.0, 100.0 + 1e-9, 2.0)
+        grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2)
+        cells_cover = np.linalg.norm(grid[:, None] - nodes[None], axis=-1) <= p.coverage_radius_m + 1e-9
+        for site in nearest.sites_xy:
+            col = np.linalg.norm(nodes - site, axis=-1) <= p.coverage_radius_m + 1e-9
+            if not col.any():
+                continue
+            same = (cells_cover == col).all(axis=1)
+            centroid = grid[same].mean(axis=0)
+            # the centroid of the nearest site's column is one of the centroid-rule sites
+            assert np.min(np.linalg.norm(cent.sites_xy - centroid, axis=-1)) < 1e-9
+    with pytest.raises(ValueError, match="placement"):
+        PlannerConfig(placement="middle")
