@@ -17,6 +17,7 @@ SUBCOMMAND_MODULES = (
     "uavlink.bench",
     "uavlink.env.animate",
     "policy.cli",
+    "policy.sweep",
     "uavlink.flight.cli",
 )
 

@@ -1,0 +1,368 @@
+"""`uavlink sweep SWEEP.toml`: a grid of train + eval trials, on Ray or in-process.
+
+A sweep file names the presets, the world, the step budget, the seeds and a
+grid over TrainConfig fields; every preset gets the same grid, which is how
+each method gets the same tuning budget (issue 9)::
+
+    name = "screen_5x10_rc_po"
+    presets = ["ours", "mappo"]
+    steps = 1_000_000
+    seeds = [1, 2]
+    episodes = 50            # uavlink eval episodes per trial
+    out = "runs/sweeps"      # trials go to OUT/NAME/{runs,evals,logs}
+
+    [world]
+    num_uavs = 5
+    num_nodes = 10
+    comm = "rc"
+    obs = "po"
+
+    [fixed]                  # TrainConfig values for every trial (optional)
+    num_minibatches = 8
+
+    [grid]                   # TrainConfig field = [values]; the trials are the product
+    lr = [2e-3, 5e-3]
+    update_epochs = [2, 4]
+
+A trial is one training run (``policy.ppo.train``, one torch thread) and one
+``uavlink eval`` of its last checkpoint; its eval JSON lands in
+OUT/NAME/evals/, the same files ``uavlink table`` reads. A trial whose eval
+JSON is already there is not run again (a sweep picks up where it stopped).
+A trial that fails is reported with its error and the others go on.
+
+Engines: Ray (the optional extra ``pip install -e '.[sweep]'``) schedules the
+trials, locally by default (one CPU per trial) or on a cluster with
+``--address``. Without Ray the trials run in this process, one after the
+other. There is no scheduler of our own here.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import sys
+import time
+import traceback
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+ENGINES = ("auto", "ray", "inprocess")
+_TOP_KEYS = {"name", "presets", "steps", "seeds", "episodes", "out", "world", "fixed", "grid"}
+_WORLD_KEYS = ("num_uavs", "num_nodes", "comm", "obs")
+#: TrainConfig fields the sweep owns; a grid or [fixed] entry may not set them.
+_OWNED = {"preset", "seed", "total_steps", "out_dir", "run_name", "progress", "torch_threads", *_WORLD_KEYS}
+
+
+class SweepError(ValueError):
+    """A sweep file is malformed, or the sweep cannot run as asked."""
+
+
+@dataclass(frozen=True)
+class Trial:
+    name: str
+    preset: str
+    seed: int
+    overrides: dict[str, Any]
+    """TrainConfig values beyond the preset's: the world, the budget, [fixed] and this grid point."""
+    grid_point: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    name: str
+    presets: tuple[str, ...]
+    steps: int
+    seeds: tuple[int, ...]
+    world: dict[str, Any]
+    grid: dict[str, tuple[Any, ...]]
+    fixed: dict[str, Any] = field(default_factory=dict)
+    episodes: int = 50
+    out: str = "runs/sweeps"
+
+    @property
+    def root(self) -> Path:
+        return Path(self.out) / self.name
+
+    def trials(self) -> list[Trial]:
+        keys = list(self.grid)
+        out = []
+        for preset in self.presets:
+            for values in itertools.product(*(self.grid[k] for k in keys)):
+                point = dict(zip(keys, values))
+                tag = "_".join(f"{k}{_fmt(v)}" for k, v in point.items())
+                for seed in self.seeds:
+                    name = "_".join(x for x in (preset, tag, f"s{seed}") if x)
+                    overrides = {**self.world, "total_steps": self.steps, **self.fixed, **point}
+                    out.append(Trial(name, preset, seed, overrides, point))
+        return out
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def load_spec(path: str | os.PathLike) -> SweepSpec:
+    """Read and validate a sweep file: every trial's TrainConfig is built here, so a bad value is
+    reported (with the trial) before anything runs."""
+    from .config import PRESETS, ConfigError
+    from .presets import make_config
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise SweepError(f"{path}: cannot read the sweep file ({exc.strerror or exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{path}: not valid TOML ({exc})") from None
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise SweepError(f"{path}: unknown key(s) {unknown}; a sweep file has {sorted(_TOP_KEYS)}")
+
+    def need(key: str, kind: type | tuple[type, ...], default: Any = None) -> Any:
+        if key not in data:
+            if default is None:
+                raise SweepError(f"{path}: missing '{key}'")
+            return default
+        if not isinstance(data[key], kind) or isinstance(data[key], bool) and kind is not bool:
+            raise SweepError(f"{path}: '{key}' has the wrong type ({type(data[key]).__name__})")
+        return data[key]
+
+    name = need("name", str)
+    if not name or "/" in name or name.startswith("."):
+        raise SweepError(f"{path}: 'name' must be a plain folder name, got {name!r}")
+    presets = need("presets", list)
+    bad = [x for x in presets if x not in PRESETS]
+    if not presets or bad:
+        raise SweepError(f"{path}: 'presets' must list some of {PRESETS}, got {presets!r}")
+    steps = need("steps", int)
+    seeds = need("seeds", list)
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise SweepError(f"{path}: 'seeds' must be a list of integers >= 0, got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise SweepError(f"{path}: 'seeds' has duplicates: {seeds!r}")
+    episodes = need("episodes", int, 50)
+    if episodes < 1:
+        raise SweepError(f"{path}: 'episodes' must be >= 1, got {episodes}")
+    world = dict(need("world", dict, {}))
+    extra = sorted(set(world) - set(_WORLD_KEYS))
+    if extra:
+        raise SweepError(f"{path}: [world] takes {list(_WORLD_KEYS)}, not {extra}")
+    fixed = dict(need("fixed", dict, {}))
+    grid = need("grid", dict, {})
+    for k, v in grid.items():
+        if not isinstance(v, list) or not v:
+            raise SweepError(f"{path}: [grid] {k} must be a non-empty list of values, got {v!r}")
+    owned = sorted((set(fixed) | set(grid)) & _OWNED)
+    if owned:
+        raise SweepError(f"{path}: {owned} are set by the sweep itself (presets, seeds, steps, [world], out), "
+                         f"not by [fixed] or [grid]")
+    both = sorted(set(fixed) & set(grid))
+    if both:
+        raise SweepError(f"{path}: {both} appear in both [fixed] and [grid]")
+    spec = SweepSpec(name=name, presets=tuple(presets), steps=steps, seeds=tuple(seeds), world=world,
+                     grid={k: tuple(v) for k, v in grid.items()}, fixed=fixed, episodes=episodes,
+                     out=need("out", str, "runs/sweeps"))
+    for t in spec.trials():
+        try:
+            make_config(t.preset, seed=t.seed, **t.overrides)
+        except (ConfigError, TypeError) as exc:
+            raise SweepError(f"{path}: trial {t.name}: {exc}") from None
+    return spec
+
+
+# ------------------------------------------------------------------------------ one trial
+def run_trial(trial: Trial, root: str, episodes: int) -> dict[str, Any]:
+    """Train and evaluate one trial in this process; never raises (a failure is returned, with its error).
+
+    Module-level and given plain data, so that Ray can ship it to a worker."""
+    from .evaluate import evaluate
+    from .ppo import train
+    from .presets import make_config
+
+    root_p = Path(root)
+    eval_path = root_p / "evals" / f"{trial.name}_eval.json"
+    t0 = time.perf_counter()
+    res: dict[str, Any] = {"name": trial.name, "preset": trial.preset, "seed": trial.seed,
+                           "grid_point": trial.grid_point, "eval_json": str(eval_path)}
+    try:
+        cfg = make_config(trial.preset, seed=trial.seed, out_dir=str(root_p / "runs"), run_name=trial.name,
+                          torch_threads=1, progress=False, **trial.overrides)
+        result = train(cfg)
+        ev = evaluate(result.checkpoint, episodes=episodes)
+        eval_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = eval_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(ev, indent=2, sort_keys=True) + "\n")
+        os.replace(tmp, eval_path)
+        res.update(ok=True, error=None, coverage_mean=ev["coverage_mean"], milp_ratio=ev.get("milp_ratio"),
+                   overlap_rate=ev["overlap_rate"], train_s=round(result.steps_per_s and
+                                                                  result.global_step / result.steps_per_s, 1))
+    except Exception as exc:  # noqa: BLE001 - a failed trial is reported, the sweep goes on
+        res.update(ok=False, error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc(limit=8))
+    res["wall_s"] = round(time.perf_counter() - t0, 1)
+    return res
+
+
+def _cached(trial: Trial, root: Path) -> dict[str, Any] | None:
+    path = root / "evals" / f"{trial.name}_eval.json"
+    if not path.is_file():
+        return None
+    try:
+        ev = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return {"name": trial.name, "preset": trial.preset, "seed": trial.seed, "grid_point": trial.grid_point,
+            "eval_json": str(path), "ok": True, "error": None, "cached": True,
+            "coverage_mean": ev.get("coverage_mean"), "milp_ratio": ev.get("milp_ratio"),
+            "overlap_rate": ev.get("overlap_rate"), "wall_s": 0.0}
+
+
+# ------------------------------------------------------------------------------ engines
+def ray_available() -> bool:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _run_inprocess(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None]) -> None:
+    for t in todo:
+        done(run_trial(t, str(root), episodes))
+
+
+def _run_ray(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None],
+             address: str | None, max_concurrent: int | None) -> None:
+    import ray
+
+    if not ray.is_initialized():
+        kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        if address:
+            ray.init(address=address, **kw)
+        else:
+            ray.init(num_cpus=max_concurrent or os.cpu_count() or 1, **kw)
+    # One CPU per trial: each trial trains on one torch thread (two spinning OpenMP threads per
+    # process on two cores made training 20-50x slower).
+    remote = ray.remote(num_cpus=1, max_retries=0)(run_trial)
+    env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
+    pending = {remote.options(runtime_env=env).remote(t, str(root), episodes): t for t in todo}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            t = pending.pop(ref)
+            try:
+                done(ray.get(ref))
+            except Exception as exc:  # noqa: BLE001 - a worker that died is a failed trial, not a failed sweep
+                done({"name": t.name, "preset": t.preset, "seed": t.seed, "grid_point": t.grid_point,
+                      "ok": False, "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+                      "wall_s": None})
+
+
+def run_sweep(spec: SweepSpec, *, engine: str = "auto", address: str | None = None,
+              max_concurrent: int | None = None, force: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Run every trial not yet evaluated; write OUT/NAME/sweep.json; return its content."""
+    if engine not in ENGINES:
+        raise SweepError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "ray" and not ray_available():
+        raise SweepError("engine 'ray' needs Ray: pip install -e '.[sweep]'")
+    use_ray = engine == "ray" or (engine == "auto" and ray_available())
+    if address and not use_ray:
+        raise SweepError("--address needs Ray (pip install -e '.[sweep]'); without it trials run in-process")
+    root = spec.root
+    for sub in ("runs", "evals"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    trials = spec.trials()
+    results: dict[str, dict[str, Any]] = {}
+    todo = []
+    for t in trials:
+        c = None if force else _cached(t, root)
+        if c is not None:
+            results[t.name] = c
+        else:
+            todo.append(t)
+    from tqdm import tqdm
+    bar = tqdm(total=len(trials), initial=len(trials) - len(todo), unit="trial", desc=f"sweep {spec.name}",
+               file=sys.stderr, disable=not progress, dynamic_ncols=True)
+
+    def done(r: dict[str, Any]) -> None:
+        results[r["name"]] = r
+        bar.update(1)
+        if not r["ok"]:
+            tqdm.write(f"uavlink sweep: trial {r['name']} failed: {r['error']}", file=sys.stderr)
+
+    t0 = time.perf_counter()
+    if use_ray:
+        _run_ray(todo, root, spec.episodes, done, address, max_concurrent)
+    else:
+        _run_inprocess(todo, root, spec.episodes, done)
+    bar.close()
+    ordered = [results[t.name] for t in trials if t.name in results]
+    out = {"name": spec.name, "engine": "ray" if use_ray else "inprocess", "address": address,
+           "trials": ordered, "failed": [r["name"] for r in ordered if not r["ok"]],
+           "ranking": rank(ordered), "wall_s": round(time.perf_counter() - t0, 1),
+           "spec": {"presets": list(spec.presets), "steps": spec.steps, "seeds": list(spec.seeds),
+                    "world": spec.world, "fixed": spec.fixed, "grid": {k: list(v) for k, v in spec.grid.items()},
+                    "episodes": spec.episodes}}
+    (root / "sweep.json").write_text(json.dumps(out, indent=2, sort_keys=True, default=str) + "\n")
+    return out
+
+
+def rank(results: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Per preset, the grid points by mean MILP ratio over their seeds (best first); a point with a
+    failed seed is ranked on the seeds that finished and says how many that is."""
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in results:
+        groups.setdefault((r["preset"], json.dumps(r["grid_point"], sort_keys=True)), []).append(r)
+    rows = []
+    for (preset, point), rs in groups.items():
+        ok = [r for r in rs if r["ok"] and r.get("milp_ratio") is not None]
+        ratios = [float(r["milp_ratio"]) for r in ok]
+        mean = sum(ratios) / len(ratios) if ratios else math.nan
+        rows.append({"preset": preset, "grid_point": json.loads(point), "seeds_ok": len(ok), "seeds": len(rs),
+                     "milp_ratio_mean": mean,
+                     "coverage_mean": (sum(float(r["coverage_mean"]) for r in ok) / len(ok)) if ok else math.nan})
+    rows.sort(key=lambda r: (r["preset"], -(r["milp_ratio_mean"] if r["seeds_ok"] else -1.0)))
+    return rows
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("sweep", help="a grid of train + eval trials (Ray when installed, else in-process)",
+                       description="Run the train + eval trials of a sweep file (see policy/sweep.py for the "
+                                   "format). Eval JSONs land in OUT/NAME/evals/ for `uavlink table`.")
+    p.add_argument("spec", metavar="SWEEP.toml", help="the sweep file")
+    p.add_argument("--address", default=None, help="a Ray cluster address (default: a local Ray)")
+    p.add_argument("--engine", choices=ENGINES, default="auto",
+                   help="ray, inprocess, or auto: Ray when it is installed (default auto)")
+    p.add_argument("--max-concurrent", type=int, default=None, metavar="K",
+                   help="local Ray: trials at once (default: the CPU count; one CPU and one torch thread each)")
+    p.add_argument("--force", action="store_true", help="re-run trials whose eval JSON already exists")
+    p.add_argument("--json", action="store_true", help="print sweep.json's content as one JSON object")
+
+    def run(a: Any) -> int:
+        try:
+            spec = load_spec(a.spec)
+            out = run_sweep(spec, engine=a.engine, address=a.address, max_concurrent=a.max_concurrent,
+                            force=a.force, progress=not a.json)
+        except SweepError as exc:
+            print(f"uavlink sweep: {exc}", file=sys.stderr)
+            return 2
+        if a.json:
+            sys.stdout.write(json.dumps(out, sort_keys=True, default=str) + "\n")
+        else:
+            print(f"sweep {spec.name}: {len(out['trials'])} trials ({out['engine']}), "
+                  f"{len(out['failed'])} failed; eval JSONs in {spec.root / 'evals'}", file=sys.stderr)
+            print("| preset | grid point | seeds ok | ratio to MILP (mean) | coverage (mean) |")
+            print("|---|---|---|---|---|")
+            for r in out["ranking"]:
+                point = ", ".join(f"{k}={_fmt(v)}" for k, v in r["grid_point"].items()) or "-"
+                print(f"| {r['preset']} | {point} | {r['seeds_ok']}/{r['seeds']} | {r['milp_ratio_mean']:.3f} | "
+                      f"{r['coverage_mean']:.3f} |")
+        return 1 if out["failed"] else 0
+
+    p.set_defaults(func=run)

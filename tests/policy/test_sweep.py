@@ -1,0 +1,105 @@
+"""`uavlink sweep`: a grid of train + eval trials, in-process without Ray and on a local Ray when installed."""
+import json
+import textwrap
+
+import pytest
+
+from policy import sweep as sweep_mod
+from policy.sweep import SweepError, load_spec, run_sweep
+from policy.table import aggregate, load_evals
+from uavlink.cli import main as uavlink_main
+
+
+def write_spec(tmp_path, grid="lr = [1e-3, 2e-3]", extra=""):
+    path = tmp_path / "sweep.toml"
+    path.write_text(textwrap.dedent(f"""
+        name = "tiny"
+        presets = ["ours"]
+        steps = 800
+        seeds = [1]
+        episodes = 1
+        out = "{tmp_path / 'out'}"
+        {extra}
+        [world]
+        num_uavs = 2
+        num_nodes = 3
+        [fixed]
+        num_envs = 8
+        num_steps = 100
+        num_minibatches = 2
+        [grid]
+        {grid}
+    """))
+    return path
+
+
+def test_two_trial_grid_runs_in_process_and_lands_as_eval_jsons(tmp_path, capsys):
+    spec = load_spec(write_spec(tmp_path))
+    assert [t.name for t in spec.trials()] == ["ours_lr0.001_s1", "ours_lr0.002_s1"]
+    out = run_sweep(spec, engine="inprocess", progress=False)
+    assert out["engine"] == "inprocess" and out["failed"] == []
+    evals = sorted((spec.root / "evals").glob("*_eval.json"))
+    assert [p.name for p in evals] == ["ours_lr0.001_s1_eval.json", "ours_lr0.002_s1_eval.json"]
+    rows = aggregate(load_evals(evals))          # the files `uavlink table` reads
+    # labelled by what differs from the preset (lr 0.002 is the default)
+    assert len(rows) == 2 and {r.preset for r in rows} == {"ours (lr=0.001, num_envs=8, num_minibatches=2, num_steps=100)",
+                                                           "ours (num_envs=8, num_minibatches=2, num_steps=100)"}
+    assert json.loads((spec.root / "sweep.json").read_text())["trials"][0]["ok"]
+    # a second run finds both trials evaluated and runs nothing
+    again = run_sweep(spec, engine="inprocess", progress=False)
+    assert all(t.get("cached") for t in again["trials"])
+    assert uavlink_main(["sweep", str(spec_path := write_spec(tmp_path)), "--engine", "inprocess", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert spec_path.exists() and len(data["trials"]) == 2
+
+
+def test_a_failed_trial_is_reported_and_the_others_run(tmp_path, monkeypatch, capsys):
+    import policy.ppo
+
+    real = policy.ppo.train
+
+    def flaky(cfg, resume=None):
+        if cfg.lr == 1e-3:
+            raise RuntimeError("boom in trial")
+        return real(cfg, resume)
+
+    monkeypatch.setattr(policy.ppo, "train", flaky)
+    rc = uavlink_main(["sweep", str(write_spec(tmp_path)), "--engine", "inprocess"])
+    cap = capsys.readouterr()
+    assert rc == 1
+    assert "trial ours_lr0.001_s1 failed: RuntimeError: boom in trial" in cap.err
+    data = json.loads((tmp_path / "out" / "tiny" / "sweep.json").read_text())
+    assert data["failed"] == ["ours_lr0.001_s1"]
+    assert [t["ok"] for t in data["trials"]] == [False, True]
+    assert (tmp_path / "out" / "tiny" / "evals" / "ours_lr0.002_s1_eval.json").is_file()
+
+
+@pytest.mark.parametrize("grid,extra,match", [
+    ("lr = [-1.0]", "", r"trial ours_lr-1_s1: TrainConfig.lr must be > 0"),
+    ("bogus = [1]", "", r"trial ours_bogus1_s1"),
+    ("seed = [1, 2]", "", r"set by the sweep itself"),
+    ("lr = 3", "", r"\[grid\] lr must be a non-empty list"),
+    ("lr = [1e-3]", "colour = 1", r"unknown key\(s\) \['colour'\]"),
+])
+def test_bad_sweep_files_get_one_clear_error(tmp_path, grid, extra, match, capsys):
+    path = write_spec(tmp_path, grid=grid, extra=extra)
+    with pytest.raises(SweepError, match=match):
+        load_spec(path)
+    assert uavlink_main(["sweep", str(path)]) == 2
+    assert capsys.readouterr().err.startswith("uavlink sweep: ")
+    assert uavlink_main(["sweep", str(tmp_path / "missing.toml")]) == 2
+
+
+@pytest.mark.skipif(not sweep_mod.ray_available(), reason="Ray is the optional extra '.[sweep]'")
+def test_two_trial_grid_runs_on_a_local_ray(tmp_path):
+    import ray
+
+    spec = load_spec(write_spec(tmp_path))
+    try:
+        out = run_sweep(spec, engine="ray", max_concurrent=2, progress=False)
+    finally:
+        ray.shutdown()
+    assert out["engine"] == "ray" and out["failed"] == []
+    assert sorted(p.name for p in (spec.root / "evals").glob("*_eval.json")) == [
+        "ours_lr0.001_s1_eval.json", "ours_lr0.002_s1_eval.json"]
+    assert all(t["ok"] and not t.get("cached") for t in out["trials"])
