@@ -88,28 +88,49 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         overrides.update(_parse_sets(args.set or []))
         cfg = make_config(args.preset, **overrides)
+        cfg = _whole_updates(cfg, asked=args.steps is not None)
         result = train(cfg, resume=args.resume)
     except (ConfigError, CheckpointError) as exc:
         return _fail(str(exc))
     summary = {"run_dir": str(result.run_dir), "checkpoint": str(result.checkpoint),
                "global_step": result.global_step, "final_rollout_coverage": result.final_coverage,
-               "steps_per_s": result.steps_per_s}
+               "steps_per_s": result.steps_per_s, "interrupted": result.interrupted}
+    if result.interrupted:
+        print(f"uavlink train: interrupted after {result.global_step} steps; saved {result.checkpoint} "
+              f"(continue with: uavlink train --resume {result.checkpoint})", file=sys.stderr)
     if args.json:
         _print_json(summary)
-    else:
+    elif not result.interrupted:
         print(f"checkpoint: {result.checkpoint}  ({result.global_step} steps, {result.steps_per_s:.0f} steps/s)",
               file=sys.stderr)
-    return 0
+    return 130 if result.interrupted else 0
+
+
+def _whole_updates(cfg: Any, asked: bool) -> Any:
+    """PPO runs whole updates of num_envs x num_steps env steps: round ``total_steps`` up to a multiple
+    (never silently down), and say so when the user's --steps changed."""
+    updates = -(-cfg.total_steps // cfg.batch_size)
+    steps = updates * cfg.batch_size
+    if steps == cfg.total_steps:
+        return cfg
+    print(f"uavlink train: {'--steps' if asked else 'total_steps'} {cfg.total_steps} rounded up to {steps} "
+          f"({updates} whole updates of {cfg.num_envs} envs x {cfg.num_steps} steps = {cfg.batch_size})",
+          file=sys.stderr)
+    return cfg.replace(total_steps=steps)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    import torch
+
     from .checkpoint import CheckpointError
     from .evaluate import EvalError, evaluate
 
+    torch.set_num_threads(args.threads)
     try:
         out = evaluate(args.checkpoint, episodes=args.episodes, num_uavs=args.num_uavs, num_nodes=args.num_nodes,
                        comm=args.comm, obs=args.obs, milp=not args.no_milp,
-                       cache_dir=None if args.no_cache else Path(args.cache_dir), no_messages=args.no_messages)
+                       cache_dir=None if args.no_cache else Path(args.cache_dir), no_messages=args.no_messages,
+                       progress=not args.no_progress)
     except (CheckpointError, EvalError) as exc:
         return _fail(str(exc))
     if args.out:
@@ -129,18 +150,21 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_milp(args: argparse.Namespace) -> int:
+    import torch
+
     from uavlink.world import WorldParams
 
     from .evaluate import EvalError, milp_report, planner_report
 
+    torch.set_num_threads(args.threads)
     try:
         p = WorldParams(num_uavs=args.num_uavs, num_nodes=args.num_nodes,
                         **({"coverage_radius_m": args.r_cov} if args.r_cov is not None else {}))
         cache = None if args.no_cache else Path(args.cache_dir)
-        out = milp_report(p, episodes=args.episodes, alpha=args.alpha, cache_dir=cache)
+        out = milp_report(p, episodes=args.episodes, alpha=args.alpha, cache_dir=cache, progress=not args.no_progress)
         if args.planner:
             out["planner"] = planner_report(p, out["alpha0"]["mean_coverage"], episodes=args.episodes,
-                                            replan_every=args.replan_every, progress=not args.json)
+                                            replan_every=args.replan_every, progress=not args.no_progress)
     except (ValueError, EvalError) as exc:
         return _fail(str(exc))
     if args.json:
@@ -208,20 +232,35 @@ def cmd_plot_curves(args: argparse.Namespace) -> int:
     return 0
 
 
+THREADS_HELP = ("torch threads (default 1: on a busy 2-core machine 2 threads spin and ran 20-50x slower; "
+                "`uavlink bench train` measures it here)")
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("train", help="train a policy with CTDE PPO")
-    p.add_argument("--preset", choices=PRESETS, default="ours")
-    p.add_argument("--num-uavs", type=_positive_int, default=5, metavar="M")
-    p.add_argument("--num-nodes", type=_positive_int, default=10, metavar="N")
-    p.add_argument("--comm", choices=("uc", "rc"), default="rc")
-    p.add_argument("--obs", choices=("fo", "po"), default="po")
-    p.add_argument("--steps", type=_positive_int, default=None, metavar="S", help="env steps (default 2e6)")
-    p.add_argument("--seed", type=_nonneg_int, default=None, metavar="K")
-    p.add_argument("--out", default="runs", metavar="DIR", help="parent folder of the run folder (default runs/)")
-    p.add_argument("--num-envs", type=_positive_int, default=None, help="override TrainConfig.num_envs")
-    p.add_argument("--num-steps", type=_positive_int, default=None, help="override TrainConfig.num_steps (rollout)")
-    p.add_argument("--threads", type=_positive_int, default=None, help="torch threads (default 2)")
-    p.add_argument("--run-name", default=None, help="run folder name (default derived)")
+    d = ArgumentDefaultsHelpFormatter
+    p = subparsers.add_parser("train", help="train a policy with CTDE PPO", formatter_class=d,
+                              description="Train a policy with CTDE PPO. The run folder OUT/RUN_NAME gets "
+                                          "config.json, progress.csv, tb/ and checkpoints/ (latest.pt, and one "
+                                          "per checkpoint_every updates). Ctrl-C saves a checkpoint and says where.")
+    p.add_argument("--preset", choices=PRESETS, default="ours",
+                   help="method: ours (dual attention + messages), mappo (MLP actor), central (joint actor), "
+                        "nocomm (no messages), meanpool (mean pooling instead of attention)")
+    p.add_argument("--num-uavs", type=_positive_int, default=5, metavar="M", help="number of UAVs")
+    p.add_argument("--num-nodes", type=_positive_int, default=10, metavar="N", help="number of ground nodes")
+    p.add_argument("--comm", choices=("uc", "rc"), default="rc",
+                   help="communication graph: uc (every pair linked) or rc (SNR >= tau links only)")
+    p.add_argument("--obs", choices=("fo", "po"), default="po",
+                   help="observation: fo (every node) or po (nodes and UAVs within the sensing radius)")
+    p.add_argument("--steps", type=_positive_int, default=None, metavar="S",
+                   help="env steps, rounded up to whole updates of num_envs x num_steps (default: the preset's, 2e6)")
+    p.add_argument("--seed", type=_nonneg_int, default=None, metavar="K", help="run seed (default: the preset's, 1)")
+    p.add_argument("--out", default="runs", metavar="DIR", help="parent folder of the run folder")
+    p.add_argument("--num-envs", type=_positive_int, default=None,
+                   help="parallel envs per rollout (default: the preset's, 64)")
+    p.add_argument("--num-steps", type=_positive_int, default=None,
+                   help="rollout length per env per update (default: the preset's, 50)")
+    p.add_argument("--threads", type=_positive_int, default=None, help=THREADS_HELP)
+    p.add_argument("--run-name", default=None, help="run folder name (default: {preset}_M{M}_N{N}_{comm}_{obs}_s{seed}_{time})")
     p.add_argument("--resume", default=None, metavar="CKPT", help="continue a run from its checkpoint")
     p.add_argument("--set", action="append", default=None, metavar="FIELD=VALUE",
                    help="override any TrainConfig field, e.g. --set lr=3e-4 (repeatable)")
@@ -229,54 +268,76 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=cmd_train)
 
-    p = subparsers.add_parser("eval", help="evaluate a checkpoint on fixed seeds, with the MILP ratio")
-    p.add_argument("checkpoint")
-    p.add_argument("--episodes", type=_positive_int, default=50)
-    p.add_argument("--num-uavs", type=_positive_int, default=None, metavar="M")
-    p.add_argument("--num-nodes", type=_positive_int, default=None, metavar="N")
-    p.add_argument("--comm", choices=("uc", "rc"), default=None)
-    p.add_argument("--obs", choices=("fo", "po"), default=None)
+    p = subparsers.add_parser("eval", help="evaluate a checkpoint on fixed seeds, with the MILP ratio",
+                              formatter_class=d,
+                              description="Evaluate a training checkpoint (runs/<run>/checkpoints/latest.pt, "
+                                          "results/*.pt; not the exported actor, which `uavlink launch` flies) "
+                                          "with the mean action on fixed seeds 10000.., and the MILP bound of "
+                                          "the same episodes. M, N, comm and obs default to the training world.")
+    p.add_argument("checkpoint", help="training checkpoint (.pt written by uavlink train)")
+    p.add_argument("--episodes", type=_positive_int, default=50, help="evaluation episodes (seeds 10000, 10001, ...)")
+    p.add_argument("--num-uavs", type=_positive_int, default=None, metavar="M",
+                   help="M of the evaluation world (default: the training M)")
+    p.add_argument("--num-nodes", type=_positive_int, default=None, metavar="N",
+                   help="N of the evaluation world (default: the training N)")
+    p.add_argument("--comm", choices=("uc", "rc"), default=None, help="uc or rc (default: the training setting)")
+    p.add_argument("--obs", choices=("fo", "po"), default=None, help="fo or po (default: the training setting)")
     p.add_argument("--no-milp", action="store_true", help="skip the MILP bound")
     p.add_argument("--no-messages", action="store_true",
                    help="fly the trained actor with every link down (an eval-time ablation of communication)")
-    p.add_argument("--cache-dir", default="runs/cache")
-    p.add_argument("--no-cache", action="store_true")
+    p.add_argument("--threads", type=_positive_int, default=1, help=THREADS_HELP)
+    p.add_argument("--cache-dir", default="runs/cache", help="where MILP solves are cached")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write the MILP cache")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON to FILE")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
     p.set_defaults(func=cmd_eval)
 
-    p = subparsers.add_parser("milp", help="MILP / greedy coverage bound on the evaluation episodes")
-    p.add_argument("--num-uavs", type=_positive_int, required=True, metavar="M")
-    p.add_argument("--num-nodes", type=_positive_int, required=True, metavar="N")
-    p.add_argument("--episodes", type=_positive_int, default=50)
+    p = subparsers.add_parser("milp", help="MILP / greedy coverage bound on the evaluation episodes",
+                              formatter_class=d)
+    p.add_argument("--num-uavs", type=_positive_int, required=True, metavar="M", help="number of UAVs")
+    p.add_argument("--num-nodes", type=_positive_int, required=True, metavar="N", help="number of ground nodes")
+    p.add_argument("--episodes", type=_positive_int, default=50, help="evaluation episodes (seeds 10000, ...)")
     p.add_argument("--alpha", type=float, default=0.01, help="relocation penalty (node weight per metre) for alpha > 0")
     p.add_argument("--r-cov", type=float, default=None, help="coverage radius in metres (default 12)")
     p.add_argument("--planner", action="store_true",
                    help="also fly the full-information MILP re-planner on the same episodes and report its ratio")
     p.add_argument("--replan-every", type=_positive_int, default=1, metavar="K",
-                   help="re-planner: steps between MILP solves (default 1, every step)")
-    p.add_argument("--cache-dir", default="runs/cache")
-    p.add_argument("--no-cache", action="store_true")
-    p.add_argument("--json", action="store_true")
+                   help="re-planner: steps between MILP solves")
+    p.add_argument("--threads", type=_positive_int, default=1, help=THREADS_HELP)
+    p.add_argument("--cache-dir", default="runs/cache", help="where MILP solves are cached")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write the MILP cache")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
     p.set_defaults(func=cmd_milp)
 
-    p = subparsers.add_parser("plot-curves", help="learning curves (PNG) from progress CSVs")
+    p = subparsers.add_parser("plot-curves", help="learning curves (PNG) from progress CSVs", formatter_class=d)
     p.add_argument("csv", nargs="+", help="progress.csv files")
     p.add_argument("--label", action="append", default=None, help="one label per CSV, in order")
-    p.add_argument("--metric", default="charts/episode_coverage", help="CSV column (default charts/episode_coverage)")
+    p.add_argument("--metric", default="charts/episode_coverage", help="CSV column")
     p.add_argument("--window", type=_positive_int, default=5, help="moving-average window in updates")
     p.add_argument("--hline", action="append", type=_hline, default=None, metavar="LABEL=VALUE",
                    help="a labelled horizontal reference line (repeatable)")
-    p.add_argument("--title", default="")
-    p.add_argument("--out", required=True, metavar="PNG")
+    p.add_argument("--title", default="", help="figure title")
+    p.add_argument("--out", required=True, metavar="PNG", help="output PNG")
     p.set_defaults(func=cmd_plot_curves)
 
     p = subparsers.add_parser("table", help="results table (mean +- std over training seeds) from eval JSONs")
     p.add_argument("eval_json", nargs="+", help="files written by `uavlink eval --out`")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the rows as one JSON object on stdout")
     p.set_defaults(func=cmd_table)
 
     p = subparsers.add_parser("export", help="TorchScript export of the decentralized actor")
-    p.add_argument("checkpoint")
-    p.add_argument("--out", required=True, metavar="FILE")
+    p.add_argument("checkpoint", help="training checkpoint (.pt written by uavlink train)")
+    p.add_argument("--out", required=True, metavar="FILE", help="the exported actor (what `uavlink launch --checkpoint` flies)")
     p.set_defaults(func=cmd_export)
+
+
+class ArgumentDefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's defaults formatter, without "(default: None)" or "(default: False)" for flags and
+    options whose default is taken from elsewhere (their help says where)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default in (None, False) or "default" in (action.help or ""):
+            return action.help or ""
+        return super()._get_help_string(action)

@@ -136,8 +136,9 @@ class TrainConfig:
     """Width of the centralized critic's entity and pair embeddings."""
 
     # --- machinery --------------------------------------------------------------------
-    torch_threads: int = 2
-    """torch.set_num_threads for the run (the target machine has 2 cores)."""
+    torch_threads: int = 1
+    """torch.set_num_threads for the run. 1: on a 2-core machine that other work shares, 2 threads spin
+    and collapsed to 2-5 % of the one-thread speed (issue 12; `uavlink bench train` measures it)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and always at the end)."""
     out_dir: str = "runs"

@@ -60,15 +60,46 @@ def uav_xy_m(uav_global: torch.Tensor, p: WorldParams) -> np.ndarray:
     return decode_global_positions_m(uav_global.double().numpy(), p)
 
 
+class CheckpointPolicy:
+    """``policy(obs) -> force [B, M, 2]`` of a trained actor, deterministic (F_max tanh(mu)).
+
+    The one place that turns the env's observation dict into the actor's call; `uavlink eval`,
+    `uavlink animate CHECKPOINT` and anything else that plays a checkpoint go through it, so a
+    change of the observation or of the actor's signature is adapted here only.
+    ``no_messages`` runs the actor with every link down (each UAV attends to its own message only).
+    """
+
+    def __init__(self, actor: torch.nn.Module, config: Any, data: dict[str, Any], no_messages: bool = False) -> None:
+        self.actor, self.config, self.data, self.no_messages = actor, config, data, no_messages
+
+    def __call__(self, o: dict[str, torch.Tensor]) -> torch.Tensor:
+        comm = torch.zeros_like(o["comm_mask"]) if self.no_messages else o["comm_mask"]
+        return self.actor(o["self"], o["nodes"], o["node_mask"], comm)
+
+
+def checkpoint_policy(checkpoint: Any, *, no_messages: bool = False) -> tuple[CheckpointPolicy, WorldParams]:
+    """(policy_fn, training WorldParams) of a training checkpoint (a path or a loaded dict).
+
+    ``policy_fn(obs_dict)`` returns the force tensor [B, M, 2] for a DroneConnectVectorEnv observation;
+    it keeps the loaded ``actor``, its TrainConfig (``config``) and the checkpoint dict (``data``).
+    Raises CheckpointError for a file that is not a training checkpoint."""
+    data = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+    actor, cfg, world = load_actor(data)
+    return CheckpointPolicy(actor, cfg, data, no_messages), world
+
+
 def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BASE,
-            snapshot_every: int = SNAPSHOT_EVERY) -> dict[str, Any]:
+            snapshot_every: int = SNAPSHOT_EVERY, progress: bool = False) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy(obs) -> force [E,M,2]`` (None = zero force).
 
     Returns per-step arrays [E, T] of coverage, overlap and reward, the
     directed comm edges per step [E, T], node snapshots [E, S, N, 2] (m) of the
     states after steps snapshot_every, 2*snapshot_every, ... and the UAV
     positions [E, S, M, 2] at those snapshots and at the start [E, M, 2].
+    ``progress`` shows a tqdm bar (one tick per step of all episodes) on stderr.
     """
+    from tqdm import tqdm
+
     env = DroneConnectVectorEnv(episodes, params=p)
     obs, _ = env.reset(seed=seed_base)
     uav0 = uav_xy_m(env.global_state()[0], p)
@@ -77,7 +108,8 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
     edges = np.zeros((episodes, T))
     snaps, snap_uav = [], []
     with torch.no_grad():
-        for t in range(T):
+        for t in tqdm(range(T), desc=f"rollout ({episodes} episodes)", unit="step", file=sys.stderr,
+                      disable=not progress, dynamic_ncols=True, leave=False):
             edges[:, t] = obs["comm_mask"].sum(dim=(1, 2)).numpy()
             force = torch.zeros(episodes, p.num_uavs, 2) if policy is None else policy(obs)
             obs, reward, _, truncated, info = env.step(force)
@@ -102,10 +134,11 @@ def _cache_key(p: WorldParams, episodes: int, seed_base: int, snapshot_every: in
 
 def snapshot_bound(snapshots: np.ndarray, p: WorldParams, *, kind: str = "milp", alpha: float = 0.0,
                    uav_xy0: Optional[np.ndarray] = None, cache_dir: Optional[Path] = DEFAULT_CACHE,
-                   cache_tag: Optional[tuple] = None) -> dict[str, Any]:
+                   cache_tag: Optional[tuple] = None, progress: bool = False) -> dict[str, Any]:
     """Mean optimal (kind='milp') or greedy coverage over node snapshots [E, S, N, 2], optionally cached.
 
-    ``cache_tag`` = (episodes, seed_base, snapshot_every) names the snapshots for the cache key."""
+    ``cache_tag`` = (episodes, seed_base, snapshot_every) names the snapshots for the cache key.
+    ``progress`` shows a tqdm bar of the MILP solves on stderr (a cached bound needs none)."""
     from . import milp as milp_mod
 
     path = None
@@ -122,8 +155,13 @@ def snapshot_bound(snapshots: np.ndarray, p: WorldParams, *, kind: str = "milp",
                 pass  # a broken cache entry is recomputed
     t0 = time.perf_counter()
     if kind == "milp":
-        res = milp_mod.coverage_bound_over_snapshots(snapshots, p.num_uavs, p.coverage_radius_m, area_m=p.area_m,
-                                                     alpha=alpha, uav_xy0=uav_xy0)
+        from tqdm import tqdm
+
+        with tqdm(total=int(np.prod(snapshots.shape[:2])), desc=f"MILP bound (alpha={alpha:g})", unit="solve",
+                  file=sys.stderr, disable=not progress, dynamic_ncols=True, leave=False) as bar:
+            res = milp_mod.coverage_bound_over_snapshots(snapshots, p.num_uavs, p.coverage_radius_m,
+                                                         area_m=p.area_m, alpha=alpha, uav_xy0=uav_xy0,
+                                                         progress=lambda done, _total: bar.update(done - bar.n))
         per, all_opt = np.asarray(res.per_snapshot), bool(res.all_optimal)
     elif kind == "greedy":
         flat = snapshots.reshape(-1, *snapshots.shape[2:])
@@ -153,15 +191,17 @@ def _check_transfer(cfg, train_world: WorldParams, world: WorldParams) -> None:
 def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Optional[int] = None,
              num_nodes: Optional[int] = None, comm: Optional[str] = None, obs: Optional[str] = None,
              seed_base: int = EVAL_SEED_BASE, milp: bool = True, snapshot_every: int = SNAPSHOT_EVERY,
-             cache_dir: Optional[Path] = DEFAULT_CACHE, no_messages: bool = False) -> dict[str, Any]:
+             cache_dir: Optional[Path] = DEFAULT_CACHE, no_messages: bool = False,
+             progress: bool = False) -> dict[str, Any]:
     """Evaluate a checkpoint (path or loaded dict); see the module docstring for the fields.
 
     ``no_messages`` runs the trained actor with every link down (each UAV attends to its own
-    message only): how much the policy leans on communication, without retraining."""
+    message only): how much the policy leans on communication, without retraining.
+    ``progress`` shows tqdm bars (rollout, MILP solves) on stderr."""
     if episodes < 1:
         raise EvalError(f"episodes must be >= 1, got {episodes}")
-    data = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
-    actor, cfg, train_world = load_actor(data)
+    policy, train_world = checkpoint_policy(checkpoint, no_messages=no_messages)
+    actor, cfg, data = policy.actor, policy.config, policy.data
     changes = {k: v for k, v in dict(num_uavs=num_uavs, num_nodes=num_nodes, comm=comm, obs=obs).items()
                if v is not None}
     try:
@@ -172,12 +212,8 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
     rounds = int(getattr(actor, "num_rounds", 0)) if cfg.decentralized else 0
     msg_dim = int(getattr(actor, "message_dim", 0))
 
-    def policy(o):
-        comm = torch.zeros_like(o["comm_mask"]) if no_messages else o["comm_mask"]
-        return actor(o["self"], o["nodes"], o["node_mask"], comm)
-
     t0 = time.perf_counter()
-    r = rollout(policy, world, episodes, seed_base, snapshot_every)
+    r = rollout(policy, world, episodes, seed_base, snapshot_every, progress=progress)
     ep_cov = r["coverage"].mean(1)
     out: dict[str, Any] = {
         "preset": cfg.preset, "trained": {"num_uavs": train_world.num_uavs, "num_nodes": train_world.num_nodes,
@@ -199,7 +235,7 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
         out["checkpoint"] = str(checkpoint)
     if milp:
         b = snapshot_bound(r["snapshots"], world, cache_dir=cache_dir,
-                           cache_tag=(episodes, seed_base, snapshot_every))
+                           cache_tag=(episodes, seed_base, snapshot_every), progress=progress)
         idx = np.arange(snapshot_every - 1, world.episode_steps, snapshot_every)
         out.update({
             "milp_bound": b["mean_coverage"], "milp_ratio": out["coverage_mean"] / max(b["mean_coverage"], 1e-12),
@@ -212,17 +248,18 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
 
 def milp_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, alpha: float = 0.01,
                 seed_base: int = EVAL_SEED_BASE, snapshot_every: int = SNAPSHOT_EVERY,
-                cache_dir: Optional[Path] = DEFAULT_CACHE) -> dict[str, Any]:
+                cache_dir: Optional[Path] = DEFAULT_CACHE, progress: bool = False) -> dict[str, Any]:
     """`uavlink milp`: alpha = 0 (teleport bound), alpha > 0 (relocation-penalised, from the UAV start
-    positions of each episode) and greedy, on the node snapshots of the evaluation episodes."""
+    positions of each episode) and greedy, on the node snapshots of the evaluation episodes.
+    ``progress`` shows tqdm bars of the MILP solves on stderr."""
     if episodes < 1:
         raise EvalError(f"episodes must be >= 1, got {episodes}")
     r = rollout(None, p, episodes, seed_base, snapshot_every)
     tag = (episodes, seed_base, snapshot_every)
-    a0 = snapshot_bound(r["snapshots"], p, cache_dir=cache_dir, cache_tag=tag)
+    a0 = snapshot_bound(r["snapshots"], p, cache_dir=cache_dir, cache_tag=tag, progress=progress)
     uav0 = np.broadcast_to(r["uav0"][:, None], r["snapshots"].shape[:2] + r["uav0"].shape[1:])
     ap = snapshot_bound(r["snapshots"], p, alpha=alpha, uav_xy0=np.ascontiguousarray(uav0),
-                        cache_dir=cache_dir, cache_tag=tag)
+                        cache_dir=cache_dir, cache_tag=tag, progress=progress)
     gr = snapshot_bound(r["snapshots"], p, kind="greedy", cache_dir=cache_dir, cache_tag=tag)
     strip = lambda d: {k: v for k, v in d.items() if k != "per_snapshot"}  # noqa: E731
     return {

@@ -41,6 +41,7 @@ from .actor import build_actor
 from .checkpoint import CheckpointError, config_of, load_checkpoint, save_checkpoint
 from .config import TrainConfig
 from .critic import build_critic
+from .interrupt import StopRequest
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -195,6 +196,8 @@ class TrainResult:
     final_coverage: float
     """Mean per-step coverage of the last rollout."""
     steps_per_s: float
+    interrupted: bool = False
+    """Ctrl-C stopped the run after a whole update; ``checkpoint`` holds that update."""
 
 
 def build_run(cfg: TrainConfig, generator: torch.Generator):
@@ -221,7 +224,8 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     if resume is not None:
         ckpt = load_checkpoint(resume)
         cfg_stored, _ = config_of(ckpt)
-        cfg = cfg_stored.replace(total_steps=max(cfg.total_steps, cfg_stored.total_steps), progress=cfg.progress)
+        cfg = cfg_stored.replace(total_steps=max(cfg.total_steps, cfg_stored.total_steps), progress=cfg.progress,
+                                 torch_threads=cfg.torch_threads)
     torch.set_num_threads(cfg.torch_threads)
     gen = torch.Generator().manual_seed(cfg.seed)
     world, actor, critic, value_norm, opt_a, opt_c = build_run(cfg, gen)
@@ -285,6 +289,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     steps_at_start = global_step
     ckpt_path = run_dir / "checkpoints" / "latest.pt"
     last_cov = float("nan")
+    stop = StopRequest().install()
 
     for update in range(start_update, cfg.num_updates + 1):
         frac = 1.0 - (update - 1.0) / cfg.num_updates
@@ -429,7 +434,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
         csv_file.flush()
         bar.update(B * T)
         bar.set_postfix(sps=f"{sps:.0f}", cov=f"{last_cov:.3f}", rew=f"{row['charts/reward']:.3f}")
-        if update % cfg.checkpoint_every == 0 or update == cfg.num_updates:
+        if update % cfg.checkpoint_every == 0 or update == cfg.num_updates or stop.requested:
             payload = {
                 "config": cfg.to_dict(), "world": world.to_dict(), "actor": actor.state_dict(),
                 "critic": critic.state_dict(), "value_norm": value_norm.state_dict(),
@@ -438,11 +443,14 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
             }
             save_checkpoint(run_dir / "checkpoints" / f"step_{global_step:09d}.pt", payload)
             ckpt_path = save_checkpoint(run_dir / "checkpoints" / "latest.pt", payload)
+        if stop.requested:
+            break
 
+    stop.restore()
     bar.close()
     writer.close()
     csv_file.close()
     envs.close()
     elapsed = time.perf_counter() - t_start
     return TrainResult(run_dir, ckpt_path, global_step, last_cov,
-                       (global_step - steps_at_start) / max(elapsed, 1e-9))
+                       (global_step - steps_at_start) / max(elapsed, 1e-9), interrupted=stop.requested)
