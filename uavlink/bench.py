@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import re
 import sys
 import time
 from typing import Any, Callable
@@ -37,11 +38,31 @@ TARGET_BATCHED = 6.0e6   # agent-steps/s at 4096 envs (SPEC section 8)
 TARGET_SINGLE = 2.0e4    # agent-steps/s for one env
 
 
+def plain_help(doc: str | None) -> str:
+    """A module docstring as `--help` text: without the reST/markdown markup (``code``, **bold**)."""
+    return re.sub(r"`+([^`]+)`+", r"\1", (doc or "").replace("**", ""))
+
+
+def bench_subparsers(sub: Any) -> Any:
+    """The sub-commands of ``uavlink bench`` (made on first use), so other modules add theirs."""
+    bench = sub.choices.get("bench")
+    if bench is None:
+        bench = sub.add_parser("bench", help="benchmarks (SPEC section 8): env, train, flight",
+                               description="Benchmarks (SPEC section 8), never timed tests: bench env (env "
+                                           "throughput), bench train (training env-steps/s by torch threads), "
+                                           "bench flight (vehicles + agents in real time). Each prints a table, "
+                                           "or one JSON object with --json.")
+        bench.set_defaults(func=lambda args: (bench.print_help(sys.stderr), 2)[1])
+    for act in bench._actions:   # argparse keeps no public handle on a parser's subparsers
+        if isinstance(act, argparse._SubParsersAction):
+            return act
+    return bench.add_subparsers(dest="bench_command", metavar="BENCH")
+
+
 def register(subparsers: Any) -> None:
-    bench = subparsers.add_parser("bench", help="benchmarks (SPEC section 8)")
-    sub = bench.add_subparsers(dest="bench_command", metavar="BENCH")
+    sub = bench_subparsers(subparsers)
     env = sub.add_parser("env", help="env throughput table (agent-steps/s), with VMAS dispersion when installed",
-                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                         description=plain_help(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
     env.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     env.add_argument("--device", default="cpu", help="torch device of the batched rows (default: cpu)")
     env.add_argument("--steps", type=int, default=None,
@@ -52,7 +73,6 @@ def register(subparsers: Any) -> None:
     env.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
     env.add_argument("--no-vmas", action="store_true", help="skip VMAS even when installed")
     env.set_defaults(func=_run_env)
-    bench.set_defaults(func=lambda args: (bench.print_help(sys.stderr), 2)[1])
 
 
 # ---------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from typing import Sequence
 # importable (an optional part not installed) is skipped, not faked.
 SUBCOMMAND_MODULES = (
     "uavlink.bench",
+    "policy.bench",
     "uavlink.env.animate",
     "policy.cli",
     "uavlink.flight.cli",

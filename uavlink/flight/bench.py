@@ -334,21 +334,12 @@ def _rt_line(r: dict[str, Any]) -> str:
             f"load {r['loadavg_before']}")
 
 
-def _bench_subparsers(sub: Any) -> Any:
-    """The ``uavlink bench`` parser's sub-commands (``uavlink.bench`` registers ``bench env`` first)."""
-    bench = sub.choices.get("bench")
-    if bench is None:
-        bench = sub.add_parser("bench", help="benchmarks (SPEC section 8)")
-    for act in bench._actions:   # argparse keeps no public handle on a parser's subparsers
-        if isinstance(act, argparse._SubParsersAction):
-            return act
-    return bench.add_subparsers(dest="bench_command", metavar="BENCH")
-
-
 def register(sub: Any) -> None:
-    p = _bench_subparsers(sub).add_parser(
+    from uavlink.bench import bench_subparsers, plain_help
+
+    p = bench_subparsers(sub).add_parser(
         "flight", help="flight stack: vehicles + agents in real time, latency, memory, lockstep speed-up",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=plain_help(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     p.add_argument("--counts", default="10,25,50", help="vehicle (= agent) counts of the real-time runs")
     p.add_argument("--seconds", type=float, default=10.0, help="mission seconds per real-time run (after startup)")

@@ -1,0 +1,193 @@
+"""``uavlink bench train``: training env-steps/s at the default torch threads, against 1 and 2 threads.
+
+On a 2-core machine that other work shares, 2 torch threads made 108-251
+env-steps/s against 5,300-6,700 with one thread (issue 12): the OpenMP
+workers spin for a core that is not free. This measures it where you are.
+
+Each case is its own ``uavlink train`` process (preset ours, 5x10 RC+PO,
+--steps S, a scratch run folder), so it starts fresh thread pools exactly
+as a user's command does. The ``default`` case passes no --threads; the
+others pass --threads T for each T of --threads (default 1,2). The figure
+is the trainer's own env-steps/s (charts/sps of the last progress.csv row:
+env steps over the training time after the warm-up), read from the run
+folder, so a case stopped at --timeout-s still reports what it reached.
+
+The acceptance (issue 12): the default runs at least 0.8 x as fast as one
+thread, also with both cores busy. Every case carries the 1-minute load
+average before and after it. Output: a table on stdout, or one JSON object
+with --json (progress on stderr).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+TARGET_RATIO = 0.8
+"""default threads / one thread, at least (issue 12)."""
+
+
+def _loadavg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def _last_row(csv_path: Path) -> dict[str, str] | None:
+    try:
+        with open(csv_path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError:
+        return None
+    return rows[-1] if rows else None
+
+
+def run_case(label: str, threads: int | None, steps: int, scratch: Path, timeout_s: float,
+             extra: list[str]) -> dict[str, Any]:
+    """One ``uavlink train`` process; its env-steps/s from the run folder's progress.csv."""
+    run = f"bench-{label}"
+    scratch.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "uavlink", "train", "--steps", str(steps), "--no-progress", "--out", str(scratch),
+           "--run-name", run, *extra] + ([] if threads is None else ["--threads", str(threads)])
+    load0 = _loadavg()
+    t0 = time.perf_counter()
+    timed_out = False
+    with open(scratch / f"{run}.log", "w") as log:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            timed_out = True
+            proc.kill()
+            proc.wait()
+    wall = time.perf_counter() - t0
+    row = _last_row(scratch / run / "progress.csv")
+    cfg_path = scratch / run / "config.json"
+    used = json.loads(cfg_path.read_text()).get("torch_threads") if cfg_path.is_file() else threads
+    out: dict[str, Any] = {
+        "case": label, "threads_arg": threads, "torch_threads": used, "steps_asked": steps,
+        "steps_done": int(row["global_step"]) if row else 0,
+        "env_steps_per_s": float(row["charts/sps"]) if row else None,
+        "process_cpu_s": float(row["time/process_cpu_s"]) if row else None,
+        "wall_s": round(wall, 2), "timed_out": timed_out, "rc": proc.returncode,
+        "loadavg_before": load0, "loadavg_after": _loadavg(),
+    }
+    if proc.returncode != 0 and not timed_out:
+        out["error"] = (scratch / f"{run}.log").read_text()[-500:]
+    return out
+
+
+def bench_train(steps: int, threads: list[int], timeout_s: float, extra: list[str] | None = None,
+                repeats: int = 1, note: Any = None) -> dict[str, Any]:
+    """Every case ``repeats`` times, the cases interleaved (so a change of load hits all of them);
+    each case reports its fastest run."""
+    best: dict[str, dict[str, Any]] = {}
+    with tempfile.TemporaryDirectory(prefix="uavlink-bench-train-") as tmp:
+        scratch = Path(tmp)
+        for r in range(repeats):
+            for label, t in [("default", None)] + [(f"threads={t}", t) for t in threads]:
+                if note:
+                    note(f"bench train: {label}, {steps} steps (round {r + 1} of {repeats})")
+                c = run_case(label, t, steps, scratch / f"r{r}", timeout_s, list(extra or []))
+                old = best.get(label)
+                if old is None or (c["env_steps_per_s"] or 0) > (old["env_steps_per_s"] or 0):
+                    best[label] = c
+    cases = list(best.values())
+    by = {c["case"]: c for c in cases}
+    one = by.get("threads=1", {}).get("env_steps_per_s")
+
+    def ratio(label: str) -> float | None:
+        v = by.get(label, {}).get("env_steps_per_s")
+        return None if v is None or not one else v / one
+
+    r_default = ratio("default")
+    return {
+        "bench": "train", "steps": steps, "timeout_s": timeout_s, "repeats": repeats, "cases": cases,
+        "ratio_default_vs_1": r_default, "ratio_2_vs_1": ratio("threads=2"),
+        "target_ratio": TARGET_RATIO, "met": None if r_default is None else r_default >= TARGET_RATIO,
+        "cpu_count": os.cpu_count(), "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
+    }
+
+
+def table(res: dict[str, Any]) -> str:
+    lines = [f"uavlink bench train: preset ours 5x10 RC+PO, {res['steps']:,} env steps per case "
+             f"(each a `uavlink train` process, best of {res['repeats']}), {res['cpu_count']} CPUs",
+             f"{'case':<12} {'threads':>7} {'env-steps/s':>12} {'vs 1 thread':>11} {'steps done':>10} "
+             f"{'wall s':>7} {'load avg before/after (1 min)':>30}"]
+    one = next((c["env_steps_per_s"] for c in res["cases"] if c["case"] == "threads=1"), None)
+    for c in res["cases"]:
+        sps = c["env_steps_per_s"]
+        rel = f"{sps / one:.2f}x" if sps is not None and one else "-"
+        la = lambda v: "-" if not v else f"{v[0]:.2f}"  # noqa: E731
+        flag = " (timed out)" if c["timed_out"] else (" (failed)" if c["rc"] else "")
+        lines.append(f"{c['case']:<12} {c['torch_threads'] if c['torch_threads'] is not None else '-':>7} "
+                     f"{'-' if sps is None else f'{sps:,.0f}':>12} {rel:>11} {c['steps_done']:>10,} "
+                     f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>30}{flag}")
+    r = res["ratio_default_vs_1"]
+    lines.append(f"default / 1 thread: {'-' if r is None else f'{r:.2f}'} (target >= {res['target_ratio']}: "
+                 f"{'met' if res['met'] else 'not met' if res['met'] is False else 'not measured'})")
+    return "\n".join(lines)
+
+
+def _threads_list(text: str) -> list[int]:
+    try:
+        out = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if any(t < 1 for t in out):
+        raise argparse.ArgumentTypeError(f"thread counts must be >= 1, got {text!r}")
+    return out
+
+
+def _positive(kind: type):
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+        return v
+    return parse
+
+
+def run(args: argparse.Namespace) -> int:
+    extra = ["--num-envs", str(args.num_envs)] if args.num_envs else []
+    res = bench_train(args.steps, args.threads, args.timeout_s, extra, repeats=args.repeats,
+                      note=lambda m: print(m, file=sys.stderr, flush=True))
+    failed = [c for c in res["cases"] if c["rc"] and not c["timed_out"]]
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(table(res))
+    for c in failed:
+        print(f"uavlink bench train: case {c['case']} failed (rc {c['rc']}): {c.get('error', '').strip()}",
+              file=sys.stderr)
+    return 1 if failed else 0
+
+
+def register(sub: Any) -> None:
+    from uavlink.bench import bench_subparsers, plain_help
+
+    p = bench_subparsers(sub).add_parser(
+        "train", help="training env-steps/s: the default torch threads against 1 and 2 threads",
+        description=plain_help(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--steps", type=_positive(int), default=50_000,
+                   help="env steps per case (rounded up to whole updates; default 50000)")
+    p.add_argument("--threads", type=_threads_list, default=[1, 2], metavar="T,T",
+                   help="thread counts to run besides the default (default 1,2)")
+    p.add_argument("--timeout-s", type=_positive(float), default=180.0,
+                   help="stop a case after this many seconds and report the steps/s it reached (default 180)")
+    p.add_argument("--repeats", type=_positive(int), default=1,
+                   help="runs of each case, interleaved; the fastest is reported (default 1)")
+    p.add_argument("--num-envs", type=_positive(int), default=None, help="parallel envs (default: the preset's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
+    p.set_defaults(func=run)

@@ -1,0 +1,65 @@
+"""Issue 12 on the training side: thread defaults, `bench train`, whole updates, Ctrl-C, checkpoint kinds."""
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from policy.checkpoint import load_checkpoint
+from policy.config import TrainConfig
+from uavlink.cli import build_parser
+
+TINY = ["--num-uavs", "2", "--num-nodes", "2", "--num-envs", "8", "--num-steps", "20", "--no-progress"]
+
+
+def _uavlink(*args, timeout=120, **kw):
+    return subprocess.run([sys.executable, "-m", "uavlink", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, **kw)
+
+
+def test_train_eval_and_milp_default_to_one_torch_thread():
+    assert TrainConfig().torch_threads == 1
+    parser = build_parser()
+    assert parser.parse_args(["eval", "x.pt"]).threads == 1
+    assert parser.parse_args(["milp", "--num-uavs", "2", "--num-nodes", "2"]).threads == 1
+
+
+def test_bench_train_reports_default_against_one_thread():
+    r = _uavlink("bench", "train", "--steps", "3200", "--threads", "1", "--json", timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout)
+    cases = {c["case"]: c for c in res["cases"]}
+    assert set(cases) == {"default", "threads=1"}
+    assert cases["default"]["threads_arg"] is None and cases["default"]["torch_threads"] == 1
+    assert cases["threads=1"]["torch_threads"] == 1
+    for c in cases.values():
+        assert c["steps_done"] == 3200 and c["env_steps_per_s"] > 0 and c["loadavg_before"] is not None
+    assert res["ratio_default_vs_1"] == pytest.approx(cases["default"]["env_steps_per_s"]
+                                                      / cases["threads=1"]["env_steps_per_s"])
+    assert res["target_ratio"] == 0.8 and isinstance(res["met"], bool)
+
+
+def test_train_steps_round_up_to_whole_updates_and_say_so(tmp_path):
+    r = _uavlink("train", *TINY, "--steps", "1000", "--out", tmp_path, "--run-name", "r", "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "--steps 1000 rounded up to 1120 (7 whole updates of 8 envs x 20 steps = 160)" in r.stderr
+    assert json.loads(r.stdout)["global_step"] == 1120
+
+
+def test_ctrl_c_in_train_saves_a_checkpoint_and_says_where(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "uavlink", "train", *TINY, "--steps", "10000000", "--out",
+                             str(tmp_path), "--run-name", "r"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    csv = tmp_path / "r" / "progress.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not csv.is_file() or len(csv.read_text().splitlines()) < 3):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    ckpt = tmp_path / "r" / "checkpoints" / "latest.pt"
+    assert f"saved {ckpt}" in err and "--resume" in err
+    data = load_checkpoint(ckpt)
+    assert data["global_step"] == data["update"] * 160 >= 2 * 160
