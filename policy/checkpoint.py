@@ -34,6 +34,7 @@ from uavlink.world import WorldParams
 from .actor import build_actor
 from .config import ConfigError, TrainConfig
 from .critic import build_critic
+from .filekind import TRAINING, wrong_kind_hint
 
 FORMAT = "uavlink-policy"
 VERSION = 1
@@ -67,6 +68,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(p, "no such file")
     if not zipfile.is_zipfile(p):
         raise CheckpointError(p, "not a torch checkpoint (not a torch.save zip archive)")
+    hint = wrong_kind_hint(p, TRAINING)
+    if hint:  # the exported actor: say which command takes it instead of quoting torch.load's advice
+        raise CheckpointError(p, hint)
     try:
         data = torch.load(p, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:

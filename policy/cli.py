@@ -237,7 +237,8 @@ THREADS_HELP = ("torch threads (default 1: on a busy 2-core machine 2 threads sp
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    d = ArgumentDefaultsHelpFormatter
+    from uavlink.helpfmt import DefaultsHelpFormatter as d
+
     p = subparsers.add_parser("train", help="train a policy with CTDE PPO", formatter_class=d,
                               description="Train a policy with CTDE PPO. The run folder OUT/RUN_NAME gets "
                                           "config.json, progress.csv, tb/ and checkpoints/ (latest.pt, and one "
@@ -332,12 +333,3 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="the exported actor (what `uavlink launch --checkpoint` flies)")
     p.set_defaults(func=cmd_export)
 
-
-class ArgumentDefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """argparse's defaults formatter, without "(default: None)" or "(default: False)" for flags and
-    options whose default is taken from elsewhere (their help says where)."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        if action.default in (None, False) or "default" in (action.help or ""):
-            return action.help or ""
-        return super()._get_help_string(action)

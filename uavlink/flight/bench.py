@@ -227,7 +227,7 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
 def run_lockstep(mission_path: Path, checkpoint: Path | None, out: Path, port_base: int,
                  agents_per_process: int = 1, duration_s: float | None = None) -> dict[str, Any]:
     """``uavlink launch MISSION --lockstep`` and its speed-up, whole flight and per phase."""
-    cmd = [sys.executable, "-m", "uavlink", "launch", str(mission_path), "--lockstep", "--out", str(out), "--quiet",
+    cmd = [sys.executable, "-m", "uavlink", "launch", str(mission_path), "--lockstep", "--out", str(out), "--quiet", "--force",
            "--port-base", str(port_base), "--agents-per-process", str(agents_per_process)]
     if checkpoint is not None:
         cmd += ["--checkpoint", str(checkpoint)]

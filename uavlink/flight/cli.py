@@ -1,12 +1,14 @@
-"""Subcommands of the flight stack: ``uavlink launch``, ``uavlink replay`` and ``uavlink bench flight``."""
+"""Subcommands of the flight stack: ``uavlink launch``, ``uavlink missions``, ``uavlink replay`` and
+``uavlink bench flight``."""
 from __future__ import annotations
 
 from typing import Any
 
 
 def register(sub: Any) -> None:
-    from . import bench, launch, replay
+    from . import bench, catalog, launch, replay
 
     launch.register(sub)
+    catalog.register(sub)
     replay.register(sub)
     bench.register(sub)

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import atexit
 import json
+import math
 import os
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -19,8 +21,10 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from .catalog import MissionNotFound, find_mission
 from .host import Ports
 from .mission import DEFAULT_MISSION, Mission, MissionError, load_mission
+from .progress import ProgressLine
 
 
 class LaunchError(RuntimeError):
@@ -86,21 +90,64 @@ class Runner:
             return ""
 
 
-def _progress(st: dict[str, Any], tty: bool) -> str:
-    cov = st.get("coverage")
-    modes = ",".join(m.replace("AUTO.", "") for m in st.get("modes", []))
-    line = (f"t={st['t']:6.1f}s  {st['phase']:<8} step {st['step']:>4}  coverage "
-            f"{'  -  ' if cov is None else f'{cov:5.2f}'}  links {st.get('links') if st.get('links') is not None else '-'}"
-            f"  modes [{modes}]  wall {st.get('wall', 0):.1f}s")
-    return ("\r" + line[:200] + "\033[K") if tty else line
+def check_args(duration_s: float | None, speedup: float, agents_per_process: int, port_base: int | None) -> str | None:
+    """The launch options that a child process would otherwise die on, checked up front: the problem
+    in one line, or None."""
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        return f"--duration must be a positive number of seconds, got {duration_s:g}"
+    if not (math.isfinite(speedup) and speedup > 0):
+        return f"--speedup must be a positive number (1 = real time), got {speedup:g}"
+    if agents_per_process < 1:
+        return f"--agents-per-process must be >= 1, got {agents_per_process}"
+    if port_base is not None and not 1024 <= port_base <= 65535 - 2200 - 200:
+        return f"--port-base must be in 1024..{65535 - 2400} (the launch uses PORT .. PORT+2100+M), got {port_base}"
+    return None
+
+
+RUN_FILES = ("summary.json", "host.json", "events.jsonl", "world.jsonl", "deliveries.jsonl")
+
+
+def existing_run(out: Path) -> str | None:
+    """The non-empty trace file that shows ``out`` already holds a flight, or None. A launch that
+    never flew (a port clash, say) leaves only run.json and logs/, and may be retried in place."""
+    if not out.is_dir():
+        return None
+    for f in [out / n for n in RUN_FILES] + sorted(out.glob("vehicle-*.tlog")):
+        if f.is_file() and f.stat().st_size > 0:
+            return f.name
+    return None
+
+
+_BIND = (re.compile(r"cannot bind UDP ([\d.]+):(\d+)"), re.compile(r"bind on address \('([\d.]+)', (\d+)\)"))
+
+
+def port_clash(log_text: str) -> str | None:
+    """A one-line explanation when a child's log shows a UDP port already taken, or None."""
+    if "in use" not in log_text.lower():
+        return None
+    for rx in _BIND:
+        m = rx.search(log_text)
+        if m:
+            return (f"UDP port {m.group(2)} on {m.group(1)} is already in use (another uavlink launch, "
+                    f"autopilot-sim or PX4 SITL?); pass --port-base P to move every port of this launch "
+                    f"(vehicles P.. and P+1000.., host P+2000, mesh P+2100..)")
+    return None
 
 
 def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, speedup: float = 1.0,
            duration_s: float | None = None, out: str | Path | None = None, port_base: int | None = None,
            agents_per_process: int = 1, checkpoint: str | None = None, max_wall_s: float | None = None,
-           quiet: bool = False, backend: str = "pymavlink") -> int:
-    mission_path = Path(mission_path) if mission_path else DEFAULT_MISSION
+           quiet: bool = False, backend: str = "pymavlink", force: bool = False) -> int:
     err = sys.stderr
+    problem = check_args(duration_s, speedup, agents_per_process, port_base)
+    if problem:
+        print(f"uavlink launch: {problem}", file=err)
+        return 2
+    try:
+        mission_path = find_mission(mission_path) if mission_path else DEFAULT_MISSION
+    except MissionNotFound as exc:
+        print(f"uavlink launch: {exc}", file=err)
+        return 2
     if backend == "mavsdk" and (lockstep or speedup != 1.0):
         print("uavlink launch: --backend mavsdk runs in real time only (--speedup 1, no --lockstep): "
               "MAVSDK's timers are wall-clock", file=err)
@@ -120,12 +167,23 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
     except ActorLoadError as exc:
         where = ("--checkpoint" if checkpoint else
                  f"mission key 'checkpoint' = {mission.checkpoint!r} in {mission_path} (relative to the mission file)")
+        from policy.filekind import EXPORTED, wrong_kind_hint
+
+        kind = wrong_kind_hint(ckpt, EXPORTED)
+        if kind:  # a training checkpoint: say how to export it rather than "likely corrupted"
+            print(f"uavlink launch: {ckpt} (from {where}): {kind}", file=err)
+            return 2
         hint = "" if ckpt.exists() else (
             "; export a trained actor there with `uavlink export CHECKPOINT --out "
             f"{ckpt}`, or pass --checkpoint ACTOR.pt")
         print(f"uavlink launch: {exc} (from {where}){hint}", file=err)
         return 2
     out = Path(out) if out else Path("runs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    held = existing_run(out)
+    if held and not force:
+        print(f"uavlink launch: {out} already holds a run ({held}); pass --force to overwrite it, "
+              f"or choose another --out", file=err)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     stale = list(out.glob("vehicle-*.tlog")) + list((out / "logs").glob("*"))
     for f in stale + [out / n for n in ("events.jsonl", "summary.json", "summary.png", "host.json")]:
@@ -186,7 +244,9 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
             except queue.Empty:
                 line = ""
             if line is None or host.poll() is not None and lines_q.empty() and line == "":
-                return fail(host.name, f"exited with {host.poll()} before it was ready\n{host.log_tail()}")
+                code = host.wait(5.0)   # its stdout closed first: wait for the exit code, not None
+                tail = host.log_tail()
+                return fail(host.name, port_clash(tail) or f"exited with {code} before it was ready\n{tail}")
             if line and json.loads(line).get("type") == "ready":
                 break
             if time.monotonic() - t0 > 30:
@@ -204,6 +264,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
             runners.append(r)
             agents.append(r)
         tty = err.isatty()
+        progress = ProgressLine(mission.steps)
         host_stopped = False
         agents_gone = 0.0
         last_print = 0.0
@@ -234,7 +295,9 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 if st.get("type") == "status" and not quiet:
                     now = time.monotonic()
                     if tty or now - last_print > 2.0:
-                        print(_progress(st, tty), file=err, end="" if tty else "\n", flush=True)
+                        text = progress.line(st)
+                        print(("\r" + text[:200] + "\033[K") if tty else text, file=err, end="" if tty else "\n",
+                              flush=True)
                         last_print = now
                 elif st.get("type") == "done":
                     done_rc = st.get("rc")
@@ -242,7 +305,8 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 code = a.poll()
                 if code not in (None, 0) and not getattr(a, "_reported", False):
                     a._reported = True
-                    print(f"\nuavlink launch: {a.name} exited with {code}\n{a.log_tail()}", file=err)
+                    tail = a.log_tail()
+                    print(f"\nuavlink launch: {a.name} exited with {code}\n{port_clash(tail) or tail}", file=err)
                     rc = rc or 4
             if host.poll() is not None and lines_q.empty():
                 break
@@ -292,20 +356,34 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("launch", help="fly a mission: autopilot_sim vehicles, world, radio and N agents")
-    p.add_argument("mission", nargs="?", default=None, help=f"mission TOML (default {DEFAULT_MISSION.name})")
+    from uavlink.helpfmt import DefaultsHelpFormatter as d
+
+    p = sub.add_parser("launch", help="fly a mission: autopilot_sim vehicles, world, radio and N agents",
+                       formatter_class=d,
+                       description="Fly a mission through MAVLink: the host process (autopilot_sim vehicles, "
+                                   "the world, the radio) and the companion agents. Writes the run directory "
+                                   "(README: Missions and run directories).")
+    p.add_argument("mission", nargs="?", default=None,
+                   help=f"a mission TOML, or the name of a bundled one (`uavlink missions`; "
+                        f"default {DEFAULT_MISSION.stem})")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--speedup", type=float, default=None, help="free-running sim at X times real time")
+    g.add_argument("--speedup", type=float, default=None, help="free-running sim at X times real time (default 1)")
     g.add_argument("--lockstep", action="store_true", help="deterministic lockstep (the trace tests use it)")
-    p.add_argument("--duration", type=float, default=None, help="mission time in seconds (overrides the file)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="mission time in seconds (default: the mission file's duration_s)")
     p.add_argument("--out", default=None, help="run directory (default runs/<mission>-<time>)")
-    p.add_argument("--port-base", type=int, default=None, help="move every UDP port (default: PX4 SITL ports)")
-    p.add_argument("--agents-per-process", type=int, default=1)
-    p.add_argument("--checkpoint", default=None, help="override the mission's checkpoint")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--force", action="store_true", help="overwrite --out when it already holds a run")
+    p.add_argument("--port-base", type=int, default=None,
+                   help="move every UDP port: vehicles PORT.. and PORT+1000.., host PORT+2000, mesh PORT+2100.. "
+                        "(default: PX4 SITL's 14540.. / 14580.., host 15000, mesh 15100..)")
+    p.add_argument("--agents-per-process", type=int, default=1,
+                   help="agents sharing one process (each keeps its own sockets and actor)")
+    p.add_argument("--checkpoint", default=None,
+                   help="exported actor to fly (default: the mission's checkpoint key)")
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
-                   help="the agents' vehicle side: pymavlink (default, any mode) or MAVSDK (real time only)")
-    p.set_defaults(func=lambda a: launch(a.mission, lockstep=a.lockstep, speedup=a.speedup or 1.0,
+                   help="the agents' vehicle side: pymavlink (any mode) or MAVSDK (real time only)")
+    p.set_defaults(func=lambda a: launch(a.mission, lockstep=a.lockstep, speedup=1.0 if a.speedup is None else a.speedup,
                                          duration_s=a.duration, out=a.out, port_base=a.port_base,
                                          agents_per_process=a.agents_per_process, checkpoint=a.checkpoint,
-                                         quiet=a.quiet, backend=a.backend))
+                                         quiet=a.quiet, backend=a.backend, force=a.force))

@@ -44,8 +44,19 @@ from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldPara
 
 EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "move_nodes")
 
-#: default location of the shipped missions (the repository's missions/ folder)
-MISSIONS_DIR = Path(__file__).resolve().parents[2] / "missions"
+def _missions_dir() -> Path:
+    """The bundled missions: the package ``uavlink.missions`` (the repository's missions/ folder, mapped
+    by pyproject.toml, so editable and wheel installs both find it); a checkout that is not installed
+    falls back to the folder itself."""
+    try:
+        import uavlink.missions as bundled
+    except ImportError:
+        return Path(__file__).resolve().parents[2] / "missions"
+    return Path(bundled.__file__).resolve().parent
+
+
+#: where the shipped missions live
+MISSIONS_DIR = _missions_dir()
 DEFAULT_MISSION = MISSIONS_DIR / "relay_5x10.toml"
 
 
