@@ -69,8 +69,11 @@ def _positive_float(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="autopilot-sim",
+                                usage="autopilot-sim [-h] --count N [options]\n       autopilot-sim bench [--counts ...] [--json]",
                                 description="Simulate N MAVLink autopilots (PX4 SITL ports: vehicle i listens "
-                                            "on 14580+i and sends to 14540+i).")
+                                            "on 14580+i and sends to 14540+i).",
+                                epilog="autopilot-sim bench: how many vehicles run in real time, and the lockstep "
+                                       "speed-up (autopilot-sim bench --help for its options).")
     p.add_argument("--count", type=_positive_int, required=True, help="number of vehicles (sysid 1..N)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speedup", type=_positive_float, default=None, help="sim clock speed-up (default 1)")

@@ -159,6 +159,12 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         return 2
     if duration_s is not None:
         mission = mission.replace(duration_s=float(duration_s))
+    out = Path(out) if out else Path("runs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    held = existing_run(out)
+    if held and not force:
+        print(f"uavlink launch: {out} already holds a run ({held}); pass --force to overwrite it, "
+              f"or choose another --out", file=err)
+        return 2
     ckpt = Path(checkpoint) if checkpoint else mission.checkpoint_path()
     from .policy import Actor, ActorLoadError
 
@@ -177,12 +183,6 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
             "; export a trained actor there with `uavlink export CHECKPOINT --out "
             f"{ckpt}`, or pass --checkpoint ACTOR.pt")
         print(f"uavlink launch: {exc} (from {where}){hint}", file=err)
-        return 2
-    out = Path(out) if out else Path("runs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    held = existing_run(out)
-    if held and not force:
-        print(f"uavlink launch: {out} already holds a run ({held}); pass --force to overwrite it, "
-              f"or choose another --out", file=err)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     stale = list(out.glob("vehicle-*.tlog")) + list((out / "logs").glob("*"))

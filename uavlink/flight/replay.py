@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from .mission import load_mission
-from .policy import Actor, AgentDecision, StepInputs, emb_digest, f32_b64, neighbour_slots
+from .mission import MissionError, load_mission
+from .policy import Actor, ActorLoadError, AgentDecision, StepInputs, emb_digest, f32_b64, neighbour_slots
 from .summary import read_jsonl
 from .traces import read_tlog, sample_near
 
@@ -28,10 +28,32 @@ class ReplayError(RuntimeError):
     """The run cannot be replayed as asked (e.g. its actor file has changed since it flew)."""
 
 
+def check_run_dir(out: Path) -> None:
+    """Raise ReplayError (one line) unless ``out`` holds what replay reads: the run's mission.toml and a
+    non-empty events.jsonl (written when the launch summarises, so a run cut short may lack it)."""
+    if not out.is_dir():
+        raise ReplayError(f"no such run directory: {out}")
+    missing = [n for n in ("mission.toml", "events.jsonl") if not (out / n).is_file()]
+    if missing:
+        partial = " (its agents' logs/events-*.jsonl are there: the launch ended before it summarised)" \
+            if list((out / "logs").glob("events-*.jsonl")) else ""
+        raise ReplayError(f"{out} is not a complete run directory: no {' or '.join(missing)}{partial}; "
+                          f"replay takes the --out DIR of a finished `uavlink launch`")
+    if not read_jsonl(out / "events.jsonl"):
+        raise ReplayError(f"{out}/events.jsonl holds no agent decision to replay")
+
+
 def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
     out = Path(out)
-    mission = load_mission(out / "mission.toml")
-    actor = Actor(checkpoint or mission.checkpoint_path())
+    check_run_dir(out)
+    try:
+        mission = load_mission(out / "mission.toml")
+    except MissionError as exc:
+        raise ReplayError(f"{out}/mission.toml: {exc}") from None
+    try:
+        actor = Actor(checkpoint or mission.checkpoint_path())
+    except ActorLoadError as exc:
+        raise ReplayError(f"{exc} (pass the actor the run flew with --checkpoint)") from None
     run_json = out / "run.json"
     flown = json.loads(run_json.read_text()).get("actor_digest") if run_json.exists() else None
     # A different actor would "mismatch" every decision; say why instead of reporting 0 reproduced.
@@ -102,15 +124,19 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
 
 def register(sub: Any) -> None:
     p = sub.add_parser("replay", help="re-run the agents' decisions from a run's traces and compare")
-    p.add_argument("dir")
-    p.add_argument("--checkpoint", default=None)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("dir", help="the run directory of a finished `uavlink launch --out DIR`")
+    p.add_argument("--checkpoint", default=None,
+                   help="the exported actor the run flew (default: the run's mission.toml checkpoint)")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
 
     def run(a: Any) -> int:
         try:
             r = replay(Path(a.dir), a.checkpoint)
         except ReplayError as exc:
             print(f"uavlink replay: {exc}", file=sys.stderr)
+            return 2
+        except (KeyError, ValueError, TypeError, OSError) as exc:   # a trace cut or edited by hand
+            print(f"uavlink replay: {a.dir} has a damaged trace ({type(exc).__name__}: {exc})", file=sys.stderr)
             return 2
         if a.json:
             print(json.dumps(r))
