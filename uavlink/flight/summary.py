@@ -89,10 +89,21 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
 
 
 def plot_summary(out: Path, mission: Mission) -> Path | None:
-    import matplotlib
+    """Write summary.png (see ``summary_figure``); None when the run has no mission step."""
+    fig = summary_figure(out, mission)
+    if fig is None:
+        return None
+    path = out / "summary.png"
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    return path
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def summary_figure(out: Path, mission: Mission) -> Any:
+    """The map at the last mission step (trajectories, coverage discs, links, as the paper's Fig. 3)
+    beside coverage over time, the flight against the env reference on the same scenario and seed (both
+    series from summary.json), with the failsafes and the mission's scripted events marked."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     from uavlink.env.render import plot_snapshot
 
@@ -107,11 +118,44 @@ def plot_summary(out: Path, mission: Mission) -> Path | None:
     snr = link_snr_db(ned[None], key, np.asarray([last["step"]], np.int64), p.channel)[0]
     adj = adjacency(snr, p.channel, p.comm)
     trails = np.asarray([r["uav_xy"] for r in recs], np.float64)
-    fig, ax = plt.subplots(figsize=(6.4, 6.0))
-    cov = float(np.mean([r["coverage"] for r in recs[1:]])) if len(recs) > 1 else last["coverage"]
+    summ = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
+    flight = list(summ.get("coverage_per_step") or [r["coverage"] for r in recs[1:]])
+    env_ref = summ.get("env_reference", {})
+    mean = float(np.mean(flight)) if flight else float(last["coverage"])
+
+    fig = Figure(figsize=(13.0, 6.2))
+    FigureCanvasAgg(fig)
+    ax, axc = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.05]})
     plot_snapshot(ax, uav, np.asarray(last["node_xy"]), np.asarray(last["covered"], bool), snr, adj, p,
-                  trails=trails, title=f"{mission.name}: MAVLink flight, step {last['step']}, coverage {cov:.2f}")
-    path = out / "summary.png"
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
+                  trails=trails, title=f"map at the last step ({last['step']}): coverage {last['coverage']:.2f}")
+    dt = p.dt_s
+    if flight:
+        axc.plot((np.arange(len(flight)) + 1) * dt, flight, color="tab:blue", linewidth=1.4,
+                 label=f"MAVLink flight (mean {mean:.3f})")
+    ref = env_ref.get("coverage_per_step") or []
+    if ref:
+        axc.plot((np.arange(len(ref)) + 1) * dt, ref, color="tab:orange", linewidth=1.2, linestyle="--",
+                 label=f"env reference, same scenario and seed (mean {env_ref.get('coverage_mean', np.mean(ref)):.3f})")
+    for k, f in enumerate(summ.get("failsafes", [])):
+        t = float(f.get("step", 0)) * dt
+        axc.axvline(t, color="tab:red", linewidth=1.0, alpha=0.8, label="failsafe" if k == 0 else None)
+        axc.annotate(f"UAV {f.get('uav')} -> {str(f.get('mode', '')).replace('AUTO.', '')}", (t, 1.0),
+                     xytext=(3, -12 - 11 * k), textcoords="offset points", fontsize=7, color="tab:red")
+    for k, ev in enumerate(mission.events):
+        t = ev.step(dt) * dt
+        what = ev.action + (f" uav {ev.uav}" if ev.uav is not None else "") + (f" p={ev.p:g}" if ev.p is not None else "")
+        axc.axvline(t, color="gray", linewidth=1.0, linestyle=":", label="mission event" if k == 0 else None)
+        axc.annotate(what, (t, 0.0), xytext=(3, 4 + 11 * k), textcoords="offset points", fontsize=7, color="dimgray")
+    axc.set_xlim(0, max(len(flight), len(ref), 1) * dt)
+    axc.set_ylim(-0.02, 1.02)
+    axc.set_xlabel("mission time (s)")
+    axc.set_ylabel("coverage (fraction of nodes within r_cov)")
+    axc.set_title("coverage over time", fontsize=10)
+    axc.grid(alpha=0.3)
+    axc.legend(loc="lower right", fontsize=8)
+    title = f"{mission.name}: MAVLink flight, {len(flight)} steps ({len(flight) * dt:g} s), mean coverage {mean:.3f}"
+    if "coverage_mean" in env_ref:
+        title += f" (env reference {env_ref['coverage_mean']:.3f})"
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    return fig
