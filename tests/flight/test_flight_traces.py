@@ -193,3 +193,19 @@ def test_radio_blackout(tmp_path_factory, standin_actor):
     assert any(x["outcome"] == "delivered" for x in d if x["step"] >= 100)
     ev = [e for e in read_jsonl(out / "events.jsonl") if "step" in e]
     assert all(e["neighbours"] == [[], []] for e in ev if 50 <= e["step"] < 100)
+
+
+def test_animate_plays_the_flown_run_and_the_summary_has_coverage_over_time(relay, tmp_path):
+    from PIL import Image
+
+    from uavlink.flight.summary import summary_figure
+
+    gif = tmp_path / "flight.gif"
+    r = subprocess.run([sys.executable, "-m", "uavlink", "animate", str(relay), "--out", str(gif), "--stride", "8",
+                        "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    with Image.open(gif) as im:
+        assert im.n_frames >= 80 // 8
+    fig = summary_figure(relay, load_mission(relay / "mission.toml"))
+    cov = next(a for a in fig.axes if a.get_title() == "coverage over time")
+    assert [ln.get_label().split(" (")[0] for ln in cov.get_lines()][:2] == ["MAVLink flight", "env reference, same scenario and seed"]
