@@ -160,11 +160,11 @@ def animate_run(args: argparse.Namespace) -> int:
                 failed[i] = str(fails[(sc.step, i)]).replace("AUTO.", "")
         if k % args.stride and k != len(scenes) - 1:
             continue
-        note = ("  failsafe: " + ", ".join(f"UAV {i} {m}" for i, m in sorted(failed.items()))) if failed else ""
+        note = ("\nfailsafe: " + ", ".join(f"UAV {i} {m}" for i, m in sorted(failed.items()))) if failed else ""
         frames.append(render_rgb_array(sc.uav_xy, sc.node_xy, sc.covered, sc.snr_db, sc.adjacency, p,
                                        trails=trails[:k + 1], size_px=_size(args),
-                                       title=f"{run.mission.name} (MAVLink flight): step {sc.step}/{scenes[-1].step}"
-                                             f"  t={sc.step * p.dt_s:.1f} s  coverage {sc.coverage:.2f}{note}"))
+                                       title=f"{run.mission.name} flight: step {sc.step}/{scenes[-1].step}, "
+                                             f"coverage {sc.coverage:.2f}{note}"))
     _write_gif(args.out, frames, args.fps or 1.0 / (p.dt_s * args.stride))
     mean = float(np.mean([s.coverage for s in scenes if s.step >= 1] or [0.0]))
     if args.snapshot is not None:

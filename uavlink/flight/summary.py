@@ -141,11 +141,13 @@ def summary_figure(out: Path, mission: Mission) -> Any:
         axc.axvline(t, color="tab:red", linewidth=1.0, alpha=0.8, label="failsafe" if k == 0 else None)
         axc.annotate(f"UAV {f.get('uav')} -> {str(f.get('mode', '')).replace('AUTO.', '')}", (t, 1.0),
                      xytext=(3, -12 - 11 * k), textcoords="offset points", fontsize=7, color="tab:red")
+    n_fail = len(summ.get("failsafes", []))
     for k, ev in enumerate(mission.events):
         t = ev.step(dt) * dt
         what = ev.action + (f" uav {ev.uav}" if ev.uav is not None else "") + (f" p={ev.p:g}" if ev.p is not None else "")
         axc.axvline(t, color="gray", linewidth=1.0, linestyle=":", label="mission event" if k == 0 else None)
-        axc.annotate(what, (t, 0.0), xytext=(3, 4 + 11 * k), textcoords="offset points", fontsize=7, color="dimgray")
+        axc.annotate(what, (t, 1.0), xytext=(3, -12 - 11 * (n_fail + k)), textcoords="offset points", fontsize=7,
+                     color="dimgray")
     axc.set_xlim(0, max(len(flight), len(ref), 1) * dt)
     axc.set_ylim(-0.02, 1.02)
     axc.set_xlabel("mission time (s)")
