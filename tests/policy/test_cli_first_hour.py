@@ -63,3 +63,22 @@ def test_ctrl_c_in_train_saves_a_checkpoint_and_says_where(tmp_path):
     assert f"saved {ckpt}" in err and "--resume" in err
     data = load_checkpoint(ckpt)
     assert data["global_step"] == data["update"] * 160 >= 2 * 160
+
+
+def test_eval_and_milp_show_progress_on_stderr_only(tmp_path, capsys):
+    from policy.ppo import train
+    from policy.presets import make_config
+    from uavlink.cli import main
+
+    cfg = make_config("ours", num_uavs=2, num_nodes=3, total_steps=160, num_envs=8, num_steps=20, progress=False,
+                      out_dir=str(tmp_path), run_name="tiny")
+    ckpt = str(train(cfg).checkpoint)
+    assert main(["eval", ckpt, "--episodes", "2", "--no-cache", "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["episodes"] == 2                       # stdout: the JSON object only
+    assert "rollout (2 episodes)" in err and "MILP bound (alpha=0)" in err
+    assert main(["eval", ckpt, "--episodes", "2", "--no-cache", "--no-milp", "--no-progress"]) == 0
+    assert "rollout" not in capsys.readouterr().err
+    assert main(["milp", "--num-uavs", "2", "--num-nodes", "3", "--episodes", "1", "--no-cache", "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["episodes"] == 1 and "MILP bound (alpha=0)" in err and "MILP bound (alpha=0.01)" in err
