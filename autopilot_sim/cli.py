@@ -78,15 +78,18 @@ def build_parser() -> argparse.ArgumentParser:
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speedup", type=_positive_float, default=None, help="sim clock speed-up (default 1)")
     clock.add_argument("--lockstep", action="store_true", help="advance a control period per setpoint round")
-    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4",
+                   help="autopilot the vehicles act as: PX4 or ArduCopter (default px4)")
     p.add_argument("--home", type=parse_home, default=None, metavar="LAT,LON,ALT",
                    help="home position (deg, deg, m AMSL); default PX4 SITL Zurich")
     p.add_argument("--signing-key-file", default=None, metavar="F",
                    help="MAVLink 2 signing key: 32 raw bytes or 64 hex characters")
     p.add_argument("--tlog-dir", default=None, metavar="D", help="write D/vehicle-<i>.tlog")
-    p.add_argument("--listen-base-port", type=int, default=14580)
-    p.add_argument("--remote-base-port", type=int, default=14540)
-    p.add_argument("--bind-host", default="127.0.0.1")
+    p.add_argument("--listen-base-port", type=int, default=14580,
+                   help="vehicle i listens on this port + i (default 14580, PX4 SITL's)")
+    p.add_argument("--remote-base-port", type=int, default=14540,
+                   help="vehicle i sends to this port + i (default 14540, PX4 SITL's)")
+    p.add_argument("--bind-host", default="127.0.0.1", help="address the vehicles listen on (default 127.0.0.1)")
     p.add_argument("--duration", type=_positive_float, default=None, help="stop after this many sim seconds")
     return p
 
