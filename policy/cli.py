@@ -251,7 +251,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--comm", choices=("uc", "rc"), default="rc",
                    help="communication graph: uc (every pair linked) or rc (SNR >= tau links only)")
     p.add_argument("--obs", choices=("fo", "po"), default="po",
-                   help="observation: fo (every node) or po (nodes and UAVs within the sensing radius)")
+                   help="observation: fo (everything sensed) or po (only what is within the sensing radius)")
     p.add_argument("--steps", type=_positive_int, default=None, metavar="S",
                    help="env steps, rounded up to whole updates of num_envs x num_steps (default: the preset's, 2e6)")
     p.add_argument("--seed", type=_nonneg_int, default=None, metavar="K", help="run seed (default: the preset's, 1)")
