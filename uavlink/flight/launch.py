@@ -305,8 +305,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 code = a.poll()
                 if code not in (None, 0) and not getattr(a, "_reported", False):
                     a._reported = True
-                    tail = a.log_tail()
-                    print(f"\nuavlink launch: {a.name} exited with {code}\n{port_clash(tail) or tail}", file=err)
+                    print(f"\nuavlink launch: {a.name} exited with {code}\n{a.log_tail()}", file=err)
                     rc = rc or 4
             if host.poll() is not None and lines_q.empty():
                 break
