@@ -82,3 +82,14 @@ def test_eval_and_milp_show_progress_on_stderr_only(tmp_path, capsys):
     assert main(["milp", "--num-uavs", "2", "--num-nodes", "3", "--episodes", "1", "--no-cache", "--json"]) == 0
     out, err = capsys.readouterr()
     assert json.loads(out)["episodes"] == 1 and "MILP bound (alpha=0)" in err and "MILP bound (alpha=0.01)" in err
+
+
+def test_steps_20000_round_up_to_22400_at_the_default_batch(capsys):
+    from policy.cli import _whole_updates
+    from policy.presets import make_config
+
+    cfg = _whole_updates(make_config("ours", total_steps=20_000), asked=True)
+    assert (cfg.total_steps, cfg.num_updates, cfg.batch_size) == (22_400, 7, 3200)
+    assert "--steps 20000 rounded up to 22400 (7 whole updates of 64 envs x 50 steps = 3200)" in capsys.readouterr().err
+    same = make_config("ours", total_steps=2_000_000)
+    assert _whole_updates(same, asked=True) is same and capsys.readouterr().err == ""
