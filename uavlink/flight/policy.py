@@ -170,30 +170,30 @@ class AgentObservation:
     uav_mask: np.ndarray    # [1, M] bool
 
 
+def _slots(k: int, idx: np.ndarray, pos_m: np.ndarray, vel_m_s: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sensed entities (indices, positions, velocities) in their slots of K: ([1,K,2], [1,K,2], [1,1,K])."""
+    pos = np.zeros((1, k, 2), np.float32)
+    vel = np.zeros((1, k, 2), np.float32)
+    mask = np.zeros((1, 1, k), bool)
+    if len(idx):
+        pos[0, idx] = pos_m
+        vel[0, idx] = vel_m_s
+        mask[0, 0, idx] = True
+    return pos, vel, mask
+
+
 def observation(inp: StepInputs, p: WorldParams) -> AgentObservation:
     """The agent's observation through the shared encoding. The sensed sets are the world's (FO: all, PO: r_s);
     unsensed slots are zero and masked, as in the env. The features are relative to the agent's own
     measured state (its telemetry), the entities' states are the world feed's."""
-    n, m = p.num_nodes, p.num_uavs
     pos = inp.pos_xy_m.reshape(1, 1, 2).astype(np.float32)
     vel = inp.vel_xy_m_s.reshape(1, 1, 2).astype(np.float32)
-    node_pos = np.zeros((1, n, 2), np.float32)
-    node_vel = np.zeros((1, n, 2), np.float32)
-    mask = np.zeros((1, 1, n), bool)
-    if len(inp.node_idx):
-        node_pos[0, inp.node_idx] = inp.node_pos_m
-        node_vel[0, inp.node_idx] = inp.node_vel_m_s
-        mask[0, 0, inp.node_idx] = True
+    node_pos, node_vel, mask = _slots(p.num_nodes, inp.node_idx, inp.node_pos_m, inp.node_vel_m_s)
     self_feat = encode_self(pos, vel, p)                                  # [1,1,4]
     feat, _ = encode_nodes(pos, node_pos, node_vel, _fo(p))               # raw features, the world's mask below
     feat = feat * mask[..., None].astype(np.float32)
-    uav_pos = np.zeros((1, m, 2), np.float32)
-    uav_vel = np.zeros((1, m, 2), np.float32)
-    umask = np.zeros((1, 1, m), bool)
-    if len(inp.uav_idx):
-        uav_pos[0, inp.uav_idx] = inp.uav_pos_m
-        uav_vel[0, inp.uav_idx] = inp.uav_vel_m_s
-        umask[0, 0, inp.uav_idx] = True
+    uav_pos, uav_vel, umask = _slots(p.num_uavs, inp.uav_idx, inp.uav_pos_m, inp.uav_vel_m_s)
     ufeat, _ = encode_uav_pairs(pos, vel, uav_pos, uav_vel, p)            # [1,1,M,5]
     ufeat = ufeat * umask[..., None].astype(np.float32)
     return AgentObservation(self_feat[:, 0], feat[:, 0], mask[:, 0], ufeat[:, 0], umask[:, 0])
