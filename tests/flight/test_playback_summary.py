@@ -90,12 +90,13 @@ def test_animate_checkpoint_plays_it_through_checkpoint_policy(tmp_path, monkeyp
         return act, world
 
     monkeypatch.setattr(ev, "checkpoint_policy", counting)
-    gif = tmp_path / "ck.gif"
-    assert main(["animate", str(ckpt), "--steps", "10", "--stride", "5", "--out", str(gif), "--no-progress"]) == 0
+    gif, png = tmp_path / "ck.gif", tmp_path / "ck.png"
+    assert main(["animate", str(ckpt), "--steps", "10", "--stride", "5", "--out", str(gif), "--snapshot", str(png),
+                 "--no-progress"]) == 0
     assert calls == {"load": 1, "act": 10}
     with Image.open(gif) as im:
-        assert im.n_frames == 2           # steps 0 and 5 (step 10 ends the episode)
-    assert "over 10 steps" in capsys.readouterr().out
+        assert im.n_frames == 3           # steps 0, 5 and 10: the last step is drawn, not the next episode's start
+    assert png.is_file() and "over 10 steps" in capsys.readouterr().out
 
 
 def test_summary_figure_has_the_map_and_coverage_over_time(run_dir):

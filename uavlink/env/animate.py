@@ -100,7 +100,9 @@ def animate_checkpoint(args: argparse.Namespace) -> int:
     except (CheckpointError, ValueError) as exc:
         return _fail(str(exc))
     torch.set_num_threads(1)
-    env = DroneConnectVectorEnv(1, params=p)
+    # One step more than is played, so the env never autoresets inside the loop: after the last
+    # played step env.state is still this episode's (the snapshot and the last frame draw it).
+    env = DroneConnectVectorEnv(1, params=p.replace(episode_steps=p.episode_steps + 1))
     obs, _ = env.reset(seed=args.seed)
     name = Path(args.source).name
     trail = [env.state.uav_pos_m[0].clone()]
@@ -117,8 +119,6 @@ def animate_checkpoint(args: argparse.Namespace) -> int:
                       disable=args.no_progress):
             obs, _, _, truncated, info = env.step(policy(obs))
             coverage.append(float(info["coverage"][0]))
-            if bool(truncated[0]):
-                break  # the env has already reset to the next episode: nothing more to draw
             trail.append(env.state.uav_pos_m[0].clone())
             if t % args.stride == 0:
                 frames.append(frame(t, coverage[-1]))
