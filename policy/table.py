@@ -38,6 +38,8 @@ class Row:
     overlap: tuple[float, float]
     ratio: tuple[float, float] | None
     bytes_per_step: float
+    reference: bool = False
+    """A reference controller (`uavlink eval --reference`): not trained, no seeds or steps."""
 
 
 def _mean_std(xs: Sequence[float]) -> tuple[float, float]:
@@ -79,11 +81,14 @@ REFERENCE_LABELS = {"greedy": "greedy heuristic (reference)",
 
 def method_overrides(config: dict[str, Any]) -> dict[str, Any]:
     """The hyperparameters where a run's stored config differs from its preset's current defaults."""
+    from .config import LEGACY_DEFAULTS
     from .presets import make_config
 
     base = make_config(config["preset"], num_uavs=config["num_uavs"], num_nodes=config["num_nodes"],
                        comm=config["comm"], obs=config["obs"]).to_dict()
-    return {k: v for k, v in sorted(config.items()) if k not in NOT_METHOD and base.get(k) != v}
+    # a config stored before a field existed ran with that field's legacy value
+    full = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in config}, **config}
+    return {k: v for k, v in sorted(full.items()) if k not in NOT_METHOD and base.get(k) != v}
 
 
 def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
@@ -122,6 +127,7 @@ def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
             overlap=_mean_std([e.get("overlap_rate", float("nan")) for e in es]),
             ratio=_mean_std(ratios) if len(ratios) == len(es) else None,
             bytes_per_step=sum(e.get("comm_bytes_per_step", 0.0) for e in es) / len(es),
+            reference=bool(es[0]["trained"].get("reference", False)),
         ))
     return rows
 
@@ -132,6 +138,8 @@ def markdown(rows: Sequence[Row]) -> str:
     for r in rows:
         steps = f"{r.steps / 1e6:g}M" if r.steps >= 1_000_000 else f"{r.steps / 1e3:g}k"
         seeds = ",".join(map(str, r.seeds))
+        if r.reference:
+            steps = seeds = "-"
         pm = lambda ms: f"{ms[0]:.3f} ± {ms[1]:.3f}" if len(r.seeds) > 1 else f"{ms[0]:.3f}"  # noqa: E731
         ratio = pm(r.ratio) if r.ratio else "-"
         lines.append(f"| {r.preset} | {r.num_uavs} | {r.num_nodes} | {r.comm.upper()} | {r.obs.upper()} | "

@@ -67,3 +67,31 @@ def test_a_links_down_eval_is_its_own_row(tmp_path):
     b.write_text(json.dumps(data))
     rows = aggregate(load_evals([a, b]))
     assert [r.preset for r in rows] == ["ours", "ours, links down at eval"]
+
+
+def test_first_version_configs_and_reference_rows_are_labelled(tmp_path):
+    """A config stored before the UAV entities existed is not pooled with today's `ours`; the greedy and
+    re-planner rows of `uavlink eval --reference` (real evaluations, 2 episodes) get their own labels."""
+    from policy.evaluate import evaluate_reference
+    from uavlink.world import WorldParams
+
+    new = _eval(tmp_path, "new", seed=1, cov=0.6)
+    old = _eval(tmp_path, "old", seed=1, cov=0.5)
+    data = json.loads(old.read_text())
+    for k in ("uav_entities", "message_pos", "bounded_std"):
+        del data["trained"]["config"][k]
+    old.write_text(json.dumps(data))
+    world = WorldParams(num_uavs=2, num_nodes=3, episode_steps=20)
+    refs = []
+    for name in ("greedy", "replanner"):
+        ev = evaluate_reference(name, world, episodes=2, cache_dir=None)
+        assert ev["episodes"] == 2 and 0.0 <= ev["coverage_mean"] <= 1.0 and "milp_ratio" in ev
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(ev))
+        refs.append(path)
+    rows = aggregate(load_evals([new, old, *refs]))
+    assert [r.preset for r in rows] == ["ours", "ours (bounded_std=False, message_pos=False, uav_entities=False)",
+                                        "greedy heuristic (reference)",
+                                        "full-information MILP re-planner (reference)"]
+    assert rows[2].reference and not rows[0].reference
+    assert "| - | - |" in markdown(rows)
