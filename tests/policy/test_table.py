@@ -95,3 +95,14 @@ def test_first_version_configs_and_reference_rows_are_labelled(tmp_path):
                                         "full-information MILP re-planner (reference)"]
     assert rows[2].reference and not rows[0].reference
     assert "| - | - |" in markdown(rows)
+
+
+def test_eval_reference_cli(capsys):
+    assert uavlink_main(["eval"]) == 2
+    assert "--reference" in capsys.readouterr().err
+    rc = uavlink_main(["eval", "--reference", "greedy", "--num-uavs", "2", "--num-nodes", "3", "--episodes", "1",
+                       "--no-milp", "--json", "--no-progress"])
+    out = capsys.readouterr().out
+    assert rc == 0 and out.count("\n") == 1
+    data = json.loads(out)
+    assert data["preset"] == "greedy" and data["trained"]["reference"] and data["num_uavs"] == 2
