@@ -4,13 +4,13 @@
 # A run that is not on this machine is skipped with a note; its committed JSON stays as it is.
 #   bash results/evals.sh            # from the repository root, in the venv
 set -u
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 
 ev() {  # ev CHECKPOINT OUT.json [extra eval args]
     local ckpt=$1 out=$2; shift 2
     if [[ ! -f $ckpt ]]; then echo "skip (no $ckpt): $out" >&2; return 0; fi
-    uavlink eval "$ckpt" --episodes 50 --out "results/$out" "$@" > /dev/null || exit 1
-    echo "wrote results/$out" >&2
+    uavlink eval "$ckpt" --episodes 50 --out "results/v1/$out" "$@" > /dev/null || exit 1
+    echo "wrote results/v1/$out" >&2
 }
 
 # 5x10 RC+PO, the headline: ours (the preset's defaults) and mappo, 3 seeds each
@@ -40,9 +40,9 @@ ev runs/ours_3x6_rc_po_s1/checkpoints/latest.pt          ours_3x6_rc_po_s1_eval.
 ev runs/ours_ent003_5x10_uc_fo_s1/checkpoints/latest.pt  ours_ent003_5x10_uc_fo_s1_eval.json
 ev runs/ours_ent003_3x6_rc_po_s1/checkpoints/latest.pt   ours_ent003_3x6_rc_po_s1_eval.json
 # an eval-time ablation: the committed actor with every link down
-ev results/ours_5x10_rc_po.pt ours_5x10_rc_po_s1_nomsg_eval.json --no-messages
+ev results/v1/ours_5x10_rc_po_v1.pt ours_5x10_rc_po_s1_nomsg_eval.json --no-messages
 # zero-shot transfer of the committed 5x10 actor
-ev results/ours_5x10_rc_po.pt ours_transfer_3x6_rc_po_eval.json --num-uavs 3 --num-nodes 6
-ev results/ours_5x10_rc_po.pt ours_transfer_4x8_rc_po_eval.json --num-uavs 4 --num-nodes 8
+ev results/v1/ours_5x10_rc_po_v1.pt ours_transfer_3x6_rc_po_eval.json --num-uavs 3 --num-nodes 6
+ev results/v1/ours_5x10_rc_po_v1.pt ours_transfer_4x8_rc_po_eval.json --num-uavs 4 --num-nodes 8
 
-uavlink table results/*_eval.json
+uavlink table results/v1/*_eval.json
