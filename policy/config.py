@@ -97,7 +97,8 @@ class TrainConfig:
     """Huber delta when value_loss == 'huber' (MAPPO: 10)."""
     ent_coef: float = 0.01
     """Entropy bonus coefficient (per action dimension, averaged over agents). 0.01 beat 0.003 by about
-    0.04 coverage on two seeds at 2e6 steps (results/README.md); 0.03 let the pre-tanh std run away."""
+    0.04 coverage on two seeds at 2e6 steps with the first version (results/v1/README.md); 0.03 let the
+    pre-tanh std run away (now bounded: ``bounded_std``)."""
     vf_coef: float = 0.5
     """Value loss coefficient."""
     max_grad_norm: float = 0.5
