@@ -152,7 +152,12 @@ class NeighbourRound(nn.Module):
         scores = torch.matmul(q, k.transpose(-1, -2))
         g = e
         if self.edge:
-            g = self.g(e)                                                       # [B,M,M,2d]
+            # g on the linked pairs only (an RC graph links a few of the M*M pairs); the others are
+            # masked out of the softmax and get beta = 0, so their g never counts.
+            nz = mask.nonzero()
+            idx = (nz[:, 0], nz[:, 1], nz[:, 2])
+            g = torch.zeros(e.shape[:-1] + (2 * self.d,), dtype=h.dtype, device=h.device).index_put(
+                idx, self.g(e[idx[0], idx[1], idx[2]]))                         # [B,M,M,2d]
             scores = scores + (g[..., :self.d] * q.unsqueeze(-2)).sum(-1)
         scores = scores * (1.0 / math.sqrt(q.shape[-1]))
         scores = scores.masked_fill(~mask, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
