@@ -171,9 +171,14 @@ def load_spec(path: str | os.PathLike) -> SweepSpec:
                      out=need("out", str, "runs/sweeps"))
     for t in spec.trials():
         try:
-            make_config(t.preset, seed=t.seed, **t.overrides)
+            cfg = make_config(t.preset, seed=t.seed, **t.overrides)
         except (ConfigError, TypeError) as exc:
             raise SweepError(f"{path}: trial {t.name}: {exc}") from None
+        # PPO runs whole updates; a budget that is not one would silently differ between trials
+        if cfg.total_steps % cfg.batch_size:
+            lo = cfg.total_steps // cfg.batch_size * cfg.batch_size
+            raise SweepError(f"{path}: trial {t.name}: steps {cfg.total_steps} is not a whole number of updates "
+                             f"of {cfg.batch_size} env steps; use {lo} or {lo + cfg.batch_size}")
     return spec
 
 

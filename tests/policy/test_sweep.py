@@ -10,12 +10,12 @@ from policy.table import aggregate, load_evals
 from uavlink.cli import main as uavlink_main
 
 
-def write_spec(tmp_path, grid="lr = [1e-3, 2e-3]", extra=""):
+def write_spec(tmp_path, grid="lr = [1e-3, 2e-3]", extra="", steps=800):
     path = tmp_path / "sweep.toml"
     path.write_text(textwrap.dedent(f"""
         name = "tiny"
         presets = ["ours"]
-        steps = 800
+        steps = {steps}
         seeds = [1]
         episodes = 1
         out = "{tmp_path / 'out'}"
@@ -80,9 +80,14 @@ def test_a_failed_trial_is_reported_and_the_others_run(tmp_path, monkeypatch, ca
     ("seed = [1, 2]", "", r"set by the sweep itself"),
     ("lr = 3", "", r"\[grid\] lr must be a non-empty list"),
     ("lr = [1e-3]", "colour = 1", r"unknown key\(s\) \['colour'\]"),
+    ("lr = [1e-3]", "steps900", r"trial ours_lr0.001_s1: steps 900 is not a whole number of updates of 800 env "
+                                r"steps; use 800 or 1600"),
 ])
 def test_bad_sweep_files_get_one_clear_error(tmp_path, grid, extra, match, capsys):
-    path = write_spec(tmp_path, grid=grid, extra=extra)
+    steps = 800
+    if extra.startswith("steps"):
+        steps, extra = int(extra[5:]), ""
+    path = write_spec(tmp_path, grid=grid, extra=extra, steps=steps)
     with pytest.raises(SweepError, match=match):
         load_spec(path)
     assert uavlink_main(["sweep", str(path)]) == 2
