@@ -45,7 +45,9 @@ MAPPO_HPARAMS: dict[str, Any] = dict(
 )
 
 PRESET_VALUES: dict[str, dict[str, Any]] = {
-    "ours": dict(actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru"),
+    # lr 5e-3: the winner of results/sweeps/ours_screen.toml (lr x epochs, 1e6 steps, 2 seeds); the
+    # critic keeps 2e-3, which the screen did not vary.
+    "ours": dict(actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru", lr=5e-3),
     "nocomm": dict(actor="attention", entity_agg="attention", num_rounds=0),
     "meanpool": dict(actor="attention", entity_agg="mean", num_rounds=1, update_fn="gru"),
     "mappo": MAPPO_HPARAMS,
