@@ -4,6 +4,7 @@ import pytest
 
 from uavlink.flight.mesh import (BadLength, BadMagic, MeshAuthError, MeshReceiver, ReplayedMessage, StaleMessage,
                                  TruncatedMessage, WrongMission, decode_message, encode_message, mission_id_of)
+from uavlink.flight.keys import LinkKeys
 from uavlink.flight.mission import MeshSettings
 from uavlink.flight.radio import RadioCore, iter_deliveries
 from uavlink.world.channel import link_snr_db
@@ -12,6 +13,7 @@ from uavlink.world.params import WorldParams
 KEY = bytes(range(32))
 MID = mission_id_of("t", 0)
 H = np.arange(64, dtype=np.float32) / 7.0
+LK = LinkKeys.derive(bytes(range(100, 132)), MID, 3)
 
 
 def rx():
@@ -83,7 +85,7 @@ def test_bad_magic_length_mission():
 
 def _radio(comm="rc", loss=0.0, lockstep=True):
     p = WorldParams(num_uavs=3, num_nodes=2, comm=comm)
-    return p, RadioCore(p, 1234, MeshSettings(extra_loss=loss), 2, lockstep=lockstep)
+    return p, RadioCore(p, 1234, MeshSettings(extra_loss=loss), 2, lockstep=lockstep, keys=LK, mission_id=MID)
 
 
 POS = np.asarray([[0.0, 0.0, -20.0], [10.0, 0.0, -20.0], [0.0, 60.0, -20.0]])   # 0-1 close, 2 far
@@ -95,7 +97,7 @@ def test_radio_lockstep_delivers_by_snr_and_marks_rounds():
     snr = link_snr_db(POS[None], np.asarray([1234]), np.asarray([7]), p.channel)[0]
     out = []
     for s in range(3):
-        out += r.submit(s, encode_message(KEY, MID, s, 7, 0, H), 0.0)
+        out += r.submit(s, encode_message(LK.up[s], MID, s, 7, 0, H), 0.0)
         if s < 2:
             assert out == []                       # the round waits for every live sender
     fwd = [(o.receiver, o.data[9:11]) for o in out if o.data is not None]
@@ -112,8 +114,8 @@ def test_radio_lockstep_delivers_by_snr_and_marks_rounds():
 def test_radio_uc_forwards_all_and_kill_closes_round():
     _, r = _radio("uc")
     r.set_step_positions(0, POS)
-    r.submit(0, encode_message(KEY, MID, 0, 0, 0, H), 0.0)
-    out = r.submit(1, encode_message(KEY, MID, 1, 0, 0, H), 0.0)
+    r.submit(0, encode_message(LK.up[0], MID, 0, 0, 0, H), 0.0)
+    out = r.submit(1, encode_message(LK.up[1], MID, 1, 0, 0, H), 0.0)
     assert out == []
     out = r.kill(2)                                 # agent 2 died: the round closes without it
     assert sorted(o.receiver for o in out if o.data is not None) == [0, 1]
@@ -127,7 +129,7 @@ def test_radio_extra_loss_is_deterministic_and_counted():
         for k in range(20):
             r.set_step_positions(k, POS)
             for s in range(3):
-                r.submit(s, encode_message(KEY, MID, s, k, 0, H), 0.0)
+                r.submit(s, encode_message(LK.up[s], MID, s, k, 0, H), 0.0)
         outs.append([x["outcome"] for x in iter_deliveries(r.log)])
         assert 0 < r.counters.dropped_loss < 120 and r.counters.dropped_loss + r.counters.delivered == 120
     assert outs[0] == outs[1]
@@ -136,18 +138,18 @@ def test_radio_extra_loss_is_deterministic_and_counted():
 def test_radio_guard_and_late():
     _, r = _radio("uc")
     r.set_step_positions(0, POS)
-    r.submit(0, encode_message(KEY, MID, 0, 0, 0, H), 0.0)
+    r.submit(0, encode_message(LK.up[0], MID, 0, 0, 0, H), 0.0)
     assert r.poll(0.5) == []
     out = r.poll(10.0)                              # wall guard: closes with the one message it has
     assert r.guard_expiries == 1 and len([o for o in out if o.data is not None]) == 2
-    r.submit(1, encode_message(KEY, MID, 1, 0, 0, H), 11.0)   # after the close: late
+    r.submit(1, encode_message(LK.up[1], MID, 1, 0, 0, H), 11.0)   # after the close: late
     assert r.counters.late == 2
 
 
 def test_radio_unknown_source_rejected():
     _, r = _radio()
     r.set_step_positions(0, POS)
-    assert r.submit(None, encode_message(KEY, MID, 0, 0, 0, H), 0.0) == []
+    assert r.submit(None, encode_message(LK.up[0], MID, 0, 0, 0, H), 0.0) == []
     assert r.submit(0, b"garbage", 0.0) == []
     assert r.counters.rejected == 2 and r.unknown_source == 1
 
@@ -158,7 +160,7 @@ def test_radio_extra_loss_draw_matches_the_scalar_hash():
 
     _, r = _radio("uc", loss=0.5)
     r.set_step_positions(3, POS)
-    r.submit(1, encode_message(KEY, MID, 1, 3, 0, H), 0.0)
+    r.submit(1, encode_message(LK.up[1], MID, 1, 3, 0, H), 0.0)
     for rec in iter_deliveries(r.log):
         h = rng.hash_keys(1234, rng.STREAM_EXTRA_LOSS, 3, 0, 1, rec["receiver"])
         lost = float(rng.uniform(np.asarray(h, np.int64))) < 0.5

@@ -27,13 +27,9 @@ Exceptions::
 """
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import math
-import os
-import signal
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,8 +40,10 @@ import numpy as np
 from uavlink.world.frames import ned_to_env, ned_vel_to_env
 
 from .link import MAV, LinkLost, MavLink, Sample
-from .mesh import MAGIC, MeshError, MeshReceiver, encode_message, mission_id_of
-from .mission import Mission, load_mission
+from .control import CONTROL_MAGIC, ControlError, ControlReceiver
+from .keys import AgentKeys
+from .mesh import MeshError, MeshReceiver, encode_message, mission_id_of
+from .mission import Mission
 from .policy import Actor, AgentDecision, StepInputs, altitude_hold_vd, b64_f32, emb_digest, neighbour_slots
 
 STALE_TELEMETRY_S = 1.0
@@ -64,8 +62,15 @@ PREPOSITION_SPEED_M_S = 5.0
 PREPOSITION_BRAKE_M_S2 = 3.0
 
 
+STARTUP_PHASES = ("connect", "configure", "arm", "takeoff", "stream", "offboard")
+
+
 class AgentError(Exception):
     pass
+
+
+class _AbortStartup(Exception):
+    """A landing was asked for (Ctrl-C, the world's "done") before the startup finished: stop it and land."""
 
 
 class AgentTimeout(AgentError):
@@ -89,7 +94,8 @@ class AgentConfig:
     lockstep: bool
     speedup: float
     out_dir: Path
-    key: bytes
+    keys: AgentKeys
+    """up: tags what this agent sends to the radio; down: what it accepts (radio deliveries, control)."""
     bind_host: str = "127.0.0.1"
 
 
@@ -100,7 +106,8 @@ class Agent:
         self.i = cfg.index
         self.link = MavLink(cfg.url, on_message=self._on_mav)
         self.mission_id = mission_id_of(mission.name, mission.seed)
-        self.rx = MeshReceiver(cfg.key, self.mission_id, actor.message_dim, mission.mesh.replay_window_steps)
+        self.rx = MeshReceiver(cfg.keys.down, self.mission_id, actor.message_dim, mission.mesh.replay_window_steps)
+        self.ctl = ControlReceiver(cfg.keys.down, self.mission_id, self.i)
         self.mesh_tr: asyncio.DatagramTransport | None = None
         self._changed = asyncio.Event()
         self._parked: tuple[str, asyncio.Future, Any] | None = None
@@ -113,6 +120,8 @@ class Agent:
         self.offboard_hold = False
         self.landing = False
         self.killed = False
+        self.interrupted = False
+        """Landing because of SIGINT/SIGTERM (the launcher's Ctrl-C), not because the mission ended."""
         self.finished = False
         self.error: str | None = None
         self.setpoints_sent = 0
@@ -163,6 +172,7 @@ class Agent:
         while not pred():
             if self.killed:
                 raise asyncio.CancelledError()
+            self._check_abort()
             if (self.now_ms - start) / 1000.0 > timeout_s:
                 raise AgentTimeout(what, measure(), timeout_s)
             if time.monotonic() - wall0 > wall_guard_s:
@@ -172,6 +182,10 @@ class Agent:
                 await asyncio.wait_for(self._changed.wait(), 0.5)
             except asyncio.TimeoutError:
                 pass
+
+    def _check_abort(self) -> None:
+        if self.landing and self.phase in STARTUP_PHASES:
+            raise _AbortStartup()
 
     async def _command(self, what: str, cmd: int, *params: float, timeout_s: float = 0.5, tries: int = 5) -> None:
         acks = self.link.telemetry.acks
@@ -196,12 +210,29 @@ class Agent:
 
     # ------------------------------------------------------------------ mesh socket
     def _on_mesh(self, data: bytes, _addr: Any) -> None:
-        if data[:1] == b"{":
+        """Every datagram on the mesh socket: a control message or a radio delivery, each authenticated
+        under this agent's downlink key, or counted as rejected (nothing is dropped uncounted)."""
+        if data[:4] == CONTROL_MAGIC:
             try:
-                msg = json.loads(data)
-            except ValueError:
+                msg = self.ctl.accept(data)
+            except ControlError:
                 return
-            t = msg.get("type")
+            self._on_control(msg)
+            return
+        try:
+            m = self.rx.accept(data, self.last_tick.get("step", -1))
+        except MeshError:
+            return
+        k = (m.step, m.round)
+        if k in self._closed:
+            self.rx.count_late()
+            return
+        self._inbox.setdefault(k, {})[m.sender] = m.embedding
+        self._changed.set()
+
+    def _on_control(self, msg: dict[str, Any]) -> None:
+        t = msg.get("type")
+        try:
             if t == "tick":
                 msg["rx_wall_s"], msg["rx_unix"] = time.monotonic(), time.time()
                 self.tick_ms = max(self.tick_ms, int(msg["t_ms"]))
@@ -215,22 +246,9 @@ class Agent:
             elif t == "end":   # the host is shutting down: the flight is over
                 self.finished = self.finished or self.phase in ("land", "landed")
                 self._ticks.put_nowait({"type": "stop"})
-            self._changed.set()
-            return
-        if data[:4] != MAGIC:
-            self.rx.counters.received += 1
-            self.rx.counters.rejected += 1
-            self.rx.counters.rejected_decode += 1
-            return
-        try:
-            m = self.rx.accept(data, self.last_tick.get("step", -1))
-        except MeshError:
-            return
-        k = (m.step, m.round)
-        if k in self._closed:
-            self.rx.count_late()
-            return
-        self._inbox.setdefault(k, {})[m.sender] = m.embedding
+        except (KeyError, TypeError, ValueError):
+            self.ctl.counters.rejected_decode += 1   # authenticated but malformed: a host bug, still counted
+            self.ctl.counters.accepted -= 1
         self._changed.set()
 
     def _send_host(self, payload: bytes) -> None:
@@ -276,7 +294,6 @@ class Agent:
         await self.link.open()
         self.mesh_tr, _ = await loop.create_datagram_endpoint(
             lambda: _MeshProto(self._on_mesh), local_addr=(self.cfg.bind_host, self.cfg.mesh_port))
-        self._send_host(json.dumps({"type": "hello", "uav": self.i}).encode())
         ticks = asyncio.create_task(self._tick_loop())
         seq = asyncio.create_task(self._sequence())
         try:
@@ -294,9 +311,10 @@ class Agent:
             self.close()
 
     def _write_result(self) -> None:
-        res = {"uav": self.i, "finished": self.finished, "killed": self.killed, "error": self.error,
+        res = {"uav": self.i, "finished": self.finished, "killed": self.killed, "interrupted": self.interrupted,
+               "error": self.error,
                "setpoints_sent": self.setpoints_sent, "steps": self.steps_done, "overruns": self.overruns,
-               "mesh": self.rx.counters.as_dict(),
+               "mesh": self.rx.counters.as_dict(), "control": self.ctl.counters.as_dict(),
                "latency_ms": _pcts(self.latency_ms), "jitter_ms": _pcts(self.jitter_ms),
                "phase": self.phase}
         try:
@@ -306,6 +324,18 @@ class Agent:
 
     # ------------------------------------------------------------------ startup and landing
     async def _sequence(self) -> None:
+        """Startup, then (when asked: Ctrl-C, the world's "done") land. A landing asked for during the
+        startup cuts it short: no waiting for offboard first, the vehicle lands from where it is."""
+        try:
+            await self._startup()
+        except _AbortStartup:
+            pass
+        else:
+            await self._land_requested.wait()
+        if not self.killed:
+            await self._land()
+
+    async def _startup(self) -> None:
         tel = self.link.telemetry
         # The vehicle answers whoever talks to it; say hello and keep the lockstep sim fed.
         while tel.heartbeats == 0:
@@ -315,6 +345,7 @@ class Agent:
             await asyncio.sleep(0.05)
             if self.killed:
                 return
+            self._check_abort()
         self.phase = "configure"
         self._setpoint(0.0, 0.0, 0.0)
         for msg_id, hz in STREAM_RATES_HZ:
@@ -349,8 +380,6 @@ class Agent:
         await self._wait(lambda: tel.mode == "OFFBOARD", 3.0, "OFFBOARD in HEARTBEAT", lambda: tel.mode)
         self.offboard = True
         self.phase = "preposition"
-        await self._land_requested.wait()
-        await self._land()
 
     async def _land(self) -> None:
         tel = self.link.telemetry
@@ -358,7 +387,11 @@ class Agent:
         self.offboard = False
         if tel.armed:
             try:
-                await self._command("land", MAV.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+                if tel.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND:   # stopped before the takeoff: disarm
+                    await self._command("disarm", MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+                else:
+                    await self._command("land", MAV.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
+                                        math.nan)
             except AgentError as exc:
                 self.error = f"land: {exc}"
             await self._wait(lambda: not tel.armed, 120.0, "disarm after landing", lambda: f"{tel.altitude_m:.2f} m")
@@ -448,7 +481,7 @@ class Agent:
         t_enc = time.monotonic()
         for r in range(self.actor.num_rounds):
             h = dec.message()
-            self._send_host(encode_message(self.cfg.key, self.mission_id, self.i, k, r, h))
+            self._send_host(encode_message(self.cfg.keys.up, self.mission_id, self.i, k, r, h))
             await self._round_closed((k, r))
             self._closed.add((k, r))
             self._eor.discard((k, r))
@@ -511,84 +544,3 @@ class _MeshProto(asyncio.DatagramProtocol):
 
     def error_received(self, exc: Exception) -> None:
         pass
-
-
-# ---------------------------------------------------------------------- process entry point
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.agent", description="companion agents")
-    ap.add_argument("--mission", required=True)
-    ap.add_argument("--uav", required=True, help="comma-separated agent indices run by this process")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--url", default="udpin:127.0.0.1:{port}", help="MAVLink URL; {i} and {port} are filled in")
-    ap.add_argument("--mav-base-port", type=int, default=14540)
-    ap.add_argument("--mesh-base-port", type=int, default=15100)
-    ap.add_argument("--host-port", type=int, default=15000)
-    ap.add_argument("--lockstep", action="store_true")
-    ap.add_argument("--speedup", type=float, default=1.0)
-    ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
-                    help="vehicle side: our pymavlink link (any mode) or MAVSDK (real time only)")
-    a = ap.parse_args(argv)
-    if a.backend == "mavsdk" and (a.lockstep or a.speedup != 1.0):
-        ap.error("--backend mavsdk runs in real time only (speed-up 1, no --lockstep): MAVSDK's timers are wall-clock")
-    mission = load_mission(a.mission)
-    key = bytes.fromhex(os.environ.get("UAVLINK_MESH_KEY", "00" * 32))
-    actor = Actor(a.checkpoint or mission.checkpoint_path())
-    actor.warmup(mission.world)
-    out = Path(a.out)
-    idx = [int(x) for x in a.uav.split(",")]
-
-    async def run_all() -> int:
-        agents = []
-        for i in idx:
-            url = a.url.format(i=i, port=a.mav_base_port + i)
-            cfg = AgentConfig(i, url, a.mesh_base_port + i, ("127.0.0.1", a.host_port), a.lockstep, a.speedup, out, key)
-            if a.backend == "mavsdk":
-                from .mavsdk_backend import MavsdkAgent
-
-                agents.append(MavsdkAgent(cfg, mission, actor))
-            else:
-                agents.append(Agent(cfg, mission, actor))
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, lambda: [ag.request_land() for ag in agents])
-        results = await asyncio.gather(*(ag.run() for ag in agents), return_exceptions=True)
-        rc = 0
-        for ag, r in zip(agents, results):
-            if isinstance(r, BaseException) and not ag.killed:
-                print(f"agent {ag.i}: {type(r).__name__}: {r}", file=sys.stderr)
-                ag.error = f"{type(r).__name__}: {r}"
-                ag._write_result()
-                rc = 1
-        return rc
-
-    rss_base = _proc_memory_kib()
-    cpu0, wall0 = time.process_time(), time.monotonic()
-    rc = asyncio.run(run_all())
-    stats = {"uavs": idx, "vmrss_kib_before_agents": rss_base.get("vmrss_kib"), **_proc_memory_kib(),
-             "cpu_s": time.process_time() - cpu0, "wall_s": time.monotonic() - wall0, "pid": os.getpid()}
-    try:
-        (out / "logs" / f"proc-agents-{idx[0]}.json").write_text(json.dumps(stats))
-    except OSError:
-        pass
-    return rc
-
-
-def _proc_memory_kib() -> dict[str, int]:
-    """This process' resident (VmRSS), peak (VmHWM) and proportional (Pss: shared pages split among their
-    users, e.g. torch's libraries between agent processes) memory, in KiB (Linux /proc; {} elsewhere)."""
-    out: dict[str, int] = {}
-    for path, keys in (("/proc/self/status", ("VmRSS", "VmHWM")), ("/proc/self/smaps_rollup", ("Pss",))):
-        try:
-            with open(path) as f:
-                for line in f:
-                    k = line.split(":", 1)[0]
-                    if k in keys:
-                        out[k.lower() + "_kib"] = int(line.split()[1])
-        except (OSError, ValueError, IndexError):
-            pass
-    return out
-
-
-if __name__ == "__main__":
-    sys.exit(main())

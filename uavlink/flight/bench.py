@@ -49,7 +49,9 @@ from typing import Any
 import numpy as np
 
 from .host import Ports
+from .keys import agent_payload, host_payload, new_master_key
 from .launch import Runner
+from .mesh import mission_id_of
 from .mission import DEFAULT_MISSION, load_mission
 from .summary import read_jsonl
 
@@ -123,13 +125,16 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
     app = agents_per_process or max(1, math.ceil(num_uavs / 2))
     ports = Ports(port_base)
     py = sys.executable
-    env = dict(os.environ, UAVLINK_MESH_KEY=os.urandom(32).hex())
+    env = dict(os.environ)
+    env.pop("UAVLINK_MESH_KEY", None)
     env.setdefault("OMP_NUM_THREADS", "1")
+    master = new_master_key()
+    mission_id = mission_id_of(mission.name, mission.seed)
     limit = wall_limit_s or (120.0 + 4.0 * seconds)
     host = Runner(f"host ({num_uavs} vehicles, world, radio)",
                   [py, "-m", "uavlink.flight.host", "--mission", str(mission_path), "--out", str(out), "--speedup", "1",
                    "--port-base", str(port_base), "--exit-at-done", "--max-wall-s", str(limit)],
-                  out / "logs" / "host.log", env, pipe_stdout=True)
+                  out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master))
     runners = [host]
     load0 = _loadavg()
     t0 = time.monotonic()
@@ -141,9 +146,9 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
         for k in range(0, num_uavs, app):
             g = list(range(k, min(k + app, num_uavs)))
             r = Runner(f"agents {g[0]}..{g[-1]}",
-                       [py, "-m", "uavlink.flight.agent", "--mission", str(mission_path), "--uav", ",".join(map(str, g)),
-                        "--out", str(out), *ports.args(), "--speedup", "1"],
-                       out / "logs" / f"agent-{g[0]}-{g[-1]}.log", env)
+                       [py, "-m", "uavlink.flight.agent_process", "--mission", str(mission_path), "--uav",
+                        ",".join(map(str, g)), "--out", str(out), *ports.args(), "--speedup", "1"],
+                       out / "logs" / f"agent-{g[0]}-{g[-1]}.log", env, key_payload=agent_payload(master, mission_id, g))
             runners.append(r.start())
         if host.wait(limit + 10.0) is None:
             raise BenchError(f"{host.name} still running after {limit + 10.0:.0f} s:\n{host.log_tail()}")

@@ -11,7 +11,14 @@ host.json (counters at the end). Status lines go to stdout as JSON (the
 launcher shows them); errors go to stderr.
 
 Signals: SIGUSR1 ends the mission now (the world goes to "done", the agents
-land: the launcher's Ctrl-C), SIGTERM/SIGINT stop the host at once.
+land: the launcher's Ctrl-C), SIGTERM/SIGINT stop the host at once (exit 0:
+a stop that was asked for is not a failure).
+
+Keys: the master key comes from the launcher's pipe (``--key-fd``) or
+``UAVLINK_MESH_KEY``; without one the host refuses to start (exit 2). Every
+datagram to an agent is authenticated under that agent's downlink key: mesh
+deliveries are re-tagged by the radio, control messages are sealed by
+:class:`control.ControlSender`.
 """
 from __future__ import annotations
 
@@ -32,7 +39,9 @@ import numpy as np
 
 from uavlink.world.frames import env_to_ned
 
-from .mesh import MAGIC
+from .control import ControlSender
+from .keys import LinkKeys, MissingKey, load_host_master
+from .mesh import mission_id_of
 from .mission import Mission, load_mission
 from .radio import RadioCore, Send
 from .world import Truth, WorldCore
@@ -54,13 +63,17 @@ class Ports:
 
 class Host:
     def __init__(self, mission: Mission, out: Path, lockstep: bool, speedup: float, ports: Ports,
-                 status_every: int = 5, start_on_ground_at_start: bool = True) -> None:
+                 master_key: bytes, status_every: int = 5, start_on_ground_at_start: bool = True) -> None:
         from autopilot_sim.params import SimConfig, VehicleConfig
 
         self.mission, self.out, self.lockstep, self.speedup, self.ports = mission, out, lockstep, speedup, ports
         self.p = mission.world
         self.world = WorldCore(mission)
-        self.radio = RadioCore(self.p, self.world.key, mission.mesh, 0, lockstep=lockstep)
+        self.mission_id = mission_id_of(mission.name, mission.seed)
+        self.keys = LinkKeys.derive(master_key, self.mission_id, self.p.num_uavs)
+        self.control = ControlSender(self.keys.down, self.mission_id)
+        self.radio = RadioCore(self.p, self.world.key, mission.mesh, 0, lockstep=lockstep, keys=self.keys,
+                               mission_id=self.mission_id)
         vs = mission.vehicle
         vc = VehicleConfig(tau_v_s=vs.tau_v_s, accel_max_m_s2=vs.accel_max_m_s2, takeoff_speed_m_s=vs.takeoff_speed_m_s,
                            v_max_up_m_s=vs.v_max_up_m_s, com_of_loss_t_s=vs.com_of_loss_t_s,
@@ -100,10 +113,14 @@ class Host:
         i = addr[1] - self.ports.mesh
         return i if addr[0] == "127.0.0.1" and 0 <= i < self.p.num_uavs else None
 
+    def _control(self, obj: dict[str, Any], i: int) -> None:
+        """Seal a control message for agent i and send it (call holding the lock: sequence order)."""
+        self._sendto(self.control.seal(i, obj), i)
+
     def _emit(self, sends: list[Send]) -> None:
         for s in sends:
             if s.data is None:
-                payload = json.dumps({"type": "eor", "step": s.step, "round": s.round}).encode()
+                payload = self.control.seal(s.receiver, {"type": "eor", "step": s.step, "round": s.round})
             else:
                 payload = s.data
             if s.delay_s > 0:
@@ -136,9 +153,7 @@ class Host:
                     break
                 except OSError:
                     break
-                if data[:4] != MAGIC:
-                    continue   # hello and other control datagrams
-                with self.lock:
+                with self.lock:   # every datagram is counted by the radio, garbage included
                     self._emit(self.radio.submit(self._sender_of(addr), data, time.monotonic()))
                     self._flush_deliveries()
             with self.lock:
@@ -156,13 +171,13 @@ class Host:
         truths = [Truth(tuple(v.pos_ned_m), tuple(v.vel_ned_m_s), v.mode_name, bool(v.armed), bool(v.alive))
                   for v in vehicles]
         with self.lock:
-            if self.interrupted and self.world.phase == "mission":
-                self.world.phase = "done"
+            if self.interrupted:
+                self.world.end_now()
             out = self.world.on_period(sim_time_s, truths)
             step = self.world.step
             for act, arg in out.actions:
                 if act in ("kill_agent", "kill_vehicle"):
-                    self._sendto(json.dumps({"type": "kill"}).encode(), arg)
+                    self._control({"type": "kill"}, arg)
                     self._emit(self.radio.kill(arg))
                     if act == "kill_vehicle":
                         self.sim.kill_vehicle(arg)
@@ -172,7 +187,7 @@ class Host:
             # the ticks first: the agents compute while the host scores the step (the radio thread waits
             # for this lock, so it sees the step's positions before any of its messages)
             for i, tick in out.ticks.items():
-                self._sendto(json.dumps(tick, separators=(",", ":")).encode(), i)
+                self._control(tick, i)
             if out.positions_ned is not None:
                 self.radio.set_step_positions(step, out.positions_ned)
             out.score()
@@ -192,7 +207,10 @@ class Host:
             self._flush_deliveries()
             if self.world.period % self.status_every == 0:
                 self._status(out.record)
-            if self.world.phase == "done" and (self.exit_at_done or all((not t.armed) or not t.alive for t in truths)):
+            # Done when every vehicle is on the ground and disarmed, or has no agent left to land it (a
+            # scripted agent failure: its vehicle holds until its failsafes, nobody will land it here).
+            if self.world.phase == "done" and (self.exit_at_done or all(
+                    (not t.armed) or not t.alive or i in self.world.dead_agents for i, t in enumerate(truths))):
                 self.finished.set()
 
     def _status(self, rec: dict[str, Any]) -> None:
@@ -222,8 +240,9 @@ class Host:
         self._sim_thread.start()
 
     def stop(self) -> dict[str, Any]:
-        for i in range(self.p.num_uavs):
-            self._sendto(json.dumps({"type": "end"}).encode(), i)
+        with self.lock:
+            for i in range(self.p.num_uavs):
+                self._control({"type": "end"}, i)
         time.sleep(0.2)
         self.stop_event.set()
         if self.sim is not None:
@@ -242,6 +261,8 @@ class Host:
                "radio_guard_expiries": self.radio.guard_expiries, "edges_per_step": self.radio.edges_per_step,
                "sim_stats": self.sim.stats.as_dict(), "epoch_unix_s": self.sim.epoch_unix_s,
                "vehicles": vehicles, "failsafes": self.failsafes, "interrupted": self.interrupted,
+               "scripted_kills": sorted(self.world.dead_agents),
+               "radio_unknown_source": self.radio.unknown_source,
                "start_xy": self.world.start_xy.tolist(), "sim_time_s": self.sim.sim_time_s,
                "wall_s": time.monotonic() - self.wall_start, "cpu_s": time.process_time(),
                "sim_error": repr(self.sim.error) if self.sim.error else None,
@@ -260,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port-base", type=int, default=None)
     ap.add_argument("--max-sim-s", type=float, default=None)
     ap.add_argument("--max-wall-s", type=float, default=None)
+    ap.add_argument("--key-fd", type=int, default=None,
+                    help="read the mesh master key from this inherited pipe (the launcher's way; else UAVLINK_MESH_KEY)")
     ap.add_argument("--exit-at-done", action="store_true",
                     help="end after the mission's last step without waiting for the landings (benchmarks)")
     a = ap.parse_args(argv)
@@ -269,7 +292,12 @@ def main(argv: list[str] | None = None) -> int:
     mission = load_mission(a.mission)
     if a.duration is not None:
         mission = mission.replace(duration_s=a.duration)
-    host = Host(mission, Path(a.out), a.lockstep, a.speedup, Ports(a.port_base))
+    try:
+        master = load_host_master(a.key_fd)
+    except MissingKey as exc:
+        print(f"host: {exc}", file=sys.stderr)
+        return 2
+    host = Host(mission, Path(a.out), a.lockstep, a.speedup, Ports(a.port_base), master)
     host.exit_at_done = a.exit_at_done
     try:
         host.start()
@@ -291,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
     rc = 0
     while not stop.is_set() and not host.finished.is_set():
         stop.wait(0.1)
+        if host.interrupted and not any(v.armed for v in host.sim.vehicles):
+            break   # interrupted before anything armed (e.g. while the agents load): no period will come
         if host.sim.error is not None:
             print(f"host: autopilot_sim failed: {host.sim.error!r}", file=sys.stderr)
             rc = 4

@@ -4,6 +4,24 @@ Each process is a :class:`Runner` (PX4 mavsdk_tests process_helper style):
 it owns its command and its log file in DIR/logs/, starts in its own
 session (so a terminal Ctrl-C reaches only the launcher, which then lands
 the vehicles in order), and is terminated, waited for and killed at exit.
+
+Keys: a fresh random master key per run, handed to each child through an
+inherited pipe (``--key-fd``), never on argv, in the environment or on disk
+(see ``keys.py`` and SECURITY.md).
+
+Interrupts and exit codes (the README states the same rules; the tests check them):
+
+* The first Ctrl-C (SIGINT) or SIGTERM, at any phase, prints
+  ``landing (Ctrl-C again to stop now)``: the host ends the mission (or the
+  startup), every agent lands its vehicle (one that has not taken off yet
+  disarms), and the run is summarised.
+* A second one stops every process now (SIGTERM, then SIGKILL after 3 s)
+  and summarises what was written.
+* Exit code: 130 whenever the run was interrupted, whatever else happened;
+  otherwise 0 for a clean flight, 2 for bad arguments or mission, 3 when a
+  component could not start, 4 when an agent failed (a non-zero exit, no
+  result, or a kill the mission did not script), 5 when the host failed.
+  A process the launcher stopped itself is not reported as failed.
 """
 from __future__ import annotations
 
@@ -20,7 +38,12 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from .host import Ports
+from .keys import agent_payload, host_payload, key_pipe, new_master_key
+from .mesh import mission_id_of
 from .mission import DEFAULT_MISSION, Mission, MissionError, load_mission
+
+EXIT_INTERRUPTED = 130
+LANDING_NOTICE = "landing (Ctrl-C again to stop now)"
 
 
 class LaunchError(RuntimeError):
@@ -35,18 +58,32 @@ class Runner:
     """One child process with its log file."""
 
     def __init__(self, name: str, cmd: Sequence[str], log_path: Path, env: dict[str, str] | None = None,
-                 pipe_stdout: bool = False) -> None:
+                 pipe_stdout: bool = False, key_payload: bytes | None = None) -> None:
         self.name, self.cmd, self.log_path = name, list(cmd), log_path
         self.env = env
         self.pipe_stdout = pipe_stdout
+        self.key_payload = key_payload
+        """Secret bytes for the child: passed in an inherited pipe as ``--key-fd N`` (not argv, env or disk)."""
         self.proc: subprocess.Popen | None = None
+        self.stopped_by_us = False
+        """True once the launcher sent it SIGTERM/SIGKILL: its exit code then says nothing about a failure."""
+        self.reported = False
         self._log = None
 
     def start(self) -> "Runner":
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "w")
-        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE if self.pipe_stdout else self._log,
-                                     stderr=self._log, env=self.env, start_new_session=True, text=True)
+        cmd, fds = self.cmd, ()
+        if self.key_payload is not None:
+            fd = key_pipe(self.key_payload)
+            cmd, fds = cmd + ["--key-fd", str(fd)], (fd,)
+        try:
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if self.pipe_stdout else self._log,
+                                         stderr=self._log, env=self.env, start_new_session=True, text=True,
+                                         pass_fds=fds)
+        finally:
+            for fd in fds:
+                os.close(fd)   # the child has its copy; ours would keep the pipe alive
         atexit.register(self.stop)
         return self
 
@@ -54,6 +91,8 @@ class Runner:
         return None if self.proc is None else self.proc.poll()
 
     def signal(self, sig: int) -> None:
+        if sig in (signal.SIGTERM, signal.SIGKILL):
+            self.stopped_by_us = True
         if self.proc is not None and self.proc.poll() is None:
             try:
                 self.proc.send_signal(sig)
@@ -71,6 +110,7 @@ class Runner:
     def stop(self, timeout_s: float = 5.0) -> int | None:
         """terminate, wait, kill."""
         if self.proc is not None and self.proc.poll() is None:
+            self.stopped_by_us = True
             self.proc.terminate()
             if self.wait(timeout_s) is None:
                 self.proc.kill()
@@ -143,8 +183,10 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
     mode_args = ["--lockstep"] if lockstep else ["--speedup", str(speedup)]
     py = sys.executable
     env = dict(os.environ)
-    env["UAVLINK_MESH_KEY"] = os.urandom(32).hex()
+    env.pop("UAVLINK_MESH_KEY", None)      # the children get this run's key on their pipe, nothing else
     env.setdefault("OMP_NUM_THREADS", "1")
+    master = new_master_key()
+    mission_id = mission_id_of(mission.name, mission.seed)
     (out / "run.json").write_text(json.dumps({
         "mission": mission.to_dict(), "mission_file": str(mission_path), "checkpoint": str(ckpt),
         "actor_digest": actor.digest, "lockstep": lockstep, "speedup": speedup, "port_base": port_base,
@@ -154,14 +196,35 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                   [py, "-m", "uavlink.flight.host", "--mission", str(run_mission), "--out", str(out), *mode_args]
                   + (["--port-base", str(port_base)] if port_base is not None else [])
                   + (["--max-wall-s", str(max_wall_s)] if max_wall_s else []),
-                  out / "logs" / "host.log", env, pipe_stdout=True)
-    # A background launch may inherit SIGINT as ignored; Ctrl-C and SIGTERM both mean: land and summarise.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
-    lines_q: queue.Queue = queue.Queue()
+                  out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master))
     runners: list[Runner] = []
-    interrupted = False
+    agents: list[Runner] = []
+    signals: list[int] = []
+    handled = 0
     rc = 0
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        signals.append(signum)
+
+    # Ctrl-C and SIGTERM are counted here and acted on in the loops below, never raised mid-step
+    # (a KeyboardInterrupt inside Popen or a queue wait would leave children and tracebacks behind).
+    old_handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def interrupts() -> int:
+        """Act on the Ctrl-Cs that arrived since the last call: 1st lands, 2nd stops now."""
+        nonlocal handled
+        while handled < len(signals):
+            handled += 1
+            if handled == 1:
+                print(f"\nuavlink launch: interrupted: {LANDING_NOTICE}", file=err, flush=True)
+                host.signal(signal.SIGUSR1)
+                for a in agents:
+                    a.signal(signal.SIGINT)
+            elif handled == 2:
+                print("uavlink launch: interrupted again: stopping now", file=err, flush=True)
+                for r in runners:
+                    r.signal(signal.SIGTERM)
+        return handled
 
     def fail(component: str, message: str) -> int:
         print(f"uavlink launch: {component} failed: {message}", file=err)
@@ -169,6 +232,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
             r.stop(2.0)
         return 3
 
+    lines_q: queue.Queue = queue.Queue()
     try:
         host.start()
         runners.append(host)
@@ -181,8 +245,10 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         threading.Thread(target=reader, daemon=True).start()
         t0 = time.monotonic()
         while True:
+            if interrupts():
+                break     # nothing flies yet: stop the host, summarise nothing
             try:
-                line = lines_q.get(timeout=0.5)
+                line = lines_q.get(timeout=0.2)
             except queue.Empty:
                 line = ""
             if line is None or host.poll() is not None and lines_q.empty() and line == "":
@@ -191,39 +257,32 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 break
             if time.monotonic() - t0 > 30:
                 return fail(host.name, "not ready after 30 s")
-        m = mission.num_uavs
-        groups = [list(range(k, min(k + agents_per_process, m))) for k in range(0, m, agents_per_process)]
-        agents = []
-        for g in groups:
-            name = "agent " + ",".join(map(str, g))
-            r = Runner(name, [py, "-m", "uavlink.flight.agent", "--mission", str(run_mission), "--uav",
-                              ",".join(map(str, g)), "--out", str(out), *ports.args(), *mode_args,
-                              "--backend", backend],
-                       out / "logs" / f"agent-{'-'.join(map(str, g))}.log", env)
-            r.start()
-            runners.append(r)
-            agents.append(r)
+        if not signals:
+            m = mission.num_uavs
+            groups = [list(range(k, min(k + agents_per_process, m))) for k in range(0, m, agents_per_process)]
+            for g in groups:
+                name = "agent " + ",".join(map(str, g))
+                r = Runner(name, [py, "-m", "uavlink.flight.agent_process", "--mission", str(run_mission), "--uav",
+                                  ",".join(map(str, g)), "--out", str(out), *ports.args(), *mode_args,
+                                  "--backend", backend],
+                           out / "logs" / f"agent-{'-'.join(map(str, g))}.log", env,
+                           key_payload=agent_payload(master, mission_id, g))
+                r.start()
+                runners.append(r)
+                agents.append(r)
+        else:
+            host.signal(signal.SIGTERM)
+        del master
         tty = err.isatty()
         host_stopped = False
         agents_gone = 0.0
         last_print = 0.0
-        done_rc = None
         while True:
+            interrupts()
             try:
                 line = lines_q.get(timeout=0.2)
             except queue.Empty:
                 line = ""
-            except KeyboardInterrupt:
-                line = ""
-                if not interrupted:
-                    interrupted = True
-                    print("\nuavlink launch: interrupted, landing", file=err)
-                    host.signal(signal.SIGUSR1)
-                    for a in agents:
-                        a.signal(signal.SIGINT)
-                    continue
-                else:
-                    raise
             if line is None:
                 break
             if line:
@@ -236,17 +295,15 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                     if tty or now - last_print > 2.0:
                         print(_progress(st, tty), file=err, end="" if tty else "\n", flush=True)
                         last_print = now
-                elif st.get("type") == "done":
-                    done_rc = st.get("rc")
             for a in agents:
                 code = a.poll()
-                if code not in (None, 0) and not getattr(a, "_reported", False):
-                    a._reported = True
+                if code not in (None, 0) and not a.reported and not a.stopped_by_us:
+                    a.reported = True
                     print(f"\nuavlink launch: {a.name} exited with {code}\n{a.log_tail()}", file=err)
                     rc = rc or 4
             if host.poll() is not None and lines_q.empty():
                 break
-            if all(a.poll() is not None for a in agents) and host.poll() is None and not host_stopped:
+            if agents and all(a.poll() is not None for a in agents) and host.poll() is None and not host_stopped:
                 # Every agent is gone. After a normal landing the host ends by itself; if an agent failed
                 # (or the host does not end), nothing else will end the flight: stop the host.
                 agents_gone = agents_gone or time.monotonic()
@@ -256,28 +313,38 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                     host.signal(signal.SIGTERM)
         if tty and not quiet:
             print("", file=err)
-        host.wait(10.0)
+        deadline = time.monotonic() + 10.0
+        while host.wait(0.2) is None and time.monotonic() < deadline:
+            interrupts()
         for a in agents:
-            if a.wait(10.0) is None:
+            deadline = time.monotonic() + 10.0
+            while a.wait(0.2) is None and time.monotonic() < deadline:
+                interrupts()
+            if a.poll() is None:
                 a.stop(2.0)
-            if a.proc.returncode not in (0, None) and not getattr(a, "_reported", False):
+            if a.proc.returncode not in (0, None) and not a.reported and not a.stopped_by_us:
+                a.reported = True
                 print(f"uavlink launch: {a.name} exited with {a.proc.returncode}\n{a.log_tail()}", file=err)
                 rc = rc or 4
-        if host.proc.returncode != 0:
+        host.wait(5.0)
+        if host.proc.returncode not in (0, None) and not host.stopped_by_us:
             print(f"uavlink launch: {host.name} exited with {host.proc.returncode}\n{host.log_tail()}", file=err)
             rc = rc or 5
-        _ = done_rc
-    except KeyboardInterrupt:
-        interrupted = True
-        rc = 130
     finally:
         for r in runners:
             r.stop(3.0)
+        for sig, h in old_handlers.items():
+            signal.signal(sig, h)
+    interrupted = bool(signals)
+    if interrupted:
+        rc = EXIT_INTERRUPTED
     from .summary import build_summary, plot_summary
 
     if not (out / "host.json").exists():
         print(f"uavlink launch: no host.json in {out}: nothing to summarise", file=err)
         return rc or 5
+    if not interrupted:
+        rc = _check_agent_results(out, mission, err) or rc
     s = build_summary(out, mission, actor, interrupted)
     try:
         plot_summary(out, mission)
@@ -289,6 +356,27 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
           + f", mesh delivered {s['mesh']['delivered']} / dropped_snr {s['mesh']['dropped_snr']}"
           + f", interrupted {s['interrupted']}; wrote {out}", file=err)
     return rc
+
+
+def _check_agent_results(out: Path, mission: Mission, err: Any) -> int:
+    """An agent that stopped without the mission saying so is a failure, even when its process exited 0
+    (e.g. it obeyed a kill the mission did not script). Returns 4 when one did, else 0."""
+    host = json.loads((out / "host.json").read_text())
+    scripted = set(host.get("scripted_kills", []))
+    bad = []
+    for i in range(mission.num_uavs):
+        f = out / "logs" / f"agent-{i}.json"
+        if not f.exists():
+            bad.append(f"agent {i} wrote no result")
+            continue
+        res = json.loads(f.read_text())
+        if res.get("killed") and i not in scripted:
+            bad.append(f"agent {i} stopped on a kill the mission did not script")
+        elif not res.get("killed") and not res.get("finished"):
+            bad.append(f"agent {i} did not finish (phase {res.get('phase')}, error {res.get('error')})")
+    for b in bad:
+        print(f"uavlink launch: {b}", file=err)
+    return 4 if bad else 0
 
 
 def register(sub: Any) -> None:

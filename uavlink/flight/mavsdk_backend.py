@@ -153,10 +153,10 @@ class MavsdkAgent(Agent):
         """Sim time now: the last world tick plus the wall time since (speed-up 1)."""
         return int(self.tick_ms + (time.monotonic() - self._tick_wall) * 1000.0)
 
-    def _on_mesh(self, data: bytes, addr: Any) -> None:
-        if data[:1] == b"{" and b'"tick"' in data[:20]:
+    def _on_control(self, msg: dict[str, Any]) -> None:
+        if msg.get("type") == "tick":
             self._tick_wall = time.monotonic()
-        super()._on_mesh(data, addr)
+        super()._on_control(msg)
 
     async def _mavsdk(self, what: str, coro: Any) -> Any:
         """Await a MAVSDK call; its plugin errors (ActionError, OffboardError, ...) become CommandFailed."""
@@ -167,7 +167,7 @@ class MavsdkAgent(Agent):
                 raise CommandFailed(f"{what} ({type(exc).__name__}: {exc})", -1) from exc
             raise
 
-    async def _sequence(self) -> None:
+    async def _startup(self) -> None:
         link: MavsdkLink = self.link
         tel = link.telemetry
         alt = self.p.altitude_m
@@ -176,6 +176,7 @@ class MavsdkAgent(Agent):
         while self.tick_ms == 0:
             if time.monotonic() - wall0 > CONNECT_TIMEOUT_S:
                 raise LinkError(f"agent {self.i}: no world tick within {CONNECT_TIMEOUT_S} s")
+            self._check_abort()
             await asyncio.sleep(0.02)
         self.phase = "configure"
         await self._mavsdk("set_takeoff_altitude", link.action.set_takeoff_altitude(alt))
@@ -196,8 +197,6 @@ class MavsdkAgent(Agent):
         await self._wait(lambda: tel.mode == "OFFBOARD", 3.0, "OFFBOARD (MAVSDK flight mode)", lambda: tel.mode)
         self.offboard = True
         self.phase = "preposition"
-        await self._land_requested.wait()
-        await self._land()
 
     async def _land(self) -> None:
         link: MavsdkLink = self.link

@@ -17,6 +17,12 @@ Wire format (big-endian header, little-endian float32 payload)::
     18     4*dim embedding, float32 little-endian
     ..     16    tag = HMAC-SHA256(key, header + payload)[:16]
 
+Keys (``keys.py``): an agent tags what it sends with its own uplink key ``up_i``; the radio checks
+that tag (and that the source address is agent i's), then re-tags each delivered copy with the
+receiver's downlink key ``down_j`` (:func:`retag`). A receiver accepts only tags under its own
+``down_j``, so a message it accepts is one the radio delivered to it: an agent-to-radio datagram
+relayed straight to an agent (bypassing the SNR decision) fails authentication there.
+
 Exception tree::
 
     MeshError
@@ -119,6 +125,13 @@ def encode_message(key: bytes, mission_id: int, sender: int, step: int, rnd: int
     if not (0 <= sender < 2 ** 16 and 0 <= step < 2 ** 32 and 0 <= rnd < 256 and emb.size < 2 ** 16):
         raise ValueError(f"mesh header out of range: sender={sender} step={step} round={rnd} dim={emb.size}")
     body = HEADER.pack(MAGIC, VERSION, mission_id & 0xFFFFFFFF, sender, step, rnd, emb.size) + emb.tobytes()
+    return body + _tag(key, body)
+
+
+def retag(key: bytes, data: bytes) -> bytes:
+    """``data`` (an authenticated message) with its tag replaced by one under ``key``: the radio's copy
+    for one receiver. Only the tag changes, so the body (header and payload) is the sender's, bit for bit."""
+    body = data[:-TAG_SIZE]
     return body + _tag(key, body)
 
 

@@ -7,6 +7,12 @@ shared channel functions and the shadowing draw of (scenario key, step)
 that the world scores with. An optional extra loss (counter-based draw,
 so deterministic) and latency apply on top. Every decision is logged.
 
+Authentication (see ``keys.py``): the radio accepts a datagram only when the physical source is
+agent i's address, the header claims sender i, and the tag verifies under agent i's uplink key; a
+(sender, step, round) is taken once. Anything else is counted (``rejected_*``) and never opens or
+closes a round, nor counts as sent or late. Each delivered copy is re-tagged with the receiver's
+downlink key, which is what proves to the receiver that the radio delivered it.
+
 :class:`RadioCore` is pure: ``submit`` / ``poll`` return what to send,
 the host does the I/O.
 
@@ -28,7 +34,9 @@ from uavlink.world import rng
 from uavlink.world.channel import link_snr_db
 from uavlink.world.params import WorldParams
 
-from .mesh import MeshCounters, MeshError, peek_header
+from .keys import LinkKeys
+from .mesh import (MeshAuthError, MeshCounters, MeshDecodeError, WrongMission, decode_message, peek_header,
+                   retag)
 from .mission import MeshSettings
 
 OUTCOMES = ("delivered", "dropped_snr", "dropped_loss", "late")
@@ -70,6 +78,9 @@ class RadioCore:
     lockstep: bool = True
     live: set = field(default_factory=set)
     extra_loss: float = 0.0
+    keys: LinkKeys | None = None
+    """Every agent's up/down keys; required (``__post_init__`` refuses None: no unauthenticated radio)."""
+    mission_id: int = 0
     counters: MeshCounters = field(default_factory=MeshCounters)
     log: list = field(default_factory=list)
     guard_expiries: int = 0
@@ -81,8 +92,11 @@ class RadioCore:
     _closed: set = field(default_factory=set)
     current_step: int = -1
     edges_per_step: dict = field(default_factory=dict)  # step -> delivered messages in round 0
+    _taken: set = field(default_factory=set)       # (sender, step, round) accepted once
 
     def __post_init__(self) -> None:
+        if self.keys is None or len(self.keys.up) != self.params.num_uavs:
+            raise ValueError("RadioCore: keys must hold every agent's up/down keys (keys.LinkKeys.derive)")
         if not self.live:
             self.live = set(range(self.params.num_uavs))
         self.extra_loss = float(self.settings.extra_loss)
@@ -140,7 +154,8 @@ class RadioCore:
         if rnd == 0 and n[_DELIVERED]:
             self.edges_per_step[step] = self.edges_per_step.get(step, 0) + int(n[_DELIVERED])
         delay = self.settings.latency_s if not self.lockstep else 0.0
-        return [Send(j, data, step, rnd, delay) for j, k in zip(recv, code.tolist()) if k == _DELIVERED]
+        down = self.keys.down
+        return [Send(j, retag(down[j], data), step, rnd, delay) for j, k in zip(recv, code.tolist()) if k == _DELIVERED]
 
     def submit(self, sender: int | None, data: bytes, wall_now_s: float) -> list[Send]:
         """A datagram from the agent at physical source ``sender`` (None: unknown source)."""
@@ -150,11 +165,34 @@ class RadioCore:
             c.rejected += 1
             return []
         try:
-            _mid, _claimed, step, rnd, _dim = peek_header(data)
-        except MeshError:
+            _mid, claimed, step, rnd, _dim = peek_header(data)
+            if claimed != sender:
+                raise MeshAuthError(f"source is agent {sender}, header claims sender {claimed}")
+            decode_message(self.keys.up[sender], data, self.mission_id)
+        except WrongMission:
+            c.rejected += 1
+            c.rejected_mission += 1
+            return []
+        except MeshDecodeError:
             c.rejected += 1
             c.rejected_decode += 1
             return []
+        except MeshAuthError:
+            c.rejected += 1
+            c.rejected_auth += 1
+            return []
+        window = self.settings.replay_window_steps
+        if self.current_step >= 0 and step < self.current_step - window:
+            c.rejected += 1          # older than anything still remembered: a replay cannot be told apart
+            c.rejected_stale += 1
+            return []
+        if (sender, step, rnd) in self._taken:
+            c.rejected += 1
+            c.rejected_replay += 1
+            return []
+        self._taken.add((sender, step, rnd))
+        if len(self._taken) > 4096:
+            self._taken = {x for x in self._taken if x[1] >= self.current_step - window}
         if sender not in self.live:
             return []
         c.sent += 1

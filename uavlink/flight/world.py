@@ -179,6 +179,12 @@ class WorldCore:
             ticks[i] = tick
         return PeriodOutput(ticks, record, actions, out_pos, score)
 
+    def end_now(self) -> None:
+        """Interrupted (the launcher's Ctrl-C): the startup or the mission ends; the ticks say "done" from
+        the next period on, so the agents land (or disarm) at once."""
+        if self.phase in ("startup", "mission"):
+            self.phase = "done"
+
     def _apply(self, ev: Event) -> tuple[str, Any]:
         if ev.action == "kill_agent":
             self.dead_agents.add(ev.uav)

@@ -1,0 +1,153 @@
+"""The agent process: ``python -m uavlink.flight.agent_process`` runs one or more agents (asyncio).
+
+It lives apart from :mod:`agent` so that the two vehicle backends (:mod:`agent`, pymavlink, and
+:mod:`mavsdk_backend`, which subclasses it) are chosen here, and neither module imports the other's
+user.
+
+Keys: ``--key-fd N`` (the launcher's pipe, see ``keys.py``) or ``UAVLINK_MESH_KEY``; with neither
+it exits 2 with an error that says so (there is no default key).
+
+Signals: SIGINT and SIGTERM mean "land and exit" at any time. While the actor is still loading
+they are only noted (no traceback); the process then writes each agent's
+``logs/agent-<i>.json`` with ``"interrupted": true`` and exits 0, since a stop that was asked for is
+not a failure (the launcher owns the exit code of the run).
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+# Only light imports here: torch (through .agent and .policy) loads after the signal handlers are set.
+
+
+def main(argv: list[str] | None = None) -> int:
+    stop_asked: list[int] = []
+    # Before anything slow (torch, the actor): a signal now must not become a KeyboardInterrupt traceback.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: stop_asked.append(signum))
+    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.agent_process", description="companion agents")
+    ap.add_argument("--mission", required=True)
+    ap.add_argument("--uav", required=True, help="comma-separated agent indices run by this process")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--url", default="udpin:127.0.0.1:{port}", help="MAVLink URL; {i} and {port} are filled in")
+    ap.add_argument("--mav-base-port", type=int, default=14540)
+    ap.add_argument("--mesh-base-port", type=int, default=15100)
+    ap.add_argument("--host-port", type=int, default=15000)
+    ap.add_argument("--lockstep", action="store_true")
+    ap.add_argument("--speedup", type=float, default=1.0)
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--key-fd", type=int, default=None,
+                    help="read this process' mesh keys from this inherited pipe (the launcher's way; "
+                         "else UAVLINK_MESH_KEY)")
+    ap.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
+                    help="vehicle side: our pymavlink link (any mode) or MAVSDK (real time only)")
+    a = ap.parse_args(argv)
+    from .keys import MissingKey, load_agent_keys
+    from .mesh import mission_id_of
+    from .mission import load_mission
+
+    if a.backend == "mavsdk" and (a.lockstep or a.speedup != 1.0):
+        ap.error("--backend mavsdk runs in real time only (speed-up 1, no --lockstep): MAVSDK's timers are wall-clock")
+    mission = load_mission(a.mission)
+    idx = [int(x) for x in a.uav.split(",")]
+    out = Path(a.out)
+    try:
+        keys = load_agent_keys(a.key_fd, mission_id_of(mission.name, mission.seed), idx)
+    except MissingKey as exc:
+        print(f"uavlink agent: {exc}", file=sys.stderr)
+        return 2
+    from .agent import Agent, AgentConfig
+    from .policy import Actor
+
+    actor = Actor(a.checkpoint or mission.checkpoint_path())
+    actor.warmup(mission.world)
+    if stop_asked:
+        for i in idx:
+            write_unstarted_result(out, i, "interrupted while the actor loaded")
+        return 0
+    if a.backend == "mavsdk":
+        from .mavsdk_backend import MavsdkAgent as AgentClass
+    else:
+        AgentClass = Agent
+
+    async def run_all() -> int:
+        agents = []
+        for i in idx:
+            url = a.url.format(i=i, port=a.mav_base_port + i)
+            cfg = AgentConfig(i, url, a.mesh_base_port + i, ("127.0.0.1", a.host_port), a.lockstep, a.speedup, out,
+                              keys[i])
+            agents.append(AgentClass(cfg, mission, actor))
+
+        def land_all() -> None:
+            for ag in agents:
+                ag.interrupted = True
+                ag.request_land()
+
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, land_all)
+        if stop_asked:      # a signal between the actor load and the loop
+            land_all()
+        results = await asyncio.gather(*(ag.run() for ag in agents), return_exceptions=True)
+        rc = 0
+        for ag, r in zip(agents, results):
+            if isinstance(r, BaseException) and not ag.killed:
+                print(f"agent {ag.i}: {type(r).__name__}: {r}", file=sys.stderr)
+                ag.error = f"{type(r).__name__}: {r}"
+                ag._write_result()
+                rc = 1
+        return rc
+
+    rss_base = _proc_memory_kib()
+    cpu0, wall0 = time.process_time(), time.monotonic()
+    rc = asyncio.run(run_all())
+    stats = {"uavs": idx, "vmrss_kib_before_agents": rss_base.get("vmrss_kib"), **_proc_memory_kib(),
+             "cpu_s": time.process_time() - cpu0, "wall_s": time.monotonic() - wall0, "pid": os.getpid()}
+    try:
+        (out / "logs" / f"proc-agents-{idx[0]}.json").write_text(json.dumps(stats))
+    except OSError:
+        pass
+    return rc
+
+
+def write_unstarted_result(out: Path, i: int, why: str) -> None:
+    """agent-<i>.json of an agent that never started flying (stopped while loading)."""
+    from .control import ControlCounters
+    from .mesh import MeshCounters
+
+    res: dict[str, Any] = {"uav": i, "finished": False, "killed": False, "interrupted": True, "error": None,
+                           "note": why, "setpoints_sent": 0, "steps": 0, "overruns": 0, "mesh": MeshCounters().as_dict(),
+                           "control": ControlCounters().as_dict(),
+                           "latency_ms": {}, "jitter_ms": {}, "phase": "load"}
+    try:
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        (out / "logs" / f"agent-{i}.json").write_text(json.dumps(res))
+    except OSError:
+        pass
+
+
+def _proc_memory_kib() -> dict[str, int]:
+    """This process' resident (VmRSS), peak (VmHWM) and proportional (Pss: shared pages split among their
+    users, e.g. torch's libraries between agent processes) memory, in KiB (Linux /proc; {} elsewhere)."""
+    out: dict[str, int] = {}
+    for path, keys in (("/proc/self/status", ("VmRSS", "VmHWM")), ("/proc/self/smaps_rollup", ("Pss",))):
+        try:
+            with open(path) as f:
+                for line in f:
+                    k = line.split(":", 1)[0]
+                    if k in keys:
+                        out[k.lower() + "_kib"] = int(line.split()[1])
+        except (OSError, ValueError, IndexError):
+            pass
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())
