@@ -10,7 +10,8 @@ Usage::
 Ports (SPEC section 4): vehicle i (sysid 1 + i) listens on
 ``bind_host:(listen_base_port + i)`` and sends to
 ``remote_host:(remote_base_port + i)``; with ``reply_to_sender`` it also
-answers the source address of packets it receives when that differs.
+answers the source of the last datagram that held a valid frame for it
+(signed with the key when signing is on), never the source of garbage.
 
 Clock modes
 -----------
@@ -263,8 +264,9 @@ class AutopilotSim:
                 v = self.vehicles[i]
                 if ep is None or not v.alive:
                     continue
-                for data, _addr in ep.recv_all():
-                    v.receive_bytes(data, now)
+                for data, addr in ep.recv_all():
+                    if v.receive_bytes(data, now):
+                        ep.note_valid_sender(addr)   # answer only a peer that sent us a valid frame
                     n += 1
                 self._flush_vehicle(i, now)
         return n

@@ -30,7 +30,11 @@ def pack_datagrams(frames: List[bytes], limit: int = MAX_DATAGRAM_BYTES) -> List
 
 
 class UdpEndpoint:
-    """Listens on ``bind``; sends to the fixed ``remote`` (and optionally the last sender)."""
+    """Listens on ``bind``; sends to the fixed ``remote`` and, with ``reply_to_sender``, to the peer.
+
+    The peer is the source of the last datagram that held a valid frame for this vehicle (the caller
+    says so with :meth:`note_valid_sender`), as PX4 does: a datagram of garbage, or one signed with
+    the wrong key, never redirects the telemetry stream."""
 
     def __init__(self, bind: Addr, remote: Addr, reply_to_sender: bool = True) -> None:
         self.bind_addr = bind
@@ -62,8 +66,10 @@ class UdpEndpoint:
                 self.send_errors += 1  # e.g. ICMP errors reported on the socket
                 break
             out.append((data, addr))
-            self.last_sender = addr
         return out
+
+    def note_valid_sender(self, addr: Addr) -> None:
+        self.last_sender = addr
 
     def send(self, datagrams: List[bytes]) -> None:
         sock = self.sock
