@@ -104,6 +104,7 @@ class Host:
         self.failsafes: list[dict[str, Any]] = []
         self._prev_modes: list[str] = []
         self.wall_start = time.monotonic()
+        self._stage = ""
 
     # ---------------------------------------------------------------- sockets
     def _addr(self, i: int) -> tuple[str, int]:
@@ -205,16 +206,18 @@ class Host:
             out.record["wall_unix"] = wall_unix   # when the sim reached this boundary (benchmarks)
             self._world_log.write(json.dumps(out.record, separators=(",", ":")) + "\n")
             self._flush_deliveries()
-            if self.world.period % self.status_every == 0:
-                self._status(out.record)
+            stage = _stage(self.world.phase, [t.armed for t in truths])
+            if self.world.period % self.status_every == 0 or stage != self._stage:
+                self._stage = stage
+                self._status(out.record, stage)
             # Done when every vehicle is on the ground and disarmed, or has no agent left to land it (a
             # scripted agent failure: its vehicle holds until its failsafes, nobody will land it here).
             if self.world.phase == "done" and (self.exit_at_done or all(
                     (not t.armed) or not t.alive or i in self.world.dead_agents for i, t in enumerate(truths))):
                 self.finished.set()
 
-    def _status(self, rec: dict[str, Any]) -> None:
-        st = {"type": "status", "t": rec["t"], "phase": rec["phase"], "step": rec["step"],
+    def _status(self, rec: dict[str, Any], stage: str) -> None:
+        st = {"type": "status", "t": rec["t"], "phase": rec["phase"], "stage": stage, "step": rec["step"],
               "coverage": rec.get("coverage"), "links": rec.get("links"), "modes": rec["modes"],
               "alt": [round(a, 1) for a in rec["uav_alt"]], "wall": round(time.monotonic() - self.wall_start, 2)}
         sys.stdout.write(json.dumps(st) + "\n")
@@ -269,6 +272,13 @@ class Host:
                "lockstep": self.lockstep, "speedup": self.speedup}
         (self.out / "host.json").write_text(json.dumps(res))
         return res
+
+
+def _stage(phase: str, armed: list[bool]) -> str:
+    """What the flight is doing, for the launcher's progress: ground, takeoff, mission or landing."""
+    if phase == "startup":
+        return "takeoff" if any(armed) else "ground"
+    return "mission" if phase == "mission" else "landing"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -270,11 +270,14 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 r.start()
                 runners.append(r)
                 agents.append(r)
+            if not quiet:
+                print(f"uavlink launch: started {len(agents)} agent process(es)", file=err, flush=True)
         else:
             host.signal(signal.SIGTERM)
         del master
         tty = err.isatty()
         host_stopped = False
+        stage = ""
         agents_gone = 0.0
         last_print = 0.0
         while True:
@@ -290,6 +293,9 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                     st = json.loads(line)
                 except ValueError:
                     continue
+                if st.get("type") == "status" and not quiet and st.get("stage", stage) != stage:
+                    stage = st["stage"]   # each stage change on a line of its own (tests wait for them)
+                    print(("\n" if tty else "") + f"uavlink launch: stage {stage}", file=err, flush=True)
                 if st.get("type") == "status" and not quiet:
                     now = time.monotonic()
                     if tty or now - last_print > 2.0:

@@ -1,0 +1,128 @@
+"""Ctrl-C rules of `uavlink launch` (README "Interrupts and exit codes"): SIGINT to a launched
+lockstep flight at each stage; the exit code is 130 whenever the interrupt lands."""
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from uavlink.flight.launch import EXIT_INTERRUPTED, LANDING_NOTICE
+from uavlink.flight.mission import MISSIONS_DIR
+
+pytestmark = pytest.mark.slow
+_BASE = 43000 + (os.getpid() % 20) * 400
+
+
+class Launch:
+    """`uavlink launch --lockstep` in a subprocess, its stderr read line by line."""
+
+    def __init__(self, out, actor, slot, duration=30.0):
+        cmd = [sys.executable, "-m", "uavlink", "launch", str(MISSIONS_DIR / "relay_3x6.toml"), "--lockstep",
+               "--duration", str(duration), "--out", str(out), "--checkpoint", str(actor), "--port-base",
+               str(_BASE + 100 * slot), "--agents-per-process", "3"]
+        self.p = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self._q: queue.Queue = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.p.stderr:
+            self._q.put(line)
+        self._q.put(None)
+
+    def wait_for(self, text, timeout_s=120.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                line = self._q.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if line is None:
+                break
+            self.lines.append(line)
+            if text in line:
+                return
+        raise AssertionError(f"never saw {text!r}; stderr so far:\n{''.join(self.lines)[-3000:]}")
+
+    def finish(self, timeout_s=120.0):
+        rc = self.p.wait(timeout_s)
+        while True:
+            line = self._q.get(timeout=5)
+            if line is None:
+                break
+            self.lines.append(line)
+        return rc, "".join(self.lines)
+
+
+def _no_noise(out, err):
+    logs = err + "".join(p.read_text() for p in (out / "logs").glob("*.log"))
+    assert "Traceback" not in logs and "KeyboardInterrupt" not in logs, logs[-3000:]
+    assert "exited with -15" not in err and "exited with" not in err, err[-2000:]
+
+
+def _results(out):
+    return [json.loads((out / "logs" / f"agent-{i}.json").read_text()) for i in range(3)]
+
+
+def test_ctrl_c_in_the_mission_lands_visibly_and_exits_130(tmp_path, standin_actor):
+    out = tmp_path / "run"
+    lc = Launch(out, standin_actor, 0)
+    lc.wait_for("stage mission")
+    lc.p.send_signal(signal.SIGINT)
+    lc.wait_for(LANDING_NOTICE, 10)
+    rc, err = lc.finish()
+    assert rc == EXIT_INTERRUPTED, err[-2000:]
+    _no_noise(out, err)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] is True and 0 < s["steps"] < 300
+    assert all(r["finished"] and r["phase"] == "landed" for r in _results(out))
+    assert not any(v["armed"] for v in json.loads((out / "host.json").read_text())["vehicles"])
+
+
+def test_second_ctrl_c_stops_now(tmp_path, standin_actor):
+    out = tmp_path / "run"
+    lc = Launch(out, standin_actor, 1)
+    lc.wait_for("stage mission")
+    lc.p.send_signal(signal.SIGINT)
+    lc.wait_for(LANDING_NOTICE, 10)
+    t0 = time.monotonic()
+    lc.p.send_signal(signal.SIGINT)
+    rc, err = lc.finish()
+    assert rc == EXIT_INTERRUPTED and "stopping now" in err, err[-2000:]
+    assert time.monotonic() - t0 < 15.0
+    _no_noise(out, err)
+    assert json.loads((out / "summary.json").read_text())["interrupted"] is True
+
+
+def test_ctrl_c_during_takeoff_ends_fast(tmp_path, standin_actor):
+    out = tmp_path / "run"
+    lc = Launch(out, standin_actor, 2)
+    lc.wait_for("stage takeoff")
+    t0 = time.monotonic()
+    lc.p.send_signal(signal.SIGINT)
+    lc.wait_for(LANDING_NOTICE, 10)
+    rc, err = lc.finish()
+    took = time.monotonic() - t0
+    assert rc == EXIT_INTERRUPTED, err[-2000:]
+    assert took < 12.0, f"{took:.1f} s from Ctrl-C to exit (the old 15 s fallback made it 50 s)"
+    _no_noise(out, err)
+    host = json.loads((out / "host.json").read_text())
+    assert host["world"]["steps"] == 0 and not any(v["armed"] for v in host["vehicles"])
+    assert all(r["interrupted"] and r["finished"] for r in _results(out))
+
+
+def test_ctrl_c_while_the_agents_load_writes_results_without_tracebacks(tmp_path, standin_actor):
+    out = tmp_path / "run"
+    lc = Launch(out, standin_actor, 3)
+    lc.wait_for("agent process(es)")
+    lc.p.send_signal(signal.SIGINT)    # the agent process is still importing torch and loading the actor
+    rc, err = lc.finish()
+    assert rc == EXIT_INTERRUPTED, err[-2000:]
+    _no_noise(out, err)
+    res = _results(out)
+    assert all(r["interrupted"] and r["steps"] == 0 for r in res), res
