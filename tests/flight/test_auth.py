@@ -174,3 +174,22 @@ def test_a_key_pipe_without_keys_is_an_error():
     os.close(wfd)
     with pytest.raises(Exception, match="does not hold a key"):
         read_key_fd(rfd)
+
+
+def test_launcher_reports_an_unscripted_kill(tmp_path, capsys):
+    """An agent that obeyed a kill the mission did not script exited 0; the run must still fail (rc 4)."""
+    import io
+
+    from uavlink.flight.launch import _check_agent_results
+
+    mission = load_mission(MISSIONS_DIR / "relay_3x6.toml")
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "host.json").write_text(json.dumps({"scripted_kills": [2]}))
+    for i, killed in enumerate((False, True, True)):
+        (tmp_path / "logs" / f"agent-{i}.json").write_text(json.dumps({"killed": killed, "finished": not killed}))
+    err = io.StringIO()
+    assert _check_agent_results(tmp_path, mission, err) == 4
+    assert "agent 1 stopped on a kill the mission did not script" in err.getvalue()
+    assert "agent 2" not in err.getvalue()                     # agent 2's kill was scripted
+    (tmp_path / "host.json").write_text(json.dumps({"scripted_kills": [1, 2]}))
+    assert _check_agent_results(tmp_path, mission, io.StringIO()) == 0

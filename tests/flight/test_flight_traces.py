@@ -26,6 +26,7 @@ def _fly(tmp_path_factory, actor, mission, duration, slot):
            str(_BASE + 100 * slot), "--agents-per-process", "5", "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
+    assert "exited with" not in r.stderr, r.stderr[-3000:]    # e.g. no "host ... exited with -15" after a kill
     return out
 
 

@@ -73,6 +73,7 @@ def test_ctrl_c_in_the_mission_lands_visibly_and_exits_130(tmp_path, standin_act
     out = tmp_path / "run"
     lc = Launch(out, standin_actor, 0)
     lc.wait_for("stage mission")
+    time.sleep(0.5)                    # a few mission steps
     lc.p.send_signal(signal.SIGINT)
     lc.wait_for(LANDING_NOTICE, 10)
     rc, err = lc.finish()
