@@ -110,6 +110,10 @@ class Agent:
         self.ctl = ControlReceiver(cfg.keys.down, self.mission_id, self.i)
         self.mesh_tr: asyncio.DatagramTransport | None = None
         self._changed = asyncio.Event()
+        self._boundary_waiters: list[asyncio.Future] = []
+        """Lockstep: woken at each period boundary outside the mission, once that boundary's telemetry is in."""
+        self._boundaries = 0
+        self._took_off = False
         self._parked: tuple[str, asyncio.Future, Any] | None = None
         self._ticks: asyncio.Queue = asyncio.Queue()
         self._eor: set[tuple[int, int]] = set()
@@ -177,11 +181,28 @@ class Agent:
                 raise AgentTimeout(what, measure(), timeout_s)
             if time.monotonic() - wall0 > wall_guard_s:
                 raise LinkLost(f"agent {self.i}: no progress for {wall_guard_s} s wall while waiting for {what}")
+            if self.cfg.lockstep:
+                # Look again only at the next period boundary, with that boundary's telemetry in (see
+                # _at_boundary): what the startup does, and when, is then a function of sim time alone.
+                await self._next_boundary(0.5)
+                continue
             self._changed.clear()
             try:
                 await asyncio.wait_for(self._changed.wait(), 0.5)
             except asyncio.TimeoutError:
                 pass
+
+    async def _next_boundary(self, timeout_s: float) -> None:
+        """Lockstep: sleep until :meth:`_at_boundary` (or ``timeout_s`` of wall time). A bare future, not
+        wait_for on an Event: the waiter must run within the boundary's window, one loop turn later."""
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        self._boundary_waiters.append(fut)
+        h = loop.call_later(timeout_s, lambda: fut.done() or fut.set_result(None))
+        try:
+            await fut
+        finally:
+            h.cancel()
 
     def _check_abort(self) -> None:
         if self.landing and self.phase in STARTUP_PHASES:
@@ -337,12 +358,16 @@ class Agent:
 
     async def _startup(self) -> None:
         tel = self.link.telemetry
-        # The vehicle answers whoever talks to it; say hello and keep the lockstep sim fed.
-        while tel.heartbeats == 0:
-            if self.link.peer is not None:
+        # The vehicle answers whoever talks to it; say hello and keep the lockstep sim fed. Lockstep: until
+        # the first period boundary (every client has been heard by then), and configure from there.
+        while tel.heartbeats == 0 or (self.cfg.lockstep and self._boundaries == 0):
+            if self.link.peer is not None and tel.heartbeats == 0:
                 self.link.heartbeat()
                 self._setpoint(0.0, 0.0, 0.0)
-            await asyncio.sleep(0.05)
+            if self.cfg.lockstep:
+                await self._next_boundary(0.05)
+            else:
+                await asyncio.sleep(0.05)
             if self.killed:
                 return
             self._check_abort()
@@ -368,6 +393,7 @@ class Agent:
         await self._wait(lambda: tel.armed, 2.0, "armed in HEARTBEAT", lambda: tel.armed)
         self.phase = "takeoff"
         nan = math.nan
+        self._took_off = True     # from now on a landing must be a LAND (the climb may have begun), not a disarm
         await self._command("takeoff", MAV.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
         await self._wait(lambda: tel.altitude_m >= alt - 0.3, 120.0, f"altitude {alt} m",
                          lambda: f"{tel.altitude_m:.2f} m")
@@ -387,7 +413,7 @@ class Agent:
         self.offboard = False
         if tel.armed:
             try:
-                if tel.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND:   # stopped before the takeoff: disarm
+                if not self._took_off:   # stopped before the takeoff: disarm on the ground
                     await self._command("disarm", MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0)
                 else:
                     await self._command("land", MAV.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
@@ -438,7 +464,25 @@ class Agent:
             if tick.get("phase") == "mission" and self.offboard_hold and not self.landing:
                 await self._control_step(tick)
             else:
+                if self.cfg.lockstep:
+                    await self._at_boundary(int(tick["t_ms"]))
                 self._setpoint(*self._filler(tick))
+
+    async def _at_boundary(self, t_ms: int) -> None:
+        """Lockstep, outside the mission: let the startup / landing sequence react to the state at this
+        boundary before this period's setpoint goes out. The sim handles a command on receipt and waits
+        for every setpoint before it advances, so a command sent here always takes effect at ``t_ms``
+        (sent after the setpoint, it would land in this period or the next, as the scheduler decides)."""
+        guard = time.monotonic() + 2.0
+        while self.link.telemetry.time_ms < t_ms and time.monotonic() < guard and not self.killed:
+            await self._park("sample", None, guard - time.monotonic())
+        self._boundaries += 1
+        waiters, self._boundary_waiters = self._boundary_waiters, []
+        for f in waiters:
+            if not f.done():
+                f.set_result(None)
+        for _ in range(4):      # the sequence's reaction is synchronous up to its next wait: one turn is enough
+            await asyncio.sleep(0)
 
     async def _sample(self, t_ms: int) -> Sample | None:
         """The LOCAL_POSITION_NED sample of the period boundary ``t_ms``. Lockstep: the one stamped t_ms (the

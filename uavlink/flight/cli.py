@@ -1,12 +1,14 @@
-"""Subcommands of the flight stack: ``uavlink launch``, ``uavlink replay`` and ``uavlink bench flight``."""
+"""Subcommands of the flight stack: ``uavlink launch``, ``uavlink replay``, ``uavlink bench flight`` and
+``uavlink fuzz``."""
 from __future__ import annotations
 
 from typing import Any
 
 
 def register(sub: Any) -> None:
-    from . import bench, launch, replay
+    from . import bench, fuzz, launch, replay
 
     launch.register(sub)
     replay.register(sub)
     bench.register(sub)
+    fuzz.register(sub)
