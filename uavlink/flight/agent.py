@@ -361,7 +361,7 @@ class Agent:
         # The vehicle answers whoever talks to it; say hello and keep the lockstep sim fed. Lockstep: until
         # the first period boundary (every client has been heard by then), and configure from there.
         while tel.heartbeats == 0 or (self.cfg.lockstep and self._boundaries == 0):
-            if self.link.peer is not None and tel.heartbeats == 0:
+            if self.link.peer is not None:     # (lockstep: the sim starts once it has heard every client)
                 self.link.heartbeat()
                 self._setpoint(0.0, 0.0, 0.0)
             if self.cfg.lockstep:
@@ -474,7 +474,8 @@ class Agent:
         for every setpoint before it advances, so a command sent here always takes effect at ``t_ms``
         (sent after the setpoint, it would land in this period or the next, as the scheduler decides)."""
         guard = time.monotonic() + 2.0
-        while self.link.telemetry.time_ms < t_ms and time.monotonic() < guard and not self.killed:
+        while self.link.telemetry.time_ms < t_ms - 1 and time.monotonic() < guard and not self.killed:   # -1:
+            # time_boot_ms truncates (32.3 s is stamped 32299 ms)
             await self._park("sample", None, guard - time.monotonic())
         self._boundaries += 1
         waiters, self._boundary_waiters = self._boundary_waiters, []
