@@ -360,10 +360,15 @@ class Agent:
         tel = self.link.telemetry
         # The vehicle answers whoever talks to it; say hello and keep the lockstep sim fed. Lockstep: until
         # the first period boundary (every client has been heard by then), and configure from there.
+        # One setpoint only in lockstep: it counts for the first advance, and a later one could count for
+        # the second before this agent has seen the first boundary (a wall-clock race).
+        hello_sp = False
         while tel.heartbeats == 0 or (self.cfg.lockstep and self._boundaries == 0):
             if self.link.peer is not None:     # (lockstep: the sim starts once it has heard every client)
                 self.link.heartbeat()
-                self._setpoint(0.0, 0.0, 0.0)
+                if not (self.cfg.lockstep and hello_sp):
+                    self._setpoint(0.0, 0.0, 0.0)
+                    hello_sp = True
             if self.cfg.lockstep:
                 await self._next_boundary(0.05)
             else:
@@ -372,7 +377,6 @@ class Agent:
                 return
             self._check_abort()
         self.phase = "configure"
-        self._setpoint(0.0, 0.0, 0.0)
         for msg_id, hz in STREAM_RATES_HZ:
             await self._command("SET_MESSAGE_INTERVAL", MAV.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id,
                                 -1.0 if hz is None else 1e6 / hz)
