@@ -75,6 +75,8 @@ class FuzzConfig:
     out: str = "runs/fuzz"
     port_base: int = 36000
     checkpoint: str | None = None
+    raw_sockets: bool = True
+    """Capture and spoof with raw sockets when the process may (CAP_NET_RAW); False: never."""
 
     def __post_init__(self) -> None:
         for name in ("vehicle_frames", "mesh_datagrams"):
@@ -130,7 +132,7 @@ class Fuzzer:
         self.ports = Ports(cfg.port_base)
         self.mesh_ports = {self.ports.mesh + i: i for i in range(num_uavs)}
         self.vehicle_ports = [self.ports.mav_listen + i for i in range(num_uavs)]
-        self.raw = _raw_available()
+        self.raw = cfg.raw_sockets and _raw_available()
         self.frames = vehicle_frames(cfg.vehicle_frames, num_uavs, cfg.seed)
         self.rng = random.Random(cfg.seed + 1)
         kinds = {**RADIO_KINDS, **AGENT_KINDS}
@@ -279,14 +281,18 @@ class Fuzzer:
     def _inject(self) -> None:
         cfg = self.cfg
         deadline = time.monotonic() + 600.0
-        while self.phase != "mission" and not self.stop.is_set():    # agents are up once the mission runs
+        mesh = set(self.mesh_ports)
+        while not self.stop.is_set():
             if time.monotonic() > deadline:
                 raise RuntimeError("the flight never reached the mission phase")
-            if not self.raw:
+            if self.raw and self.phase == "mission":     # agents are up once the mission runs
+                break
+            if not self.raw and len(_udp_queues(mesh)) == len(mesh):
+                # No capture, so no phase: start once every agent's mesh socket is bound (the startup takes
+                # seconds more, and the inputs below need no captured traffic).
+                time.sleep(0.5)
                 break
             time.sleep(0.01)
-        if not self.raw:     # no capture: wait for the mission phase on the wall clock instead
-            time.sleep(8.0)
         self.started.set()
         t0 = time.monotonic()
         watch = set(self.vehicle_ports) | set(self.mesh_ports) | {self.ports.host}
@@ -485,7 +491,7 @@ def format_table(r: dict[str, Any]) -> str:
     f = r["flights"]
     lines += [
         f"sent: {r['vehicle_frames_sent']:,} malformed frames to the vehicles, {r['mesh_datagrams_sent']:,} hostile "
-        f"datagrams to the mesh and the radio, in {r['fuzz_window_wall_s']} s of the mission; kernel drops "
+        f"datagrams to the mesh and the radio, in {r['fuzz_window_wall_s']} s of the flight; kernel drops "
         f"{r['kernel_drops']}; skipped kinds: {', '.join(r['skipped_kinds']) or 'none'}",
         f"decisions equal to the clean run: {f['decisions_equal']}/{f['decisions']} (extra {f['decisions_extra']}); "
         f"vehicle states equal: {f['periods_equal']}/{f['periods']} periods; vehicle actions delta "
