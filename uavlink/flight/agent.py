@@ -13,10 +13,21 @@ dynamics) -> SET_POSITION_TARGET_LOCAL_NED.
 Exactly one setpoint is sent per world tick (one per control period),
 also during startup and landing: the lockstep sim waits for it.
 
+Lockstep: outside the mission the startup and landing sequence acts only at
+period boundaries, with that boundary's telemetry in, and its commands go
+out before the period's setpoint, so a command always takes effect at the
+same sim time and two flights of one seed are equal (``uavlink fuzz``
+compares them).
+
 Safety: no message heard -> self-loop only; telemetry older than 1 s ->
-zero velocity; SIGINT/SIGTERM or the world's "done" -> AUTO.LAND, wait for
-the disarm, exit. A "kill" from the host (scripted agent failure) stops
-the agent at once, as a dead companion computer would.
+zero velocity; SIGINT/SIGTERM or the world's "done" -> AUTO.LAND (or a
+disarm, before the takeoff), wait for the disarm, exit. A "kill" from the
+host (scripted agent failure) stops the agent at once, as a dead companion
+computer would.
+
+Input: every datagram on the mesh socket is a control message
+(:mod:`control`) or a radio delivery (:mod:`mesh`), each authenticated under
+this agent's downlink key; anything else is counted and dropped.
 
 Exceptions::
 

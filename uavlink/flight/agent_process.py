@@ -7,7 +7,8 @@ user.
 Keys: ``--key-fd N`` (the launcher's pipe, see ``keys.py``) or ``UAVLINK_MESH_KEY``; with neither
 it exits 2 with an error that says so (there is no default key).
 
-Signals: SIGINT and SIGTERM mean "land and exit" at any time. While the actor is still loading
+Signals: SIGINT and SIGTERM mean "land and exit" at any time, a second one "stop now" (no landing:
+the vehicle fails safe on its own, as with a dead companion computer). While the actor is still loading
 they are only noted (no traceback); the process then writes each agent's
 ``logs/agent-<i>.json`` with ``"interrupted": true`` and exits 0, since a stop that was asked for is
 not a failure (the launcher owns the exit code of the run).
@@ -85,10 +86,17 @@ def main(argv: list[str] | None = None) -> int:
                               keys[i])
             agents.append(AgentClass(cfg, mission, actor))
 
+        signals_seen = [0]
+
         def land_all() -> None:
+            """First signal: land. A second: stop now (the launcher's second Ctrl-C), like a dead companion."""
+            signals_seen[0] += 1
             for ag in agents:
                 ag.interrupted = True
-                ag.request_land()
+                if signals_seen[0] >= 2:
+                    ag.kill()
+                else:
+                    ag.request_land()
 
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
