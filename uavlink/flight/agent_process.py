@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     # Before anything slow (torch, the actor): a signal now must not become a KeyboardInterrupt traceback.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: stop_asked.append(signum))
+    # The launcher starts us with these blocked (a signal during the interpreter's start-up stays pending):
+    # with the handlers set, let them in.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
     ap = argparse.ArgumentParser(prog="python -m uavlink.flight.agent_process", description="companion agents")
     ap.add_argument("--mission", required=True)
     ap.add_argument("--uav", required=True, help="comma-separated agent indices run by this process")

@@ -322,6 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGUSR1, on_usr1)
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    # The launcher starts the host with these blocked (see launch.Runner.defer_signals): handled from here on.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1))
     sys.stdout.write(json.dumps({"type": "ready", "pid": os.getpid()}) + "\n")
     sys.stdout.flush()
     max_sim = a.max_sim_s if a.max_sim_s is not None else 180.0 + mission.duration_s

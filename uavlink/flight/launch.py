@@ -43,6 +43,9 @@ from .mesh import mission_id_of
 from .mission import DEFAULT_MISSION, Mission, MissionError, load_mission
 
 EXIT_INTERRUPTED = 130
+AGENT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+HOST_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1)
+"""What each child blocks until its handlers are set (it unblocks them itself; see Runner.defer_signals)."""
 LANDING_NOTICE = "landing (Ctrl-C again to stop now)"
 
 
@@ -58,12 +61,16 @@ class Runner:
     """One child process with its log file."""
 
     def __init__(self, name: str, cmd: Sequence[str], log_path: Path, env: dict[str, str] | None = None,
-                 pipe_stdout: bool = False, key_payload: bytes | None = None) -> None:
+                 pipe_stdout: bool = False, key_payload: bytes | None = None,
+                 defer_signals: tuple[int, ...] = ()) -> None:
         self.name, self.cmd, self.log_path = name, list(cmd), log_path
         self.env = env
         self.pipe_stdout = pipe_stdout
         self.key_payload = key_payload
         """Secret bytes for the child: passed in an inherited pipe as ``--key-fd N`` (not argv, env or disk)."""
+        self.defer_signals = defer_signals
+        """Signals the child starts with blocked (pending, not lost) until it has its handlers and unblocks
+        them: a Ctrl-C during its interpreter start-up is then handled, not a KeyboardInterrupt traceback."""
         self.proc: subprocess.Popen | None = None
         self.stopped_by_us = False
         """True once the launcher sent it SIGTERM/SIGKILL: its exit code then says nothing about a failure."""
@@ -77,11 +84,14 @@ class Runner:
         if self.key_payload is not None:
             fd = key_pipe(self.key_payload)
             cmd, fds = cmd + ["--key-fd", str(fd)], (fd,)
-        try:
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, self.defer_signals) if self.defer_signals else None
+        try:      # (the child inherits this thread's signal mask across fork and exec)
             self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if self.pipe_stdout else self._log,
                                          stderr=self._log, env=self.env, start_new_session=True, text=True,
                                          pass_fds=fds)
         finally:
+            if mask is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             for fd in fds:
                 os.close(fd)   # the child has its copy; ours would keep the pipe alive
         atexit.register(self.stop)
@@ -196,7 +206,8 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                   [py, "-m", "uavlink.flight.host", "--mission", str(run_mission), "--out", str(out), *mode_args]
                   + (["--port-base", str(port_base)] if port_base is not None else [])
                   + (["--max-wall-s", str(max_wall_s)] if max_wall_s else []),
-                  out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master))
+                  out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master),
+                  defer_signals=HOST_SIGNALS)
     runners: list[Runner] = []
     agents: list[Runner] = []
     signals: list[int] = []
@@ -266,7 +277,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                                   ",".join(map(str, g)), "--out", str(out), *ports.args(), *mode_args,
                                   "--backend", backend],
                            out / "logs" / f"agent-{'-'.join(map(str, g))}.log", env,
-                           key_payload=agent_payload(master, mission_id, g))
+                           key_payload=agent_payload(master, mission_id, g), defer_signals=AGENT_SIGNALS)
                 r.start()
                 runners.append(r)
                 agents.append(r)
