@@ -1,14 +1,15 @@
-"""Subcommands of the flight stack: ``uavlink launch``, ``uavlink missions``, ``uavlink replay`` and
-``uavlink bench flight``."""
+"""Subcommands of the flight stack: ``uavlink launch``, ``uavlink missions``, ``uavlink replay``,
+``uavlink bench flight`` and ``uavlink fuzz``."""
 from __future__ import annotations
 
 from typing import Any
 
 
 def register(sub: Any) -> None:
-    from . import bench, catalog, launch, replay
+    from . import bench, catalog, fuzz, launch, replay
 
     launch.register(sub)
     catalog.register(sub)
     replay.register(sub)
     bench.register(sub)
+    fuzz.register(sub)
