@@ -1,0 +1,38 @@
+"""The flight-stack world's sensing feed: each agent's tick holds the nodes and the other UAVs it senses
+(SPEC 3: within r_s under PO, all under FO; never itself, never a vehicle that is down), from true states."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from uavlink.flight.mission import DEFAULT_MISSION, load_mission
+from uavlink.flight.world import Truth, WorldCore
+from uavlink.world.frames import env_to_ned
+
+
+def _truths(xy, alive=None):
+    out = []
+    for i, (x, y) in enumerate(xy):
+        n, e, d = env_to_ned(np.asarray([x, y], np.float64), 20.0, 100.0)
+        out.append(Truth((float(n), float(e), float(d)), (0.5 * i, -0.25 * i, 0.0), "OFFBOARD", True,
+                         True if alive is None else alive[i]))
+    return out
+
+
+@pytest.mark.parametrize("obs", ["po", "fo"])
+def test_ticks_carry_the_sensed_uavs(obs):
+    mission = load_mission(DEFAULT_MISSION)
+    mission = dataclasses.replace(mission, obs=obs)
+    w = WorldCore(mission)
+    w.phase, w.step = "mission", 0
+    xy = [(10.0, 10.0), (30.0, 10.0), (90.0, 90.0), (10.0, 35.0), (50.0, 50.0)]
+    out = w.on_period(1.0, _truths(xy, alive=[True, True, True, False, True]))
+    t0 = out.ticks[0]
+    if obs == "po":
+        # UAV 1 is 20 m away, 3 is 25 m away but its vehicle is down, 4 is 56 m away, 2 far away
+        assert t0["uav_idx"] == [1]
+    else:
+        assert t0["uav_idx"] == [1, 2, 4]
+    np.testing.assert_allclose(t0["uav_pos"][0], xy[1], atol=1e-4)
+    np.testing.assert_allclose(t0["uav_vel"][0], [-0.25, 0.5], atol=1e-6)   # NED (0.5, -0.25) -> env (east, north)
+    assert all(i not in out.ticks[i]["uav_idx"] for i in out.ticks)
