@@ -25,6 +25,10 @@ done
 for m in mappo nocomm meanpool; do
     ev runs/final/${m}_5x10_rc_po_s1/checkpoints/latest.pt ${m}_5x10_rc_po_s1_eval.json
 done
+ev runs/final/central_5x10_uc_fo_s1/checkpoints/latest.pt central_5x10_uc_fo_s1_eval.json   # sees everything
+# the reference rows of the centralized baseline's own setting (UC+FO; greedy then senses every node)
+uavlink eval --reference greedy --num-uavs 5 --num-nodes 10 --comm uc --obs fo --no-progress \
+    --out results/greedy_5x10_uc_fo_eval.json > /dev/null && echo "wrote results/greedy_5x10_uc_fo_eval.json" >&2
 # the reference controllers on the same episodes and bound
 uavlink eval --reference greedy --num-uavs 5 --num-nodes 10 --comm rc --obs po --no-progress \
     --out results/greedy_5x10_rc_po_eval.json > /dev/null && echo "wrote results/greedy_5x10_rc_po_eval.json" >&2
