@@ -66,3 +66,26 @@ def test_shapes_and_dtypes_of_a_batch():
     assert o.node_feat.shape == (3, 5, 10, 5) and o.node_feat.dtype == np.float32
     assert o.node_mask.shape == (3, 5, 10) and o.node_mask.dtype == np.bool_
     assert o.comm_mask.shape == (3, 5, 5) and o.comm_mask.dtype == np.bool_
+
+
+@pytest.mark.parametrize("obs", ["po", "fo"])
+def test_uav_entities_fast_path_equals_the_plain_encoding(obs):
+    """The batched env's matmul path of encode_uavs against the plain numpy encoding (float64)."""
+    import torch
+
+    from uavlink.world import WorldParams
+    from uavlink.world.observation import encode_uav_pairs, encode_uavs, uav_sensing_mask
+
+    p = WorldParams(obs=obs)
+    g = np.random.default_rng(0)
+    pos = g.uniform(0, 100, (4096, 5, 2))
+    vel = g.uniform(-10, 10, (4096, 5, 2))
+    feat_t, mask_t = encode_uavs(torch.tensor(pos, dtype=torch.float32), torch.tensor(vel, dtype=torch.float32), p)
+    raw, dist = encode_uav_pairs(pos, vel, pos, vel, p)
+    mask = uav_sensing_mask(dist, p)
+    assert (mask_t.numpy() == mask).mean() > 0.9999      # a pair exactly at r_s may round either way
+    both = mask_t.numpy() & mask
+    np.testing.assert_allclose(feat_t.numpy()[both], raw[both], atol=2e-6)
+    assert (feat_t.numpy()[~mask_t.numpy()] == 0).all() and not mask_t.numpy()[:, range(5), range(5)].any()
+    if obs == "po":
+        assert 0.05 < mask.mean() < 0.5                    # some pairs within r_s, some not
