@@ -29,6 +29,8 @@ ev runs/final/central_5x10_uc_fo_s1/checkpoints/latest.pt central_5x10_uc_fo_s1_
 # the reference rows of the centralized baseline's own setting (UC+FO; greedy then senses every node)
 uavlink eval --reference greedy --num-uavs 5 --num-nodes 10 --comm uc --obs fo --no-progress \
     --out results/greedy_5x10_uc_fo_eval.json > /dev/null && echo "wrote results/greedy_5x10_uc_fo_eval.json" >&2
+# an eval-time ablation: the committed actor (seed 1) with every link down
+ev results/ours_5x10_rc_po.pt ours_5x10_rc_po_s1_nomsg_eval.json --no-messages
 # the reference controllers on the same episodes and bound
 uavlink eval --reference greedy --num-uavs 5 --num-nodes 10 --comm rc --obs po --no-progress \
     --out results/greedy_5x10_rc_po_eval.json > /dev/null && echo "wrote results/greedy_5x10_rc_po_eval.json" >&2
