@@ -21,6 +21,9 @@ done
 for s in 1 2; do
     ev runs/i9/ours_s$s/checkpoints/latest.pt ours_lr002_5x10_rc_po_s${s}_eval.json
 done
+# two variants of ours, seed 1: K = 2 rounds, and a larger entropy bonus now that the std is bounded
+ev runs/final/ours_k2_5x10_rc_po_s1/checkpoints/latest.pt    ours_k2_5x10_rc_po_s1_eval.json
+ev runs/final/ours_ent03_5x10_rc_po_s1/checkpoints/latest.pt ours_ent03_5x10_rc_po_s1_eval.json
 # baselines at their preset defaults (not screened yet), seed 1
 for m in mappo nocomm meanpool; do
     ev runs/final/${m}_5x10_rc_po_s1/checkpoints/latest.pt ${m}_5x10_rc_po_s1_eval.json
