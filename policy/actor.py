@@ -183,8 +183,10 @@ def squeeze_log_std(raw: Tensor, bounded: bool, lo: float, hi: float) -> Tensor:
     return raw
 
 
-def bounded_raw_log_std(init_log_std: float, lo: float, hi: float) -> float:
-    """The raw parameter whose squeezed value is ``init_log_std``."""
+def raw_log_std(init_log_std: float, bounded: bool, lo: float, hi: float) -> float:
+    """The raw parameter whose ``squeeze_log_std`` is ``init_log_std``."""
+    if not bounded:
+        return float(init_log_std)
     frac = min(max((init_log_std - lo) / (hi - lo), 1e-3), 1.0 - 1e-3)
     return math.log(frac / (1.0 - frac))
 
@@ -234,7 +236,7 @@ class DualAttentionActor(nn.Module):
         self.rounds = nn.ModuleList([NeighbourRound(d_model, update_fn, generator, self.message_pos)
                                      for _ in range(self.num_rounds)])
         self.pi = MLP1(2 * d_model, d_model, 2, generator, out_gain=head_gain)
-        raw = bounded_raw_log_std(init_log_std, log_std_min, log_std_max) if bounded_std else float(init_log_std)
+        raw = raw_log_std(init_log_std, bounded_std, log_std_min, log_std_max)
         self.log_std = nn.Parameter(torch.full((2,), raw))
         # Created last, so that a node-only actor draws exactly the first version's initial weights.
         self.f_u = MLP1(UAV_DIM, half, half, generator) if uav_entities else nn.Identity()
@@ -410,7 +412,7 @@ class MLPActor(nn.Module):
         self.norm = nn.LayerNorm(d_in) if feature_norm else nn.Identity()
         self.body = _mlp_stack(d_in, hidden, layers, generator)
         self.pi = init_linear(nn.Linear(hidden, 2), head_gain, generator)
-        raw = bounded_raw_log_std(init_log_std, log_std_min, log_std_max) if bounded_std else float(init_log_std)
+        raw = raw_log_std(init_log_std, bounded_std, log_std_min, log_std_max)
         self.log_std = nn.Parameter(torch.full((2,), raw))
 
     @torch.jit.export
@@ -477,7 +479,7 @@ class JointActor(nn.Module):
         self.norm = nn.LayerNorm(d_in) if feature_norm else nn.Identity()
         self.body = _mlp_stack(d_in, hidden, layers, generator)
         self.pi = init_linear(nn.Linear(hidden, 2 * num_uavs), head_gain, generator)
-        raw = bounded_raw_log_std(init_log_std, log_std_min, log_std_max) if bounded_std else float(init_log_std)
+        raw = raw_log_std(init_log_std, bounded_std, log_std_min, log_std_max)
         self.log_std = nn.Parameter(torch.full((2,), raw))
 
     def action_log_std(self) -> Tensor:

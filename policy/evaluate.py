@@ -266,6 +266,17 @@ def _report(preset: str, trained: dict[str, Any], r: dict[str, Any], world: Worl
     return out
 
 
+def _fly_planner(p: WorldParams, seeds: list[int], cfg: Any, progress: bool) -> Any:
+    """``policy.planner.rollout_planner`` with a tqdm bar of its steps on stderr when ``progress``."""
+    from tqdm import tqdm
+
+    from .planner import rollout_planner
+
+    with tqdm(total=p.episode_steps, unit="step", desc="re-planner", file=sys.stderr, dynamic_ncols=True,
+              disable=not progress) as bar:
+        return rollout_planner(p, seeds, cfg, progress=lambda _t, _total: bar.update(1))
+
+
 #: The reference controllers that `uavlink eval --reference` scores like a policy (SPEC 5).
 REFERENCES = ("greedy", "replanner")
 
@@ -290,16 +301,9 @@ def evaluate_reference(name: str, world: WorldParams, *, episodes: int = DEFAULT
                     state_policy=lambda st: greedy_forces(st, world), progress=progress)
         cfg: dict[str, Any] = {"controller": "uavlink.env.heuristics.greedy_forces"}
     else:
-        from .planner import PlannerConfig, rollout_planner
+        from .planner import PlannerConfig
         pc = PlannerConfig()
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=world.episode_steps, unit="step", desc="re-planner", file=sys.stderr, dynamic_ncols=True)
-        pr = rollout_planner(world, list(range(seed_base, seed_base + episodes)), pc,
-                             progress=(lambda t, _total: bar.update(1)) if bar else None)
-        if bar is not None:
-            bar.close()
+        pr = _fly_planner(world, list(range(seed_base, seed_base + episodes)), pc, progress)
         idx = np.arange(snapshot_every - 1, world.episode_steps, snapshot_every)
         r = {"coverage": pr.coverage_per_step, "overlap": pr.overlap_rate, "reward": pr.reward,
              "snapshots": pr.node_snapshots[:, idx]}
@@ -343,21 +347,15 @@ def planner_report(p: WorldParams, bound: float, *, episodes: int = DEFAULT_EPIS
     evaluation episodes, with its ratio to ``bound``, the alpha = 0 bound of the same episodes
     (``milp_report(...)["alpha0"]["mean_coverage"]``, the bound an `uavlink eval` of a policy divides
     by, so the two ratios compare directly)."""
-    from .planner import PlannerConfig, rollout_planner
+    from .planner import PlannerConfig
 
     if episodes < 1:
         raise EvalError(f"episodes must be >= 1, got {episodes}")
     cfg = PlannerConfig(replan_every=replan_every)
     seeds = list(range(seed_base, seed_base + episodes))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=p.episode_steps, unit="step", desc="re-planner", file=sys.stderr, dynamic_ncols=True)
     t0 = time.perf_counter()
-    out = rollout_planner(p, seeds, cfg, progress=(lambda t, _total: bar.update(1)) if bar else None)
+    out = _fly_planner(p, seeds, cfg, progress)
     wall = time.perf_counter() - t0
-    if bar is not None:
-        bar.close()
     per_ep = out.coverage_per_episode
     late = int(round(5.0 / p.dt_s))  # "after the first 5 s": the transit from the random start is over
     cov, cov_late = float(per_ep.mean()), float(out.coverage_per_step[:, late:].mean())
