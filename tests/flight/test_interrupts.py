@@ -91,28 +91,29 @@ def test_second_ctrl_c_stops_now(tmp_path, standin_actor):
     lc.wait_for("stage mission")
     lc.p.send_signal(signal.SIGINT)
     lc.wait_for(LANDING_NOTICE, 10)
-    t0 = time.monotonic()
     lc.p.send_signal(signal.SIGINT)
     rc, err = lc.finish()
     assert rc == EXIT_INTERRUPTED and "stopping now" in err, err[-2000:]
-    assert time.monotonic() - t0 < 15.0
     _no_noise(out, err)
     assert json.loads((out / "summary.json").read_text())["interrupted"] is True
+    # stopped by the signal, not by a landing that ran to the end
+    assert json.loads((out / "host.json").read_text())["ended"] == "signal", err[-2000:]
 
 
 def test_ctrl_c_during_takeoff_ends_fast(tmp_path, standin_actor):
     out = tmp_path / "run"
     lc = Launch(out, standin_actor, 2)
     lc.wait_for("stage takeoff")
-    t0 = time.monotonic()
     lc.p.send_signal(signal.SIGINT)
     lc.wait_for(LANDING_NOTICE, 10)
     rc, err = lc.finish()
-    took = time.monotonic() - t0
     assert rc == EXIT_INTERRUPTED, err[-2000:]
-    assert took < 12.0, f"{took:.1f} s from Ctrl-C to exit (the old 15 s fallback made it 50 s)"
     _no_noise(out, err)
     host = json.loads((out / "host.json").read_text())
+    # The fast way out, read from the traces rather than a stopwatch: the host ended by itself once every
+    # vehicle was down, not by the launcher's stop after its 15 s grace (which once made this 50 s).
+    assert host["ended"] in ("finished", "interrupted_on_ground"), (host["ended"], err[-2000:])
+    assert "stopping the host" not in err, err[-2000:]
     assert host["world"]["steps"] == 0 and not any(v["armed"] for v in host["vehicles"])
     assert all(r["interrupted"] and r["finished"] for r in _results(out))
 

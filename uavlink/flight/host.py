@@ -94,6 +94,9 @@ class Host:
         self.interrupted = False
         self.status_every = status_every
         self.exit_at_done = False
+        self.ended = "running"
+        """How the host's run ended (host.json "ended"): finished (every vehicle down after "done"), signal,
+        interrupted_on_ground, sim_error, sim_time_limit or wall_time_limit."""
         """End right after the mission's last step, without waiting for the landings (benchmarks)."""
         self.sock: socket.socket | None = None
         self._delayed: list = []
@@ -269,7 +272,7 @@ class Host:
                "start_xy": self.world.start_xy.tolist(), "sim_time_s": self.sim.sim_time_s,
                "wall_s": time.monotonic() - self.wall_start, "cpu_s": time.process_time(),
                "sim_error": repr(self.sim.error) if self.sim.error else None,
-               "lockstep": self.lockstep, "speedup": self.speedup}
+               "lockstep": self.lockstep, "speedup": self.speedup, "ended": self.ended}
         (self.out / "host.json").write_text(json.dumps(res))
         return res
 
@@ -329,23 +332,31 @@ def main(argv: list[str] | None = None) -> int:
     max_sim = a.max_sim_s if a.max_sim_s is not None else 180.0 + mission.duration_s
     t0 = time.monotonic()
     rc = 0
-    while not stop.is_set() and not host.finished.is_set():
+    ended = "signal"
+    while not stop.is_set():
+        if host.finished.is_set():
+            ended = "finished"
+            break
         stop.wait(0.1)
         if host.interrupted and not any(v.armed for v in host.sim.vehicles):
+            ended = "interrupted_on_ground"
             break   # interrupted before anything armed (e.g. while the agents load): no period will come
         if host.sim.error is not None:
             print(f"host: autopilot_sim failed: {host.sim.error!r}", file=sys.stderr)
-            rc = 4
+            rc, ended = 4, "sim_error"
             break
         if host.sim.sim_time_s > max_sim:
             print(f"host: sim time {host.sim.sim_time_s:.1f} s exceeded the limit {max_sim:.1f} s "
                   f"(phase {host.world.phase})", file=sys.stderr)
-            rc = 5
+            rc, ended = 5, "sim_time_limit"
             break
         if a.max_wall_s is not None and time.monotonic() - t0 > a.max_wall_s:
             print(f"host: wall time limit {a.max_wall_s} s exceeded (phase {host.world.phase})", file=sys.stderr)
-            rc = 5
+            rc, ended = 5, "wall_time_limit"
             break
+    if ended == "signal" and host.finished.is_set():
+        ended = "finished"
+    host.ended = ended
     res = host.stop()
     sys.stdout.write(json.dumps({"type": "done", "rc": rc, "interrupted": res["interrupted"]}) + "\n")
     sys.stdout.flush()
