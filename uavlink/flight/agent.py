@@ -55,7 +55,9 @@ from .control import CONTROL_MAGIC, ControlError, ControlReceiver
 from .keys import AgentKeys
 from .mesh import MeshError, MeshReceiver, encode_message, mission_id_of
 from .mission import Mission
-from .policy import Actor, AgentDecision, StepInputs, altitude_hold_vd, b64_f32, emb_digest, neighbour_slots
+from .batching import ActorBatcher
+from .policy import (Actor, AgentDecision, StepInputs, altitude_hold_vd, b64_f32, emb_digest, neighbour_slots,
+                     observation)
 
 STALE_TELEMETRY_S = 1.0
 STREAM_RATES_HZ = (
@@ -111,8 +113,10 @@ class AgentConfig:
 
 
 class Agent:
-    def __init__(self, cfg: AgentConfig, mission: Mission, actor: Actor) -> None:
+    def __init__(self, cfg: AgentConfig, mission: Mission, actor: Actor, batcher: ActorBatcher | None = None) -> None:
         self.cfg, self.mission, self.actor = cfg, mission, actor
+        self.batcher = batcher if batcher is not None else ActorBatcher(actor)
+        """The process' shared actor calls (one per process; its own when the agent runs alone)."""
         self.p = mission.world
         self.i = cfg.index
         self.link = MavLink(cfg.url, on_message=self._on_mav)
@@ -293,6 +297,7 @@ class Agent:
         if self.killed:
             return
         self.killed = True
+        self.batcher.leave(self.i)
         self._ticks.put_nowait({"type": "stop"})
         self._event({"t": self.now_ms / 1000.0, "uav": self.i, "killed": True})
         self.close()
@@ -337,6 +342,7 @@ class Agent:
             if ticks.exception() is not None and not self.killed:
                 raise ticks.exception()
         finally:
+            self.batcher.leave(self.i)
             for t in (ticks, seq):
                 t.cancel()
             self._write_result()
@@ -477,8 +483,10 @@ class Agent:
             if tick.get("phase") == "done" and not self.landing:
                 self.request_land()
             if tick.get("phase") == "mission" and self.offboard_hold and not self.landing:
+                self.batcher.join(self.i)
                 await self._control_step(tick)
             else:
+                self.batcher.leave(self.i)
                 if self.cfg.lockstep:
                     await self._at_boundary(int(tick["t_ms"]))
                 self._setpoint(*self._filler(tick))
@@ -539,9 +547,10 @@ class Agent:
                          np.asarray(tick.get("uav_pos", []), np.float32).reshape(u, 2),
                          np.asarray(tick.get("uav_vel", []), np.float32).reshape(u, 2))
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
-        dec = AgentDecision(self.actor, self.p, self.i, inp)
-        received, heard = [], []
+        obs = observation(inp, self.p)
+        dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
         t_enc = time.monotonic()
+        received, heard = [], []
         for r in range(self.actor.num_rounds):
             h = dec.message()
             self._send_host(encode_message(self.cfg.keys.up, self.mission_id, self.i, k, r, h))
@@ -551,11 +560,14 @@ class Agent:
             rec = self._inbox.pop((k, r), {})
             received.append({str(sdr): b64_f32(e) for sdr, e in sorted(rec.items())})
             heard.append(sorted(rec))
-            dec.receive(*neighbour_slots(rec, self.i, self.p.num_uavs, self.actor))
+            slots = neighbour_slots(rec, self.i, self.p.num_uavs, self.actor)
+            dec.receive(*slots, h=await self.batcher.aggregate(*dec.aggregate_args(*slots)))
         if self.killed:
             return
         t_mesh = time.monotonic()
-        d = dec.finish()
+        d = dec.finish(force=await self.batcher.head(dec.h0, dec.h))
+        if self.killed:
+            return
         sp = np.zeros(3, np.float32) if stale else d.v_sp_ned_m_s
         self._setpoint(float(sp[0]), float(sp[1]), float(sp[2]))
         sp_mono, sp_unix = time.monotonic(), time.time()

@@ -52,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
                          "else UAVLINK_MESH_KEY)")
     ap.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
                     help="vehicle side: our pymavlink link (any mode) or MAVSDK (real time only)")
+    ap.add_argument("--no-batch", action="store_true",
+                    help="one actor call per agent (the per-agent reference) instead of one per ready batch")
     a = ap.parse_args(argv)
     from .keys import MissingKey, load_agent_keys
     from .mesh import mission_id_of
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     from .policy import Actor
 
     actor = Actor(a.checkpoint or mission.checkpoint_path())
-    actor.warmup(mission.world)
+    actor.warmup(mission.world, batch_sizes=(1, len(idx)))
     if stop_asked:
         for i in idx:
             write_unstarted_result(out, i, "interrupted while the actor loaded")
@@ -81,13 +83,17 @@ def main(argv: list[str] | None = None) -> int:
     else:
         AgentClass = Agent
 
+    from .batching import ActorBatcher
+
+    batcher = ActorBatcher(actor, enabled=not a.no_batch)
+
     async def run_all() -> int:
         agents = []
         for i in idx:
             url = a.url.format(i=i, port=a.mav_base_port + i)
             cfg = AgentConfig(i, url, a.mesh_base_port + i, ("127.0.0.1", a.host_port), a.lockstep, a.speedup, out,
                               keys[i])
-            agents.append(AgentClass(cfg, mission, actor))
+            agents.append(AgentClass(cfg, mission, actor, batcher))
 
         signals_seen = [0]
 
@@ -120,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     cpu0, wall0 = time.process_time(), time.monotonic()
     rc = asyncio.run(run_all())
     stats = {"uavs": idx, "vmrss_kib_before_agents": rss_base.get("vmrss_kib"), **_proc_memory_kib(),
-             "cpu_s": time.process_time() - cpu0, "wall_s": time.monotonic() - wall0, "pid": os.getpid()}
+             "cpu_s": time.process_time() - cpu0, "wall_s": time.monotonic() - wall0, "pid": os.getpid(),
+             "batching": batcher.stats()}
     try:
         (out / "logs" / f"proc-agents-{idx[0]}.json").write_text(json.dumps(stats))
     except OSError:

@@ -75,11 +75,14 @@ class Host:
         self.radio = RadioCore(self.p, self.world.key, mission.mesh, 0, lockstep=lockstep, keys=self.keys,
                                mission_id=self.mission_id)
         vs = mission.vehicle
+        fence_m = self.p.area_m / 2.0 + 10.0
         vc = VehicleConfig(tau_v_s=vs.tau_v_s, accel_max_m_s2=vs.accel_max_m_s2, takeoff_speed_m_s=vs.takeoff_speed_m_s,
                            v_max_up_m_s=vs.v_max_up_m_s, com_of_loss_t_s=vs.com_of_loss_t_s,
                            v_max_m_s=self.p.max_speed_m_s, home_lat_deg=vs.home_lat_deg,
                            home_lon_deg=vs.home_lon_deg, home_alt_m=vs.home_alt_m,
-                           mis_takeoff_alt_m=min(max(self.p.altitude_m, 0.5), 100.0))
+                           mis_takeoff_alt_m=min(max(self.p.altitude_m, 0.5), 100.0),
+                           # the mission's area (NED origin at its centre) plus the default 10 m margin
+                           geofence_north_m=(-fence_m, fence_m), geofence_east_m=(-fence_m, fence_m))
         initial = None
         if start_on_ground_at_start:
             # The vehicles boot on the ground below the env's start positions (NED origin = area centre).

@@ -141,11 +141,11 @@ class MavsdkLink:
 class MavsdkAgent(Agent):
     """:class:`agent.Agent` with the vehicle side through MAVSDK (see the module docstring)."""
 
-    def __init__(self, cfg: AgentConfig, mission: Mission, actor: Actor) -> None:
+    def __init__(self, cfg: AgentConfig, mission: Mission, actor: Actor, batcher: Any = None) -> None:
         if cfg.lockstep or cfg.speedup != 1.0:
             raise AgentError("the MAVSDK backend runs in real time only (speed-up 1, no lockstep): "
                              "MAVSDK's timers are wall-clock")
-        super().__init__(cfg, mission, actor)
+        super().__init__(cfg, mission, actor, batcher)
         self._tick_wall = time.monotonic()
         self.link = MavsdkLink(cfg.url, self._clock_ms, self._on_mav)
 

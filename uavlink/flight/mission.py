@@ -57,6 +57,8 @@ def _missions_dir() -> Path:
 
 #: where the shipped missions live
 MISSIONS_DIR = _missions_dir()
+MAX_UAVS = 254
+"""Vehicle i has MAVLink system id 1 + i; 255 is left to the ground station."""
 DEFAULT_MISSION = MISSIONS_DIR / "relay_5x10.toml"
 
 
@@ -288,9 +290,10 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
         if not isinstance(data["description"], str):
             raise MissionError("description", "must be a string")
         kw["description"] = data["description"]
-    for k in ("num_uavs", "num_nodes"):
-        if k in data:
-            kw[k] = _num(k, data[k], lo=1, hi=200, integer=True)
+    if "num_uavs" in data:    # system ids 1..M: MAVLink's 255 is the ground station's
+        kw["num_uavs"] = _num("num_uavs", data["num_uavs"], lo=1, hi=MAX_UAVS, integer=True)
+    if "num_nodes" in data:
+        kw["num_nodes"] = _num("num_nodes", data["num_nodes"], lo=1, hi=4 * MAX_UAVS, integer=True)
     if "comm" in data:
         if data["comm"] not in COMM_MODES:
             raise MissionError("comm", f"must be one of {COMM_MODES}, got {data['comm']!r}")

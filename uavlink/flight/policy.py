@@ -37,6 +37,8 @@ from uavlink.world.params import WorldParams
 ALT_GAIN_1_S = 1.0
 """Vertical velocity per metre of altitude error (the env is 2-D; the agent holds altitude)."""
 ALT_VZ_MAX_M_S = 1.0
+ROWS_MIN = 16
+"""Every actor call runs on at least this many rows (see ``Actor._pad_count``)."""
 
 
 class ActorLoadError(RuntimeError):
@@ -80,42 +82,74 @@ class Actor:
                 self.config = {}
         self.digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
-    def warmup(self, p: WorldParams, calls: int = 3) -> None:
-        """Run a few decisions on zeros with the mission's shapes: TorchScript profiles and optimises a
-        method on its first calls (about 0.2 s here), which must not land in the first control period."""
+    def warmup(self, p: WorldParams, calls: int = 3, batch_sizes: Sequence[int] = (1,)) -> None:
+        """Run a few decisions on zeros with the mission's shapes (alone, and batched ``batch_sizes`` at a
+        time): TorchScript profiles and optimises a method on its first calls (about 0.2 s here), which
+        must not land in the first control period."""
         inp = StepInputs(0, np.full(2, p.area_m / 2, np.float32), np.zeros(2, np.float32), p.altitude_m,
                          np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32))
-        for _ in range(calls):
-            d = AgentDecision(self, p, 0, inp)
-            for _ in range(self.num_rounds):
-                d.message()
-                d.receive(*neighbour_slots({}, 0, p.num_uavs, self))
-            d.finish()
+        for a in sorted(set(batch_sizes)):
+            for _ in range(calls):
+                decide_all(self, p, [inp] * a, np.zeros((a, a), bool), batched=a > 1)
 
     def _t(self, x: np.ndarray) -> Any:
         return self._torch.from_numpy(np.ascontiguousarray(x))
 
+    # Every call goes through _pad: at least ROWS_MIN agent rows, and enough dummy agents that sense every
+    # slot that each entity encoder sees ROWS_MIN rows too. MKL's sgemm gives a row the same bits for any
+    # row count from 16 up (fewer rows take gemv / small-M kernels that round differently), so an agent's
+    # outputs never depend on how many others share the call: a batched decision is the lone one, bit
+    # for bit (tests/flight/test_batching.py checks it on the machine it runs on).
+    def _pad_count(self, a: int, n: int, k: int) -> tuple[int, int]:
+        full = -(-ROWS_MIN // max(n, 1))
+        if self.uav_entities and self.api >= 2 and k:
+            full = max(full, -(-ROWS_MIN // k))
+        return full, max(ROWS_MIN - a - full, 0)
+
     def encode(self, self_feat: np.ndarray, node_feat: np.ndarray, node_mask: np.ndarray, uav_feat: np.ndarray,
                uav_mask: np.ndarray) -> np.ndarray:
+        """h0 [A, d] of A agents' observations ([A, ...] each, as :class:`AgentObservation` rows)."""
+        a, n, k = self_feat.shape[0], node_feat.shape[1], uav_feat.shape[1]
+        full, empty = self._pad_count(a, n, k)
+        pad = full + empty
+
+        def rows(x: np.ndarray, fill_full: bool = False) -> np.ndarray:
+            extra = np.zeros((pad,) + x.shape[1:], x.dtype)
+            if fill_full:
+                extra[:full] = True
+            return np.concatenate([x, extra])
+
         t = self._t
         with self._torch.no_grad():
+            sf, nf, nm = t(rows(self_feat)), t(rows(node_feat)), t(rows(node_mask, True))
             if self.api == 1:
-                return self.m.encode(t(self_feat), t(node_feat), t(node_mask)).numpy().astype(np.float32)
-            return self.m.encode(t(self_feat), t(node_feat), t(node_mask), t(uav_feat), t(uav_mask)
-                                 ).numpy().astype(np.float32)
+                out = self.m.encode(sf, nf, nm)
+            else:
+                out = self.m.encode(sf, nf, nm, t(rows(uav_feat)), t(rows(uav_mask, True)))
+        return out.numpy()[:a].astype(np.float32)
 
     def aggregate(self, k: int, h: np.ndarray, neigh_h: np.ndarray, neigh_mask: np.ndarray, pos: np.ndarray,
                   neigh_pos: np.ndarray) -> np.ndarray:
+        """h_k [A, d] of A agents from their h_{k-1} [A, d] and received slots ([A, J, ...])."""
+        a = h.shape[0]
+        pad = max(ROWS_MIN - a, 0)
+        rows = lambda x: np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])  # noqa: E731
         t = self._t
         with self._torch.no_grad():
             if self.api == 1:
-                return self.m.aggregate(k, t(h), t(neigh_h), t(neigh_mask)).numpy().astype(np.float32)
-            return self.m.aggregate(k, t(h), t(neigh_h), t(neigh_mask), t(pos), t(neigh_pos)
-                                    ).numpy().astype(np.float32)
+                out = self.m.aggregate(k, t(rows(h)), t(rows(neigh_h)), t(rows(neigh_mask)))
+            else:
+                out = self.m.aggregate(k, t(rows(h)), t(rows(neigh_h)), t(rows(neigh_mask)), t(rows(pos)),
+                                       t(rows(neigh_pos)))
+        return out.numpy()[:a].astype(np.float32)
 
     def head(self, h0: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Mean force [A, 2] in newtons."""
+        a = h0.shape[0]
+        pad = max(ROWS_MIN - a, 0)
+        rows = lambda x: np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])  # noqa: E731
         with self._torch.no_grad():
-            return self.m.head(self._t(h0), self._t(h)).numpy().astype(np.float32)
+            return self.m.head(self._t(rows(h0)), self._t(rows(h))).numpy()[:a].astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -168,6 +202,10 @@ class AgentObservation:
     node_mask: np.ndarray   # [1, N] bool
     uav_feat: np.ndarray    # [1, M, 5]
     uav_mask: np.ndarray    # [1, M] bool
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The arguments of ``Actor.encode``, in order."""
+        return self.self_feat, self.node_feat, self.node_mask, self.uav_feat, self.uav_mask
 
 
 def _slots(k: int, idx: np.ndarray, pos_m: np.ndarray, vel_m_s: np.ndarray
@@ -246,13 +284,17 @@ class Decision:
 
 
 class AgentDecision:
-    """One step of one agent, driven by the caller round by round."""
+    """One step of one agent, driven by the caller round by round.
 
-    def __init__(self, actor: Actor, p: WorldParams, index: int, inp: StepInputs) -> None:
+    Each actor call can be made by the caller instead (``h0=``, ``h=``, ``force=``): the agent process
+    batches the calls of its agents (:mod:`uavlink.flight.batching`) and hands each its own row."""
+
+    def __init__(self, actor: Actor, p: WorldParams, index: int, inp: StepInputs,
+                 obs: AgentObservation | None = None, h0: np.ndarray | None = None) -> None:
         self.actor, self.p, self.index, self.inp = actor, p, index, inp
-        self.obs = o = observation(inp, p)
+        self.obs = o = observation(inp, p) if obs is None else obs
         self.digest = obs_digest(o)
-        self.h0 = actor.encode(o.self_feat, o.node_feat, o.node_mask, o.uav_feat, o.uav_mask)
+        self.h0 = actor.encode(*o.rows()) if h0 is None else h0
         self.h = self.h0
         self.pos = inp.pos_xy_m.reshape(1, 2).astype(np.float32)
         self.round = 0
@@ -266,13 +308,19 @@ class AgentDecision:
         self.sent.append(payload)
         return payload
 
-    def receive(self, neigh_h: np.ndarray, neigh_mask: np.ndarray, neigh_pos: np.ndarray) -> None:
-        self.h = self.actor.aggregate(self.round, self.h, neigh_h, neigh_mask, self.pos, neigh_pos)
+    def aggregate_args(self, neigh_h: np.ndarray, neigh_mask: np.ndarray, neigh_pos: np.ndarray) -> tuple:
+        """The arguments of this round's ``Actor.aggregate`` call."""
+        return self.round, self.h, neigh_h, neigh_mask, self.pos, neigh_pos
+
+    def receive(self, neigh_h: np.ndarray, neigh_mask: np.ndarray, neigh_pos: np.ndarray,
+                h: np.ndarray | None = None) -> None:
+        self.h = self.actor.aggregate(*self.aggregate_args(neigh_h, neigh_mask, neigh_pos)) if h is None else h
         self.round += 1
 
-    def finish(self) -> Decision:
+    def finish(self, force: np.ndarray | None = None) -> Decision:
         assert self.round == self.actor.num_rounds, "finish() before all rounds"
-        f = clip_force(self.actor.head(self.h0, self.h).reshape(1, 2).astype(np.float32), self.p)
+        raw = self.actor.head(self.h0, self.h) if force is None else force
+        f = clip_force(raw.reshape(1, 2).astype(np.float32), self.p)
         v = velocity_setpoint(self.inp.vel_xy_m_s.reshape(1, 2).astype(np.float32), f, self.p)[0]
         v = wall_guard(self.inp.pos_xy_m.astype(np.float32), v.astype(np.float32), self.p)
         vd = altitude_hold_vd(self.inp.alt_m, self.p.altitude_m)
@@ -300,16 +348,32 @@ def neighbour_slots(received: dict[int, np.ndarray], index: int, num_uavs: int, 
     return h, mask, pos
 
 
-def decide_all(actor: Actor, p: WorldParams, inputs: Sequence[StepInputs], adjacency: np.ndarray
-               ) -> tuple[list[Decision], list[AgentDecision]]:
+def decide_all(actor: Actor, p: WorldParams, inputs: Sequence[StepInputs], adjacency: np.ndarray,
+               batched: bool = False) -> tuple[list[Decision], list[AgentDecision]]:
     """All agents' decisions with in-memory messages along ``adjacency`` [M, M] (receiver j hears i iff adj[i, j]).
 
-    The env reference rollout uses this; it calls the same per-agent code as a live agent."""
+    The env reference rollout uses this; it calls the same per-agent code as a live agent. ``batched``
+    makes one actor call per stage for all of them, as an agent process does for its agents."""
     m = len(inputs)
-    ds = [AgentDecision(actor, p, i, inputs[i]) for i in range(m)]
+    if not batched:
+        ds = [AgentDecision(actor, p, i, inputs[i]) for i in range(m)]
+    else:
+        obs = [observation(inp, p) for inp in inputs]
+        h0 = actor.encode(*(np.concatenate(col) for col in zip(*(o.rows() for o in obs))))
+        ds = [AgentDecision(actor, p, i, inputs[i], obs=obs[i], h0=h0[i:i + 1]) for i in range(m)]
     for _ in range(actor.num_rounds):
         msgs = [d.message().copy() for d in ds]
-        for j, d in enumerate(ds):
-            rec = {i: msgs[i] for i in range(m) if i != j and adjacency[i, j]}
-            d.receive(*neighbour_slots(rec, j, m, actor))
-    return [d.finish() for d in ds], ds
+        slots = [neighbour_slots({i: msgs[i] for i in range(m) if i != j and adjacency[i, j]}, j, m, actor)
+                 for j in range(m)]
+        if not batched:
+            for d, sl in zip(ds, slots):
+                d.receive(*sl)
+            continue
+        args = [d.aggregate_args(*sl) for d, sl in zip(ds, slots)]
+        h = actor.aggregate(args[0][0], *(np.concatenate(col) for col in zip(*(a[1:] for a in args))))
+        for j, (d, sl) in enumerate(zip(ds, slots)):
+            d.receive(*sl, h=h[j:j + 1])
+    if not batched:
+        return [d.finish() for d in ds], ds
+    force = actor.head(np.concatenate([d.h0 for d in ds]), np.concatenate([d.h for d in ds]))
+    return [d.finish(force=force[j:j + 1]) for j, d in enumerate(ds)], ds

@@ -42,7 +42,7 @@ def reference_rollout(actor: Actor, p: WorldParams, seed: int, steps: int) -> di
         inputs = sensed_inputs(k, st.uav_pos_m[0], st.uav_vel_m_s[0], p.altitude_m, st.node_pos_m[0],
                                st.node_vel_m_s[0], p)
         _, adj = core.comm_graph(st, p)
-        decisions, _ = decide_all(actor, p, inputs, adj[0])
+        decisions, _ = decide_all(actor, p, inputs, adj[0], batched=True)   # bit-equal to one by one, faster
         force = np.stack([d.force_n for d in decisions])[None].astype(np.float32)
         st, stats, _ = core.step(st, force, p)
         cov.append(float(stats.coverage[0]))

@@ -117,6 +117,7 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
         cands = sps[bisect.bisect_left(stamps, t0):bisect.bisect_left(stamps, t0 + period_ms)]
         if not any([f32(c.vx), f32(c.vy), f32(c.vz)] == [f32(v) for v in e["setpoint"]] for c in cands):
             res["tlog_setpoint_mismatches"].append({"uav": i, "step": k})
+    res["batching"] = batching_of(out)
     res["ok"] = (res["decisions"] > 0 and res["reproduced"] == res["decisions"] and not res["tlog_input_mismatches"]
                  and not res["tlog_setpoint_mismatches"] and not res["neighbour_mismatches"])
     return res
@@ -150,3 +151,23 @@ def register(sub: Any) -> None:
         return 0 if r["ok"] else 1
 
     p.set_defaults(func=run)
+
+
+def batching_of(out: Path) -> dict[str, Any]:
+    """How the run's agent processes shared their actor calls (their proc-agents-*.json): the rows (agent
+    calls) and actor calls in all, so a replay that reproduces every decision alone says how many of
+    them were made batched."""
+    calls = rows = 0
+    sizes: dict[str, int] = {}
+    for f in sorted((out / "logs").glob("proc-agents-*.json")):
+        try:
+            b = json.loads(f.read_text()).get("batching") or {}
+        except (OSError, ValueError):
+            continue
+        calls += int(b.get("calls", 0))
+        rows += int(b.get("rows", 0))
+        for k, v in (b.get("rows_per_call") or {}).items():
+            sizes[k] = sizes.get(k, 0) + int(v)
+    return {"calls": calls, "rows": rows, "mean_rows_per_call": rows / calls if calls else 0.0,
+            "rows_per_call": dict(sorted(sizes.items(), key=lambda kv: int(kv[0])))}
+
