@@ -38,6 +38,9 @@ class ActorBatcher:
         self._members: set[int] = set()
         self.flushed_full = 0
         self.flushed_window = 0
+        self._cpu_first: float | None = None
+        self._cpu_last = 0.0
+        self.decisions = 0
         self.calls = 0
         self.rows = 0
         self.sizes: Counter[int] = Counter()
@@ -60,14 +63,20 @@ class ActorBatcher:
                 return self.actor.aggregate(key[1], *args)
             return getattr(self.actor, key[0])(*args)
         finally:
-            self.cpu_s += time.process_time() - c0
+            c1 = time.process_time()
+            self.cpu_s += c1 - c0
             n = int(args[0].shape[0])
             self.calls += 1
             self.rows += n
             self.sizes[n] += 1
+            if key[0] == "head":
+                self.decisions += n
+                self._cpu_last = c1
 
     def join(self, agent: int) -> None:
         """``agent`` flies the mission: its requests are waited for (idempotent)."""
+        if self._cpu_first is None:
+            self._cpu_first = time.process_time()
         self._members.add(agent)
 
     def leave(self, agent: int) -> None:
@@ -128,4 +137,7 @@ class ActorBatcher:
                 "mean_rows_per_call": self.rows / self.calls if self.calls else 0.0,
                 "rows_per_call": {str(k): v for k, v in sorted(self.sizes.items())},
                 "flushed_full": self.flushed_full, "flushed_window": self.flushed_window,
-                "window_s": self.window_s, "actor_cpu_s": self.cpu_s}
+                "window_s": self.window_s, "actor_cpu_s": self.cpu_s, "decisions": self.decisions,
+                # the whole process' CPU from the first mission step to the last decision (telemetry,
+                # ticks, mesh, traces and the actor): what one decision really costs, per decision
+                "mission_cpu_s": (self._cpu_last - self._cpu_first) if self._cpu_first is not None else 0.0}

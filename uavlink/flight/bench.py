@@ -3,8 +3,9 @@
 (a) **Real time.** For each count M in ``--counts``: one host process (M autopilot_sim vehicles at
     speed-up 1, the world and the radio) and M agents, ``--agents-per-process`` of them per process
     (default: M split over two processes, one asyncio loop each; every agent keeps its own MAVLink and
-    mesh sockets and runs its own actor calls, nothing is batched across agents). The mission is RC+PO
-    with M UAVs and 2M nodes, the default mesh settings and full traces (tlogs, events, deliveries),
+    mesh sockets; the actor calls of a process' agents are batched, ``--batching off`` makes one call
+    per agent, ``on,off`` runs both). The mission is RC+PO with M UAVs and 2M nodes on a square that
+    keeps relay_5x10's densities (100 m * sqrt(M / 5)), the default mesh settings and full traces (tlogs, events, deliveries),
     flown for ``--seconds`` of mission time after the startup (takeoff, offboard, start positions).
     Measured over the mission steps, from the traces:
 
@@ -14,6 +15,8 @@
       used to the moment its setpoint left (monotonic clock of the agent), and from the sim reaching
       the period boundary (the boundary's time_boot_ms, stamped with the host's wall clock) to the
       setpoint (the agent's wall clock);
+    * CPU per decision: every agent process' CPU from its first mission step to its last decision, over
+      its decisions (telemetry, ticks, mesh, traces and the actor), and the actor calls' share;
     * missed steps (a mission step with no policy setpoint from an agent), mesh late/delivered, the
       sim's own tick overruns;
     * memory: per agent process VmRSS / Pss, and the marginal resident memory of one more agent in a
@@ -80,13 +83,20 @@ def _loadavg() -> list[float]:
         return []
 
 
+def bench_area_m(num_uavs: int) -> float:
+    """The side of the square that keeps relay_5x10's density (5 UAVs per 100 m x 100 m), at least 100 m."""
+    return round(max(100.0, 100.0 * math.sqrt(num_uavs / 5.0)), 1)
+
+
 def bench_mission_toml(num_uavs: int, seconds: float, checkpoint: Path, altitude_m: float = 10.0) -> str:
-    """The real-time benchmark's mission: M UAVs, 2M nodes, RC+PO, default channel, vehicle and mesh."""
+    """The real-time benchmark's mission: M UAVs, 2M nodes at relay_5x10's densities (as the swarm
+    missions), RC+PO, default channel, vehicle and mesh."""
     return "\n".join([
         f'name = "bench_rt_{num_uavs}"',
         f'description = "uavlink bench flight: {num_uavs} vehicles + agents in real time"',
         f"num_uavs = {num_uavs}", f"num_nodes = {2 * num_uavs}", 'comm = "rc"', 'obs = "po"', "seed = 0",
-        f"altitude_m = {altitude_m}", f"duration_s = {seconds}", f'checkpoint = "{checkpoint.resolve()}"', ""])
+        f"altitude_m = {altitude_m}", f"duration_s = {seconds}", f'checkpoint = "{checkpoint.resolve()}"',
+        "", "[world]", f"area_m = {bench_area_m(num_uavs)}", ""])
 
 
 def _drain(proc: subprocess.Popen, q: queue.Queue) -> None:
@@ -116,7 +126,7 @@ def _wait_ready(host: Runner, q: queue.Queue, timeout_s: float = 60.0) -> None:
 
 def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, port_base: int,
                  agents_per_process: int | None = None, altitude_m: float = 10.0,
-                 wall_limit_s: float | None = None) -> dict[str, Any]:
+                 wall_limit_s: float | None = None, batching: bool = True) -> dict[str, Any]:
     """Fly one real-time benchmark mission and analyse its traces (see the module docstring)."""
     out.mkdir(parents=True, exist_ok=True)
     mission_path = out / "mission.toml"
@@ -147,7 +157,8 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
             g = list(range(k, min(k + app, num_uavs)))
             r = Runner(f"agents {g[0]}..{g[-1]}",
                        [py, "-m", "uavlink.flight.agent_process", "--mission", str(mission_path), "--uav",
-                        ",".join(map(str, g)), "--out", str(out), *ports.args(), "--speedup", "1"],
+                        ",".join(map(str, g)), "--out", str(out), *ports.args(), "--speedup", "1"]
+                       + ([] if batching else ["--no-batch"]),
                        out / "logs" / f"agent-{g[0]}-{g[-1]}.log", env, key_payload=agent_payload(master, mission_id, g))
             runners.append(r.start())
         if host.wait(limit + 10.0) is None:
@@ -161,7 +172,8 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
         for r in runners:
             r.stop(3.0)
     res = analyse_realtime(out, mission)
-    res.update({"agents_per_process": app, "agent_processes": len(runners) - 1, "loadavg_before": load0,
+    res.update({"batching": batching, "agents_per_process": app, "agent_processes": len(runners) - 1,
+                "loadavg_before": load0,
                 "loadavg_after": _loadavg(), "bench_wall_s": round(time.monotonic() - t0, 1)})
     return res
 
@@ -223,7 +235,16 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
         "cpu_s": {"host": round(host.get("cpu_s", 0.0), 2), "agents": round(sum(p["cpu_s"] for p in procs), 2),
                   "wall_s": round(host.get("wall_s", 0.0), 2)},
         "coverage_mean": host["world"].get("coverage_mean"),
+        "area_m": mission.world.area_m,
     }
+    bat = [p.get("batching") or {} for p in procs]
+    decisions = sum(b.get("decisions", 0) for b in bat)
+    calls = sum(b.get("calls", 0) for b in bat)
+    res["decision_cpu_ms"] = {
+        # every agent process' CPU over the mission, per decision (telemetry, ticks, mesh, traces, actor)
+        "all": round(1000.0 * sum(b.get("mission_cpu_s", 0.0) for b in bat) / decisions, 3) if decisions else None,
+        "actor": round(1000.0 * sum(b.get("actor_cpu_s", 0.0) for b in bat) / decisions, 3) if decisions else None,
+        "mean_rows_per_call": round(sum(b.get("rows", 0) for b in bat) / calls, 2) if calls else None}
     res["real_time"] = bool(jit.get("n", 0) > 0 and jit["p99"] <= JITTER_LIMIT_MS and res["missed_fraction"] <= MISSED_LIMIT
                             and overrun_frac <= OVERRUN_LIMIT)
     return res
@@ -292,17 +313,24 @@ def run(a: argparse.Namespace) -> int:
                                         "sim_overrun_fraction_max": OVERRUN_LIMIT},
                            "realtime": [], "lockstep": [], "out": str(root)}
     rc = 0
+    modes = [m.strip() for m in a.batching.split(",") if m.strip()]
+    if not modes or any(m not in ("on", "off") for m in modes):
+        print(f"uavlink bench flight: --batching takes on, off or on,off; got {a.batching!r}", file=err)
+        return 2
     for n in counts if not a.no_realtime else []:
-        print(f"bench flight: real time, {n} vehicles + {n} agents, {a.seconds} s of mission ...", file=err, flush=True)
-        try:
-            r = run_realtime(n, a.seconds, ckpt, root / f"realtime-{n}", a.port_base, a.agents_per_process)
-        except BenchError as exc:
-            print(f"bench flight: {n} vehicles failed: {exc}", file=err)
-            res["realtime"].append({"vehicles": n, "error": str(exc)[:2000]})
-            rc = 1
-            continue
-        res["realtime"].append(r)
-        print(_rt_line(r), file=err, flush=True)
+        for mode in modes:
+            print(f"bench flight: real time, {n} vehicles + {n} agents, batching {mode}, {a.seconds} s of mission ...",
+                  file=err, flush=True)
+            try:
+                r = run_realtime(n, a.seconds, ckpt, root / f"realtime-{n}-batch-{mode}", a.port_base,
+                                 a.agents_per_process, batching=mode == "on")
+            except BenchError as exc:
+                print(f"bench flight: {n} vehicles failed: {exc}", file=err)
+                res["realtime"].append({"vehicles": n, "batching": mode == "on", "error": str(exc)[:2000]})
+                rc = 1
+                continue
+            res["realtime"].append(r)
+            print(_rt_line(r), file=err, flush=True)
     ok = [r["vehicles"] for r in res["realtime"] if r.get("real_time")]
     res["max_real_time_count"] = max(ok) if ok else 0
     for app in ([] if a.no_lockstep else [1, 5]):
@@ -330,7 +358,10 @@ def run(a: argparse.Namespace) -> int:
 def _rt_line(r: dict[str, Any]) -> str:
     j, lt, lb = r["jitter_ms"], r["latency_telemetry_rx_to_setpoint_ms"], r["latency_boundary_to_setpoint_ms"]
     mem = r["memory"]
-    return (f"  {r['vehicles']:>3} vehicles: real time {'yes' if r['real_time'] else 'NO '}  jitter p50/p99 "
+    cpu = r.get("decision_cpu_ms") or {}
+    return (f"  {r['vehicles']:>3} vehicles (batching {'on ' if r.get('batching', True) else 'off'}, "
+            f"{cpu.get('mean_rows_per_call')} rows/call): real time {'yes' if r['real_time'] else 'NO '}  "
+            f"CPU/decision {cpu.get('all')} ms (actor {cpu.get('actor')} ms)  jitter p50/p99 "
             f"{j.get('p50')}/{j.get('p99')} ms  latency rx->sp p50/p99 {lt.get('p50')}/{lt.get('p99')} ms, "
             f"boundary->sp {lb.get('p50')}/{lb.get('p99')} ms  missed {r['steps_missed']}/{r['steps_expected']}  "
             f"sim overruns {r['sim_overrun_fraction']:.3f}  mesh late {r['mesh']['late_fraction']:.3f}  "
@@ -353,6 +384,9 @@ def register(sub: Any) -> None:
     p.add_argument("--checkpoint", default=None, help="exported actor (default: the relay_5x10 mission's)")
     p.add_argument("--out", default=None, help="folder for the runs' traces (default runs/bench-flight-<time>)")
     p.add_argument("--port-base", type=int, default=42000, help="first UDP port (each run uses base .. base+2200+M)")
+    p.add_argument("--batching", default="on",
+                   help="on: each agent process shares its agents' actor calls (the default); off: one call per "
+                        "agent; on,off: both, side by side for each count")
     p.add_argument("--no-realtime", action="store_true", help="skip the real-time runs")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep runs")
     p.set_defaults(func=run)
