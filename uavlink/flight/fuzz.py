@@ -33,7 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .control import CONTROL_MAGIC, HEADER as CONTROL_HEADER
+from .control import CONTROL_MAGIC, HEADER as CONTROL_HEADER, VERSION_TICK as CONTROL_VERSION_TICK
+from .control import ControlError, decode_tick
 from .fuzz_inputs import REJECT_COUNTERS, corrupt_tag, forged_control, garbage, vehicle_frames
 from .host import Ports
 from .mesh import MAGIC, mission_id_of
@@ -208,14 +209,14 @@ class Fuzzer:
                     self.deliveries.append((j, payload))
                 elif payload[:4] == CONTROL_MAGIC:
                     self.controls.append((j, payload))
-                    if b'"type":"tick"' in payload[:60]:
+                    if len(payload) > 4 and payload[4] == CONTROL_VERSION_TICK:
                         self._note_phase(payload)
 
     def _note_phase(self, payload: bytes) -> None:
         # The control body is authenticated, not encrypted: a bystander reads the phase, as we do here.
         try:
-            self.phase = json.loads(payload[CONTROL_HEADER.size:-16]).get("phase", self.phase)
-        except ValueError:
+            self.phase = decode_tick(payload[CONTROL_HEADER.size:-16]).get("phase", self.phase)
+        except ControlError:
             pass
 
     # -------------------------------------------------------------- injection
