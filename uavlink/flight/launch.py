@@ -336,7 +336,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 r = Runner(name, [py, "-m", "uavlink.flight.agent_process", "--mission", str(run_mission), "--uav",
                                   ",".join(map(str, g)), "--out", str(out), *ports.args(), *mode_args,
                                   "--backend", backend],
-                           out / "logs" / f"agent-{'-'.join(map(str, g))}.log", env,
+                           out / "logs" / (f"agent-{g[0]}.log" if len(g) == 1 else f"agent-{g[0]}-{g[-1]}.log"), env,
                            key_payload=agent_payload(master, mission_id, g), defer_signals=AGENT_SIGNALS)
                 r.start()
                 runners.append(r)
