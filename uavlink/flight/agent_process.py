@@ -44,6 +44,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mav-base-port", type=int, default=14540)
     ap.add_argument("--mesh-base-port", type=int, default=15100)
     ap.add_argument("--host-port", type=int, default=15000)
+    ap.add_argument("--host-addr", default="127.0.0.1", help="address of the host's radio/control port")
+    ap.add_argument("--bind", default="127.0.0.1", help="address the agents' mesh sockets listen on")
+    ap.add_argument("--connect-timeout-s", type=float, default=None,
+                    help="split launch: fail unless the vehicle and the host answer within this wall time")
+    ap.add_argument("--peer-timeout-s", type=float, default=None,
+                    help="split launch: fail after this wall time without MAVLink or control messages")
     ap.add_argument("--lockstep", action="store_true")
     ap.add_argument("--speedup", type=float, default=1.0)
     ap.add_argument("--checkpoint", default=None)
@@ -85,8 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         agents = []
         for i in idx:
             url = a.url.format(i=i, port=a.mav_base_port + i)
-            cfg = AgentConfig(i, url, a.mesh_base_port + i, ("127.0.0.1", a.host_port), a.lockstep, a.speedup, out,
-                              keys[i])
+            cfg = AgentConfig(i, url, a.mesh_base_port + i, (a.host_addr, a.host_port), a.lockstep, a.speedup, out,
+                              keys[i], bind_host=a.bind)
             agents.append(AgentClass(cfg, mission, actor))
 
         signals_seen = [0]
@@ -106,10 +112,25 @@ def main(argv: list[str] | None = None) -> int:
             loop.add_signal_handler(sig, land_all)
         if stop_asked:      # a signal between the actor load and the loop
             land_all()
+        lost: dict[int, str] = {}
+        watch = None
+        if a.connect_timeout_s is not None or a.peer_timeout_s is not None:
+            from .watchdog import watch_agents
+
+            watch = asyncio.create_task(watch_agents(agents, (a.host_addr, a.host_port), a.connect_timeout_s,
+                                                     a.peer_timeout_s, lost))
         results = await asyncio.gather(*(ag.run() for ag in agents), return_exceptions=True)
+        if watch is not None:
+            watch.cancel()
         rc = 0
+        for ag in agents:
+            if ag.i in lost:      # stopped by the watchdog: a failure with its reason, not a kill
+                print(lost[ag.i], file=sys.stderr)
+                ag.killed, ag.error = False, lost[ag.i]
+                ag._write_result()
+                rc = 1
         for ag, r in zip(agents, results):
-            if isinstance(r, BaseException) and not ag.killed:
+            if isinstance(r, BaseException) and not ag.killed and ag.i not in lost:
                 print(f"agent {ag.i}: {type(r).__name__}: {r}", file=sys.stderr)
                 ag.error = f"{type(r).__name__}: {r}"
                 ag._write_result()

@@ -63,10 +63,17 @@ class Ports:
 
 class Host:
     def __init__(self, mission: Mission, out: Path, lockstep: bool, speedup: float, ports: Ports,
-                 master_key: bytes, status_every: int = 5, start_on_ground_at_start: bool = True) -> None:
+                 master_key: bytes, status_every: int = 5, start_on_ground_at_start: bool = True,
+                 bind_host: str = "127.0.0.1", agents_host: str = "127.0.0.1",
+                 lockstep_startup_timeout_s: float | None = None) -> None:
         from autopilot_sim.params import SimConfig, VehicleConfig
 
         self.mission, self.out, self.lockstep, self.speedup, self.ports = mission, out, lockstep, speedup, ports
+        self.bind_host = bind_host
+        """Where the vehicles' MAVLink ports and the radio listen (loopback unless the agents run elsewhere)."""
+        self.agents_ip = socket.gethostbyname(agents_host)
+        """Where the agents' mesh sockets are: the radio and the control messages go there, and only datagrams
+        from there count as an agent's (``uavlink launch --vehicles-only --agents-at``)."""
         self.p = mission.world
         self.world = WorldCore(mission)
         self.mission_id = mission_id_of(mission.name, mission.seed)
@@ -87,7 +94,9 @@ class Host:
             initial = tuple((float(n), float(e)) for n, e, _d in ned)
         self.sim_config = SimConfig(count=self.p.num_uavs, vehicle=vc, speedup=speedup, lockstep=lockstep,
                                     listen_base_port=ports.mav_listen, remote_base_port=ports.mav_remote,
-                                    tlog_dir=str(out), initial_ned_m=initial)
+                                    tlog_dir=str(out), initial_ned_m=initial, bind_host=bind_host,
+                                    **({} if lockstep_startup_timeout_s is None else
+                                       {"lockstep_startup_timeout_s": lockstep_startup_timeout_s}))
         self.lock = threading.Lock()
         self.stop_event = threading.Event()
         self.finished = threading.Event()
@@ -96,7 +105,8 @@ class Host:
         self.exit_at_done = False
         self.ended = "running"
         """How the host's run ended (host.json "ended"): finished (every vehicle down after "done"), signal,
-        interrupted_on_ground, sim_error, sim_time_limit or wall_time_limit."""
+        interrupted_on_ground, sim_error, sim_time_limit or wall_time_limit; in a split launch also no_agents,
+        agents_lost or agents_left (see watchdog.VehicleWatch)."""
         """End right after the mission's last step, without waiting for the landings (benchmarks)."""
         self.sock: socket.socket | None = None
         self._delayed: list = []
@@ -111,11 +121,11 @@ class Host:
 
     # ---------------------------------------------------------------- sockets
     def _addr(self, i: int) -> tuple[str, int]:
-        return ("127.0.0.1", self.ports.mesh + i)
+        return (self.agents_ip, self.ports.mesh + i)
 
     def _sender_of(self, addr: Any) -> int | None:
         i = addr[1] - self.ports.mesh
-        return i if addr[0] == "127.0.0.1" and 0 <= i < self.p.num_uavs else None
+        return i if addr[0] == self.agents_ip and 0 <= i < self.p.num_uavs else None
 
     def _control(self, obj: dict[str, Any], i: int) -> None:
         """Seal a control message for agent i and send it (call holding the lock: sequence order)."""
@@ -233,9 +243,9 @@ class Host:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         try:
-            self.sock.bind(("127.0.0.1", self.ports.host))
+            self.sock.bind((self.bind_host, self.ports.host))
         except OSError as exc:
-            raise OSError(exc.errno, f"radio: cannot bind UDP 127.0.0.1:{self.ports.host}: {exc.strerror}") from exc
+            raise OSError(exc.errno, f"radio: cannot bind UDP {self.bind_host}:{self.ports.host}: {exc.strerror}") from exc
         self.sock.setblocking(False)
         self.sim = AutopilotSim(self.sim_config)
         self.sim.open()
@@ -298,6 +308,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="read the mesh master key from this inherited pipe (the launcher's way; else UAVLINK_MESH_KEY)")
     ap.add_argument("--exit-at-done", action="store_true",
                     help="end after the mission's last step without waiting for the landings (benchmarks)")
+    ap.add_argument("--bind", default="127.0.0.1", help="address the vehicles and the radio listen on")
+    ap.add_argument("--agents-at", default="127.0.0.1", help="address of the agents' mesh sockets")
+    ap.add_argument("--connect-timeout-s", type=float, default=None,
+                    help="split launch: end (exit 3) unless every vehicle heard from an agent within this wall time")
+    ap.add_argument("--peer-timeout-s", type=float, default=None,
+                    help="split launch: end (exit 4) after this wall time without MAVLink from any agent")
     a = ap.parse_args(argv)
     # The sim thread and the radio thread share the GIL: hand it over within 1 ms (CPython's default 5 ms
     # would let a busy sim tick delay a mesh round by up to that much).
@@ -310,7 +326,13 @@ def main(argv: list[str] | None = None) -> int:
     except MissingKey as exc:
         print(f"host: {exc}", file=sys.stderr)
         return 2
-    host = Host(mission, Path(a.out), a.lockstep, a.speedup, Ports(a.port_base), master)
+    try:
+        host = Host(mission, Path(a.out), a.lockstep, a.speedup, Ports(a.port_base), master, bind_host=a.bind,
+                    agents_host=a.agents_at, lockstep_startup_timeout_s=(
+                        None if a.connect_timeout_s is None else a.connect_timeout_s + 5.0))
+    except OSError as exc:   # --agents-at does not resolve
+        print(f"host: --agents-at {a.agents_at}: {exc}", file=sys.stderr)
+        return 3
     host.exit_at_done = a.exit_at_done
     try:
         host.start()
@@ -333,6 +355,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     rc = 0
     ended = "signal"
+    watch = None
+    if a.connect_timeout_s is not None or a.peer_timeout_s is not None:
+        from .watchdog import VehicleWatch
+
+        watch = VehicleWatch(a.connect_timeout_s or float("inf"), a.peer_timeout_s or float("inf"), t0)
     while not stop.is_set():
         if host.finished.is_set():
             ended = "finished"
@@ -349,6 +376,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"host: sim time {host.sim.sim_time_s:.1f} s exceeded the limit {max_sim:.1f} s "
                   f"(phase {host.world.phase})", file=sys.stderr)
             rc, ended = 5, "sim_time_limit"
+            break
+        lost = watch.check(time.monotonic(), host.sim.vehicles) if watch is not None else None
+        if lost is not None and not host.finished.is_set():
+            ended, rc, why = lost
+            print(f"host: {why}", file=sys.stderr)
             break
         if a.max_wall_s is not None and time.monotonic() - t0 > a.max_wall_s:
             print(f"host: wall time limit {a.max_wall_s} s exceeded (phase {host.world.phase})", file=sys.stderr)

@@ -164,3 +164,58 @@ def load_agent_keys(key_fd: int | None, mission_id: int, indices: list[int]) -> 
         return out
     master = _env_master("agent " + ",".join(map(str, indices)))
     return {i: AgentKeys(up_key(master, mission_id, i), down_key(master, mission_id, i)) for i in indices}
+
+
+# ---------------------------------------------------------------------- a split launch: the key file
+KEY_FILE_KIND = "uavlink-mesh-key/v1"
+RUN_FIELDS = ("mission", "seed", "num_uavs", "lockstep", "speedup", "duration_s", "port_base")
+"""What the key file says about the vehicle side's run, so the agents side can refuse a mismatch by name."""
+
+
+def write_key_file(path: "os.PathLike[str] | str", master: bytes, run: dict) -> None:
+    """The master key of a ``--vehicles-only`` run, for its ``--agents-only`` side: JSON, created with mode
+    0600 (owner only) and renamed into place, so no other user ever sees it, even half-written. ``run``
+    holds RUN_FIELDS. The key is never printed; the file is removed when the vehicle side ends."""
+    _check(master)
+    path = os.fspath(path)
+    tmp = f"{path}.{os.getpid()}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        os.fchmod(fd, 0o600)   # whatever the umask
+        os.write(fd, json.dumps({"kind": KEY_FILE_KIND, "master": master.hex(),
+                                 "run": {k: run.get(k) for k in RUN_FIELDS}}).encode() + b"\n")
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+
+
+def read_key_file(path: "os.PathLike[str] | str") -> tuple[bytes, dict]:
+    """(master key, run) from a key file that ``write_key_file`` wrote. MissingKey, naming the file and
+    the problem (never the key), when it is missing, readable by others, or not a key file."""
+    import stat
+
+    path = os.fspath(path)
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise MissingKey(f"--mesh-key-file {path}: {exc.strerror}; copy the key file that "
+                         f"`uavlink launch --vehicles-only` wrote (its run directory's mesh.key)") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise MissingKey(f"--mesh-key-file {path}: not a regular file")
+    if st.st_mode & 0o077:
+        raise MissingKey(f"--mesh-key-file {path}: readable by other users (mode {stat.S_IMODE(st.st_mode):04o}); "
+                         f"a mesh key must be private: chmod 600 {path}")
+    try:
+        with open(path, "rb") as f:
+            d = json.loads(f.read(65536))
+        master = bytes.fromhex(d["master"])
+        run = d["run"]
+        ok = d.get("kind") == KEY_FILE_KIND and isinstance(run, dict)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        ok = False
+    if not ok:
+        raise MissingKey(f"--mesh-key-file {path}: not a uavlink mesh key file (expected the mesh.key that "
+                         f"`uavlink launch --vehicles-only` wrote)")
+    if len(master) != KEY_BYTES:
+        raise MissingKey(f"--mesh-key-file {path}: the key must be {KEY_BYTES} bytes")
+    return master, run
