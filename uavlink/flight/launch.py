@@ -140,15 +140,52 @@ class Runner:
             return ""
 
 
-def check_args(duration_s: float | None, speedup: float, agents_per_process: int, port_base: int | None) -> str | None:
+AGENTS_PER_WORKER_MIN = 4
+"""``--agents-per-process auto`` never runs fewer agents than this in one process unless there are fewer
+(each agent process costs about 100 MB of torch runtime, one more agent in it about 0.4 MB)."""
+
+
+def usable_cpus() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def auto_agents_per_process(num_uavs: int, cpus: int, host_here: bool = True) -> int:
+    """The rule of ``--agents-per-process auto``: as many agent processes as the cores left for them (all
+    the cores less one for the host, when it runs on this machine; at least one), but no more than one per
+    AGENTS_PER_WORKER_MIN agents; the agents are then spread evenly over those processes."""
+    free = max(1, cpus - (1 if host_here else 0))
+    procs = max(1, min(free, math.ceil(num_uavs / AGENTS_PER_WORKER_MIN)))
+    return math.ceil(num_uavs / procs)
+
+
+def parse_agents_per_process(text: str | int) -> int | str:
+    """``auto`` or a whole number (checked by check_args)."""
+    if isinstance(text, int) or str(text).strip().lower() == "auto":
+        return text if isinstance(text, int) else "auto"
+    try:
+        return int(text)
+    except ValueError:
+        return str(text)
+
+
+def check_args(duration_s: float | None, speedup: float, agents_per_process: int | str, port_base: int | None,
+               peer_timeout_s: float = 1.0, connect_timeout_s: float = 1.0) -> str | None:
     """The launch options that a child process would otherwise die on, checked up front: the problem
     in one line, or None."""
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
         return f"--duration must be a positive number of seconds, got {duration_s:g}"
     if not (math.isfinite(speedup) and speedup > 0):
         return f"--speedup must be a positive number (1 = real time), got {speedup:g}"
-    if agents_per_process < 1:
+    if isinstance(agents_per_process, str) and agents_per_process != "auto":
+        return f"--agents-per-process must be 'auto' or a whole number >= 1, got {agents_per_process!r}"
+    if isinstance(agents_per_process, int) and agents_per_process < 1:
         return f"--agents-per-process must be >= 1, got {agents_per_process}"
+    for name, v in (("--peer-timeout", peer_timeout_s), ("--connect-timeout", connect_timeout_s)):
+        if not (math.isfinite(v) and v > 0):
+            return f"{name} must be a positive number of seconds, got {v:g}"
     if port_base is not None and not 1024 <= port_base <= 65535 - 2200 - 200:
         return f"--port-base must be in 1024..{65535 - 2400} (the launch uses PORT .. PORT+2100+M), got {port_base}"
     return None
@@ -184,15 +221,63 @@ def port_clash(log_text: str) -> str | None:
     return None
 
 
+ROLES = ("both", "vehicles", "agents")
+"""``both``: this machine runs everything. ``vehicles`` (``--vehicles-only``): the host (vehicles, world,
+radio) only. ``agents`` (``--agents-only``): the agents only, against the vehicle side at ``--vehicles-at``."""
+SPLIT_MISMATCH_HINT = {"mission": "the same mission", "seed": "the same mission", "num_uavs": "the same mission",
+                       "lockstep": "--lockstep on both sides or neither", "speedup": "the same --speedup",
+                       "duration_s": "the same --duration", "port_base": "the same --port-base"}
+
+
+def check_split(role: str, bind: str | None, agents_at: str | None, vehicles_at: str | None,
+                mesh_key_file: str | None, backend: str) -> str | None:
+    """The options of a split launch (README "Flying across machines"): the problem in one line, or None."""
+    if role not in ROLES:
+        return f"unknown role {role!r}"
+    if role == "both":
+        for name, v in (("--bind", bind), ("--agents-at", agents_at), ("--vehicles-at", vehicles_at),
+                        ("--mesh-key-file", mesh_key_file)):
+            if v is not None:
+                return f"{name} is for a launch split across machines: add --vehicles-only or --agents-only"
+        return None
+    if role == "vehicles" and vehicles_at is not None:
+        return "--vehicles-at is for the agents side (--agents-only); the vehicle side takes --agents-at"
+    if role == "agents":
+        if agents_at is not None:
+            return "--agents-at is for the vehicle side (--vehicles-only); the agents side takes --vehicles-at"
+        if vehicles_at is None:
+            return "--agents-only needs --vehicles-at HOST: the address of the machine running --vehicles-only"
+        if mesh_key_file is None:
+            return ("--agents-only needs --mesh-key-file FILE: the mesh.key that the vehicle side wrote "
+                    "(there is no default key)")
+        if backend != "pymavlink":
+            return "--agents-only flies the pymavlink backend only"
+    import socket
+
+    for name, v in (("--bind", bind), ("--agents-at", agents_at), ("--vehicles-at", vehicles_at)):
+        if v is not None:
+            try:
+                socket.gethostbyname(v)
+            except OSError as exc:
+                return f"{name} {v}: {exc.strerror or exc}"
+    return None
+
+
 def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, speedup: float = 1.0,
            duration_s: float | None = None, out: str | Path | None = None, port_base: int | None = None,
-           agents_per_process: int = 1, checkpoint: str | None = None, max_wall_s: float | None = None,
-           quiet: bool = False, backend: str = "pymavlink", force: bool = False) -> int:
+           agents_per_process: int | str = "auto", checkpoint: str | None = None, max_wall_s: float | None = None,
+           quiet: bool = False, backend: str = "pymavlink", force: bool = False, role: str = "both",
+           bind: str | None = None, agents_at: str | None = None, vehicles_at: str | None = None,
+           mesh_key_file: str | None = None, peer_timeout_s: float = 15.0, connect_timeout_s: float = 120.0) -> int:
     err = sys.stderr
-    problem = check_args(duration_s, speedup, agents_per_process, port_base)
+    agents_per_process = parse_agents_per_process(agents_per_process)
+    problem = (check_args(duration_s, speedup, agents_per_process, port_base, peer_timeout_s, connect_timeout_s)
+               or check_split(role, bind, agents_at, vehicles_at, mesh_key_file, backend))
     if problem:
         print(f"uavlink launch: {problem}", file=err)
         return 2
+    split = role != "both"
+    bind = bind or "127.0.0.1"
     try:
         mission_path = find_mission(mission_path) if mission_path else DEFAULT_MISSION
     except MissionNotFound as exc:
@@ -209,7 +294,27 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         return 2
     if duration_s is not None:
         mission = mission.replace(duration_s=float(duration_s))
-    out = Path(out) if out else Path("runs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    this_run = {"mission": mission.name, "seed": mission.seed, "num_uavs": mission.num_uavs, "lockstep": lockstep,
+                "speedup": None if lockstep else speedup, "duration_s": mission.duration_s, "port_base": port_base}
+    master = None
+    if role == "agents":   # the key first: a wrong or missing key file is the likeliest mistake of this side
+        from .keys import MissingKey, read_key_file
+
+        try:
+            master, theirs = read_key_file(mesh_key_file)
+        except MissingKey as exc:
+            print(f"uavlink launch: {exc}", file=err)
+            return 2
+        for k, v in this_run.items():
+            if theirs.get(k) != v:
+                print(f"uavlink launch: the vehicle side's run (--mesh-key-file {mesh_key_file}) has {k} = "
+                      f"{theirs.get(k)!r}, this side {v!r}: launch both sides with {SPLIT_MISMATCH_HINT[k]}",
+                      file=err)
+                return 2
+    if agents_per_process == "auto":
+        agents_per_process = auto_agents_per_process(mission.num_uavs, usable_cpus(), host_here=role != "agents")
+    out = Path(out) if out else Path("runs") / f"{mission.name}{'' if not split else '-' + role}-" \
+                                               f"{time.strftime('%Y%m%d-%H%M%S')}"
     held = existing_run(out)
     if held and not force:
         print(f"uavlink launch: {out} already holds a run ({held}); pass --force to overwrite it, "
@@ -253,19 +358,48 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
     env = dict(os.environ)
     env.pop("UAVLINK_MESH_KEY", None)      # the children get this run's key on their pipe, nothing else
     env.setdefault("OMP_NUM_THREADS", "1")
-    master = new_master_key()
+    if master is None:
+        master = new_master_key()
+    key_file = None
+    if role == "vehicles":
+        from .keys import write_key_file
+
+        key_file = Path(mesh_key_file) if mesh_key_file else out / "mesh.key"
+        try:
+            write_key_file(key_file, master, this_run)
+        except OSError as exc:
+            print(f"uavlink launch: --mesh-key-file {key_file}: {exc.strerror or exc}", file=err)
+            return 2
     mission_id = mission_id_of(mission.name, mission.seed)
     (out / "run.json").write_text(json.dumps({
         "mission": mission.to_dict(), "mission_file": str(mission_path), "checkpoint": str(ckpt),
         "actor_digest": actor.digest, "lockstep": lockstep, "speedup": speedup, "port_base": port_base,
-        "agents_per_process": agents_per_process, "backend": backend, "started_unix_s": time.time()}, default=str))
+        "agents_per_process": agents_per_process, "backend": backend, "started_unix_s": time.time(),
+        "role": role, **({"bind": bind, "agents_at": agents_at or "127.0.0.1"} if role == "vehicles" else {}),
+        **({"bind": bind, "vehicles_at": vehicles_at} if role == "agents" else {})}, default=str))
 
-    host = Runner("host (vehicles, world, radio)",
-                  [py, "-m", "uavlink.flight.host", "--mission", str(run_mission), "--out", str(out), *mode_args]
-                  + (["--port-base", str(port_base)] if port_base is not None else [])
-                  + (["--max-wall-s", str(max_wall_s)] if max_wall_s else []),
-                  out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master),
-                  defer_signals=HOST_SIGNALS)
+    host = None
+    if role != "agents":
+        split_args = []
+        if role == "vehicles":
+            split_args = ["--bind", bind, "--agents-at", agents_at or "127.0.0.1",
+                          "--connect-timeout-s", str(connect_timeout_s), "--peer-timeout-s", str(peer_timeout_s)]
+        host = Runner("host (vehicles, world, radio)",
+                      [py, "-m", "uavlink.flight.host", "--mission", str(run_mission), "--out", str(out), *mode_args]
+                      + (["--port-base", str(port_base)] if port_base is not None else [])
+                      + (["--max-wall-s", str(max_wall_s)] if max_wall_s else []) + split_args,
+                      out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master),
+                      defer_signals=HOST_SIGNALS)
+    if role == "agents":
+        import socket
+
+        veh_ip = socket.gethostbyname(vehicles_at)
+        agent_net = ["--url", f"udpout:{veh_ip}:{{port}}", "--mav-base-port", str(ports.mav_listen),
+                     "--mesh-base-port", str(ports.mesh), "--host-port", str(ports.host), "--host-addr", veh_ip,
+                     "--bind", bind, "--connect-timeout-s", str(connect_timeout_s),
+                     "--peer-timeout-s", str(peer_timeout_s)]
+    else:
+        agent_net = ports.args()
     runners: list[Runner] = []
     agents: list[Runner] = []
     signals: list[int] = []
@@ -286,7 +420,8 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
             handled += 1
             if handled == 1:
                 print(f"\nuavlink launch: interrupted: {LANDING_NOTICE}", file=err, flush=True)
-                host.signal(signal.SIGUSR1)
+                if host is not None:
+                    host.signal(signal.SIGUSR1)
                 for a in agents:
                     a.signal(signal.SIGINT)
             elif handled == 2:
@@ -303,38 +438,44 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
 
     lines_q: queue.Queue = queue.Queue()
     try:
-        host.start()
-        runners.append(host)
+        if host is not None:
+            host.start()
+            runners.append(host)
 
-        def reader() -> None:
-            for line in host.proc.stdout:
-                lines_q.put(line)
-            lines_q.put(None)
+            def reader() -> None:
+                for line in host.proc.stdout:
+                    lines_q.put(line)
+                lines_q.put(None)
 
-        threading.Thread(target=reader, daemon=True).start()
-        t0 = time.monotonic()
-        while True:
-            if interrupts():
-                break     # nothing flies yet: stop the host, summarise nothing
-            try:
-                line = lines_q.get(timeout=0.2)
-            except queue.Empty:
-                line = ""
-            if line is None or host.poll() is not None and lines_q.empty() and line == "":
-                code = host.wait(5.0)   # its stdout closed first: wait for the exit code, not None
-                tail = host.log_tail()
-                return fail(host.name, port_clash(tail) or f"exited with {code} before it was ready\n{tail}")
-            if line and json.loads(line).get("type") == "ready":
-                break
-            if time.monotonic() - t0 > 30:
-                return fail(host.name, "not ready after 30 s")
-        if not signals:
+            threading.Thread(target=reader, daemon=True).start()
+            t0 = time.monotonic()
+            while True:
+                if interrupts():
+                    break     # nothing flies yet: stop the host, summarise nothing
+                try:
+                    line = lines_q.get(timeout=0.2)
+                except queue.Empty:
+                    line = ""
+                if line is None or host.poll() is not None and lines_q.empty() and line == "":
+                    code = host.wait(5.0)   # its stdout closed first: wait for the exit code, not None
+                    tail = host.log_tail()
+                    return fail(host.name, port_clash(tail) or f"exited with {code} before it was ready\n{tail}")
+                if line and json.loads(line).get("type") == "ready":
+                    break
+                if time.monotonic() - t0 > 30:
+                    return fail(host.name, "not ready after 30 s")
+        if role == "vehicles" and not signals:
+            print(f"uavlink launch: vehicle side ready: {mission.num_uavs} vehicles listening on "
+                  f"{bind}:{ports.mav_listen}.., radio on {bind}:{ports.host}, agents expected at "
+                  f"{agents_at or '127.0.0.1'}; the mesh key is in {key_file} (copy it to the agents' machine "
+                  f"for --mesh-key-file; it is removed when this run ends)", file=err, flush=True)
+        if role != "vehicles" and not signals:
             m = mission.num_uavs
             groups = [list(range(k, min(k + agents_per_process, m))) for k in range(0, m, agents_per_process)]
             for g in groups:
                 name = "agent " + ",".join(map(str, g))
                 r = Runner(name, [py, "-m", "uavlink.flight.agent_process", "--mission", str(run_mission), "--uav",
-                                  ",".join(map(str, g)), "--out", str(out), *ports.args(), *mode_args,
+                                  ",".join(map(str, g)), "--out", str(out), *agent_net, *mode_args,
                                   "--backend", backend],
                            out / "logs" / f"agent-{'-'.join(map(str, g))}.log", env,
                            key_payload=agent_payload(master, mission_id, g), defer_signals=AGENT_SIGNALS)
@@ -342,8 +483,10 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 runners.append(r)
                 agents.append(r)
             if not quiet:
-                print(f"uavlink launch: started {len(agents)} agent process(es)", file=err, flush=True)
-        else:
+                print(f"uavlink launch: started {len(agents)} agent process(es)"
+                      + (f" against the vehicle side at {vehicles_at}" if role == "agents" else ""),
+                      file=err, flush=True)
+        elif host is not None and signals:
             host.signal(signal.SIGTERM)
         del master
         tty = err.isatty()
@@ -354,12 +497,18 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         last_print = 0.0
         while True:
             interrupts()
-            try:
-                line = lines_q.get(timeout=0.2)
-            except queue.Empty:
+            if host is None:   # the agents side: no status lines, the agents' exits end the run
+                if all(a.poll() is not None for a in agents):
+                    break
+                time.sleep(0.2)
                 line = ""
-            if line is None:
-                break
+            else:
+                try:
+                    line = lines_q.get(timeout=0.2)
+                except queue.Empty:
+                    line = ""
+                if line is None:
+                    break
             if line:
                 try:
                     st = json.loads(line)
@@ -381,6 +530,8 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                     a.reported = True
                     print(f"\nuavlink launch: {a.name} exited with {code}\n{a.log_tail()}", file=err)
                     rc = rc or 4
+            if host is None:
+                continue
             if host.poll() is not None and lines_q.empty():
                 break
             if agents and all(a.poll() is not None for a in agents) and host.poll() is None and not host_stopped:
@@ -394,7 +545,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         if tty and not quiet:
             print("", file=err)
         deadline = time.monotonic() + 10.0
-        while host.wait(0.2) is None and time.monotonic() < deadline:
+        while host is not None and host.wait(0.2) is None and time.monotonic() < deadline:
             interrupts()
         for a in agents:
             deadline = time.monotonic() + 10.0
@@ -406,24 +557,35 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 a.reported = True
                 print(f"uavlink launch: {a.name} exited with {a.proc.returncode}\n{a.log_tail()}", file=err)
                 rc = rc or 4
-        host.wait(5.0)
-        if host.proc.returncode not in (0, None) and not host.stopped_by_us:
-            print(f"uavlink launch: {host.name} exited with {host.proc.returncode}\n{host.log_tail()}", file=err)
-            rc = rc or 5
+        if host is not None:
+            host.wait(5.0)
+            if host.proc.returncode not in (0, None) and not host.stopped_by_us:
+                print(f"uavlink launch: {host.name} exited with {host.proc.returncode}\n{host.log_tail()}",
+                      file=err)
+                rc = rc or 5
     finally:
         for r in runners:
             r.stop(3.0)
         for sig, h in old_handlers.items():
             signal.signal(sig, h)
+        if key_file is not None:
+            try:
+                key_file.unlink()   # the key lives as long as the run
+            except OSError:
+                pass
     interrupted = bool(signals)
     if interrupted:
         rc = EXIT_INTERRUPTED
+    if role == "agents":
+        return _finish_agents_side(out, mission, rc, interrupted, err)
     from .summary import build_summary, plot_summary
 
     if not (out / "host.json").exists():
         print(f"uavlink launch: no host.json in {out}: nothing to summarise", file=err)
         return rc or 5
-    if not interrupted:
+    if role == "vehicles":
+        rc = _check_vehicle_side(out, rc, interrupted, err)
+    elif not interrupted:
         rc = _check_agent_results(out, mission, err) or rc
     s = build_summary(out, mission, actor, interrupted)
     try:
@@ -435,14 +597,49 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
           + (f" (env reference {ref:.3f})" if ref is not None else "")
           + f", mesh delivered {s['mesh']['delivered']} / dropped_snr {s['mesh']['dropped_snr']}"
           + f", interrupted {s['interrupted']}; wrote {out}", file=err)
+    if role == "vehicles":
+        print(f"uavlink launch: the agents' traces are on their side; `uavlink merge {out} AGENTS_DIR --out RUN_DIR` "
+              f"joins the two into one run directory", file=err)
     return rc
 
 
-def _check_agent_results(out: Path, mission: Mission, err: Any) -> int:
+SPLIT_ENDINGS = {"no_agents": 3, "agents_lost": 4, "agents_left": 4}
+"""host.json "ended" of a vehicle side that gave up on its agents, and the launcher's exit code for it."""
+
+
+def _check_vehicle_side(out: Path, rc: int, interrupted: bool, err: Any) -> int:
+    """The vehicle side's exit code: the host's own failures as usual (5), but a host that gave up on its
+    agents (watchdog.VehicleWatch) is 3 (they never came) or 4 (they were lost or left), with its reason."""
+    ended = json.loads((out / "host.json").read_text()).get("ended")
+    if ended in SPLIT_ENDINGS and not interrupted:
+        print(f"uavlink launch: the vehicle side ended without its agents ({ended}); host.log says why", file=err)
+        return SPLIT_ENDINGS[ended]
+    return rc
+
+
+def _finish_agents_side(out: Path, mission: Mission, rc: int, interrupted: bool, err: Any) -> int:
+    """The agents side writes what it has (logs/agent-<i>.json, events.jsonl); the summary needs the vehicle
+    side's traces too (``uavlink merge``)."""
+    from .summary import merge_events
+
+    if not interrupted:
+        scripted = {e.uav for e in mission.events if e.action in ("kill_agent", "kill_vehicle")}
+        rc = _check_agent_results(out, mission, err, scripted, remote_host=True) or rc
+    events = merge_events(out)
+    print(f"uavlink launch: agents side of {mission.name}: {len([e for e in events if 'step' in e])} decisions, "
+          f"interrupted {interrupted}; wrote {out}. `uavlink merge VEHICLES_DIR {out} --out RUN_DIR` joins it with "
+          f"the vehicle side's traces and builds the summary", file=err)
+    return rc
+
+
+def _check_agent_results(out: Path, mission: Mission, err: Any, scripted: set[int] | None = None,
+                         remote_host: bool = False) -> int:
     """An agent that stopped without the mission saying so is a failure, even when its process exited 0
-    (e.g. it obeyed a kill the mission did not script). Returns 4 when one did, else 0."""
-    host = json.loads((out / "host.json").read_text())
-    scripted = set(host.get("scripted_kills", []))
+    (e.g. it obeyed a kill the mission did not script). Returns 4 when one did, else 0. ``scripted``: the
+    agents the mission kills (default: host.json's record of them)."""
+    if scripted is None:
+        host = json.loads((out / "host.json").read_text())
+        scripted = set(host.get("scripted_kills", []))
     bad = []
     for i in range(mission.num_uavs):
         f = out / "logs" / f"agent-{i}.json"
@@ -453,7 +650,10 @@ def _check_agent_results(out: Path, mission: Mission, err: Any) -> int:
         if res.get("killed") and i not in scripted:
             bad.append(f"agent {i} stopped on a kill the mission did not script")
         elif not res.get("killed") and not res.get("finished"):
-            bad.append(f"agent {i} did not finish (phase {res.get('phase')}, error {res.get('error')})")
+            why = res.get("error")
+            if why is None and remote_host:
+                why = "none here: the vehicle side ended the flight before this agent landed (see its host.log)"
+            bad.append(f"agent {i} did not finish (phase {res.get('phase')}, error {why})")
     for b in bad:
         print(f"uavlink launch: {b}", file=err)
     return 4 if bad else 0
@@ -480,14 +680,41 @@ def register(sub: Any) -> None:
     p.add_argument("--port-base", type=int, default=None,
                    help="move every UDP port: vehicles PORT.. and PORT+1000.., host PORT+2000, mesh PORT+2100.. "
                         "(default: PX4 SITL's 14540.. / 14580.., host 15000, mesh 15100..)")
-    p.add_argument("--agents-per-process", type=int, default=1,
-                   help="agents sharing one process (each keeps its own sockets and actor)")
+    p.add_argument("--agents-per-process", default="auto",
+                   help="agents sharing one process (each keeps its own sockets and actor); auto: one process per "
+                        "core left after the host, but at least 4 agents per process when there are that many")
     p.add_argument("--checkpoint", default=None,
                    help="exported actor to fly (default: the mission's checkpoint key)")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
                    help="the agents' vehicle side: pymavlink (any mode) or MAVSDK (real time only)")
+    s = p.add_argument_group("flying across machines (README: Flying across machines)")
+    r = s.add_mutually_exclusive_group()
+    r.add_argument("--vehicles-only", action="store_true",
+                   help="this machine runs the vehicles, the world and the radio; the agents run elsewhere "
+                        "(--agents-only); writes the run's mesh key to --mesh-key-file")
+    r.add_argument("--agents-only", action="store_true",
+                   help="this machine runs the agents only, against the vehicle side at --vehicles-at")
+    s.add_argument("--vehicles-at", metavar="HOST", default=None,
+                   help="--agents-only: the address of the machine running --vehicles-only")
+    s.add_argument("--agents-at", metavar="HOST", default=None,
+                   help="--vehicles-only: the address the agents' datagrams come from (default 127.0.0.1)")
+    s.add_argument("--bind", metavar="ADDR", default=None,
+                   help="the address this side listens on: 0.0.0.0 for another machine to reach it "
+                        "(default 127.0.0.1)")
+    s.add_argument("--mesh-key-file", metavar="FILE", default=None,
+                   help="--vehicles-only: where to write this run's key (default OUT/mesh.key, mode 0600); "
+                        "--agents-only: that file, copied here (required: there is no default key)")
+    s.add_argument("--peer-timeout", type=float, default=15.0,
+                   help="split launch: wall seconds without a datagram from the other side before this side "
+                        "gives up with an error")
+    s.add_argument("--connect-timeout", type=float, default=120.0,
+                   help="split launch: wall seconds for the other side to answer at the start")
     p.set_defaults(func=lambda a: launch(a.mission, lockstep=a.lockstep, speedup=1.0 if a.speedup is None else a.speedup,
                                          duration_s=a.duration, out=a.out, port_base=a.port_base,
                                          agents_per_process=a.agents_per_process, checkpoint=a.checkpoint,
-                                         quiet=a.quiet, backend=a.backend, force=a.force))
+                                         quiet=a.quiet, backend=a.backend, force=a.force,
+                                         role="vehicles" if a.vehicles_only else "agents" if a.agents_only else "both",
+                                         bind=a.bind, agents_at=a.agents_at, vehicles_at=a.vehicles_at,
+                                         mesh_key_file=a.mesh_key_file, peer_timeout_s=a.peer_timeout,
+                                         connect_timeout_s=a.connect_timeout))
