@@ -1,15 +1,16 @@
 """Subcommands of the flight stack: ``uavlink launch``, ``uavlink missions``, ``uavlink replay``,
-``uavlink bench flight`` and ``uavlink fuzz``."""
+``uavlink merge``, ``uavlink bench flight`` and ``uavlink fuzz``."""
 from __future__ import annotations
 
 from typing import Any
 
 
 def register(sub: Any) -> None:
-    from . import bench, catalog, fuzz, launch, replay
+    from . import bench, catalog, fuzz, launch, merge, replay
 
     launch.register(sub)
     catalog.register(sub)
     replay.register(sub)
+    merge.register(sub)
     bench.register(sub)
     fuzz.register(sub)

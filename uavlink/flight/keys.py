@@ -219,3 +219,11 @@ def read_key_file(path: "os.PathLike[str] | str") -> tuple[bytes, dict]:
     if len(master) != KEY_BYTES:
         raise MissingKey(f"--mesh-key-file {path}: the key must be {KEY_BYTES} bytes")
     return master, run
+
+
+def key_id(master: bytes) -> str:
+    """A public name of a master key (16 hex digits of an HMAC under it): both sides of a split launch
+    record it in run.json, so ``uavlink merge`` can tell that two run directories are one flight. It
+    reveals nothing of the key."""
+    _check(master)
+    return hmac.new(master, b"uavlink/key-id/v1", hashlib.sha256).hexdigest()[:16]

@@ -41,7 +41,7 @@ from typing import Any, Sequence
 
 from .catalog import MissionNotFound, find_mission
 from .host import Ports
-from .keys import agent_payload, host_payload, key_pipe, new_master_key
+from .keys import agent_payload, host_payload, key_id, key_pipe, new_master_key
 from .mesh import mission_id_of
 from .mission import DEFAULT_MISSION, Mission, MissionError, load_mission
 from .progress import ProgressLine
@@ -375,7 +375,8 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         "mission": mission.to_dict(), "mission_file": str(mission_path), "checkpoint": str(ckpt),
         "actor_digest": actor.digest, "lockstep": lockstep, "speedup": speedup, "port_base": port_base,
         "agents_per_process": agents_per_process, "backend": backend, "started_unix_s": time.time(),
-        "role": role, **({"bind": bind, "agents_at": agents_at or "127.0.0.1"} if role == "vehicles" else {}),
+        "role": role, **({"key_id": key_id(master)} if split else {}),
+        **({"bind": bind, "agents_at": agents_at or "127.0.0.1"} if role == "vehicles" else {}),
         **({"bind": bind, "vehicles_at": vehicles_at} if role == "agents" else {})}, default=str))
 
     host = None
