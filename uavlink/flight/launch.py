@@ -598,7 +598,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
           + (f" (env reference {ref:.3f})" if ref is not None else "")
           + f", mesh delivered {s['mesh']['delivered']} / dropped_snr {s['mesh']['dropped_snr']}"
           + f", interrupted {s['interrupted']}; wrote {out}", file=err)
-    if role == "vehicles":
+    if role == "vehicles" and s["steps"]:
         print(f"uavlink launch: the agents' traces are on their side; `uavlink merge {out} AGENTS_DIR --out RUN_DIR` "
               f"joins the two into one run directory", file=err)
     return rc
@@ -626,10 +626,10 @@ def _finish_agents_side(out: Path, mission: Mission, rc: int, interrupted: bool,
     if not interrupted:
         scripted = {e.uav for e in mission.events if e.action in ("kill_agent", "kill_vehicle")}
         rc = _check_agent_results(out, mission, err, scripted, remote_host=True) or rc
-    events = merge_events(out)
-    print(f"uavlink launch: agents side of {mission.name}: {len([e for e in events if 'step' in e])} decisions, "
-          f"interrupted {interrupted}; wrote {out}. `uavlink merge VEHICLES_DIR {out} --out RUN_DIR` joins it with "
-          f"the vehicle side's traces and builds the summary", file=err)
+    decisions = len([e for e in merge_events(out) if "step" in e])
+    print(f"uavlink launch: agents side of {mission.name}: {decisions} decisions, interrupted {interrupted}; "
+          f"wrote {out}" + (f". `uavlink merge VEHICLES_DIR {out} --out RUN_DIR` joins it with the vehicle side's "
+                            f"traces and builds the summary" if decisions else ""), file=err)
     return rc
 
 

@@ -110,8 +110,8 @@ class VehicleWatch:
                     f"lost the agents: no MAVLink from any agent for {quiet:.0f} s (--peer-timeout "
                     f"{self.peer_timeout_s:g} s), vehicle(s) {','.join(map(str, armed))} still armed")
         return ("agents_left", 4,
-                f"the agents landed their vehicles and went quiet for {quiet:.0f} s before the mission ended "
-                f"(the agents side was interrupted or failed)")
+                f"the agents went quiet for {quiet:.0f} s with every vehicle on the ground, before the mission "
+                f"ended: the agents side stopped (interrupted, or failed: see its log)")
 
 
 async def watch_agents(agents: list[Any], host_addr: tuple[str, int], connect_timeout_s: float | None,
