@@ -18,6 +18,11 @@ passes the read end as an inherited file descriptor (``--key-fd N``). The host g
 an agent process gets only the up/down keys of the agents it runs. Nothing is on argv (world-readable
 in /proc/PID/cmdline), in the environment, or on disk. To run a component by hand, set
 ``UAVLINK_MESH_KEY`` to the master key (64 hex digits); with neither, it refuses to start.
+
+A launch split across machines (``uavlink launch --vehicles-only`` / ``--agents-only``) has no pipe
+between its sides: the vehicle side writes the master key to a 0600 key file (``write_key_file``), the
+agents side reads it (``read_key_file``, which refuses a file other users can read) and hands its agent
+processes their keys on the pipe as usual. ``key_id`` names a key in run.json without revealing it.
 """
 from __future__ import annotations
 

@@ -9,6 +9,12 @@ Keys: a fresh random master key per run, handed to each child through an
 inherited pipe (``--key-fd``), never on argv, in the environment or on disk
 (see ``keys.py`` and SECURITY.md).
 
+Across machines (README "Flying across machines"): ``--vehicles-only`` runs the host alone, bound to
+``--bind``, sending to the agents at ``--agents-at``, and writes the run's key to a 0600 key file;
+``--agents-only --vehicles-at HOST --mesh-key-file FILE`` runs the agents alone against it. Each side
+writes its own traces (``uavlink merge`` joins them) and gives up on a silent peer with a message
+(``watchdog.py``).
+
 Interrupts and exit codes (the README states the same rules; the tests check them):
 
 * The first Ctrl-C (SIGINT) or SIGTERM, at any phase, prints
