@@ -135,7 +135,7 @@ def test_help_shows_defaults_and_no_markup():
         assert opt in train
     assert "(default: 5)" in train and "(default: rc)" in train and "(default: po)" in train
     launch = help_of("launch")
-    assert "--quiet" in launch and "(default: 1)" in launch and "--force" in launch
+    assert "--quiet" in launch and "(default: auto)" in launch and "--force" in launch   # --agents-per-process
     for words in (("bench",), ("bench", "env"), ("bench", "train"), ("bench", "flight")):
         text = help_of(*words)
         assert "``" not in text and "**" not in text, words
