@@ -3,6 +3,10 @@
 Every module that speaks (commander's STATUSTEXTs, the receiver's ACKs and PARAM_VALUEs, the
 stream senders) goes through one :class:`Outbox`, so sequence numbers, signing and the tx
 counters stay in one place. No socket: the run loop collects the frames with :meth:`take`.
+
+The periodic telemetry goes through :meth:`Outbox.send_packed`, which frames with a pre-built
+:class:`~autopilot_sim.frames.FramePacker` (the same bytes as pymavlink, a third of the time) and falls
+back to pymavlink's encoder when signing is on.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from typing import Dict, List, Optional, Tuple
 from pymavlink.dialects.v20 import common as mavlink
 
 from .counters import Counters
+from .frames import FramePacker
 
 __all__ = ["Outbox"]
 
@@ -48,6 +53,19 @@ class Outbox:
     def send(self, msg) -> None:
         mav = self.mav
         buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self._sink.frames.append(buf)
+        c = self.counters
+        c.tx_messages += 1
+        c.tx_bytes += len(buf)
+
+    def send_packed(self, pk: FramePacker, *args) -> None:
+        """Send message ``pk`` with the arguments of pymavlink's ``<name>_encode``."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            self.send(pk.message(*args))
+            return
+        buf = pk.frame(mav.seq, mav.srcSystem, mav.srcComponent, *args)
         mav.seq = (mav.seq + 1) & 0xFF
         self._sink.frames.append(buf)
         c = self.counters

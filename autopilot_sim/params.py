@@ -50,7 +50,20 @@ __all__ = [
     "PARAM_TYPE_REAL32",
     "PARAM_TYPE_INT32",
     "SimConfig",
+    "PX4_STREAM_RATES_HZ",
+    "STREAM_NAMES",
+    "MAX_STREAM_RATE_HZ",
 ]
+
+PX4_STREAM_RATES_HZ: Dict[str, float] = {
+    "HEARTBEAT": 1.0, "SYS_STATUS": 5.0, "SYSTEM_TIME": 1.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 100.0,
+    "LOCAL_POSITION_NED": 30.0, "GLOBAL_POSITION_INT": 50.0, "VFR_HUD": 4.0, "BATTERY_STATUS": 0.5,
+    "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0,
+}
+"""The periodic streams and their rates on PX4's onboard (offboard API) link [Hz]."""
+STREAM_NAMES: Tuple[str, ...] = tuple(n for n in PX4_STREAM_RATES_HZ if n != "HEARTBEAT")
+"""The streams whose rate can be configured (HEARTBEAT stays at 1 Hz: clients drop a link after 3 s without it)."""
+MAX_STREAM_RATE_HZ = 1000.0
 
 PARAM_TYPE_INT32 = 6  # MAV_PARAM_TYPE_INT32
 PARAM_TYPE_REAL32 = 9  # MAV_PARAM_TYPE_REAL32
@@ -98,6 +111,30 @@ def _finite(name: str, value: float) -> None:
     _check(isinstance(value, (int, float)) and not isinstance(value, bool), name,
            f"must be a number, got {value!r}")
     _check(math.isfinite(value), name, f"must be finite, got {value!r}")
+
+
+def check_stream_rates(rates, name: str = "stream_rates_hz") -> Tuple[Tuple[str, float], ...]:
+    """Validate stream rates (a mapping or ``(name, hz)`` pairs) into sorted ``(name, hz)`` pairs.
+
+    Raises :class:`ValueError` naming the bad entry: an unknown message name, HEARTBEAT, a rate that is
+    not a number, or one outside 0 < hz <= 1000 (0 turns the stream off)."""
+    items = list(rates.items()) if hasattr(rates, "items") else list(rates)
+    out: Dict[str, float] = {}
+    for item in items:
+        _check(isinstance(item, (tuple, list)) and len(item) == 2, name,
+               f"must be (MESSAGE_NAME, hz) pairs, got {item!r}")
+        msg, hz = item
+        if msg == "HEARTBEAT":
+            raise ValueError(f"{name}: HEARTBEAT is fixed at 1 Hz (clients drop the link after 3 s without it)")
+        _check(isinstance(msg, str) and msg in STREAM_NAMES, name,
+               f"unknown stream {msg!r} (known: {', '.join(STREAM_NAMES)})")
+        _check(isinstance(hz, (int, float)) and not isinstance(hz, bool) and math.isfinite(hz), f"{name}.{msg}",
+               f"must be a number of Hz, got {hz!r}")
+        _check(0 <= hz <= MAX_STREAM_RATE_HZ, f"{name}.{msg}",
+               f"must be in 0 < hz <= {MAX_STREAM_RATE_HZ:g}, or 0 to turn the stream off; got {hz!r}")
+        _check(msg not in out, name, f"{msg} given twice")
+        out[msg] = float(hz)
+    return tuple(sorted(out.items()))
 
 
 @dataclass(frozen=True)
@@ -175,13 +212,18 @@ class VehicleConfig:
     """An identical command within this window is a resend: same ack, no second action."""
     statustext_min_interval_s: float = 1.0
     """The same STATUSTEXT is not repeated more often than this (sim time)."""
+    stream_rates_hz: Tuple[Tuple[str, float], ...] = ()
+    """Rates that replace PX4's defaults at boot, as ``(MESSAGE_NAME, hz)`` pairs (a mapping is accepted
+    and stored as sorted pairs); 0 Hz turns a stream off. Names: :data:`STREAM_NAMES`; 0 < hz <= 1000.
+    A client's SET_MESSAGE_INTERVAL still changes a rate at run time (0 restores this one)."""
 
     def __post_init__(self) -> None:
         _check(self.flavour in ("px4", "ardupilot"), "flavour",
                f"must be 'px4' or 'ardupilot', got {self.flavour!r}")
+        object.__setattr__(self, "stream_rates_hz", check_stream_rates(self.stream_rates_hz))
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("flavour",):
+            if f.name in ("flavour", "stream_rates_hz"):
                 continue
             if isinstance(v, tuple):
                 _check(len(v) == 2, f.name, f"must be a (min, max) pair, got {v!r}")

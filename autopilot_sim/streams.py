@@ -1,9 +1,25 @@
 """Stream senders: the periodic telemetry (PX4's mavlink_main stream list) and one-shot replies.
 
 Reads the commander's state, writes frames into the outbox, owns the stream table (the next due
-time and interval of each message id) and nothing else. Rates are PX4's onboard-link defaults;
-MAV_CMD_SET_MESSAGE_INTERVAL changes them (``set_interval``), 0 restores the default, -1 turns a
-stream off; HEARTBEAT stays at 1 Hz.
+time and interval of each message id) and nothing else.
+
+Rates, in order of precedence (PX4's own order):
+
+1. a client's MAV_CMD_SET_MESSAGE_INTERVAL at run time (``set_interval``): an interval in us, -1
+   turns the stream off, 0 restores the vehicle's configured rate;
+2. the configured rates, ``VehicleConfig.stream_rates_hz`` (a mission's ``stream_rates``, or
+   ``autopilot-sim --stream-rate NAME=HZ``; 0 Hz: off), like the ``mavlink stream -r`` lines of
+   PX4's startup script;
+3. PX4's onboard-link defaults (:data:`DEFAULT_RATES_HZ`).
+
+HEARTBEAT stays at 1 Hz. A stream is due at most once per physics tick, so rates above
+``physics_rate_hz`` (100 Hz) give one message per tick.
+
+Phases: every vehicle sends each stream on its first tick (t = 0, so clients discover it at once);
+vehicle i sends the next message of a stream of interval T at ``frac(i * 0.618...) * T`` (vehicle 0:
+at T), then every T, so N vehicles do not all send their 1 Hz and 0.5 Hz messages
+in the same tick (independent PX4 instances are not in phase either). The telemetry is framed
+with the pre-built packers of :mod:`autopilot_sim.frames`.
 """
 
 from __future__ import annotations
@@ -16,7 +32,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from .commander import FAULT_BITS, Commander
 from .geo import ned_to_geodetic
 from .outbox import Outbox
-from .params import VehicleConfig
+from .frames import packer
+from .params import PX4_STREAM_RATES_HZ, VehicleConfig
 
 __all__ = ["Streams", "ID", "DEFAULT_RATES_HZ", "AUTOPILOT_VERSION_ID"]
 
@@ -53,12 +70,14 @@ ID = {
     "HOME_POSITION": MAV.MAVLINK_MSG_ID_HOME_POSITION,
     "EXTENDED_SYS_STATE": MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
 }
-DEFAULT_RATES_HZ = {
-    "HEARTBEAT": 1.0, "SYS_STATUS": 5.0, "SYSTEM_TIME": 1.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 100.0,
-    "LOCAL_POSITION_NED": 30.0, "GLOBAL_POSITION_INT": 50.0, "VFR_HUD": 4.0, "BATTERY_STATUS": 0.5,
-    "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0,
-}
+DEFAULT_RATES_HZ = PX4_STREAM_RATES_HZ
 AUTOPILOT_VERSION_ID = MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+_GOLDEN = 0.6180339887498949
+_P = {name: packer(name) for name in ID}
+P_HEARTBEAT, P_SYS_STATUS, P_SYSTEM_TIME = _P["HEARTBEAT"], _P["SYS_STATUS"], _P["SYSTEM_TIME"]
+P_GPS_RAW_INT, P_ATTITUDE, P_LOCAL_POSITION_NED = _P["GPS_RAW_INT"], _P["ATTITUDE"], _P["LOCAL_POSITION_NED"]
+P_GLOBAL_POSITION_INT, P_VFR_HUD, P_BATTERY_STATUS = _P["GLOBAL_POSITION_INT"], _P["VFR_HUD"], _P["BATTERY_STATUS"]
+P_HOME_POSITION, P_EXTENDED_SYS_STATE = _P["HOME_POSITION"], _P["EXTENDED_SYS_STATE"]
 
 
 class Streams:
@@ -70,6 +89,7 @@ class Streams:
         self.c = commander
         self._mav = outbox.mav
         self._send = outbox.send
+        self._sendp = outbox.send_packed
         self.epoch_unix_s = epoch_unix_s
         self.fns: Dict[int, Callable[[float], None]] = {
             ID["HEARTBEAT"]: self._emit_heartbeat,
@@ -84,7 +104,13 @@ class Streams:
             ID["HOME_POSITION"]: self._emit_home_position,
             ID["EXTENDED_SYS_STATE"]: self._emit_extended_sys_state,
         }
-        self._default_interval: Dict[int, float] = {ID[k]: 1.0 / hz for k, hz in DEFAULT_RATES_HZ.items()}
+        rates = dict(DEFAULT_RATES_HZ)
+        rates.update(config.stream_rates_hz)
+        # the configured interval of each stream (None: off); SET_MESSAGE_INTERVAL 0 restores it
+        self._default_interval: Dict[int, Optional[float]] = {ID[k]: (1.0 / hz if hz > 0 else None)
+                                                              for k, hz in rates.items()}
+        self._phase = ((sysid - 1) * _GOLDEN) % 1.0
+        self._first = True
         # stream table: msgid -> [next_due_s, interval_s or None (off)]
         self.table: Dict[int, List] = {mid: [0.0, iv] for mid, iv in self._default_interval.items()}
         self._list = list(self.table.items())
@@ -133,6 +159,13 @@ class Streams:
             if nxt + eps < now_s:
                 nxt = now_s + iv
             entry[0] = nxt
+        if self._first:
+            self._first = False
+            ph = self._phase
+            if ph > 0.0:  # the first messages went out together; spread the next ones over a period
+                for _mid, entry in self._list:
+                    if entry[1] is not None:
+                        entry[0] = now_s + ph * entry[1]
 
     def emit_all(self, now_s: float) -> None:
         """Emit one message of every enabled stream now (lockstep discovery before the first advance)."""
@@ -162,8 +195,8 @@ class Streams:
             status = MAV.MAV_STATE_ACTIVE
         else:
             status = MAV.MAV_STATE_STANDBY
-        self._send(self._mav.heartbeat_encode(MAV.MAV_TYPE_QUADROTOR, ap, self._base_mode(),
-                                              c.mode.custom_mode, status, 3))
+        self._sendp(P_HEARTBEAT, MAV.MAV_TYPE_QUADROTOR, ap, self._base_mode(),
+                                              c.mode.custom_mode, status, 3)
 
     def _health(self) -> int:
         c = self.c
@@ -190,12 +223,12 @@ class Streams:
         c = self.c
         amps = c.amps if c.armed else 0.0
         present = SENSORS_PRESENT | (S_GEOFENCE if c.params["GF_ACTION"] != 0 else 0)
-        self._send(self._mav.sys_status_encode(present, present, self._health(), 250,
+        self._sendp(P_SYS_STATUS, present, present, self._health(), 250,
                                                int(self._volts() * 1000), int(amps * 100),
-                                               int(c.battery_fraction * 100), 0, 0, 0, 0, 0, 0))
+                                               int(c.battery_fraction * 100), 0, 0, 0, 0, 0, 0)
 
     def _emit_system_time(self, now_s: float) -> None:
-        self._send(self._mav.system_time_encode(int((self.epoch_unix_s + now_s) * 1e6), int(now_s * 1000) & 0xFFFFFFFF))
+        self._sendp(P_SYSTEM_TIME, int((self.epoch_unix_s + now_s) * 1e6), int(now_s * 1000) & 0xFFFFFFFF)
 
     def _geo(self):
         c = self.c
@@ -209,8 +242,8 @@ class Streams:
         gs = math.hypot(s.vn_m_s, s.ve_m_s)
         cog = int(math.degrees(math.atan2(s.ve_m_s, s.vn_m_s)) % 360 * 100) if gs > 0.1 else 65535
         fix = 0 if "gps" in c.faults else 3
-        self._send(self._mav.gps_raw_int_encode(int(now_s * 1e6), fix, int(lat * 1e7), int(lon * 1e7),
-                                                int(alt * 1000), 80, 120, int(gs * 100), cog, 12))
+        self._sendp(P_GPS_RAW_INT, int(now_s * 1e6), fix, int(lat * 1e7), int(lon * 1e7),
+                                                int(alt * 1000), 80, 120, int(gs * 100), cog, 12)
 
     def _emit_attitude(self, now_s: float) -> None:
         c = self.c
@@ -220,31 +253,31 @@ class Streams:
         a_right = -s.an_m_s2 * sy + s.ae_m_s2 * cy
         pitch = -math.atan2(a_fwd, GRAVITY_M_S2) if c.armed and not s.on_ground else 0.0
         roll = math.atan2(a_right, GRAVITY_M_S2) if c.armed and not s.on_ground else 0.0
-        self._send(self._mav.attitude_encode(int(now_s * 1000) & 0xFFFFFFFF, roll, pitch, s.yaw_rad, 0.0, 0.0,
-                                             s.yaw_rate_rad_s))
+        self._sendp(P_ATTITUDE, int(now_s * 1000) & 0xFFFFFFFF, roll, pitch, s.yaw_rad, 0.0, 0.0,
+                                             s.yaw_rate_rad_s)
 
     def _emit_local_position_ned(self, now_s: float) -> None:
         c = self.c
         s = c.state
-        self._send(self._mav.local_position_ned_encode(int(now_s * 1000) & 0xFFFFFFFF, s.n_m, s.e_m, s.d_m,
-                                                       s.vn_m_s, s.ve_m_s, s.vd_m_s))
+        self._sendp(P_LOCAL_POSITION_NED, int(now_s * 1000) & 0xFFFFFFFF, s.n_m, s.e_m, s.d_m,
+                                                       s.vn_m_s, s.ve_m_s, s.vd_m_s)
 
     def _emit_global_position_int(self, now_s: float) -> None:
         c = self.c
         lat, lon, alt = self._geo()
         s = c.state
         hdg = int(math.degrees(s.yaw_rad) % 360 * 100)
-        self._send(self._mav.global_position_int_encode(
+        self._sendp(P_GLOBAL_POSITION_INT,
             int(now_s * 1000) & 0xFFFFFFFF, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(-s.d_m * 1000),
-            int(s.vn_m_s * 100), int(s.ve_m_s * 100), int(s.vd_m_s * 100), hdg))
+            int(s.vn_m_s * 100), int(s.ve_m_s * 100), int(s.vd_m_s * 100), hdg)
 
     def _emit_vfr_hud(self, now_s: float) -> None:
         c = self.c
         s = c.state
         gs = math.hypot(s.vn_m_s, s.ve_m_s)
         thr = 50 if c.armed and not s.on_ground else 0
-        self._send(self._mav.vfr_hud_encode(gs, gs, int(math.degrees(s.yaw_rad) % 360), thr,
-                                            self.config.home_alt_m - s.d_m, -s.vd_m_s))
+        self._sendp(P_VFR_HUD, gs, gs, int(math.degrees(s.yaw_rad) % 360), thr,
+                                            self.config.home_alt_m - s.d_m, -s.vd_m_s)
 
     def _emit_battery_status(self, now_s: float) -> None:
         c = self.c
@@ -254,19 +287,19 @@ class Streams:
         charge = (MAV.MAV_BATTERY_CHARGE_STATE_OK, MAV.MAV_BATTERY_CHARGE_STATE_LOW,
                   MAV.MAV_BATTERY_CHARGE_STATE_CRITICAL, MAV.MAV_BATTERY_CHARGE_STATE_EMERGENCY)[c.battery_level]
         remaining_s = int(frac * self.config.battery_capacity_mah * 3.6 / amps) if amps > 0.1 else 0
-        self._send(self._mav.battery_status_encode(0, MAV.MAV_BATTERY_FUNCTION_ALL, MAV.MAV_BATTERY_TYPE_LIPO,
+        self._sendp(P_BATTERY_STATUS, 0, MAV.MAV_BATTERY_FUNCTION_ALL, MAV.MAV_BATTERY_TYPE_LIPO,
                                                    32767, volts, int(amps * 100), int(c.battery_consumed_mah),
-                                                   -1, int(frac * 100), remaining_s, charge))
+                                                   -1, int(frac * 100), remaining_s, charge)
 
     def _emit_home_position(self, now_s: float) -> None:
         cfg = self.config
-        self._send(self._mav.home_position_encode(int(cfg.home_lat_deg * 1e7), int(cfg.home_lon_deg * 1e7),
+        self._sendp(P_HOME_POSITION, int(cfg.home_lat_deg * 1e7), int(cfg.home_lon_deg * 1e7),
                                                   int(cfg.home_alt_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                                  0.0, 0.0, 0.0, int((self.epoch_unix_s + now_s) * 1e6)))
+                                                  0.0, 0.0, 0.0, int((self.epoch_unix_s + now_s) * 1e6))
 
     def _emit_extended_sys_state(self, now_s: float) -> None:
         c = self.c
-        self._send(self._mav.extended_sys_state_encode(MAV.MAV_VTOL_STATE_UNDEFINED, c.landed_state))
+        self._sendp(P_EXTENDED_SYS_STATE, MAV.MAV_VTOL_STATE_UNDEFINED, c.landed_state)
 
     def emit_autopilot_version(self) -> None:
         caps = (MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
