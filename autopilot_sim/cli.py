@@ -12,9 +12,9 @@ import signal
 import sys
 from typing import List, Optional, Tuple
 
-from .params import SimConfig, VehicleConfig
+from .params import SimConfig, VehicleConfig, check_stream_rates
 
-__all__ = ["main", "build_parser", "config_from_args", "parse_home", "read_signing_key"]
+__all__ = ["main", "build_parser", "config_from_args", "parse_home", "parse_stream_rate", "read_signing_key"]
 
 
 def parse_home(text: str) -> Tuple[float, float, float]:
@@ -45,6 +45,22 @@ def read_signing_key(path: str) -> bytes:
         return data
     raise ValueError(f"--signing-key-file: {path!r} must hold 32 raw bytes or 64 hex characters "
                      f"(got {len(data)} bytes)")
+
+
+def parse_stream_rate(text: str) -> Tuple[str, float]:
+    """``NAME=HZ`` (e.g. ``LOCAL_POSITION_NED=10``; ``ATTITUDE=0`` turns the stream off)."""
+    name, sep, hz = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"--stream-rate must be NAME=HZ, got {text!r}")
+    try:
+        value = float(hz)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--stream-rate {name}: HZ must be a number, got {hz!r}") from None
+    try:
+        check_stream_rates([(name.strip(), value)], "--stream-rate")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return name.strip(), value
 
 
 def _positive_int(text: str) -> int:
@@ -90,19 +106,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--remote-base-port", type=int, default=14540,
                    help="vehicle i sends to this port + i (default 14540, PX4 SITL's)")
     p.add_argument("--bind-host", default="127.0.0.1", help="address the vehicles listen on (default 127.0.0.1)")
+    p.add_argument("--remote-host", default="127.0.0.1",
+                   help="address the vehicles send to (default 127.0.0.1). With more than 40 vehicles the "
+                        "ports 14580+i collide with the client ports 14540+(i+40) on one address: give "
+                        "127.0.0.2 and let client i listen on udpin://127.0.0.2:(14540+i)")
+    p.add_argument("--stream-rate", type=parse_stream_rate, action="append", default=[], metavar="NAME=HZ",
+                   help="boot rate of a telemetry stream, e.g. LOCAL_POSITION_NED=10 (0: off; repeatable); "
+                        "the others keep PX4's onboard-link rates, and a client's SET_MESSAGE_INTERVAL "
+                        "still changes any of them at run time")
     p.add_argument("--duration", type=_positive_float, default=None, help="stop after this many sim seconds")
     return p
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
-    vkw = {"flavour": args.flavour}
+    vkw = {"flavour": args.flavour, "stream_rates_hz": check_stream_rates(args.stream_rate, "--stream-rate")}
     if args.home is not None:
         vkw.update(home_lat_deg=args.home[0], home_lon_deg=args.home[1], home_alt_m=args.home[2])
     key = read_signing_key(args.signing_key_file) if args.signing_key_file else None
     return SimConfig(count=args.count, vehicle=VehicleConfig(**vkw),
                      speedup=args.speedup if args.speedup is not None else 1.0, lockstep=args.lockstep,
                      tlog_dir=args.tlog_dir, signing_key=key, listen_base_port=args.listen_base_port,
-                     remote_base_port=args.remote_base_port, bind_host=args.bind_host)
+                     remote_base_port=args.remote_base_port, bind_host=args.bind_host,
+                     remote_host=args.remote_host)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -121,7 +146,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         sim.open()
     except OSError as e:
-        print(f"autopilot-sim: {e}", file=sys.stderr)
+        print(f"autopilot-sim: {e.strerror or e} (another autopilot-sim or PX4 SITL on these ports?); "
+              f"--listen-base-port P moves the vehicles' ports to P..P+{cfg.count - 1}", file=sys.stderr)
         return 2
 
     def _on_signal(signum, _frame):

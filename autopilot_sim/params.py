@@ -332,6 +332,7 @@ class SimConfig:
             p = getattr(self, name)
             _check(isinstance(p, int) and 1 <= p and p + self.count - 1 <= 65535, name,
                    f"must leave room for {self.count} ports in [1, 65535], got {p!r}")
+        self._check_port_overlap()
         if self.signing_key is not None:
             _check(isinstance(self.signing_key, (bytes, bytearray)) and len(self.signing_key) == 32,
                    "signing_key", "must be exactly 32 bytes")
@@ -349,6 +350,24 @@ class SimConfig:
                     _finite(name, x)
                 if len(p) == 3:
                     _check(p[2] == 0.0, name, f"vehicles start on the ground: down_m must be 0, got {p[2]!r}")
+
+    def _check_port_overlap(self) -> None:
+        """The vehicles' listen ports must not be where vehicles send (PX4's 14580 + i is 14540 + (i + 40)):
+        vehicle i + 40 would talk to vehicle i's socket, and client i + 40 could not bind its port."""
+        n, lb, rb = self.count, self.listen_base_port, self.remote_base_port
+        loop = {"127.0.0.1", "localhost"}
+        same_host = (self.bind_host == self.remote_host or self.bind_host in ("0.0.0.0", "")
+                     or {self.bind_host, self.remote_host} <= loop)
+        if not same_host or not (lb < rb + n and rb < lb + n):
+            return
+        j, k = (lb - rb, 0) if lb >= rb else (0, rb - lb)  # vehicle j sends to vehicle k's listen port
+        raise ValueError(
+            f"remote_host: with {n} vehicles on {self.remote_host}, vehicle {j} would send to port {rb + j}, where "
+            f"vehicle {k} listens (vehicles listen on {lb}..{lb + n - 1} and send to {rb}..{rb + n - 1}), and "
+            f"no client could bind that port. With more than {abs(lb - rb)} vehicles at PX4's ports, send to "
+            f"another loopback address: remote_host '127.0.0.2' (autopilot-sim --remote-host 127.0.0.2; "
+            f"client i listens on udpin://127.0.0.2:({rb} + i)), or move a base port so the two ranges "
+            f"do not overlap")
 
     @property
     def ticks_per_period(self) -> int:

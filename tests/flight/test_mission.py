@@ -61,6 +61,13 @@ BAD = [
     ("vehicle.wings", 2, "vehicle.wings"),
     ("world.coverage_radius_m", -1.0, "world.coverage_radius_m"),
     ("world.num_uavs", 3, "world.num_uavs"),
+    ("stream_rates", 10, "stream_rates"),
+    ("stream_rates.ATTITUDE_QUATERNION", 10, "stream_rates.ATTITUDE_QUATERNION"),
+    ("stream_rates.HEARTBEAT", 2, "stream_rates.HEARTBEAT"),
+    ("stream_rates.ATTITUDE", -1, "stream_rates.ATTITUDE"),
+    ("stream_rates.ATTITUDE", 1000.5, "stream_rates.ATTITUDE"),
+    ("stream_rates.ATTITUDE", "fast", "stream_rates.ATTITUDE"),
+    ("stream_rates.ATTITUDE", True, "stream_rates.ATTITUDE"),
 ]
 
 
@@ -143,3 +150,20 @@ def test_launch_names_a_missing_checkpoint(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "checkpoint not found" in err and str((tmp_path.parent / "results" / "no_such_actor.pt")) in err
     assert "mission key 'checkpoint'" in err and not (tmp_path / "run").exists()
+
+
+def test_stream_rates_reach_the_vehicles(tmp_path):
+    """A mission's stream_rates become the simulated vehicles' boot rates (the host's sim config)."""
+    from uavlink.flight.host import Host, Ports
+
+    f = tmp_path / "m.toml"
+    f.write_text('name = "sr"\nnum_uavs = 2\nnum_nodes = 3\ncheckpoint = "a.pt"\n'
+                 "stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0, SYS_STATUS = 2.5 }\n")
+    m = load_mission(f)
+    assert m.stream_rates == {"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 0.0, "SYS_STATUS": 2.5}
+    assert m.to_dict()["stream_rates"] == m.stream_rates
+    assert mission_from_dict(BASE).stream_rates == {}
+    host = Host(m, tmp_path, lockstep=True, speedup=1.0, ports=Ports(30000), master_key=bytes(32))
+    assert dict(host.sim_config.vehicle.stream_rates_hz) == m.stream_rates
+    msg = str(pytest.raises(MissionError, mission_from_dict, _with("stream_rates.ATTITUDE", -1)).value)
+    assert "0 < hz <= 1000, or 0 to turn the stream off" in msg

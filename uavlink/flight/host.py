@@ -79,7 +79,8 @@ class Host:
                            v_max_up_m_s=vs.v_max_up_m_s, com_of_loss_t_s=vs.com_of_loss_t_s,
                            v_max_m_s=self.p.max_speed_m_s, home_lat_deg=vs.home_lat_deg,
                            home_lon_deg=vs.home_lon_deg, home_alt_m=vs.home_alt_m,
-                           mis_takeoff_alt_m=min(max(self.p.altitude_m, 0.5), 100.0))
+                           mis_takeoff_alt_m=min(max(self.p.altitude_m, 0.5), 100.0),
+                           stream_rates_hz=tuple(sorted(mission.stream_rates.items())))
         initial = None
         if start_on_ground_at_start:
             # The vehicles boot on the ground below the env's start positions (NED origin = area centre).

@@ -22,6 +22,7 @@ Example::
     tau_db = 10.0
     [world]               # other uavlink.world.WorldParams overrides
     coverage_radius_m = 12.0
+    stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0 }   # Hz; 0 off; default PX4's
     [vehicle]             # autopilot_sim vehicle settings
     tau_v_s = 0.01
     [mesh]
@@ -40,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from autopilot_sim.params import MAX_STREAM_RATE_HZ, PX4_STREAM_RATES_HZ, STREAM_NAMES
 from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldParams
 
 EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "move_nodes")
@@ -158,6 +160,10 @@ class Mission:
     vehicle: VehicleSettings = field(default_factory=VehicleSettings)
     mesh: MeshSettings = field(default_factory=MeshSettings)
     events: tuple[Event, ...] = ()
+    stream_rates: Mapping[str, float] = field(default_factory=dict)
+    """Telemetry rates the vehicles boot with [Hz] (MAVLink message name -> Hz, 0 = off); the others keep
+    PX4's onboard-link defaults. The agents' SET_MESSAGE_INTERVAL requests at startup still win for the
+    messages they ask about (PX4's precedence): see autopilot_sim.streams."""
     source: str = ""
     """The file it was loaded from (empty for an in-memory mission)."""
 
@@ -182,11 +188,12 @@ class Mission:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["world_overrides"] = dict(self.world_overrides)
+        d["stream_rates"] = dict(self.stream_rates)
         return d
 
 
 _TOP = {"name", "description", "num_uavs", "num_nodes", "comm", "obs", "seed", "altitude_m", "duration_s",
-        "checkpoint", "channel", "world", "vehicle", "mesh", "events"}
+        "checkpoint", "channel", "world", "vehicle", "mesh", "events", "stream_rates"}
 _WORLD_ALLOWED = {"area_m", "coverage_radius_m", "sensing_radius_m", "node_speed_min_m_s", "node_speed_max_m_s",
                   "max_speed_m_s", "max_force_n", "uav_mass_kg"}
 
@@ -237,6 +244,25 @@ def _mesh(data: Any) -> MeshSettings:
     _num("mesh.round_guard_wall_s", m.round_guard_wall_s, lo=0.0, lo_open=True)
     _num("mesh.replay_window_steps", m.replay_window_steps, lo=1, integer=True)
     return m
+
+
+def _stream_rates(data: Any) -> dict[str, float]:
+    if not isinstance(data, Mapping):
+        raise MissionError("stream_rates", "must be a table of MAVLink message name = Hz, "
+                           "e.g. stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0 }")
+    out: dict[str, float] = {}
+    for name, hz in data.items():
+        key = f"stream_rates.{name}"
+        if name == "HEARTBEAT":
+            raise MissionError(key, "HEARTBEAT is fixed at 1 Hz (a client drops the link after 3 s without it)")
+        if name not in PX4_STREAM_RATES_HZ:
+            raise MissionError(key, f"unknown stream (known: {', '.join(STREAM_NAMES)})")
+        v = float(_num(key, hz))
+        if not 0.0 <= v <= MAX_STREAM_RATE_HZ:
+            raise MissionError(key, f"must be a rate 0 < hz <= {MAX_STREAM_RATE_HZ:g}, or 0 to turn the stream "
+                                    f"off; got {hz!r}")
+        out[name] = v
+    return out
 
 
 def _event(i: int, data: Any, num_uavs: int, num_nodes: int, area_m: float) -> Event:
@@ -325,6 +351,8 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
         kw["vehicle"] = _vehicle(data["vehicle"])
     if "mesh" in data:
         kw["mesh"] = _mesh(data["mesh"])
+    if "stream_rates" in data:
+        kw["stream_rates"] = _stream_rates(data["stream_rates"])
     m = Mission(**kw)
     try:
         wp = m.world
