@@ -110,8 +110,9 @@ class AutopilotSim:
         self._started = True
 
     def start(self) -> "AutopilotSim":
-        """Open everything and run the loop in a background thread."""
-        self.open()
+        """Open everything (unless :meth:`open` was called) and run the loop in a background thread."""
+        if not self._started:
+            self.open()
         self._thread = threading.Thread(target=self._run_guarded, name="autopilot-sim", daemon=True)
         self._thread.start()
         return self
