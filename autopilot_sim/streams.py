@@ -18,7 +18,9 @@ HEARTBEAT stays at 1 Hz. A stream is due at most once per physics tick, so rates
 Phases: every vehicle sends each stream on its first tick (t = 0, so clients discover it at once);
 vehicle i sends the next message of a stream of interval T at ``frac(i * 0.618...) * T`` (vehicle 0:
 at T), then every T, so N vehicles do not all send their 1 Hz and 0.5 Hz messages
-in the same tick (independent PX4 instances are not in phase either). The telemetry is framed
+in the same tick (independent PX4 instances are not in phase either). HEARTBEAT keeps whole sim
+seconds for every vehicle: the flight agent reads "armed" from it right after an accepted ARM, and
+its timing is what the trace tests were recorded with. The telemetry is framed
 with the pre-built packers of :mod:`autopilot_sim.frames`.
 """
 
@@ -73,6 +75,7 @@ ID = {
 DEFAULT_RATES_HZ = PX4_STREAM_RATES_HZ
 AUTOPILOT_VERSION_ID = MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 _GOLDEN = 0.6180339887498949
+HEARTBEAT_ID = ID["HEARTBEAT"]
 _P = {name: packer(name) for name in ID}
 P_HEARTBEAT, P_SYS_STATUS, P_SYSTEM_TIME = _P["HEARTBEAT"], _P["SYS_STATUS"], _P["SYSTEM_TIME"]
 P_GPS_RAW_INT, P_ATTITUDE, P_LOCAL_POSITION_NED = _P["GPS_RAW_INT"], _P["ATTITUDE"], _P["LOCAL_POSITION_NED"]
@@ -163,8 +166,8 @@ class Streams:
             self._first = False
             ph = self._phase
             if ph > 0.0:  # the first messages went out together; spread the next ones over a period
-                for _mid, entry in self._list:
-                    if entry[1] is not None:
+                for mid, entry in self._list:
+                    if entry[1] is not None and mid != HEARTBEAT_ID:
                         entry[0] = now_s + ph * entry[1]
 
     def emit_all(self, now_s: float) -> None:

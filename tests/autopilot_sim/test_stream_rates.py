@@ -40,9 +40,11 @@ def test_vehicles_send_everything_at_t0_then_spread_their_phases():
     for ln in links:
         assert {"HEARTBEAT", "ATTITUDE", "HOME_POSITION"} <= set(counts(ln, 0.0, 0.005))
         ln.run(1.5)
-    second_hb = [[t for t, m in ln.inbox if m.get_type() == "HEARTBEAT"][1] for ln in links]
-    assert second_hb[0] == pytest.approx(1.0)
-    assert len({round(t, 2) for t in second_hb}) == 4, second_hb  # not all in the same tick
+    second = [[t for t, m in ln.inbox if m.get_type() == "SYSTEM_TIME"][1] for ln in links]
+    assert second[0] == pytest.approx(1.0)
+    assert len({round(t, 2) for t in second}) == 4, second  # not all in the same tick
+    for ln in links:  # HEARTBEAT stays on whole sim seconds
+        assert [t for t, m in ln.inbox if m.get_type() == "HEARTBEAT"] == pytest.approx([0.0, 1.0])
 
 
 def test_configured_rates_replace_the_defaults():
