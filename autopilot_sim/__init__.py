@@ -9,7 +9,8 @@ Layers (protocol logic never owns a socket):
 * :mod:`autopilot_sim.vehicle` -- one vehicle (bytes + sim time in, frames out), wiring PX4-style modules:
   :mod:`~autopilot_sim.commander` (arming, modes, failsafes), :mod:`~autopilot_sim.receiver` (commands,
   params, setpoints), :mod:`~autopilot_sim.streams` (telemetry), :mod:`~autopilot_sim.signing` (MAVLink 2
-  signature check), :mod:`~autopilot_sim.outbox` (the encoder), :mod:`~autopilot_sim.counters`
+  signature check), :mod:`~autopilot_sim.outbox` (the encoder), :mod:`~autopilot_sim.frames` (pre-built
+  telemetry framing), :mod:`~autopilot_sim.counters`
 * :mod:`autopilot_sim.tlog`    -- MAVProxy-format tlog writer
 * :mod:`autopilot_sim.udp`, :mod:`autopilot_sim.server` -- UDP endpoints and the run loop
 * :mod:`autopilot_sim.cli`, :mod:`autopilot_sim.bench`  -- command line and benchmark

@@ -102,6 +102,7 @@ class Commander:
         self.battery_level = 0  # 0 ok, 1 low, 2 critical, 3 empty
         self.amps = 0.0
         self._limits_cache = None
+        self._max_dt = 1.0 / config.physics_rate_hz
 
     # ------------------------------------------------------------------ commands (from the receiver)
     def cmd_land(self, now_s: float):
@@ -316,7 +317,12 @@ class Commander:
             self._last_physics_s = now_s
         dt_total = now_s - self._last_physics_s
         if dt_total > 0:
-            max_dt = 1.0 / self.config.physics_rate_hz
+            max_dt = self._max_dt
+            if dt_total / max_dt - 1e-9 <= 1.0:  # the run loop's case, one step: the same numbers as below
+                self._physics_step(self._last_physics_s + dt_total, dt_total)
+                self._last_physics_s = now_s
+                self.time_s = now_s
+                return
             n = max(1, int(math.ceil(dt_total / max_dt - 1e-9)))
             dt = dt_total / n
             t = self._last_physics_s

@@ -65,8 +65,9 @@ class Outbox:
         if mav.signing.sign_outgoing:
             self.send(pk.message(*args))
             return
-        buf = pk.frame(mav.seq, mav.srcSystem, mav.srcComponent, *args)
-        mav.seq = (mav.seq + 1) & 0xFF
+        seq = mav.seq
+        buf = pk.frame(seq, mav.srcSystem, mav.srcComponent, *args)
+        mav.seq = (seq + 1) & 0xFF
         self._sink.frames.append(buf)
         c = self.counters
         c.tx_messages += 1

@@ -14,6 +14,8 @@ Addr = Tuple[str, int]
 def pack_datagrams(frames: List[bytes], limit: int = MAX_DATAGRAM_BYTES) -> List[bytes]:
     """Concatenate frames into datagrams of at most ``limit`` bytes, splitting only between frames
     (PX4 also packs several messages into one datagram)."""
+    if len(frames) == 1:
+        return frames
     out: List[bytes] = []
     cur: List[bytes] = []
     size = 0
@@ -73,10 +75,16 @@ class UdpEndpoint:
 
     def send(self, datagrams: List[bytes]) -> None:
         sock = self.sock
-        targets = [self.remote]
         ls = self.last_sender
-        if self.reply_to_sender and ls is not None and ls != self.remote:
-            targets.append(ls)
+        if ls is None or not self.reply_to_sender or ls == self.remote:
+            remote = self.remote
+            for d in datagrams:
+                try:
+                    sock.sendto(d, remote)
+                except OSError:
+                    self.send_errors += 1
+            return
+        targets = (self.remote, ls)
         for d in datagrams:
             for t in targets:
                 try:
