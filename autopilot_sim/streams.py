@@ -199,7 +199,7 @@ class Streams:
         else:
             status = MAV.MAV_STATE_STANDBY
         self._sendp(P_HEARTBEAT, MAV.MAV_TYPE_QUADROTOR, ap, self._base_mode(),
-                                              c.mode.custom_mode, status, 3)
+                    c.mode.custom_mode, status, 3)
 
     def _health(self) -> int:
         c = self.c
@@ -227,8 +227,8 @@ class Streams:
         amps = c.amps if c.armed else 0.0
         present = SENSORS_PRESENT | (S_GEOFENCE if c.params["GF_ACTION"] != 0 else 0)
         self._sendp(P_SYS_STATUS, present, present, self._health(), 250,
-                                               int(self._volts() * 1000), int(amps * 100),
-                                               int(c.battery_fraction * 100), 0, 0, 0, 0, 0, 0)
+                    int(self._volts() * 1000), int(amps * 100),
+                    int(c.battery_fraction * 100), 0, 0, 0, 0, 0, 0)
 
     def _emit_system_time(self, now_s: float) -> None:
         self._sendp(P_SYSTEM_TIME, int((self.epoch_unix_s + now_s) * 1e6), int(now_s * 1000) & 0xFFFFFFFF)
@@ -246,7 +246,7 @@ class Streams:
         cog = int(math.degrees(math.atan2(s.ve_m_s, s.vn_m_s)) % 360 * 100) if gs > 0.1 else 65535
         fix = 0 if "gps" in c.faults else 3
         self._sendp(P_GPS_RAW_INT, int(now_s * 1e6), fix, int(lat * 1e7), int(lon * 1e7),
-                                                int(alt * 1000), 80, 120, int(gs * 100), cog, 12)
+                    int(alt * 1000), 80, 120, int(gs * 100), cog, 12)
 
     def _emit_attitude(self, now_s: float) -> None:
         c = self.c
@@ -257,22 +257,23 @@ class Streams:
         pitch = -math.atan2(a_fwd, GRAVITY_M_S2) if c.armed and not s.on_ground else 0.0
         roll = math.atan2(a_right, GRAVITY_M_S2) if c.armed and not s.on_ground else 0.0
         self._sendp(P_ATTITUDE, int(now_s * 1000) & 0xFFFFFFFF, roll, pitch, s.yaw_rad, 0.0, 0.0,
-                                             s.yaw_rate_rad_s)
+                    s.yaw_rate_rad_s)
 
     def _emit_local_position_ned(self, now_s: float) -> None:
         c = self.c
         s = c.state
         self._sendp(P_LOCAL_POSITION_NED, int(now_s * 1000) & 0xFFFFFFFF, s.n_m, s.e_m, s.d_m,
-                                                       s.vn_m_s, s.ve_m_s, s.vd_m_s)
+                    s.vn_m_s, s.ve_m_s, s.vd_m_s)
 
     def _emit_global_position_int(self, now_s: float) -> None:
         c = self.c
         lat, lon, alt = self._geo()
         s = c.state
         hdg = int(math.degrees(s.yaw_rad) % 360 * 100)
-        self._sendp(P_GLOBAL_POSITION_INT,
-            int(now_s * 1000) & 0xFFFFFFFF, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(-s.d_m * 1000),
-            int(s.vn_m_s * 100), int(s.ve_m_s * 100), int(s.vd_m_s * 100), hdg)
+        self._sendp(P_GLOBAL_POSITION_INT, int(now_s * 1000) & 0xFFFFFFFF, int(lat * 1e7), int(lon * 1e7),
+                    int(alt * 1000), int(-s.d_m * 1000), int(s.vn_m_s * 100), int(s.ve_m_s * 100),
+                    int(s.vd_m_s * 100), hdg)
+
 
     def _emit_vfr_hud(self, now_s: float) -> None:
         c = self.c
@@ -280,7 +281,7 @@ class Streams:
         gs = math.hypot(s.vn_m_s, s.ve_m_s)
         thr = 50 if c.armed and not s.on_ground else 0
         self._sendp(P_VFR_HUD, gs, gs, int(math.degrees(s.yaw_rad) % 360), thr,
-                                            self.config.home_alt_m - s.d_m, -s.vd_m_s)
+                    self.config.home_alt_m - s.d_m, -s.vd_m_s)
 
     def _emit_battery_status(self, now_s: float) -> None:
         c = self.c
@@ -291,14 +292,14 @@ class Streams:
                   MAV.MAV_BATTERY_CHARGE_STATE_CRITICAL, MAV.MAV_BATTERY_CHARGE_STATE_EMERGENCY)[c.battery_level]
         remaining_s = int(frac * self.config.battery_capacity_mah * 3.6 / amps) if amps > 0.1 else 0
         self._sendp(P_BATTERY_STATUS, 0, MAV.MAV_BATTERY_FUNCTION_ALL, MAV.MAV_BATTERY_TYPE_LIPO,
-                                                   32767, volts, int(amps * 100), int(c.battery_consumed_mah),
-                                                   -1, int(frac * 100), remaining_s, charge)
+                    32767, volts, int(amps * 100), int(c.battery_consumed_mah),
+                    -1, int(frac * 100), remaining_s, charge)
 
     def _emit_home_position(self, now_s: float) -> None:
         cfg = self.config
         self._sendp(P_HOME_POSITION, int(cfg.home_lat_deg * 1e7), int(cfg.home_lon_deg * 1e7),
-                                                  int(cfg.home_alt_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                                  0.0, 0.0, 0.0, int((self.epoch_unix_s + now_s) * 1e6))
+                    int(cfg.home_alt_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                    0.0, 0.0, 0.0, int((self.epoch_unix_s + now_s) * 1e6))
 
     def _emit_extended_sys_state(self, now_s: float) -> None:
         c = self.c
