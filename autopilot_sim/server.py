@@ -86,7 +86,8 @@ class AutopilotSim:
         if self.epoch_unix_s is None:
             self.epoch_unix_s = wall_unix_s()
         record = cfg.tlog_dir is not None
-        self.vehicles = [Vehicle(i, cfg.vehicle, cfg.signing_key, self.epoch_unix_s, record_received=record)
+        self.vehicles = [Vehicle(i, cfg.vehicle, cfg.signing_key, self.epoch_unix_s, record_received=record,
+                                 spread_stream_phases=not cfg.lockstep)  # see streams.py, "Phases"
                          for i in range(cfg.count)]
         if cfg.initial_ned_m is not None:
             for v, pos in zip(self.vehicles, cfg.initial_ned_m):

@@ -19,8 +19,10 @@ Phases: every vehicle sends each stream on its first tick (t = 0, so clients dis
 vehicle i sends the next message of a stream of interval T at ``frac(i * 0.618...) * T`` (vehicle 0:
 at T), then every T, so N vehicles do not all send their 1 Hz and 0.5 Hz messages
 in the same tick (independent PX4 instances are not in phase either). HEARTBEAT keeps whole sim
-seconds for every vehicle: the flight agent reads "armed" from it right after an accepted ARM, and
-its timing is what the trace tests were recorded with. The telemetry is framed
+seconds for every vehicle. Lockstep runs (``spread_phases=False``, what :class:`~autopilot_sim.server.AutopilotSim`
+passes in lockstep) keep every stream on the same phase for every vehicle: the run is paced by its
+clients, not by a tick deadline, and the flight agent's lockstep traces were recorded with that
+timing (a spread phase made its Ctrl-C-during-takeoff test end by the launcher's stop). The telemetry is framed
 with the pre-built packers of :mod:`autopilot_sim.frames`.
 """
 
@@ -85,7 +87,7 @@ P_HOME_POSITION, P_EXTENDED_SYS_STATE = _P["HOME_POSITION"], _P["EXTENDED_SYS_ST
 
 class Streams:
     def __init__(self, sysid: int, config: VehicleConfig, commander: Commander, outbox: Outbox,
-                 epoch_unix_s: float) -> None:
+                 epoch_unix_s: float, spread_phases: bool = True) -> None:
         self.sysid = sysid
         self.config = config
         self.flavour = config.flavour
@@ -112,7 +114,7 @@ class Streams:
         # the configured interval of each stream (None: off); SET_MESSAGE_INTERVAL 0 restores it
         self._default_interval: Dict[int, Optional[float]] = {ID[k]: (1.0 / hz if hz > 0 else None)
                                                               for k, hz in rates.items()}
-        self._phase = ((sysid - 1) * _GOLDEN) % 1.0
+        self._phase = ((sysid - 1) * _GOLDEN) % 1.0 if spread_phases else 0.0
         self._first = True
         # stream table: msgid -> [next_due_s, interval_s or None (off)]
         self.table: Dict[int, List] = {mid: [0.0, iv] for mid, iv in self._default_interval.items()}

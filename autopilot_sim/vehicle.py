@@ -68,10 +68,11 @@ class Vehicle:
     signing_key: 32-byte MAVLink 2 key, or None.
     epoch_unix_s: Unix time of sim time 0 (SYSTEM_TIME, signing timestamps).
     record_received: keep the raw frames of decoded input for :meth:`take_received` (tlog).
+    spread_stream_phases: give this vehicle's slow streams a phase of their own (see :mod:`.streams`).
     """
 
     def __init__(self, index: int, config: Optional[VehicleConfig] = None, signing_key: Optional[bytes] = None,
-                 epoch_unix_s: float = 0.0, record_received: bool = False) -> None:
+                 epoch_unix_s: float = 0.0, record_received: bool = False, spread_stream_phases: bool = True) -> None:
         self.config = config = config or VehicleConfig()
         self.index = index
         self.sysid = 1 + index
@@ -86,7 +87,8 @@ class Vehicle:
         self.signing = Signing(self.signing_key, self.epoch_unix_s, self.outbox.mav) \
             if self.signing_key is not None else None
         self.commander = Commander(config, self.params, self.counters, self.outbox.statustext)
-        self.streams = Streams(self.sysid, config, self.commander, self.outbox, self.epoch_unix_s)
+        self.streams = Streams(self.sysid, config, self.commander, self.outbox, self.epoch_unix_s,
+                               spread_stream_phases)
         self.receiver = Receiver(self.sysid, self.compid, config, self.params, self.counters, self.commander,
                                  self.streams, self.outbox, self.signing, record_received)
 

@@ -110,3 +110,21 @@ def test_cli_stream_rate_errors(arg, says, capsys):
 def test_vehicle_config_validates_stream_rates(rates, named):
     with pytest.raises(ValueError, match=named):
         VehicleConfig(stream_rates_hz=rates)
+
+
+def test_lockstep_keeps_every_vehicle_on_one_phase(port_base):
+    """Lockstep runs keep the timing the flight traces were recorded with (see streams.py, "Phases")."""
+    from autopilot_sim import AutopilotSim, SimConfig
+
+    listen, remote = port_base
+    links = [Link(Vehicle(i, spread_stream_phases=False)) for i in range(4)]
+    for ln in links:
+        ln.run(1.5)
+    assert [[t for t, m in ln.inbox if m.get_type() == "SYSTEM_TIME"] for ln in links] == [[0.0, 1.0]] * 4
+    for lockstep, spread in ((True, False), (False, True)):
+        sim = AutopilotSim(SimConfig(count=3, lockstep=lockstep, listen_base_port=listen, remote_base_port=remote))
+        sim.open()
+        try:
+            assert [v.streams._phase > 0 for v in sim.vehicles] == [False, spread, spread]
+        finally:
+            sim.stop()
