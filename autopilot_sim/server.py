@@ -86,7 +86,8 @@ class AutopilotSim:
         if self.epoch_unix_s is None:
             self.epoch_unix_s = wall_unix_s()
         record = cfg.tlog_dir is not None
-        self.vehicles = [Vehicle(i, cfg.vehicle, cfg.signing_key, self.epoch_unix_s, record_received=record)
+        self.vehicles = [Vehicle(i, cfg.vehicle, cfg.signing_key, self.epoch_unix_s, record_received=record,
+                                 spread_stream_phases=not cfg.lockstep)  # see streams.py, "Phases"
                          for i in range(cfg.count)]
         if cfg.initial_ned_m is not None:
             for v, pos in zip(self.vehicles, cfg.initial_ned_m):
@@ -110,8 +111,9 @@ class AutopilotSim:
         self._started = True
 
     def start(self) -> "AutopilotSim":
-        """Open everything and run the loop in a background thread."""
-        self.open()
+        """Open everything (unless :meth:`open` was called) and run the loop in a background thread."""
+        if not self._started:
+            self.open()
         self._thread = threading.Thread(target=self._run_guarded, name="autopilot-sim", daemon=True)
         self._thread.start()
         return self

@@ -89,7 +89,8 @@ class Host:
                            home_lon_deg=vs.home_lon_deg, home_alt_m=vs.home_alt_m,
                            mis_takeoff_alt_m=min(max(self.p.altitude_m, 0.5), 100.0),
                            # the mission's area (NED origin at its centre) plus the default 10 m margin
-                           geofence_north_m=(-fence_m, fence_m), geofence_east_m=(-fence_m, fence_m))
+                           geofence_north_m=(-fence_m, fence_m), geofence_east_m=(-fence_m, fence_m),
+                           stream_rates_hz=tuple(sorted(mission.stream_rates.items())))
         initial = None
         if start_on_ground_at_start:
             # The vehicles boot on the ground below the env's start positions (NED origin = area centre).
