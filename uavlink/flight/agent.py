@@ -129,6 +129,7 @@ class Agent:
         """Lockstep: woken at each period boundary outside the mission, once that boundary's telemetry is in."""
         self._boundaries = 0
         self._took_off = False
+        self._arm_sent = False
         self._parked: tuple[str, asyncio.Future, Any] | None = None
         self._ticks: asyncio.Queue = asyncio.Queue()
         self._eor: set[tuple[int, int]] = set()
@@ -281,6 +282,9 @@ class Agent:
                 self.kill()
             elif t == "end":   # the host is shutting down: the flight is over
                 self.finished = self.finished or self.phase in ("land", "landed")
+                if self.phase == "land" and msg.get("armed") is False:
+                    # down and disarmed in the host's truth: the HEARTBEAT saying so (1 Hz) may not be in yet
+                    self.phase = "landed"
                 self._ticks.put_nowait({"type": "stop"})
         except (KeyError, TypeError, ValueError):
             self.ctl.counters.rejected_decode += 1   # authenticated but malformed: a host bug, still counted
@@ -410,6 +414,7 @@ class Agent:
         else:
             raise AgentTimeout("PARAM_VALUE MIS_TAKEOFF_ALT", tel.params.get("MIS_TAKEOFF_ALT"), 2.5)
         self.phase = "arm"
+        self._arm_sent = True
         await self._command("arm", MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         await self._wait(lambda: tel.armed, 2.0, "armed in HEARTBEAT", lambda: tel.armed)
         self.phase = "takeoff"
@@ -432,7 +437,9 @@ class Agent:
         tel = self.link.telemetry
         self.phase = "land"
         self.offboard = False
-        if tel.armed:
+        # An ARM sent but not yet seen in a HEARTBEAT (a Ctrl-C during the arm) may still take effect:
+        # treat it as armed, disarm, and believe only a HEARTBEAT sent after the command.
+        if tel.armed or self._arm_sent:
             try:
                 if not self._took_off:   # stopped before the takeoff: disarm on the ground
                     await self._command("disarm", MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0)
@@ -441,7 +448,9 @@ class Agent:
                                         math.nan)
             except AgentError as exc:
                 self.error = f"land: {exc}"
-            await self._wait(lambda: not tel.armed, 120.0, "disarm after landing", lambda: f"{tel.altitude_m:.2f} m")
+            n0 = tel.heartbeats
+            await self._wait(lambda: tel.heartbeats > n0 and not tel.armed, 120.0, "disarm after landing",
+                             lambda: f"{tel.altitude_m:.2f} m")
         self.phase = "landed"
         self.finished = True
         self._ticks.put_nowait({"type": "stop"})

@@ -262,7 +262,8 @@ class Host:
     def stop(self) -> dict[str, Any]:
         with self.lock:
             for i in range(self.p.num_uavs):
-                self._control({"type": "end"}, i)
+                v = self.sim.vehicles[i] if self.sim is not None and i < len(self.sim.vehicles) else None
+                self._control({"type": "end", "armed": bool(v.armed) if v is not None else None}, i)
         time.sleep(0.2)
         self.stop_event.set()
         if self.sim is not None:
