@@ -24,7 +24,11 @@ from typing import Any, Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 MAV = mavlink
-AGENT_SYSID = 190
+AGENT_SYSID = 255
+"""The agents' own MAVLink system id: outside the vehicles' 1..M for every M up to 254 (it was 190,
+which vehicle 189 of a 254-vehicle swarm owns: that vehicle took its agent's commands for its own echo)."""
+LEGACY_AGENT_SYSIDS = (190,)
+"""Agent system ids of older runs' tlogs (``uavlink replay`` of a run recorded before the change)."""
 AGENT_COMPID = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 
 PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}

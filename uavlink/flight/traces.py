@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .link import AGENT_SYSID, px4_mode_name
+from .link import AGENT_SYSID, LEGACY_AGENT_SYSIDS, px4_mode_name
 from .summary import read_jsonl
 
 
@@ -51,7 +51,7 @@ def read_tlog(path: Path, sysid: int) -> VehicleTrace:
                 lp.setdefault(int(m.time_boot_ms), m)
             elif t == "HEARTBEAT":
                 hbs.append((float(m._timestamp), px4_mode_name(m.custom_mode), bool(m.base_mode & 128)))
-        elif src == AGENT_SYSID:
+        elif src == AGENT_SYSID or src in LEGACY_AGENT_SYSIDS:
             na += 1
             if t == "SET_POSITION_TARGET_LOCAL_NED":
                 sps.append(m)
