@@ -139,18 +139,25 @@ def pair_shadowing_db_pairs(key: Any, step: Any, num_uavs: int, ch: ChannelParam
     return ch.shadow_sigma_db * rng.box_muller(u[0], u[1])
 
 
-def pair_distance_m(pos_m: Any) -> Any:
-    """[..., M, 2] positions -> [..., M(M-1)/2] distance of each unordered pair."""
+def pair_offset_xy(pos_m: Any) -> tuple[Any, Any]:
+    """[..., M, 2] vectors a -> (x, y) components of a_i - a_j for each unordered pair i < j, [..., M(M-1)/2]."""
     m = pos_m.shape[-2]
     if pos_m.ndim == 3 and gather.enabled(pos_m, pos_m.shape[0] * m * m):
         iu, ju, _ = _pairs(m)
-        dx, dy = gather.pair_diff_xy(pos_m, iu, ju)
-    else:
-        iu = _cached_index("iu", m, pos_m)
-        ju = _cached_index("ju", m, pos_m)
-        pos_x, pos_y = pos_m[..., 0], pos_m[..., 1]
-        dx = _take_last(pos_x, iu) - _take_last(pos_x, ju)
-        dy = _take_last(pos_y, iu) - _take_last(pos_y, ju)
+        return gather.pair_diff_xy(pos_m, iu, ju)
+    iu = _cached_index("iu", m, pos_m)
+    ju = _cached_index("ju", m, pos_m)
+    pos_x, pos_y = pos_m[..., 0], pos_m[..., 1]
+    dx = _take_last(pos_x, iu) - _take_last(pos_x, ju)
+    dy = _take_last(pos_y, iu) - _take_last(pos_y, ju)
+    return dx, dy
+
+
+def pair_distance_m(pos_m: Any, offset_xy: Any = None) -> Any:
+    """[..., M, 2] positions -> [..., M(M-1)/2] distance of each unordered pair.
+
+    ``offset_xy`` is ``pair_offset_xy(pos_m)`` when the caller has it already."""
+    dx, dy = pair_offset_xy(pos_m) if offset_xy is None else offset_xy
     return backend(dx).sqrt(dx * dx + dy * dy)
 
 
@@ -162,9 +169,12 @@ def _take_last(x: Any, idx: Any) -> Any:
     return x[..., idx]
 
 
-def pair_snr_db(pos_m: Any, key: Any, step: Any, ch: ChannelParams) -> Any:
-    """[..., M(M-1)/2] SNR (dB) of each unordered pair of UAVs ([..., M, 2] positions)."""
-    dist = pair_distance_m(pos_m)
+def pair_snr_db(pos_m: Any, key: Any, step: Any, ch: ChannelParams, dist_m: Any = None) -> Any:
+    """[..., M(M-1)/2] SNR (dB) of each unordered pair of UAVs ([..., M, 2] positions).
+
+    ``dist_m`` is ``pair_distance_m(pos_m)`` when the caller has it already
+    (the observation shares it with the UAV entity encoding)."""
+    dist = pair_distance_m(pos_m) if dist_m is None else dist_m
     shadow = pair_shadowing_db_pairs(key, step, pos_m.shape[-2], ch, dist)
     return _snr_db_fast(dist, ch, shadow)
 

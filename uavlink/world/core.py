@@ -18,7 +18,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import rng
-from .channel import adjacency, complete_graph, link_snr_db, pair_adjacency, pair_snr_db
+from .channel import (adjacency, complete_graph, link_snr_db, pair_adjacency, pair_distance_m, pair_offset_xy,
+                      pair_snr_db)
 from .dynamics import node_move, node_velocity, uav_step
 from .metrics import CoverageStats, coverage_from_distance, uav_node_geometry
 from .observation import Observation, encode_global, encode_nodes_xy, encode_self, encode_uavs
@@ -213,13 +214,15 @@ def comm_graph(state: WorldState, p: WorldParams) -> tuple[Any, Any]:
     return snr, adjacency(snr, p.channel, p.comm)
 
 
-def comm_mask(state: WorldState, p: WorldParams) -> Any:
-    """The adjacency of ``comm_graph`` alone (no SNR matrix; no channel work under 'uc')."""
+def comm_mask(state: WorldState, p: WorldParams, pair_dist_m: Any = None) -> Any:
+    """The adjacency of ``comm_graph`` alone (no SNR matrix; no channel work under 'uc').
+
+    ``pair_dist_m`` is ``channel.pair_distance_m`` of the UAV positions when the caller has it."""
     pos = state.uav_pos_m
     m = pos.shape[-2]
     if p.comm == "uc":
         return complete_graph(pos[..., 0], m)
-    snr = pair_snr_db(pos, state.key, state.step, p.channel)
+    snr = pair_snr_db(pos, state.key, state.step, p.channel, pair_dist_m)
     return pair_adjacency(snr, p.channel, p.comm, m)
 
 
@@ -238,8 +241,14 @@ def observe(state: WorldState, p: WorldParams, geometry: Any = None) -> Observat
     self_feat = encode_self(state.uav_pos_m, state.uav_vel_m_s, p)
     node_vel = node_velocity(state.node_pos_m, state.node_wp_m, state.node_speed_m_s)
     node_feat, node_mask = encode_nodes_xy(dx, dy, dist, node_vel, p)
-    uav_feat, uav_mask = encode_uavs(state.uav_pos_m, state.uav_vel_m_s, p)
-    return Observation(self_feat, node_feat, node_mask, comm_mask(state, p), uav_feat, uav_mask, state.uav_pos_m)
+    # The UAV pairs' offsets and distances, computed once for the UAV entities and the channel.
+    pair_off = pair_dist = None
+    if p.comm == "rc":
+        pair_off = pair_offset_xy(state.uav_pos_m)
+        pair_dist = pair_distance_m(state.uav_pos_m, pair_off)
+    uav_feat, uav_mask = encode_uavs(state.uav_pos_m, state.uav_vel_m_s, p, pair_off, pair_dist)
+    return Observation(self_feat, node_feat, node_mask, comm_mask(state, p, pair_dist), uav_feat, uav_mask,
+                       state.uav_pos_m)
 
 
 def global_state(state: WorldState, p: WorldParams) -> tuple[Any, Any]:

@@ -138,6 +138,25 @@ def pair_diff_xy(pos_m: Any, iu: list[int], ju: list[int]) -> tuple[Any, Any]:
     return res[0], res[1]
 
 
+def spread_pairs(x: Any, slot: list[int], num_uavs: int, antisymmetric: bool, out: Any) -> None:
+    """[R, P] pair values (pair (i, j), i < j, holds a_i - a_j or a symmetric value) -> ``out`` [R, M*M].
+
+    ``slot`` is the pair slot table of ``channel`` (slot 0 the diagonal). Slot
+    (i, k) gets the value of the pair {i, k}: negated above the diagonal
+    when ``antisymmetric`` (so slot (i, k) holds a_k - a_i), and 0 on the diagonal.
+    """
+    m = num_uavs
+
+    def entries():
+        for c, s in enumerate(slot):
+            if s > 0:
+                i, k = divmod(c, m)
+                yield s - 1, c, (-1.0 if (antisymmetric and i < k) else 1.0)
+
+    w = _matrix("spread_sign" if antisymmetric else "spread", (x.shape[-1], m * m), entries, x, key=(m,))
+    _mm(x, w, out=out)
+
+
 def pairs_to_matrix(x: Any, slot: list[int], num_uavs: int) -> Any:
     """[B, P] pair values -> [B, M, M] symmetric, 0 on the diagonal (slot 0 is the diagonal)."""
     p = x.shape[-1]

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from . import gather
+from .channel import _pair_slot, pair_distance_m, pair_offset_xy
 from .metrics import hypot_xy, uav_node_geometry, uav_node_offset_xy
 from .params import WorldParams
 from .xp import astype, backend, float_to_bool, le_float, numel
@@ -172,25 +173,57 @@ def uav_sensing_mask(dist_m: Any, p: WorldParams) -> Any:
     return sensing_mask(dist_m, p) & ~eye
 
 
-def encode_uavs(uav_pos_m: Any, uav_vel_m_s: Any, p: WorldParams) -> tuple[Any, Any]:
-    """The team's UAV entity features [..., M, M, 5] (zero where not sensed) and mask [..., M, M]."""
+def encode_uavs(uav_pos_m: Any, uav_vel_m_s: Any, p: WorldParams, pair_offset_xy: Any = None,
+                pair_dist_m: Any = None) -> tuple[Any, Any]:
+    """The team's UAV entity features [..., M, M, 5] (zero where not sensed) and mask [..., M, M].
+
+    ``pair_offset_xy`` and ``pair_dist_m`` are ``channel.pair_offset_xy`` /
+    ``channel.pair_distance_m`` of ``uav_pos_m`` when the caller has them
+    (``observe`` shares them with the channel); only the batched CPU path uses them.
+    """
     m = uav_pos_m.shape[-2]
     shape = tuple(uav_pos_m.shape[:-1]) + (m,)
     rows = numel(uav_pos_m) // 2 * m
     if len(shape) == 3 and gather.enabled(uav_pos_m, 5 * rows):
-        # The batched env's path: five contiguous planes and one exact matmul interleave, as in
-        # encode_nodes_xy (torch's kernels over a trailing axis of 5 are several times slower).
-        planes = gather.scratch("uav_planes", (5,) + shape, uav_pos_m)
-        gather.outer_xy(uav_pos_m, uav_pos_m, out=planes[0:2])
-        gather.outer_xy(uav_vel_m_s, uav_vel_m_s, out=planes[2:4])
-        hypot_xy(planes[0], planes[1], out=planes[4])
-        mf = _uav_mask_float(planes[4], p)
-        planes *= mf
-        inv, inv_v = 1.0 / p.sensing_radius_m, 1.0 / (2.0 * p.max_speed_m_s)
-        return gather.interleave(planes, (inv, inv, inv_v, inv_v, inv)), float_to_bool(mf)
+        return _encode_uavs_pairs(uav_pos_m, uav_vel_m_s, p, pair_offset_xy, pair_dist_m)
     feat, dist = encode_uav_pairs(uav_pos_m, uav_vel_m_s, uav_pos_m, uav_vel_m_s, p)
     mask = uav_sensing_mask(dist, p)
     return feat * astype(mask, feat.dtype)[..., None], mask
+
+
+def _encode_uavs_pairs(pos_m: Any, vel_m_s: Any, p: WorldParams, offset_xy: Any, dist_m: Any) -> tuple[Any, Any]:
+    """``encode_uavs`` on the batched env's path (CPU torch, [B, M, 2]), in pair space.
+
+    Each unordered pair's offset, relative velocity, distance and sensing bit
+    are computed once (p_i - p_j for i < j; the distance is the channel's),
+    masked, and spread to both (i, k) slots by exact +-1 matmuls (slot (i, k)
+    holds p_k - p_i, the negated pair value above the diagonal), then
+    interleaved into [B, M, M, 5] with the feature scales as in
+    ``encode_nodes_xy``. The values equal the plain encoding's.
+    """
+    import torch
+    b, m = pos_m.shape[0], pos_m.shape[-2]
+    npair = m * (m - 1) // 2
+    if offset_xy is None:
+        offset_xy = pair_offset_xy(pos_m)
+    if dist_m is None:
+        dist_m = pair_distance_m(pos_m, offset_xy)
+    dvx, dvy = pair_offset_xy(vel_m_s)
+    pp = gather.scratch("uav_pair_planes", (6, b, npair), pos_m)   # dx, dy, dvx, dvy, dist, sensed
+    if p.obs == "po":
+        mf = le_float(dist_m, p.sensing_radius_m, out=pp[5])
+        for c, v in enumerate((offset_xy[0], offset_xy[1], dvx, dvy, dist_m)):
+            torch.mul(v, mf, out=pp[c])
+    else:
+        for c, v in enumerate((offset_xy[0], offset_xy[1], dvx, dvy, dist_m)):
+            pp[c].copy_(v)
+        pp[5].fill_(1.0)
+    planes = gather.scratch("uav_planes", (6, b, m, m), pos_m)
+    slot = _pair_slot(m)
+    gather.spread_pairs(pp[0:4].view(4 * b, npair), slot, m, True, out=planes[0:4].view(4 * b, m * m))
+    gather.spread_pairs(pp[4:6].view(2 * b, npair), slot, m, False, out=planes[4:6].view(2 * b, m * m))
+    inv, inv_v = 1.0 / p.sensing_radius_m, 1.0 / (2.0 * p.max_speed_m_s)
+    return gather.interleave(planes[0:5], (inv, inv, inv_v, inv_v, inv)), float_to_bool(planes[5])
 
 
 def _uav_mask_float(dist_m: Any, p: WorldParams) -> Any:
