@@ -71,6 +71,44 @@ def scratch(name: str, shape: tuple[int, ...], like: Any) -> Any:
     return buf
 
 
+RESULT_POOL = 3   # result buffers kept per name and shape (0: always allocate)
+
+
+def _use_count(t: Any) -> int:
+    import torch
+    return torch._C._storage_Use_Count(t.untyped_storage()._cdata)
+
+
+def result(name: str, shape: tuple[int, ...], like: Any) -> Any:
+    """A buffer for a result that is handed to the caller: one that no live tensor shares, else a new one.
+
+    A result is as fresh as ``torch.empty``: a pooled buffer is reused only
+    when nothing but the pool refers to its storage (no tensor, view or
+    numpy array of it is alive anywhere) and the storage was never moved to
+    shared memory, so no value the caller can still see is ever overwritten.
+    Reuse spares the allocator a fresh multi-MB block, and its page faults,
+    every step.
+    """
+    import torch
+    if RESULT_POOL <= 0:
+        return torch.empty(shape, dtype=like.dtype, device=like.device)
+    pools = getattr(_SCRATCH, "results", None)
+    if pools is None:
+        pools = _SCRATCH.results = {}
+    ck = (name, shape, like.dtype, str(like.device))
+    pool = pools.setdefault(ck, [])
+    for buf in pool:
+        # The caller only ever gets views (their own TensorImpl), so the storage's use count is
+        # 2 (the pool's tensor and the temporary storage object of this check) once all are gone.
+        if _use_count(buf) <= 2 and not buf.untyped_storage().is_shared():
+            return buf.view(shape)
+    buf = torch.empty(shape, dtype=like.dtype, device=like.device)
+    if len(pool) < RESULT_POOL:
+        pool.append(buf)
+        return buf.view(shape)
+    return buf
+
+
 def _mm(x: Any, w: Any, out: Any = None) -> Any:
     import torch
     if out is None:
@@ -165,12 +203,18 @@ def pairs_to_matrix(x: Any, slot: list[int], num_uavs: int) -> Any:
     return _mm(x.reshape(-1, p), w).reshape(tuple(x.shape[:-1]) + (m, m))
 
 
-def interleave(planes: Any, scale: tuple[float, ...]) -> Any:
-    """[C, *shape] contiguous planes -> [*shape, C] with feature c multiplied by scale[c]."""
+def interleave(planes: Any, scale: tuple[float, ...], name: str | None = None) -> Any:
+    """[C, *shape] contiguous planes -> [*shape, C] with feature c multiplied by scale[c].
+
+    With ``name`` the result lives in a ``result`` buffer of that name."""
     c = planes.shape[0]
     shape = tuple(planes.shape[1:])
     w = _matrix("diag", (c, c), lambda: [(i, i, s) for i, s in enumerate(scale)], planes, key=tuple(scale))
-    return _mm(planes.reshape(c, -1).t(), w).reshape(shape + (c,))
+    if name is None:
+        return _mm(planes.reshape(c, -1).t(), w).reshape(shape + (c,))
+    out = result(name, shape + (c,), planes)
+    _mm(planes.reshape(c, -1).t(), w, out=out.view(-1, c))
+    return out
 
 
 def interleave_pair(a: Any, b: Any) -> Any:

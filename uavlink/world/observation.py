@@ -129,7 +129,7 @@ def encode_nodes_xy(dx: Any, dy: Any, dist_m: Any, node_vel_m_s: Any, p: WorldPa
             planes[0] = dx
             planes[1] = dy
             planes[4] = dist_m
-        return gather.interleave(planes, (inv, inv, inv_v, inv_v, inv)), mask
+        return gather.interleave(planes, (inv, inv, inv_v, inv_v, inv), name="node_feat"), mask
     node_vx, node_vy = node_vel_m_s[..., 0], node_vel_m_s[..., 1]
     feat = xp.empty(shape + (5,), dtype=dx.dtype) if xp is np else \
         xp.empty(shape + (5,), dtype=dx.dtype, device=dx.device)
@@ -223,7 +223,7 @@ def _encode_uavs_pairs(pos_m: Any, vel_m_s: Any, p: WorldParams, offset_xy: Any,
     gather.spread_pairs(pp[0:4].view(4 * b, npair), slot, m, True, out=planes[0:4].view(4 * b, m * m))
     gather.spread_pairs(pp[4:6].view(2 * b, npair), slot, m, False, out=planes[4:6].view(2 * b, m * m))
     inv, inv_v = 1.0 / p.sensing_radius_m, 1.0 / (2.0 * p.max_speed_m_s)
-    return gather.interleave(planes[0:5], (inv, inv, inv_v, inv_v, inv)), float_to_bool(planes[5])
+    return gather.interleave(planes[0:5], (inv, inv, inv_v, inv_v, inv), name="uav_feat"), float_to_bool(planes[5])
 
 
 def _uav_mask_float(dist_m: Any, p: WorldParams) -> Any:
