@@ -91,6 +91,7 @@ def test_held_results_are_never_overwritten() -> None:
     s, _, geo = step(s, torch.zeros((1024, p.num_uavs, 2)), p)
     kept = observe(s, p, geo)
     want = {f: getattr(kept, f).clone() for f in FIELDS}
+    kept_geo, geo_want = geo, (geo.dx.clone(), geo.dy.clone(), geo.dist.clone())
     view = kept.uav_feat[3]
     arr = observe(s, p, geo).node_feat.numpy()      # only a numpy array of this one survives
     arr_want = arr.copy()
@@ -102,11 +103,13 @@ def test_held_results_are_never_overwritten() -> None:
         ptrs.add(o.node_feat.data_ptr())
         assert o.node_feat.data_ptr() not in (kept.node_feat.data_ptr(), arr.ctypes.data)
         assert o.uav_feat.data_ptr() != kept.uav_feat.data_ptr()
+        assert geo.dist.data_ptr() != kept_geo.dist.data_ptr()
         del o
     for f in FIELDS:
         assert torch.equal(getattr(kept, f), want[f]), f
     assert torch.equal(view, want["uav_feat"][3])
     np.testing.assert_array_equal(arr, arr_want)
+    assert all(torch.equal(a, b) for a, b in zip((kept_geo.dx, kept_geo.dy, kept_geo.dist), geo_want))
     # and released results are reused (the pool works): a few buffers served 8 steps
     assert len(ptrs) <= gather.RESULT_POOL
 

@@ -65,8 +65,7 @@ def uav_node_geometry(uav_pos_m: Any, node_pos_m: Any) -> tuple[Any, Any, Any]:
     for d in lead:
         count *= d
     if gather.enabled(uav_pos_m, count) and uav_pos_m.dtype == node_pos_m.dtype and len(lead) == 1:
-        import torch
-        g = torch.empty((3,) + lead + (m, n), dtype=uav_pos_m.dtype, device=uav_pos_m.device)
+        g = gather.result("geometry", (3,) + lead + (m, n), uav_pos_m)
         gather.outer_xy(uav_pos_m, node_pos_m, out=g[:2])
         hypot_xy(g[0], g[1], out=g[2])
         return g[0], g[1], g[2]
