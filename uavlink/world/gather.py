@@ -75,8 +75,10 @@ RESULT_POOL = 3   # result buffers kept per name and shape (0: always allocate)
 
 
 def _use_count(t: Any) -> int:
+    """How many tensors share ``t``'s storage (torch's own count; a large number where torch lacks it)."""
     import torch
-    return torch._C._storage_Use_Count(t.untyped_storage()._cdata)
+    count = getattr(torch._C, "_storage_Use_Count", None)
+    return count(t.untyped_storage()._cdata) if count is not None else 1 << 30
 
 
 def result(name: str, shape: tuple[int, ...], like: Any) -> Any:
@@ -96,6 +98,8 @@ def result(name: str, shape: tuple[int, ...], like: Any) -> Any:
     if pools is None:
         pools = _SCRATCH.results = {}
     ck = (name, shape, like.dtype, str(like.device))
+    if ck not in pools and len(pools) >= 16:   # many shapes (tests, changing batch sizes): start afresh
+        pools.clear()
     pool = pools.setdefault(ck, [])
     for buf in pool:
         # The caller only ever gets views (their own TensorImpl), so the storage's use count is
