@@ -226,17 +226,6 @@ def _encode_uavs_pairs(pos_m: Any, vel_m_s: Any, p: WorldParams, offset_xy: Any,
     return gather.interleave(planes[0:5], (inv, inv, inv_v, inv_v, inv), name="uav_feat"), float_to_bool(planes[5])
 
 
-def _uav_mask_float(dist_m: Any, p: WorldParams) -> Any:
-    """``uav_sensing_mask`` as 0/1 floats (CPU torch fast path)."""
-    import torch
-    m = dist_m.shape[-1]
-    off_diag = gather._matrix("off_diag", (m, m), lambda: [(i, j, 1.0) for i in range(m) for j in range(m) if i != j],
-                              dist_m)
-    if p.obs == "fo":
-        return off_diag.expand(dist_m.shape)
-    return torch.mul(le_float(dist_m, p.sensing_radius_m), off_diag)
-
-
 def encode_global(uav_pos_m: Any, uav_vel_m_s: Any, node_pos_m: Any, node_vel_m_s: Any,
                   p: WorldParams) -> tuple[Any, Any]:
     """The centralized critic's state s = {S_i} U {u_j}: ([..., M, 4], [..., N, 4])."""
