@@ -282,6 +282,9 @@ class SimConfig:
 
     count: int = 1
     """Number of vehicles; vehicle i has system id 1 + i, component id 1."""
+    first_index: int = 0
+    """Index of this sim's first vehicle: a sim that holds vehicles a .. a + count - 1 of a larger swarm (one
+    process of ``uavlink launch --sim-processes``) gives each its swarm-wide system id, ports and tlog name."""
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     speedup: float = 1.0
     """Free-running sim clock at this multiple of wall time (ignored when lockstep)."""
@@ -316,6 +319,9 @@ class SimConfig:
     def __post_init__(self) -> None:
         _check(isinstance(self.count, int) and not isinstance(self.count, bool) and 1 <= self.count <= 1000,
                "count", f"must be an integer in [1, 1000], got {self.count!r}")
+        _check(isinstance(self.first_index, int) and not isinstance(self.first_index, bool)
+               and 0 <= self.first_index and self.first_index + self.count <= 1000,
+               "first_index", f"must be an integer >= 0 with first_index + count <= 1000, got {self.first_index!r}")
         _check(isinstance(self.vehicle, VehicleConfig), "vehicle", "must be a VehicleConfig")
         _finite("speedup", self.speedup)
         _check(0 < self.speedup <= 1000, "speedup", f"must be in (0, 1000], got {self.speedup!r}")

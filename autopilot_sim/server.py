@@ -86,7 +86,8 @@ class AutopilotSim:
         if self.epoch_unix_s is None:
             self.epoch_unix_s = wall_unix_s()
         record = cfg.tlog_dir is not None
-        self.vehicles = [Vehicle(i, cfg.vehicle, cfg.signing_key, self.epoch_unix_s, record_received=record,
+        first = cfg.first_index
+        self.vehicles = [Vehicle(first + i, cfg.vehicle, cfg.signing_key, self.epoch_unix_s, record_received=record,
                                  spread_stream_phases=not cfg.lockstep)  # see streams.py, "Phases"
                          for i in range(cfg.count)]
         if cfg.initial_ned_m is not None:
@@ -95,13 +96,13 @@ class AutopilotSim:
         self._sel = selectors.DefaultSelector()
         try:
             for i in range(cfg.count):
-                ep = UdpEndpoint((cfg.bind_host, cfg.listen_base_port + i),
-                                 (cfg.remote_host, cfg.remote_base_port + i), cfg.reply_to_sender)
+                ep = UdpEndpoint((cfg.bind_host, cfg.listen_base_port + first + i),
+                                 (cfg.remote_host, cfg.remote_base_port + first + i), cfg.reply_to_sender)
                 self._endpoints.append(ep)
                 self._sel.register(ep.sock, selectors.EVENT_READ, i)
             if record:
                 os.makedirs(cfg.tlog_dir, exist_ok=True)
-                self._tlogs = [TlogWriter(os.path.join(cfg.tlog_dir, f"vehicle-{i}.tlog"), self.epoch_unix_s)
+                self._tlogs = [TlogWriter(os.path.join(cfg.tlog_dir, f"vehicle-{first + i}.tlog"), self.epoch_unix_s)
                                for i in range(cfg.count)]
             else:
                 self._tlogs = [None] * cfg.count
@@ -118,11 +119,14 @@ class AutopilotSim:
         self._thread.start()
         return self
 
-    def run(self) -> None:
-        """Run the loop in this thread until :meth:`request_stop` (opens first if needed)."""
+    def run(self, start_monotonic_s: Optional[float] = None) -> None:
+        """Run the loop in this thread until :meth:`request_stop` (opens first if needed).
+
+        ``start_monotonic_s``: real-time mode, tick 0 at this CLOCK_MONOTONIC time (the loop sleeps until
+        then), so that the sims of several processes share one tick grid; None: now."""
         if not self._started:
             self.open()
-        self._run_guarded()
+        self._run_guarded(start_monotonic_s)
 
     def request_stop(self) -> None:
         self._stop.set()
@@ -234,12 +238,12 @@ class AutopilotSim:
         return True
 
     # ------------------------------------------------------------------ loop
-    def _run_guarded(self) -> None:
+    def _run_guarded(self, start_monotonic_s: Optional[float] = None) -> None:
         try:
             if self.config.lockstep:
                 self._run_lockstep()
             else:
-                self._run_speedup()
+                self._run_speedup(start_monotonic_s)
         except BaseException as e:  # keep it for the caller; the loop must not die silently
             self.error = e
             raise
@@ -311,15 +315,17 @@ class AutopilotSim:
             if t is not None:
                 t.flush()
 
-    def _run_speedup(self) -> None:
+    def _run_speedup(self, start_monotonic_s: Optional[float] = None) -> None:
         cfg = self.config
         tpp = cfg.ticks_per_period
         wall_tick = cfg.physics_dt_s / cfg.speedup
+        if start_monotonic_s is not None:
+            self._stop.wait(max(0.0, start_monotonic_s - wall_monotonic_s()))
         with self._lock:
             for i, v in enumerate(self.vehicles):
                 v.tick(0.0)
                 self._flush_vehicle(i, 0.0)
-        t0 = wall_monotonic_s()
+        t0 = wall_monotonic_s() if start_monotonic_s is None else start_monotonic_s
         next_flush = t0 + 1.0
         k = 0
         while not self._stop.is_set():

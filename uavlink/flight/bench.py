@@ -126,7 +126,7 @@ def _wait_ready(host: Runner, q: queue.Queue, timeout_s: float = 60.0) -> None:
 
 def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, port_base: int,
                  agents_per_process: int | None = None, altitude_m: float = 10.0,
-                 wall_limit_s: float | None = None, batching: bool = True) -> dict[str, Any]:
+                 wall_limit_s: float | None = None, batching: bool = True, sim_processes: int = 0) -> dict[str, Any]:
     """Fly one real-time benchmark mission and analyse its traces (see the module docstring)."""
     out.mkdir(parents=True, exist_ok=True)
     mission_path = out / "mission.toml"
@@ -143,7 +143,8 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
     limit = wall_limit_s or (120.0 + 4.0 * seconds)
     host = Runner(f"host ({num_uavs} vehicles, world, radio)",
                   [py, "-m", "uavlink.flight.host", "--mission", str(mission_path), "--out", str(out), "--speedup", "1",
-                   "--port-base", str(port_base), "--exit-at-done", "--max-wall-s", str(limit)],
+                   "--port-base", str(port_base), "--exit-at-done", "--max-wall-s", str(limit),
+                   "--sim-processes", str(sim_processes)],
                   out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master))
     runners = [host]
     load0 = _loadavg()
@@ -172,7 +173,7 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
         for r in runners:
             r.stop(3.0)
     res = analyse_realtime(out, mission)
-    res.update({"batching": batching, "agents_per_process": app, "agent_processes": len(runners) - 1,
+    res.update({"batching": batching, "sim_processes": sim_processes, "agents_per_process": app, "agent_processes": len(runners) - 1,
                 "loadavg_before": load0,
                 "loadavg_after": _loadavg(), "bench_wall_s": round(time.monotonic() - t0, 1)})
     return res
@@ -317,20 +318,30 @@ def run(a: argparse.Namespace) -> int:
     if not modes or any(m not in ("on", "off") for m in modes):
         print(f"uavlink bench flight: --batching takes on, off or on,off; got {a.batching!r}", file=err)
         return 2
+    try:
+        shards = [int(x) for x in a.sim_processes.split(",") if x.strip()]
+    except ValueError:
+        shards = []
+    if not shards or min(shards) < 0:
+        print(f"uavlink bench flight: --sim-processes takes whole numbers >= 0, e.g. 0,2; got {a.sim_processes!r}",
+              file=err)
+        return 2
     for n in counts if not a.no_realtime else []:
         for mode in modes:
-            print(f"bench flight: real time, {n} vehicles + {n} agents, batching {mode}, {a.seconds} s of mission ...",
-                  file=err, flush=True)
-            try:
-                r = run_realtime(n, a.seconds, ckpt, root / f"realtime-{n}-batch-{mode}", a.port_base,
-                                 a.agents_per_process, batching=mode == "on")
-            except BenchError as exc:
-                print(f"bench flight: {n} vehicles failed: {exc}", file=err)
-                res["realtime"].append({"vehicles": n, "batching": mode == "on", "error": str(exc)[:2000]})
-                rc = 1
-                continue
-            res["realtime"].append(r)
-            print(_rt_line(r), file=err, flush=True)
+            for k in shards:
+                print(f"bench flight: real time, {n} vehicles + {n} agents, batching {mode}, sim processes {k}, "
+                      f"{a.seconds} s of mission ...", file=err, flush=True)
+                try:
+                    r = run_realtime(n, a.seconds, ckpt, root / f"realtime-{n}-batch-{mode}-simproc-{k}", a.port_base,
+                                     a.agents_per_process, batching=mode == "on", sim_processes=k)
+                except BenchError as exc:
+                    print(f"bench flight: {n} vehicles failed: {exc}", file=err)
+                    res["realtime"].append({"vehicles": n, "batching": mode == "on", "sim_processes": k,
+                                            "error": str(exc)[:2000]})
+                    rc = 1
+                    continue
+                res["realtime"].append(r)
+                print(_rt_line(r), file=err, flush=True)
     ok = [r["vehicles"] for r in res["realtime"] if r.get("real_time")]
     res["max_real_time_count"] = max(ok) if ok else 0
     for app in ([] if a.no_lockstep else [1, 5]):
@@ -360,6 +371,7 @@ def _rt_line(r: dict[str, Any]) -> str:
     mem = r["memory"]
     cpu = r.get("decision_cpu_ms") or {}
     return (f"  {r['vehicles']:>3} vehicles (batching {'on ' if r.get('batching', True) else 'off'}, "
+            f"sim processes {r.get('sim_processes', 0)}, "
             f"{cpu.get('mean_rows_per_call')} rows/call): real time {'yes' if r['real_time'] else 'NO '}  "
             f"CPU/decision {cpu.get('all')} ms (actor {cpu.get('actor')} ms)  jitter p50/p99 "
             f"{j.get('p50')}/{j.get('p99')} ms  latency rx->sp p50/p99 {lt.get('p50')}/{lt.get('p99')} ms, "
@@ -387,6 +399,9 @@ def register(sub: Any) -> None:
     p.add_argument("--batching", default="on",
                    help="on: each agent process shares its agents' actor calls (the default); off: one call per "
                         "agent; on,off: both, side by side for each count")
+    p.add_argument("--sim-processes", default="0",
+                   help="vehicle processes of the host for the real-time runs, one run per value (0: in the host "
+                        "process); e.g. 0,2 to compare")
     p.add_argument("--no-realtime", action="store_true", help="skip the real-time runs")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep runs")
     p.set_defaults(func=run)

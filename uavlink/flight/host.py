@@ -1,7 +1,9 @@
 """The host process: the simulated vehicles (autopilot_sim), the world and the radio.
 
 The world runs on the sim's period listener (sim thread, at every 0.1 s
-boundary); the radio runs in its own thread on one UDP socket that the
+boundary; with ``--sim-processes K`` the vehicles run in K processes of
+their own and the listener runs when all of them reported the period, see
+simshards.py); the radio runs in its own thread on one UDP socket that the
 agents send their round messages to. Both share :class:`Host`'s lock.
 
 Output (in the run directory): vehicle-<i>.tlog (by the sim), world.jsonl
@@ -65,9 +67,11 @@ class Host:
     def __init__(self, mission: Mission, out: Path, lockstep: bool, speedup: float, ports: Ports,
                  master_key: bytes, status_every: int = 5, start_on_ground_at_start: bool = True,
                  bind_host: str = "127.0.0.1", agents_host: str = "127.0.0.1",
-                 lockstep_startup_timeout_s: float | None = None) -> None:
+                 lockstep_startup_timeout_s: float | None = None, sim_processes: int = 0) -> None:
         from autopilot_sim.params import SimConfig, VehicleConfig
 
+        self.sim_processes = sim_processes
+        """0: the vehicles run in this process (a thread); K >= 1: in K processes of their own (simshards)."""
         self.mission, self.out, self.lockstep, self.speedup, self.ports = mission, out, lockstep, speedup, ports
         self.bind_host = bind_host
         """Where the vehicles' MAVLink ports and the radio listen (loopback unless the agents run elsewhere)."""
@@ -251,7 +255,12 @@ class Host:
         except OSError as exc:
             raise OSError(exc.errno, f"radio: cannot bind UDP {self.bind_host}:{self.ports.host}: {exc.strerror}") from exc
         self.sock.setblocking(False)
-        self.sim = AutopilotSim(self.sim_config)
+        if self.sim_processes:
+            from .simshards import ShardedSim
+
+            self.sim = ShardedSim(self.sim_config, self.sim_processes)
+        else:
+            self.sim = AutopilotSim(self.sim_config)
         self.sim.open()
         self.sim.add_period_listener(self._on_period)
         self._radio_thread = threading.Thread(target=self._radio_loop, name="radio", daemon=True)
@@ -313,6 +322,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="read the mesh master key from this inherited pipe (the launcher's way; else UAVLINK_MESH_KEY)")
     ap.add_argument("--exit-at-done", action="store_true",
                     help="end after the mission's last step without waiting for the landings (benchmarks)")
+    ap.add_argument("--sim-processes", type=int, default=0,
+                    help="0: the vehicles in this process; K >= 1: in K processes of their own (simshards.py)")
     ap.add_argument("--bind", default="127.0.0.1", help="address the vehicles and the radio listen on")
     ap.add_argument("--agents-at", default="127.0.0.1", help="address of the agents' mesh sockets")
     ap.add_argument("--connect-timeout-s", type=float, default=None,
@@ -334,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         host = Host(mission, Path(a.out), a.lockstep, a.speedup, Ports(a.port_base), master, bind_host=a.bind,
                     agents_host=a.agents_at, lockstep_startup_timeout_s=(
-                        None if a.connect_timeout_s is None else a.connect_timeout_s + 5.0))
+                        None if a.connect_timeout_s is None else a.connect_timeout_s + 5.0),
+                    sim_processes=a.sim_processes)
     except OSError as exc:   # --agents-at does not resolve
         print(f"host: --agents-at {a.agents_at}: {exc}", file=sys.stderr)
         return 3

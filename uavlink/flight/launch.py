@@ -178,7 +178,7 @@ def parse_agents_per_process(text: str | int) -> int | str:
 
 
 def check_args(duration_s: float | None, speedup: float, agents_per_process: int | str, port_base: int | None,
-               peer_timeout_s: float = 1.0, connect_timeout_s: float = 1.0) -> str | None:
+               peer_timeout_s: float = 1.0, connect_timeout_s: float = 1.0, sim_processes: int = 0) -> str | None:
     """The launch options that a child process would otherwise die on, checked up front: the problem
     in one line, or None."""
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
@@ -192,6 +192,8 @@ def check_args(duration_s: float | None, speedup: float, agents_per_process: int
     for name, v in (("--peer-timeout", peer_timeout_s), ("--connect-timeout", connect_timeout_s)):
         if not (math.isfinite(v) and v > 0):
             return f"{name} must be a positive number of seconds, got {v:g}"
+    if isinstance(sim_processes, bool) or not isinstance(sim_processes, int) or not 0 <= sim_processes <= 64:
+        return f"--sim-processes must be a whole number in 0..64 (0: the vehicles in the host process), got {sim_processes!r}"
     if port_base is not None and not 1024 <= port_base <= 65535 - 2200 - 200:
         return f"--port-base must be in 1024..{65535 - 2400} (the launch uses PORT .. PORT+2100+M), got {port_base}"
     return None
@@ -274,10 +276,12 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
            agents_per_process: int | str = "auto", checkpoint: str | None = None, max_wall_s: float | None = None,
            quiet: bool = False, backend: str = "pymavlink", force: bool = False, role: str = "both",
            bind: str | None = None, agents_at: str | None = None, vehicles_at: str | None = None,
-           mesh_key_file: str | None = None, peer_timeout_s: float = 15.0, connect_timeout_s: float = 120.0) -> int:
+           mesh_key_file: str | None = None, peer_timeout_s: float = 15.0, connect_timeout_s: float = 120.0,
+           sim_processes: int = 0) -> int:
     err = sys.stderr
     agents_per_process = parse_agents_per_process(agents_per_process)
-    problem = (check_args(duration_s, speedup, agents_per_process, port_base, peer_timeout_s, connect_timeout_s)
+    problem = (check_args(duration_s, speedup, agents_per_process, port_base, peer_timeout_s, connect_timeout_s,
+                          sim_processes)
                or check_split(role, bind, agents_at, vehicles_at, mesh_key_file, backend))
     if problem:
         print(f"uavlink launch: {problem}", file=err)
@@ -381,7 +385,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         "mission": mission.to_dict(), "mission_file": str(mission_path), "checkpoint": str(ckpt),
         "actor_digest": actor.digest, "lockstep": lockstep, "speedup": speedup, "port_base": port_base,
         "agents_per_process": agents_per_process, "backend": backend, "started_unix_s": time.time(),
-        "role": role, **({"key_id": key_id(master)} if split else {}),
+        "role": role, "sim_processes": sim_processes, **({"key_id": key_id(master)} if split else {}),
         **({"bind": bind, "agents_at": agents_at or "127.0.0.1"} if role == "vehicles" else {}),
         **({"bind": bind, "vehicles_at": vehicles_at} if role == "agents" else {})}, default=str))
 
@@ -394,7 +398,8 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         host = Runner("host (vehicles, world, radio)",
                       [py, "-m", "uavlink.flight.host", "--mission", str(run_mission), "--out", str(out), *mode_args]
                       + (["--port-base", str(port_base)] if port_base is not None else [])
-                      + (["--max-wall-s", str(max_wall_s)] if max_wall_s else []) + split_args,
+                      + (["--max-wall-s", str(max_wall_s)] if max_wall_s else []) + split_args
+                      + (["--sim-processes", str(sim_processes)] if sim_processes else []),
                       out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master),
                       defer_signals=HOST_SIGNALS)
     if role == "agents":
@@ -690,6 +695,9 @@ def register(sub: Any) -> None:
     p.add_argument("--agents-per-process", default="auto",
                    help="agents sharing one process (each keeps its own sockets and actor); auto: one process per "
                         "core left after the host, but at least 4 agents per process when there are that many")
+    p.add_argument("--sim-processes", type=int, default=0,
+                   help="run the vehicles in this many processes of their own (0: in the host process, beside the "
+                        "world and the radio; README: Flying large swarms)")
     p.add_argument("--checkpoint", default=None,
                    help="exported actor to fly (default: the mission's checkpoint key)")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
@@ -724,4 +732,4 @@ def register(sub: Any) -> None:
                                          role="vehicles" if a.vehicles_only else "agents" if a.agents_only else "both",
                                          bind=a.bind, agents_at=a.agents_at, vehicles_at=a.vehicles_at,
                                          mesh_key_file=a.mesh_key_file, peer_timeout_s=a.peer_timeout,
-                                         connect_timeout_s=a.connect_timeout))
+                                         connect_timeout_s=a.connect_timeout, sim_processes=a.sim_processes))
