@@ -34,6 +34,8 @@ class TickStats:
     max_lateness_s: float = 0.0
     lockstep_guard_expiries: int = 0
     lockstep_startup_timeouts: int = 0
+    lockstep_dropped: int = 0
+    """Lockstep: times the barrier stopped waiting for a silent vehicle (SimConfig.lockstep_drop_after)."""
     lateness_samples_s: List[float] = field(default_factory=list)
     """Up to the last 20 000 tick latenesses (speed-up mode), for percentiles."""
 
@@ -57,4 +59,5 @@ class TickStats:
         return {"ticks": self.ticks, "periods": self.periods, "overruns": self.overruns,
                 "max_lateness_s": self.max_lateness_s, "p99_lateness_s": self.percentile_lateness_s(0.99),
                 "lockstep_guard_expiries": self.lockstep_guard_expiries,
-                "lockstep_startup_timeouts": self.lockstep_startup_timeouts}
+                "lockstep_startup_timeouts": self.lockstep_startup_timeouts,
+                "lockstep_dropped": self.lockstep_dropped}

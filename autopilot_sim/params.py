@@ -294,6 +294,10 @@ class SimConfig:
     """Control period [s sim]; made of an integer number of physics ticks."""
     lockstep_guard_s: float = 2.0
     """Lockstep: advance anyway after this much wall time without all setpoints (counted)."""
+    lockstep_drop_after: int = 3
+    """Lockstep: after this many guard expiries in a row without a setpoint from a vehicle, the barrier stops
+    waiting for it (its client died: without this, every later period would wait out the guard); it waits
+    for it again from its next setpoint. Counted in ``stats.lockstep_dropped``. 0: wait for ever."""
     lockstep_startup_timeout_s: float = 60.0
     """Lockstep: wait this long (wall) for every vehicle to hear from a client before the first advance."""
     bind_host: str = "127.0.0.1"
@@ -331,6 +335,9 @@ class SimConfig:
                "control_period_s",
                f"must be a positive whole number of physics ticks (1/{self.vehicle.physics_rate_hz} s), "
                f"got {self.control_period_s!r}")
+        _check(isinstance(self.lockstep_drop_after, int) and not isinstance(self.lockstep_drop_after, bool)
+               and self.lockstep_drop_after >= 0, "lockstep_drop_after",
+               f"must be an integer >= 0, got {self.lockstep_drop_after!r}")
         for name in ("lockstep_guard_s", "lockstep_startup_timeout_s"):
             _finite(name, getattr(self, name))
             _check(getattr(self, name) > 0, name, "must be > 0")

@@ -27,7 +27,9 @@ Clock modes
   live vehicle (except those exempted with :meth:`AutopilotSim.set_lockstep_exempt`)
   has received at least one SET_POSITION_TARGET_LOCAL_NED
   since the previous advance, or when ``lockstep_guard_s`` of wall time has
-  passed (counted in ``stats.lockstep_guard_expiries``). The telemetry due
+  passed (counted in ``stats.lockstep_guard_expiries``). A vehicle that
+  misses ``lockstep_drop_after`` guards in a row is no longer waited for
+  (its client died) until its next setpoint (``stats.lockstep_dropped``). The telemetry due
   during the period is sent at the end of the advance. Commands are handled
   on receipt, at the current sim time.
 
@@ -76,6 +78,9 @@ class AutopilotSim:
         self.epoch_unix_s: Optional[float] = config.epoch_unix_s
         self._period_cv = threading.Condition(self._lock)
         self._lockstep_exempt: set = set()
+        self._lockstep_silent: set = set()
+        """Vehicles the barrier stopped waiting for after SimConfig.lockstep_drop_after guard expiries."""
+        self._lockstep_misses: dict = {}
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -216,8 +221,30 @@ class AutopilotSim:
 
     def _waited_for(self) -> List[Vehicle]:
         """The vehicles the lockstep barrier waits for (call holding the lock)."""
+        ex, silent = self._lockstep_exempt, self._lockstep_silent
+        return [v for i, v in enumerate(self.vehicles) if v.alive and i not in ex and i not in silent]
+
+    def _note_guard_expiry(self) -> None:
+        """The guard expired: count a miss for each waited-for vehicle without a setpoint (holding the lock)."""
+        n = self.config.lockstep_drop_after
         ex = self._lockstep_exempt
-        return [v for i, v in enumerate(self.vehicles) if v.alive and i not in ex]
+        for i, v in enumerate(self.vehicles):
+            if not v.alive or i in ex or i in self._lockstep_silent:
+                continue
+            if v.setpoint_seen:
+                self._lockstep_misses.pop(i, None)
+                continue
+            self._lockstep_misses[i] = self._lockstep_misses.get(i, 0) + 1
+            if n and self._lockstep_misses[i] >= n:
+                self._lockstep_silent.add(i)
+                self.stats.lockstep_dropped += 1
+
+    def _note_advance(self) -> None:
+        """A period is released (holding the lock): a vehicle that sent a setpoint is waited for again."""
+        for i, v in enumerate(self.vehicles):
+            if v.setpoint_seen:
+                self._lockstep_misses.pop(i, None)
+                self._lockstep_silent.discard(i)
 
     def call_in_sim(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` holding the sim lock (e.g. to change a vehicle from a test)."""
@@ -388,11 +415,14 @@ class AutopilotSim:
                 left = guard_deadline - wall_monotonic_s()
                 if left <= 0:
                     self.stats.lockstep_guard_expiries += 1
+                    with self._lock:
+                        self._note_guard_expiry()
                     break
                 self._poll(min(left, 0.1))
             if self._stop.is_set():
                 break
             with self._lock:
+                self._note_advance()
                 for v in self.vehicles:
                     v.setpoint_seen = False
                 for _ in range(tpp):

@@ -131,3 +131,28 @@ def test_lockstep_with_every_vehicle_exempt_runs_free_and_still_answers(port_bas
             assert acked
     finally:
         rx.close()
+
+
+def test_lockstep_stops_waiting_for_a_silent_vehicle_and_waits_again_from_its_next_setpoint(port_base):
+    listen, remote = port_base
+    cfg = SimConfig(count=2, lockstep=True, listen_base_port=listen, remote_base_port=remote, lockstep_guard_s=0.3,
+                    lockstep_startup_timeout_s=0.5, lockstep_drop_after=2, epoch_unix_s=1.7e9)
+    sim = AutopilotSim(cfg)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    enc = mavlink.MAVLink(None, 245, 190)
+    try:
+        with sim:
+            for k in range(12):                      # vehicle 1's client is dead: only vehicle 0 gets setpoints
+                tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))
+                assert sim.wait_sim_time(round(0.1 * (k + 1), 6), timeout_s=3.0), k
+            # two guards for vehicle 1, then the barrier no longer waits for it
+            assert sim.stats.lockstep_guard_expiries == 2 and sim.stats.lockstep_dropped == 1
+            tx.sendto(_setpoint_frame(enc, 2), ("127.0.0.1", listen + 1))    # its client is back
+            tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))
+            t0 = sim.sim_time_s
+            assert sim.wait_sim_time(t0 + 0.1, timeout_s=3.0)
+            tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))     # vehicle 1 silent again
+            assert sim.wait_sim_time(t0 + 0.2, timeout_s=3.0)
+            assert sim.stats.lockstep_guard_expiries == 3              # it was waited for again
+    finally:
+        tx.close()

@@ -165,3 +165,40 @@ def test_radio_extra_loss_draw_matches_the_scalar_hash():
         h = rng.hash_keys(1234, rng.STREAM_EXTRA_LOSS, 3, 0, 1, rec["receiver"])
         lost = float(rng.uniform(np.asarray(h, np.int64))) < 0.5
         assert rec["outcome"] == ("dropped_loss" if lost else "delivered")
+
+
+def test_radio_stops_waiting_for_an_agent_that_went_silent_and_waits_again_when_it_speaks():
+    _, r = _radio("uc")
+    assert r.settings.drop_after_guards == 3
+    t = 0.0
+    for k in range(3):                              # agent 2 is dead: three rounds close on the guard
+        r.set_step_positions(k, POS)
+        for s in (0, 1):
+            assert r.submit(s, encode_message(LK.up[s], MID, s, k, 0, H), t) == []
+        t += 10.0
+        assert r.poll(t)
+    assert r.guard_expiries == 3 and r.silent == {2} and r.dropped_silent == 1
+    r.set_step_positions(3, POS)                    # now a round closes on the two live senders alone
+    r.submit(0, encode_message(LK.up[0], MID, 0, 3, 0, H), t)
+    out = r.submit(1, encode_message(LK.up[1], MID, 1, 3, 0, H), t)
+    assert sorted(o.receiver for o in out if o.data is None) == [0, 1, 2] and r.guard_expiries == 3
+    r.set_step_positions(4, POS)                    # agent 2 is back: the next round waits for it again
+    r.submit(2, encode_message(LK.up[2], MID, 2, 4, 0, H), t)
+    assert r.silent == set()
+    r.set_step_positions(5, POS)
+    r.submit(0, encode_message(LK.up[0], MID, 0, 5, 0, H), t)
+    assert r.submit(1, encode_message(LK.up[1], MID, 1, 5, 0, H), t) == []
+
+
+def test_radio_drop_after_guards_zero_waits_for_ever():
+    import dataclasses
+    _, r = _radio("uc")
+    r.settings = dataclasses.replace(r.settings, drop_after_guards=0)
+    t = 0.0
+    for k in range(5):
+        r.set_step_positions(k, POS)
+        for s in (0, 1):
+            r.submit(s, encode_message(LK.up[s], MID, s, k, 0, H), t)
+        t += 10.0
+        r.poll(t)
+    assert r.guard_expiries == 5 and r.silent == set()

@@ -288,7 +288,8 @@ class Host:
         vehicles = [{"counters": v.counters.as_dict(), "mode": v.mode_name, "armed": v.armed, "alive": v.alive}
                     for v in self.sim.vehicles]
         res = {"world": self.world.summary(), "radio": self.radio.counters.as_dict(),
-               "radio_guard_expiries": self.radio.guard_expiries, "edges_per_step": self.radio.edges_per_step,
+               "radio_guard_expiries": self.radio.guard_expiries,
+               "radio_dropped_silent": self.radio.dropped_silent, "edges_per_step": self.radio.edges_per_step,
                "sim_stats": self.sim.stats.as_dict(), "epoch_unix_s": self.sim.epoch_unix_s,
                "vehicles": vehicles, "failsafes": self.failsafes, "interrupted": self.interrupted,
                "scripted_kills": sorted(self.world.dead_agents),

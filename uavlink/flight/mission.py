@@ -124,6 +124,9 @@ class MeshSettings:
     """Sim time a mesh round may take before its messages count as late (K rounds per 0.1 s step)."""
     round_guard_wall_s: float = 2.0
     """Lockstep: the radio closes a round after this much wall time even if a sender is missing."""
+    drop_after_guards: int = 3
+    """Lockstep: an agent whose messages missed this many guarded rounds in a row (it died) is no longer
+    waited for, until its next message (the vehicles' barrier does the same). 0: wait for ever."""
     replay_window_steps: int = 20
     """Messages older than this many steps are rejected as too old (replay protection)."""
 
@@ -245,6 +248,7 @@ def _mesh(data: Any) -> MeshSettings:
     _num("mesh.round_budget_s", m.round_budget_s, lo=0.0, lo_open=True, hi=1.0)
     _num("mesh.round_guard_wall_s", m.round_guard_wall_s, lo=0.0, lo_open=True)
     _num("mesh.replay_window_steps", m.replay_window_steps, lo=1, integer=True)
+    _num("mesh.drop_after_guards", m.drop_after_guards, lo=0, integer=True)
     return m
 
 

@@ -84,6 +84,11 @@ class RadioCore:
     counters: MeshCounters = field(default_factory=MeshCounters)
     log: list = field(default_factory=list)
     guard_expiries: int = 0
+    silent: set = field(default_factory=set)
+    """Lockstep: live agents no longer waited for after settings.drop_after_guards guarded rounds without
+    their message (a dead agent process); one message from an agent makes it waited for again."""
+    dropped_silent: int = 0
+    _misses: dict = field(default_factory=dict)    # agent -> guarded rounds in a row without its message
     unknown_source: int = 0
     _pos: dict = field(default_factory=dict)       # step -> [M, 3] NED
     _snr: dict = field(default_factory=dict)       # step -> [M, M] dB
@@ -195,6 +200,8 @@ class RadioCore:
             self._taken = {x for x in self._taken if x[1] >= self.current_step - window}
         if sender not in self.live:
             return []
+        self.silent.discard(sender)
+        self._misses.pop(sender, None)
         c.sent += 1
         if step not in self._snr or (step, rnd) in self._closed or (not self.lockstep and step < self.current_step):
             # unknown step, or its round is already closed: the message missed its deadline
@@ -233,7 +240,7 @@ class RadioCore:
         out: list[Send] = []
         for k in keys:
             box = self._pending.get(k)
-            if box is not None and self.live <= set(box):
+            if box is not None and self.live - self.silent <= set(box):
                 out += self._close(k)
         return out
 
@@ -243,8 +250,17 @@ class RadioCore:
         for k in sorted(self._pending):
             if wall_now_s - self._opened_wall.get(k, wall_now_s) >= self.settings.round_guard_wall_s:
                 self.guard_expiries += 1
+                self._note_missing(set(self._pending[k]))
                 out += self._close(k)
         return out
+
+    def _note_missing(self, present: set) -> None:
+        n = self.settings.drop_after_guards
+        for j in sorted(self.live - self.silent - present):
+            self._misses[j] = self._misses.get(j, 0) + 1
+            if n and self._misses[j] >= n:
+                self.silent.add(j)
+                self.dropped_silent += 1
 
     def take_log(self) -> list[dict[str, Any]]:
         log, self.log = self.log, []

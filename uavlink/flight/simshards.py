@@ -184,7 +184,7 @@ class ShardStats:
         per = [f.get("stats", {}) for f in self._sim.finals if f]
         out: dict[str, Any] = {"processes": len(self._sim.ranges), "periods": self._sim.periods_fired,
                                "ticks": max((s.get("ticks", 0) for s in per), default=0)}
-        for k in ("overruns", "lockstep_guard_expiries", "lockstep_startup_timeouts"):
+        for k in ("overruns", "lockstep_guard_expiries", "lockstep_startup_timeouts", "lockstep_dropped"):
             out[k] = sum(s.get(k, 0) for s in per)
         # Overruns are counted per shard tick: the fraction of all ticks, as one sim would count it.
         out["overrun_ticks_all_shards"] = sum(s.get("ticks", 0) for s in per)

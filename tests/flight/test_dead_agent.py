@@ -1,0 +1,61 @@
+"""An agent process that dies of an error in lockstep (not a scripted kill): the vehicles' barrier and the
+radio stop waiting for it after a few guards (autopilot_sim ``lockstep_drop_after``, mesh
+``drop_after_guards``), so the rest of the swarm flies on at lockstep pace instead of waiting out a guard
+every period. Checked on the traces: the number of guard expiries, not the wall time."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from uavlink.flight.mission import MISSIONS_DIR
+
+pytestmark = pytest.mark.slow
+_BASE = 30000 + (os.getpid() % 20) * 300
+
+
+def _agent_pid(uav: int, mesh_base: int) -> int | None:
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if (b"uavlink.flight.agent_process" in argv and b"--uav" in argv and argv[argv.index(b"--uav") + 1] ==
+                str(uav).encode() and str(mesh_base).encode() in argv):
+            return int(d.name)
+    return None
+
+
+def test_the_swarm_flies_on_when_an_agent_process_dies(tmp_path, standin_actor):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "uavlink", "launch", str(MISSIONS_DIR / "relay_3x6.toml"), "--lockstep",
+           "--duration", "8", "--out", str(out), "--checkpoint", str(standin_actor), "--port-base", str(_BASE),
+           "--agents-per-process", "1"]
+    p = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    lines = []
+    for line in p.stderr:
+        lines.append(line)
+        if "stage mission" in line:
+            break
+    pid = _agent_pid(2, _BASE + 2100)
+    assert pid is not None, "".join(lines)
+    os.kill(pid, signal.SIGKILL)      # a crash: no landing, no goodbye
+    rc = p.wait(300)
+    err = "".join(lines) + p.stderr.read()
+    assert rc == 4, err[-3000:]                                 # the launch says an agent failed
+    assert "agent 2 exited with -9" in err
+    host = json.loads((out / "host.json").read_text())
+    assert host["ended"] == "finished"
+    st = host["sim_stats"]
+    # Without the rule every period after the crash waits out the 2 s guard: about 40+ expiries here.
+    assert st["lockstep_dropped"] == 1 and st["lockstep_guard_expiries"] <= 3, st
+    assert host["radio_guard_expiries"] <= 3 and host["radio_dropped_silent"] <= 1
+    s = json.loads((out / "summary.json").read_text())
+    assert s["steps"] == 80
+    assert [a["finished"] for a in s["agents"] if a["uav"] != 2] == [True, True]
