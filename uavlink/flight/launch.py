@@ -697,7 +697,7 @@ def register(sub: Any) -> None:
                         "core left after the host, but at least 4 agents per process when there are that many")
     p.add_argument("--sim-processes", type=int, default=0,
                    help="run the vehicles in this many processes of their own (0: in the host process, beside the "
-                        "world and the radio; README: Flying large swarms)")
+                        "world and the radio; README: Vehicles in their own processes)")
     p.add_argument("--checkpoint", default=None,
                    help="exported actor to fly (default: the mission's checkpoint key)")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
