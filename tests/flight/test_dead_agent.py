@@ -5,14 +5,13 @@ every period. Checked on the traces: the number of guard expiries, not the wall 
 import json
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from uavlink.flight.mission import MISSIONS_DIR
+
+from launchproc import LaunchProcess
 
 pytestmark = pytest.mark.slow
 _BASE = 30000 + (os.getpid() % 20) * 300
@@ -34,20 +33,13 @@ def _agent_pid(uav: int, mesh_base: int) -> int | None:
 
 def test_the_swarm_flies_on_when_an_agent_process_dies(tmp_path, standin_actor):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "uavlink", "launch", str(MISSIONS_DIR / "relay_3x6.toml"), "--lockstep",
-           "--duration", "8", "--out", str(out), "--checkpoint", str(standin_actor), "--port-base", str(_BASE),
-           "--agents-per-process", "1"]
-    p = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
-    lines = []
-    for line in p.stderr:
-        lines.append(line)
-        if "stage mission" in line:
-            break
+    launch = LaunchProcess([MISSIONS_DIR / "relay_3x6.toml", "--lockstep", "--duration", "8", "--out", out,
+                            "--checkpoint", standin_actor, "--port-base", _BASE, "--agents-per-process", "1"])
+    launch.wait_for("stage mission")
     pid = _agent_pid(2, _BASE + 2100)
-    assert pid is not None, "".join(lines)
+    assert pid is not None, "".join(launch.lines)
     os.kill(pid, signal.SIGKILL)      # a crash: no landing, no goodbye
-    rc = p.wait(300)
-    err = "".join(lines) + p.stderr.read()
+    rc, err = launch.finish(300)
     assert rc == 4, err[-3000:]                                 # the launch says an agent failed
     assert "agent 2 exited with -9" in err
     host = json.loads((out / "host.json").read_text())

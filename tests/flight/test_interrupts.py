@@ -2,11 +2,7 @@
 lockstep flight at each stage; the exit code is 130 whenever the interrupt lands."""
 import json
 import os
-import queue
 import signal
-import subprocess
-import sys
-import threading
 import time
 
 import pytest
@@ -14,49 +10,18 @@ import pytest
 from uavlink.flight.launch import EXIT_INTERRUPTED, LANDING_NOTICE
 from uavlink.flight.mission import MISSIONS_DIR
 
+from launchproc import LaunchProcess
+
 pytestmark = pytest.mark.slow
 _BASE = 43000 + (os.getpid() % 20) * 400
 
 
-class Launch:
-    """`uavlink launch --lockstep` in a subprocess, its stderr read line by line."""
+class Launch(LaunchProcess):
+    """`uavlink launch --lockstep` of relay_3x6."""
 
     def __init__(self, out, actor, slot, duration=30.0):
-        cmd = [sys.executable, "-m", "uavlink", "launch", str(MISSIONS_DIR / "relay_3x6.toml"), "--lockstep",
-               "--duration", str(duration), "--out", str(out), "--checkpoint", str(actor), "--port-base",
-               str(_BASE + 100 * slot), "--agents-per-process", "3"]
-        self.p = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        self._q: queue.Queue = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self):
-        for line in self.p.stderr:
-            self._q.put(line)
-        self._q.put(None)
-
-    def wait_for(self, text, timeout_s=120.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                line = self._q.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            if line is None:
-                break
-            self.lines.append(line)
-            if text in line:
-                return
-        raise AssertionError(f"never saw {text!r}; stderr so far:\n{''.join(self.lines)[-3000:]}")
-
-    def finish(self, timeout_s=120.0):
-        rc = self.p.wait(timeout_s)
-        while True:
-            line = self._q.get(timeout=5)
-            if line is None:
-                break
-            self.lines.append(line)
-        return rc, "".join(self.lines)
+        super().__init__([MISSIONS_DIR / "relay_3x6.toml", "--lockstep", "--duration", duration, "--out", out,
+                          "--checkpoint", actor, "--port-base", _BASE + 100 * slot, "--agents-per-process", "3"])
 
 
 def _no_noise(out, err):

@@ -4,13 +4,10 @@ then assertions on both sides' traces, on the merged run, and on what each side 
 is missing, wrong or lost."""
 import json
 import os
-import queue
 import signal
 import stat
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -21,55 +18,18 @@ from uavlink.flight.mission import MISSIONS_DIR
 from uavlink.flight.traces import read_tlog
 from uavlink.flight.watchdog import AgentWatch
 
+from launchproc import LaunchProcess
+
 _BASE = 56000 + (os.getpid() % 20) * 200
 MISSION = str(MISSIONS_DIR / "relay_3x6.toml")
 
 
-class Side:
-    """One launcher of a split launch in a subprocess, its stderr read line by line."""
+class Side(LaunchProcess):
+    """One launcher of a split launch."""
 
     def __init__(self, role_args, out, actor, slot, duration, extra=()):
-        cmd = [sys.executable, "-m", "uavlink", "launch", MISSION, "--lockstep", "--duration", str(duration),
-               "--out", str(out), "--checkpoint", str(actor), "--port-base", str(_BASE + 10 * slot),
-               *role_args, *extra]
-        self.p = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        self._q: queue.Queue = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self):
-        for line in self.p.stderr:
-            self._q.put(line)
-        self._q.put(None)
-
-    def wait_for(self, text, timeout_s=120.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                line = self._q.get(timeout=0.05)
-            except queue.Empty:
-                if self.p.poll() is not None and self._q.empty():
-                    break
-                continue
-            if line is None:
-                break
-            self.lines.append(line)
-            if text in line:
-                return
-        raise AssertionError(f"never saw {text!r}; stderr so far:\n{''.join(self.lines)[-3000:]}")
-
-    def finish(self, timeout_s=180.0):
-        try:
-            rc = self.p.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            raise
-        while True:
-            line = self._q.get(timeout=5)
-            if line is None:
-                break
-            self.lines.append(line)
-        return rc, "".join(self.lines)
+        super().__init__([MISSION, "--lockstep", "--duration", duration, "--out", out, "--checkpoint", actor,
+                          "--port-base", _BASE + 10 * slot, *role_args, *extra])
 
 
 def vehicles(out, actor, slot, duration=5.0, extra=()):
@@ -324,7 +284,8 @@ def test_ctrl_c_on_the_vehicle_side_lands_both_sides(tmp_path, standin_actor):
     assert rc_v == EXIT_INTERRUPTED and "interrupted: landing" in err_v, err_v[-3000:]
     assert rc_a == 0, err_a[-3000:]
     s = json.loads((tmp_path / "v" / "summary.json").read_text())
-    assert s["interrupted"] and 0 < s["steps"] < 300
+    # "stage mission" is printed as the mission phase begins: a Ctrl-C right then can end it at step 0
+    assert s["interrupted"] and s["steps"] < 300
     host = json.loads((tmp_path / "v" / "host.json").read_text())
     assert host["ended"] in ("finished", "interrupted_on_ground") and not any(x["armed"] for x in host["vehicles"])
     for i in range(3):
