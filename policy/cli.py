@@ -253,7 +253,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                           "config.json, progress.csv, tb/ and checkpoints/ (latest.pt, and one "
                                           "per checkpoint_every updates). Ctrl-C saves a checkpoint and says where.")
     p.add_argument("--preset", choices=PRESETS, default="ours",
-                   help="method: ours (dual attention + messages), mappo (MLP actor), central (joint actor), "
+                   help="method: ours (dual attention + messages), mappo (MLP actor), central (one policy over the full state, joint PPO ratio), "
                         "nocomm (no messages), meanpool (mean pooling instead of attention)")
     p.add_argument("--num-uavs", type=_positive_int, default=5, metavar="M", help="number of UAVs")
     p.add_argument("--num-nodes", type=_positive_int, default=10, metavar="N", help="number of ground nodes")

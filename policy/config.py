@@ -112,7 +112,7 @@ class TrainConfig:
 
     # --- actor ----------------------------------------------------------------------
     actor: str = "attention"
-    """'attention' (the paper's dual-attention actor), 'mlp' (MAPPO: MLP over the padded local obs) or 'joint' (central)."""
+    """'attention' (the paper's dual-attention actor), 'mlp' (MAPPO: MLP over the padded local obs) or 'joint' (a joint MLP over all M observations; --set actor=joint with preset 'central')."""
     d_model: int = 64
     """d: the size of h^(k) and so of each message; h^a and E^agg have d/2 each, so h^(0) = [h^a; E^agg] has d."""
     entity_agg: str = "attention"

@@ -7,8 +7,13 @@
 * ``mappo``    Yu et al. 2022, "The Surprising Effectiveness of PPO in Cooperative
                Multi-Agent Games": a shared MLP actor over the padded local observation,
                no messages, a centralized critic, and MAPPO's hyperparameters.
-* ``central``  single-agent PPO over the joint observation and the joint action
-               (one importance ratio), for a fixed M.
+* ``central``  one policy over the full state, trained as single-agent PPO on the
+               joint action (one importance ratio); meant for UC+FO, where it sees
+               everything. Its network is the attention actor without messages: each
+               UAV's action comes from attention over every node and every other UAV,
+               with the weights shared across UAVs, so it is permutation-equivariant.
+               ``--set actor=joint`` is the first version's joint MLP over the
+               concatenated observations (results/README.md: it stayed at 0.31).
 """
 from __future__ import annotations
 
@@ -51,7 +56,11 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
     "nocomm": dict(actor="attention", entity_agg="attention", num_rounds=0),
     "meanpool": dict(actor="attention", entity_agg="mean", num_rounds=1, update_fn="gru"),
     "mappo": MAPPO_HPARAMS,
-    "central": dict(actor="joint", joint_ratio=True, mlp_hidden=256, mlp_layers=2, num_rounds=0),
+    # The attention network, not a joint MLP: a joint MLP over the 5 concatenated observations reached
+    # 0.314 at 2e6 steps (UC+FO, below the greedy heuristic's 0.611), this one 0.587 at 1e6 (seed 1;
+    # results/README.md). mlp_* are kept for --set actor=joint.
+    "central": dict(actor="attention", entity_agg="attention", num_rounds=0, joint_ratio=True, mlp_hidden=256,
+                    mlp_layers=2),
 }
 assert set(PRESET_VALUES) == set(PRESETS)
 

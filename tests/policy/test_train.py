@@ -171,8 +171,8 @@ def test_exported_actor_matches_checkpoint_without_policy_import(trained, tmp_pa
     torch.testing.assert_close(torch.load(tmp_path / "out.pt"), expected, rtol=1e-5, atol=1e-5)
 
 
-def test_central_preset_cannot_export(tmp_path):
-    cfg = make_config("central", num_uavs=2, num_nodes=2, total_steps=64, num_envs=2, num_steps=32,
+def test_a_joint_actor_cannot_export(tmp_path):
+    cfg = make_config("central", actor="joint", num_uavs=2, num_nodes=2, total_steps=64, num_envs=2, num_steps=32,
                       num_minibatches=1, update_epochs=1, progress=False, out_dir=str(tmp_path), torch_threads=1)
     r = train(cfg)
     with pytest.raises(ExportError, match="joint"):
@@ -181,13 +181,13 @@ def test_central_preset_cannot_export(tmp_path):
         evaluate(r.checkpoint, episodes=1, num_uavs=3, milp=False)
 
 
-@pytest.mark.parametrize("preset", ["nocomm", "meanpool", "mappo"])
+@pytest.mark.parametrize("preset", ["nocomm", "meanpool", "mappo", "central"])
 def test_every_preset_trains_one_update(preset, tmp_path):
     cfg = make_config(preset, num_uavs=2, num_nodes=3, total_steps=64, num_envs=2, num_steps=32,
                       num_minibatches=1, update_epochs=1, progress=False, out_dir=str(tmp_path), torch_threads=1)
     r = train(cfg)
     ev = evaluate(r.checkpoint, episodes=2, milp=False)
-    if preset in ("nocomm", "mappo"):
+    if preset in ("nocomm", "mappo", "central"):
         assert ev["comm_bytes_per_step"] == 0.0
     else:
         assert ev["comm_bytes_per_step"] == pytest.approx((4 * 64 + 8) * ev["mean_degree"] * 2)   # h and the position (SPEC 3)
