@@ -31,6 +31,9 @@ def _one_line(err: str) -> str:
     (["--speedup", "-2"], "--speedup must be a positive number (1 = real time), got -2"),
     (["--speedup", "0"], "--speedup must be a positive number (1 = real time), got 0"),
     (["--agents-per-process", "0"], "--agents-per-process must be >= 1"),
+    (["--sim-processes", "-1"], "--sim-processes must be a whole number in 0..64"),
+    (["--agents-only", "--vehicles-at", "127.0.0.1", "--mesh-key-file", "k", "--sim-processes", "2"],
+     "--sim-processes belongs to the vehicle side"),
 ])
 def test_launch_rejects_bad_options_up_front(args, says, tmp_path, capsys):
     assert main(["launch", *args, "--out", str(tmp_path / "run")]) == 2

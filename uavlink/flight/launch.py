@@ -283,6 +283,8 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
     problem = (check_args(duration_s, speedup, agents_per_process, port_base, peer_timeout_s, connect_timeout_s,
                           sim_processes)
                or check_split(role, bind, agents_at, vehicles_at, mesh_key_file, backend))
+    if not problem and role == "agents" and sim_processes:
+        problem = "--sim-processes belongs to the vehicle side (--vehicles-only, or a launch of both)"
     if problem:
         print(f"uavlink launch: {problem}", file=err)
         return 2

@@ -29,7 +29,6 @@ so the host runs the same code with either.
 """
 from __future__ import annotations
 
-import os
 import signal
 import socket
 import subprocess
