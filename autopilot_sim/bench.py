@@ -22,7 +22,10 @@ lockstep run sends to P + 2000 + i and listens on P + 3000 + i
 (``--port-base P``, default 47000). A taken port is named, with the
 option that moves them, and the exit code is 2.
 
-Usage: ``autopilot-sim bench [--counts 100,200,254] [--seconds 5] [--json]``
+``--processes K`` splits each count over K concurrent processes (vehicle i keeps its ports and id), as
+``uavlink launch --sim-processes K`` does, and reports the whole swarm's figures.
+
+Usage: ``autopilot-sim bench [--counts 100,200,254] [--seconds 5] [--processes K] [--json]``
 (or ``python -m autopilot_sim.bench ...``).
 """
 
@@ -90,9 +93,11 @@ def _take_off_all(sim: AutopilotSim) -> None:
 
 
 def bench_realtime(count: int, seconds: float = 5.0, port_base: int = DEFAULT_PORT_BASE,
-                   flying: bool = True) -> dict:
-    """One real-time run of ``count`` vehicles in this process (see the module docstring)."""
-    cfg = SimConfig(count=count, listen_base_port=port_base + 1000, remote_base_port=port_base)
+                   flying: bool = True, first_index: int = 0) -> dict:
+    """One real-time run of ``count`` vehicles in this process (see the module docstring); ``first_index``:
+    this process holds vehicles first_index .. first_index + count - 1 of a larger swarm."""
+    cfg = SimConfig(count=count, first_index=first_index, listen_base_port=port_base + 1000,
+                    remote_base_port=port_base)
     load0 = _load_1m()
     rss0 = _rss_bytes()
     sim = AutopilotSim(cfg)
@@ -159,22 +164,64 @@ def bench_lockstep(count: int = 5, sim_seconds: float = 30.0, port_base: int = D
             "guard_expiries": sim.stats.lockstep_guard_expiries}
 
 
+def _child_cmd(count: int, seconds: float, port_base: int, flying: bool, first: int = 0) -> List[str]:
+    return ([sys.executable, "-m", "autopilot_sim.bench", "--one", str(count), "--first", str(first),
+             "--seconds", str(seconds), "--port-base", str(port_base)] + ([] if flying else ["--on-ground"]))
+
+
+def _child_result(count: int, returncode: int, stdout: str, stderr: str) -> dict:
+    if returncode == 2:
+        raise BenchPortError(stderr.strip().splitlines()[-1] if stderr.strip() else "port taken")
+    if returncode != 0:
+        raise RuntimeError(f"bench child for {count} vehicles failed (exit {returncode}):\n{stderr[-2000:]}")
+    return json.loads(stdout)
+
+
 def _run_child(count: int, seconds: float, port_base: int, flying: bool) -> dict:
-    cmd = [sys.executable, "-m", "autopilot_sim.bench", "--one", str(count), "--seconds", str(seconds),
-           "--port-base", str(port_base)] + ([] if flying else ["--on-ground"])
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120 + 4 * seconds)
-    if r.returncode == 2:
-        raise BenchPortError(r.stderr.strip().splitlines()[-1] if r.stderr.strip() else "port taken")
-    if r.returncode != 0:
-        raise RuntimeError(f"bench child for {count} vehicles failed (exit {r.returncode}):\n{r.stderr[-2000:]}")
-    return json.loads(r.stdout)
+    r = subprocess.run(_child_cmd(count, seconds, port_base, flying), capture_output=True, text=True,
+                       timeout=120 + 4 * seconds)
+    return _child_result(count, r.returncode, r.stdout, r.stderr)
+
+
+def _run_sharded(count: int, processes: int, seconds: float, port_base: int, flying: bool) -> dict:
+    """``count`` vehicles split over ``processes`` concurrent processes, as ``uavlink launch
+    --sim-processes`` splits them; the figures are the whole swarm's (overruns over every process' ticks,
+    the worst p99, the summed CPU)."""
+    base, extra = divmod(count, processes)
+    ranges, first = [], 0
+    for k in range(min(processes, count)):
+        n = base + (1 if k < extra else 0)
+        ranges.append((first, n))
+        first += n
+    procs = [subprocess.Popen(_child_cmd(n, seconds, port_base, flying, a), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for a, n in ranges]
+    parts = []
+    for (a, n), pr in zip(ranges, procs):
+        out, err = pr.communicate(timeout=120 + 4 * seconds)
+        parts.append(_child_result(n, pr.returncode, out, err))
+    ticks, over = sum(r["ticks"] for r in parts), sum(r["overruns"] for r in parts)
+    cpu = sum(r["cpu_s_per_wall_s"] for r in parts)
+    return {
+        "vehicles": count, "processes": len(parts), "flying": sum(r["flying"] for r in parts),
+        "wall_s": max(r["wall_s"] for r in parts), "sim_s": min(r["sim_s"] for r in parts),
+        "ticks": ticks, "overruns": over, "overrun_pct": round(100.0 * over / max(1, ticks), 2),
+        "p99_lateness_ms": max(r["p99_lateness_ms"] for r in parts),
+        "max_lateness_ms": max(r["max_lateness_ms"] for r in parts),
+        "cpu_s_per_wall_s": round(cpu, 3), "cpu_ms_per_vehicle_per_s": round(cpu / count * 1e3, 3),
+        "rss_kib_per_vehicle": round(sum(r["rss_kib_per_vehicle"] * r["vehicles"] for r in parts) / count, 1),
+        "msgs_per_s": sum(r["msgs_per_s"] for r in parts),
+        "load_1m_before": parts[0]["load_1m_before"], "load_1m_after": _load_1m(),
+        "real_time": over < 0.01 * max(1, ticks), "per_process": parts,
+    }
 
 
 def _table(rt: List[dict]) -> str:
     rows = ["| vehicles | physics ticks overrun | p99 tick lateness | CPU per vehicle | memory per vehicle "
             "| load (1 min) | real time? |", "|---|---|---|---|---|---|---|"]
     for r in rt:
-        rows.append(f"| {r['vehicles']} | {r['overrun_pct']:g} % | {r['p99_lateness_ms']:g} ms "
+        procs = r.get("processes", 1)
+        what = f"{r['vehicles']}" + (f" in {procs} processes" if procs > 1 else "")
+        rows.append(f"| {what} | {r['overrun_pct']:g} % | {r['p99_lateness_ms']:g} ms "
                     f"| {r['cpu_ms_per_vehicle_per_s']:.2f} ms/s | {r['rss_kib_per_vehicle']:g} KiB "
                     f"| {r['load_1m_before']} -> {r['load_1m_after']} | {'yes' if r['real_time'] else 'no'} |")
     return "\n".join(rows)
@@ -190,15 +237,21 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--port-base", type=int, default=DEFAULT_PORT_BASE,
                    help=f"benchmark ports P..P+{3000 + MAX_COUNT - 1} (default {DEFAULT_PORT_BASE})")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--processes", type=int, default=1,
+                   help="split each count over this many processes (as `uavlink launch --sim-processes` does)")
     p.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # child: one count, JSON out
+    p.add_argument("--first", type=int, default=0, help=argparse.SUPPRESS)  # child: its first vehicle index
     a = p.parse_args(argv)
     if not 1024 <= a.port_base <= 65535 - 3000 - MAX_COUNT:
         p.error(f"--port-base must be in 1024..{65535 - 3000 - MAX_COUNT}, got {a.port_base}")
     if not (a.seconds > 0):
         p.error("--seconds must be > 0")
+    if not 1 <= a.processes <= 64:
+        p.error(f"--processes must be in 1..64, got {a.processes}")
     try:
         if a.one is not None:
-            print(json.dumps(bench_realtime(a.one, a.seconds, a.port_base, flying=not a.on_ground)))
+            print(json.dumps(bench_realtime(a.one, a.seconds, a.port_base, flying=not a.on_ground,
+                                            first_index=a.first)))
             return 0
         try:
             counts = [int(x) for x in a.counts.split(",") if x.strip()]
@@ -207,10 +260,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         if not counts or min(counts) < 1 or max(counts) > MAX_COUNT:
             p.error(f"--counts needs integers in 1..{MAX_COUNT}")
         out = {"cpu_count": os.cpu_count(), "load_1m_start": _load_1m(), "flying": not a.on_ground,
-               "seconds": a.seconds}
+               "seconds": a.seconds, "processes": a.processes}
         rt = []
         for n in counts:
-            r = _run_child(n, a.seconds, a.port_base, not a.on_ground)
+            r = (_run_child(n, a.seconds, a.port_base, not a.on_ground) if a.processes == 1 else
+                 _run_sharded(n, a.processes, a.seconds, a.port_base, not a.on_ground))
             rt.append(r)
             if not a.json:
                 print(json.dumps(r), file=sys.stderr)
