@@ -45,9 +45,11 @@ def test_the_swarm_flies_on_when_an_agent_process_dies(tmp_path, standin_actor):
     host = json.loads((out / "host.json").read_text())
     assert host["ended"] == "finished"
     st = host["sim_stats"]
-    # Without the rule every period after the crash waits out the 2 s guard: about 40+ expiries here.
-    assert st["lockstep_dropped"] == 1 and st["lockstep_guard_expiries"] <= 3, st
-    assert host["radio_guard_expiries"] <= 3 and host["radio_dropped_silent"] <= 1
+    # Without the rule every period after the crash waits out the 2 s guard: about 80 expiries here (the
+    # crash comes at the mission's start). With it: the 3 before the drop, and at most a few more from
+    # the hand-offs of the landings (an agent that exits before the host exempts its landed vehicle).
+    assert st["lockstep_dropped"] == 1 and st["lockstep_guard_expiries"] <= 10, st
+    assert host["radio_guard_expiries"] <= 10 and host["radio_dropped_silent"] <= 1
     s = json.loads((out / "summary.json").read_text())
     assert s["steps"] == 80
     assert [a["finished"] for a in s["agents"] if a["uav"] != 2] == [True, True]
