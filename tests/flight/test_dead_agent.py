@@ -46,8 +46,8 @@ def test_the_swarm_flies_on_when_an_agent_process_dies(tmp_path, standin_actor):
     assert host["ended"] == "finished"
     st = host["sim_stats"]
     # Without the rule every period after the crash waits out the 2 s guard: about 80 expiries here (the
-    # crash comes at the mission's start). With it: the 3 before the drop, and at most a few more from
-    # the hand-offs of the landings (an agent that exits before the host exempts its landed vehicle).
+    # crash comes at the mission's start). With it: the 3 before the drop, and maybe one or two more: the
+    # radio's own 3 guards hold the other agents' setpoints, and they can lag the barrier's by a period.
     assert st["lockstep_dropped"] == 1 and st["lockstep_guard_expiries"] <= 10, st
     assert host["radio_guard_expiries"] <= 10 and host["radio_dropped_silent"] <= 1
     s = json.loads((out / "summary.json").read_text())
