@@ -42,7 +42,7 @@ from typing import List, Optional
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .params import SimConfig
+from .params import SimConfig, shard_ranges
 from .server import AutopilotSim
 
 __all__ = ["bench_realtime", "bench_lockstep", "main", "BenchPortError"]
@@ -187,12 +187,7 @@ def _run_sharded(count: int, processes: int, seconds: float, port_base: int, fly
     """``count`` vehicles split over ``processes`` concurrent processes, as ``uavlink launch
     --sim-processes`` splits them; the figures are the whole swarm's (overruns over every process' ticks,
     the worst p99, the summed CPU)."""
-    base, extra = divmod(count, processes)
-    ranges, first = [], 0
-    for k in range(min(processes, count)):
-        n = base + (1 if k < extra else 0)
-        ranges.append((first, n))
-        first += n
+    ranges = [(a, end - a) for a, end in shard_ranges(count, processes)]
     procs = [subprocess.Popen(_child_cmd(n, seconds, port_base, flying, a), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for a, n in ranges]
     parts = []

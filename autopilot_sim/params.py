@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 __all__ = [
     "VehicleConfig",
@@ -389,3 +389,17 @@ class SimConfig:
     @property
     def physics_dt_s(self) -> float:
         return 1.0 / self.vehicle.physics_rate_hz
+
+
+def shard_ranges(count: int, processes: int) -> List[Tuple[int, int]]:
+    """Contiguous [first, end) ranges of near-equal size, one per process (fewer when count < processes)."""
+    if count < 1 or processes < 1:
+        raise ValueError(f"need count >= 1 and processes >= 1, got {count} and {processes}")
+    k = min(count, processes)
+    base, extra = divmod(count, k)
+    out, first = [], 0
+    for j in range(k):
+        n = base + (1 if j < extra else 0)
+        out.append((first, first + n))
+        first += n
+    return out

@@ -39,24 +39,14 @@ from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection, wait
 from typing import Any, Callable
 
+from autopilot_sim.params import shard_ranges
+
+__all__ = ["ShardedSim", "shard_ranges", "shard_main"]
+
 #: Shard -> host messages (pickled tuples, multiprocessing.connection framing over a socketpair):
 #: ("ready", epoch_unix_s) | ("period", n, sim_time_s, rows) | ("error", text) | ("final", summary).
 #: Host -> shard: ("go", start_monotonic_s) | ("kill", local_i) | ("exempt", local_i) | ("stop",).
 _STARTUP_TIMEOUT_S = 60.0
-
-
-def shard_ranges(count: int, processes: int) -> list[tuple[int, int]]:
-    """Contiguous [first, end) ranges of near-equal size, one per process (fewer when count < processes)."""
-    if count < 1 or processes < 1:
-        raise ValueError(f"need count >= 1 and processes >= 1, got {count} and {processes}")
-    k = min(count, processes)
-    base, extra = divmod(count, k)
-    out, first = [], 0
-    for j in range(k):
-        n = base + (1 if j < extra else 0)
-        out.append((first, first + n))
-        first += n
-    return out
 
 
 def _row(v: Any) -> tuple:
