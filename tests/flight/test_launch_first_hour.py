@@ -126,25 +126,33 @@ def test_every_option_has_help_text(command):
     assert not missing, f"{' '.join(command)}: no help for {missing}"
 
 
+def _help_text(parser, *words):
+    """What ``prog WORDS --help`` prints, from the parser itself (print_help writes format_help)."""
+    sub = parser
+    for word in words:
+        sub = next(a for a in sub._actions if a.__class__.__name__ == "_SubParsersAction").choices[word]
+    return sub.format_help()
+
+
 def test_help_shows_defaults_and_no_markup():
-    def help_of(*words):
-        r = subprocess.run([sys.executable, "-m", "uavlink", *words, "--help"], capture_output=True, text=True,
-                           timeout=60)
-        assert r.returncode == 0
-        return r.stdout
-    assert "(default: 50)" in help_of("eval")
-    train = help_of("train")
+    # One real `--help` through the module entry point; the rest from the same parsers in-process
+    # (each subprocess pays about 4 s of imports, and they made this the slowest test of the file).
+    r = subprocess.run([sys.executable, "-m", "uavlink", "train", "--help"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0
+    train = r.stdout
+    assert train == _help_text(build_parser(), "train")
     for opt in ("--num-uavs M", "--comm {uc,rc}", "--obs {fo,po}"):
         assert opt in train
     assert "(default: 5)" in train and "(default: rc)" in train and "(default: po)" in train
-    launch = help_of("launch")
+    assert "(default: 50)" in _help_text(build_parser(), "eval")
+    launch = _help_text(build_parser(), "launch")
     assert "--quiet" in launch and "(default: auto)" in launch and "--force" in launch   # --agents-per-process
     for words in (("bench",), ("bench", "env"), ("bench", "train"), ("bench", "flight")):
-        text = help_of(*words)
+        text = _help_text(build_parser(), *words)
         assert "``" not in text and "**" not in text, words
-    r = subprocess.run([sys.executable, "-m", "autopilot_sim.cli", "--help"], capture_output=True, text=True,
-                       timeout=60)
-    assert r.returncode == 0 and "autopilot-sim bench" in r.stdout
+    from autopilot_sim.cli import build_parser as sim_parser
+    assert "autopilot-sim bench" in sim_parser().format_help()
 
 
 def test_progress_line_is_labelled_with_step_total_and_eta():
