@@ -191,6 +191,41 @@ def raw_log_std(init_log_std: float, bounded: bool, lo: float, hi: float) -> flo
     return math.log(frac / (1.0 - frac))
 
 
+class EntitySelfAttention(nn.Module):
+    """One layer of self-attention among the entities that one UAV senses, before the agent-entity
+    attention pools them (an option, ``entity_layers``; not in the paper).
+
+    The paper's pooling scores each entity on its own features and the UAV's state, so the summary is a
+    weighted mean whose weights cannot depend on where the *other* entities are. That is enough for a
+    centroid, not for "the densest group of my nodes" or "the nodes no nearer UAV serves", which need
+    entity-entity relations. This layer gives every entity embedding a view of the others (a residual
+    attention step, then a residual ReLU MLP), as the entity encoders of Baker et al. 2020 do."""
+
+    def __init__(self, d: int, generator: Optional[torch.Generator]) -> None:
+        super().__init__()
+        self.wq = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
+        self.wk = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
+        self.wv = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
+        self.wo = init_linear(nn.Linear(d, d), 1.0, generator)
+        self.ff = MLP1(d, 2 * d, d, generator)
+
+    def forward(self, e: Tensor, owner: Tensor, slot: Tensor, mask: Tensor) -> Tensor:
+        """e [S, d]: the sensed entities' embeddings, entity s in slot slot[s] of UAV row owner[s];
+        mask [A, W] bool, the sensed slots -> [S, d]. Only the attention itself runs padded (per UAV
+        row); the projections and the MLP run on the S sensed entities, as f_e does."""
+        d = e.shape[-1]
+        qkv = torch.cat([self.wq(e), self.wk(e), self.wv(e)], dim=-1)
+        pad = torch.zeros(mask.shape[0], mask.shape[1], 3 * d, dtype=e.dtype, device=e.device).index_put(
+            (owner, slot), qkv)
+        q, k, v = pad[..., :d], pad[..., d:2 * d], pad[..., 2 * d:]
+        scores = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(d))
+        keys = mask.unsqueeze(-2)
+        scores = scores.masked_fill(~keys, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
+        att = torch.softmax(scores, dim=-1) * keys.to(e.dtype)
+        e = e + self.wo(torch.matmul(att, v)[owner, slot])
+        return e + self.ff(e)
+
+
 class DualAttentionActor(nn.Module):
     """The paper's actor; also the 'nocomm' (num_rounds = 0) and 'meanpool' (mean over sensed entities) variants."""
 
@@ -211,7 +246,7 @@ class DualAttentionActor(nn.Module):
                  max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
                  generator: Optional[torch.Generator] = None, config_json: str = "{}", uav_entities: bool = False,
                  message_pos: bool = False, bounded_std: bool = False, log_std_min: float = -3.0,
-                 log_std_max: float = -0.25, sensing_radius_m: float = 30.0) -> None:
+                 log_std_max: float = -0.25, sensing_radius_m: float = 30.0, entity_layers: int = 0) -> None:
         super().__init__()
         if d_model % 2:
             raise ValueError(f"d_model must be even, got {d_model}")
@@ -240,6 +275,8 @@ class DualAttentionActor(nn.Module):
         self.log_std = nn.Parameter(torch.full((2,), raw))
         # Created last, so that a node-only actor draws exactly the first version's initial weights.
         self.f_u = MLP1(UAV_DIM, half, half, generator) if uav_entities else nn.Identity()
+        # After f_u for the same reason: with entity_layers = 0 nothing is drawn and the state dict is unchanged.
+        self.entity_attn = nn.ModuleList([EntitySelfAttention(half, generator) for _ in range(int(entity_layers))])
 
     @torch.jit.export
     def action_log_std(self) -> Tensor:
@@ -274,8 +311,10 @@ class DualAttentionActor(nn.Module):
             slot = torch.cat([slot, uidx[:, 1] + n])
             mask = torch.cat([mask, umask], dim=-1)
             width = n + k
-        v = self.w_v(e)
         a = ha.shape[0]
+        for layer in self.entity_attn:
+            e = layer(e, owner, slot, mask)
+        v = self.w_v(e)
         if self.mean_pool:
             count = mask.sum(-1, keepdim=True).clamp(min=1).to(v.dtype)
             agg = torch.zeros(a, v.shape[-1], dtype=v.dtype, device=v.device).index_add(0, owner, v) / count
@@ -507,7 +546,7 @@ def build_actor(cfg, max_force_n: float, generator: Optional[torch.Generator] = 
         return DualAttentionActor(cfg.d_model, cfg.num_rounds, cfg.update_fn, cfg.entity_agg, max_force_n,
                                   cfg.init_log_std, cfg.head_gain, generator, cfg.to_json(),
                                   uav_entities=cfg.uav_entities, message_pos=cfg.message_pos,
-                                  sensing_radius_m=sensing_radius_m, **std)
+                                  sensing_radius_m=sensing_radius_m, entity_layers=cfg.entity_layers, **std)
     if cfg.actor == "mlp":
         return MLPActor(cfg.num_nodes, cfg.mlp_hidden, cfg.mlp_layers, cfg.feature_norm, max_force_n,
                         cfg.init_log_std, cfg.head_gain, generator, cfg.to_json(), num_uavs=cfg.num_uavs,

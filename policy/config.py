@@ -119,6 +119,9 @@ class TrainConfig:
     """'attention' (agent-entity scaled dot-product attention) or 'mean' (mean pooling, preset 'meanpool')."""
     num_rounds: int = 1
     """K, rounds of neighbour self-attention; 0 means no messages (preset 'nocomm')."""
+    entity_layers: int = 0
+    """Layers of self-attention among each UAV's sensed entities before the agent-entity attention
+    (policy.actor.EntitySelfAttention); 0 is the paper's actor. Attention actors only."""
     update_fn: str = "gru"
     """f_upd: 'gru' (a GRUCell) or 'mlp' (one-hidden-layer ReLU MLP over [h; m])."""
     mlp_hidden: int = 64
@@ -196,8 +199,10 @@ class TrainConfig:
                 raise bad(name, "must be an integer >= 1")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise bad("seed", "must be an integer >= 0")
-        if isinstance(self.num_rounds, bool) or not isinstance(self.num_rounds, int) or self.num_rounds < 0:
-            raise bad("num_rounds", "must be an integer >= 0")
+        for name in ("num_rounds", "entity_layers"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise bad(name, "must be an integer >= 0")
         if self.d_model % 2:
             raise bad("d_model", "must be even (h^a and E^agg take d/2 each)")
         if self.bounded_std and not self.log_std_min < self.log_std_max:

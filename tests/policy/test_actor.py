@@ -13,6 +13,9 @@ VARIANTS = {
     "nocomm": dict(num_rounds=0, entity_agg="attention", uav_entities=True),
     "meanpool": dict(num_rounds=1, update_fn="gru", entity_agg="mean", uav_entities=True, message_pos=True),
     "nodeonly": dict(num_rounds=1, update_fn="gru", entity_agg="attention"),   # the paper's first version
+    # self-attention among the sensed entities before the pooling (entity_layers, not in the paper)
+    "entity_attn": dict(num_rounds=1, update_fn="gru", entity_agg="attention", uav_entities=True, message_pos=True,
+                        entity_layers=1),
 }
 
 
@@ -135,7 +138,7 @@ def test_permuting_nodes_changes_nothing(name):
         torch.testing.assert_close(actor(moved), actor(obs))
 
 
-@pytest.mark.parametrize("name", ["ours", "meanpool", "k2_mlp"])
+@pytest.mark.parametrize("name", ["ours", "meanpool", "k2_mlp", "entity_attn"])
 def test_non_neighbour_has_no_effect(name):
     actor = make_actor(name)
     obs = random_obs(1, 4, 6, seed=5)
@@ -169,11 +172,12 @@ def _obs_from_world(uav_xy, node_xy, p, comm, uav_vel=None):
     return world_obs(uav, uvel, node, vel, comm, p)
 
 
-def test_node_outside_sensing_radius_has_no_effect():
+@pytest.mark.parametrize("name", ["ours", "entity_attn"])
+def test_node_outside_sensing_radius_has_no_effect(name):
     """Through the world's own PO encoding: moving a node that UAV 0 and its neighbour do not sense
     leaves UAV 0's action unchanged; the far UAV 2 that senses it reacts."""
     p = WorldParams(num_uavs=3, num_nodes=3, obs="po")
-    actor = make_actor("ours").float()
+    actor = make_actor(name).float()
     uav = [[10.0, 10.0], [30.0, 10.0], [90.0, 80.0]]
     comm = torch.tensor([[[False, True, False], [True, False, False], [False, False, False]]])
     a = _obs_from_world(uav, [[15.0, 12.0], [35.0, 20.0], [90.0, 90.0]], p, comm)
@@ -185,11 +189,12 @@ def test_node_outside_sensing_radius_has_no_effect():
     assert not torch.allclose(fa[0, 2], fb[0, 2])
 
 
-def test_uav_outside_sensing_radius_has_no_effect():
+@pytest.mark.parametrize("name", ["ours", "entity_attn"])
+def test_uav_outside_sensing_radius_has_no_effect(name):
     """Through the world's own PO encoding, with no links: moving and turning UAV 2 outside r_s of UAV 0
     leaves UAV 0's action unchanged; moving it inside r_s changes it (so the test can fail)."""
     p = WorldParams(num_uavs=3, num_nodes=2, obs="po")
-    actor = make_actor("ours").float()
+    actor = make_actor(name).float()
     nodes = [[12.0, 14.0], [70.0, 70.0]]
     comm = torch.zeros(1, 3, 3, dtype=torch.bool)
     base = _obs_from_world([[10.0, 10.0], [25.0, 10.0], [80.0, 80.0]], nodes, p, comm)
@@ -221,7 +226,7 @@ def test_any_number_of_uavs(m):
     assert torch.isfinite(out).all() and (out.abs() <= actor.max_force_n).all()
 
 
-@pytest.mark.parametrize("name", ["ours", "meanpool"])
+@pytest.mark.parametrize("name", ["ours", "meanpool", "entity_attn"])
 def test_empty_sensed_set_gives_zero_summary_and_finite_gradients(name):
     actor = make_actor(name)
     obs = random_obs(2, 3, 5, seed=7)
@@ -238,6 +243,25 @@ def test_empty_sensed_set_gives_zero_summary_and_finite_gradients(name):
     grads = [p.grad for p in actor.parameters() if p.grad is not None]
     assert grads and all(torch.isfinite(g).all() for g in grads)
     assert actor.f_e.fc1.weight.grad.abs().sum() > 0  # env 1's sensed nodes still train f_e
+
+
+def test_entity_layers_zero_is_the_paper_actor_and_one_relates_the_entities():
+    """entity_layers = 0 draws exactly the paper actor's weights. With one layer, a node's contribution
+    depends on where the other sensed nodes are: moving node 1 changes node 0's embedding after the layer,
+    which the paper's pooling (each entity scored on its own) never does."""
+    g0, g1 = torch.Generator().manual_seed(0), torch.Generator().manual_seed(0)
+    paper = DualAttentionActor(64, generator=g0, **VARIANTS["ours"])
+    zero = DualAttentionActor(64, generator=g1, entity_layers=0, **VARIANTS["ours"])
+    assert paper.state_dict().keys() == zero.state_dict().keys()
+    assert all(torch.equal(paper.state_dict()[k], zero.state_dict()[k]) for k in paper.state_dict())
+    layer = make_actor("entity_attn").entity_attn[0]
+    e = torch.randn(3, 32, dtype=torch.float64)
+    owner, slot = torch.zeros(3, dtype=torch.long), torch.arange(3)
+    mask = torch.ones(1, 4, dtype=torch.bool)
+    mask[0, 3] = False                                            # one padded slot
+    out = layer(e, owner, slot, mask)
+    moved = layer(torch.cat([e[:1], e[1:2] + 1.0, e[2:]]), owner, slot, mask)
+    assert not torch.allclose(out[0], moved[0])
 
 
 def test_actions_are_newtons_within_fmax():

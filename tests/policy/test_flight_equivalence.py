@@ -22,6 +22,7 @@ from uavlink.flight.reference import sensed_inputs
     ("ours", {}),
     ("ours", {"num_rounds": 2, "update_fn": "mlp"}),
     ("ours", {"uav_entities": False, "message_pos": False}),    # the first version's encoding
+    ("ours", {"entity_layers": 1}),
     ("mappo", {}),
 ])
 @pytest.mark.parametrize("obs", ["po", "fo"])
