@@ -15,11 +15,12 @@ except ImportError:  # not POSIX: fall back to probing alone
 
 # Port blocks: block k uses remote ports [REMOTE0 + k * BLOCK, + BLOCK) (the client side, where the vehicle
 # sends) and listen ports [the same + LISTEN_OFFSET] (where the vehicle listens). Everything stays below
-# Linux's ephemeral range (32768+), so no OS-chosen source port can land in a block.
+# Linux's ephemeral range (32768+), so no OS-chosen source port can land in a block, and below 30000, where
+# the flight tests' port bases start: pytest-xdist runs the two folders side by side (see pytest_collection_modifyitems).
 REMOTE0 = 20000
 BLOCK = 12  # >= the largest vehicle count a test uses
-LISTEN_OFFSET = 6000
-N_BLOCKS = LISTEN_OFFSET // BLOCK  # 500
+LISTEN_OFFSET = 4800
+N_BLOCKS = LISTEN_OFFSET // BLOCK  # 400; the last listen port is 29599
 
 LOCK_DIR = os.path.join(tempfile.gettempdir(), "autopilot_sim_port_locks")
 _counter = itertools.count()
@@ -89,6 +90,17 @@ def allocate_port_block():
             return remote, listen, fd
         _release(fd)
     raise RuntimeError(f"no free UDP port block of {BLOCK} in {REMOTE0}..{REMOTE0 + 2 * LISTEN_OFFSET}")
+
+
+def pytest_collection_modifyitems(items):
+    """Run this folder's tests one after another on one pytest-xdist worker (``--dist loadgroup``; the
+    flight folder is another group). Some tests bind a port of the next block to fake a squatter, which
+    the port locks cannot see, and the stream-rate tests measure real time."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    for item in items:
+        if os.path.abspath(str(item.path)).startswith(here + os.sep):
+            group = "flight" if item.path.name == "test_bench_processes.py" else "autopilot_sim"
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture

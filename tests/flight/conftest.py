@@ -47,6 +47,15 @@ class StandInActor(torch.nn.Module):
         return 5.0 * torch.tanh(3.0 * off - 4.0 * vel + 1.5 * (pos - nb_pos))
 
 
+def pytest_collection_modifyitems(items):
+    """Run this folder's tests one after another on one pytest-xdist worker (``--dist loadgroup``): their
+    port bases (30000 and up, from the process id) overlap from file to file, which is safe only serially."""
+    here = Path(__file__).resolve().parent
+    for item in items:
+        if here in Path(item.path).resolve().parents:
+            item.add_marker(pytest.mark.xdist_group("flight"))
+
+
 def make_standin(path: Path, num_rounds: int = 2, message_dim: int = 64) -> Path:
     m = torch.jit.script(StandInActor(num_rounds, message_dim))
     torch.jit.save(m, str(path), _extra_files={"config.json": '{"stand_in": true}'})
