@@ -203,6 +203,8 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise bad(name, "must be an integer >= 0")
+        if self.entity_layers and self.actor != "attention":
+            raise bad("entity_layers", f"needs actor = 'attention' (the {self.actor!r} actor has no entity set to relate)")
         if self.d_model % 2:
             raise bad("d_model", "must be even (h^a and E^agg take d/2 each)")
         if self.bounded_std and not self.log_std_min < self.log_std_max:

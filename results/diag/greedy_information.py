@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from policy.evaluate import rollout
-from uavlink.env.heuristics import KD_PER_S, KP_PER_S2, greedy_forces
+from uavlink.env.heuristics import greedy_forces, steer
 from uavlink.world import WorldParams, uav_node_distance_m
 from uavlink.world.observation import sensing_mask
 
@@ -29,13 +29,6 @@ def mine_sensed_only(uav: np.ndarray, dist: np.ndarray, p: WorldParams) -> np.nd
     known = (pair <= p.sensing_radius_m) if p.obs == "po" else np.ones_like(pair, dtype=bool)
     nearer = dist[:, None, :, :] < dist[:, :, None, :]                       # [B, i, k, N]; k = i never is
     return sensed & ~(nearer & known[..., None]).any(axis=2)
-
-
-def steer(target: np.ndarray, count: np.ndarray, uav: np.ndarray, vel: np.ndarray, p: WorldParams) -> np.ndarray:
-    """greedy_forces' damped proportional force toward target (the area centre where count == 0)."""
-    target = np.where(count > 0, target, np.full_like(target, 0.5 * p.area_m))
-    force = p.uav_mass_kg * (KP_PER_S2 * (target - uav) - KD_PER_S * vel)
-    return np.clip(force, -p.max_force_n, p.max_force_n).astype(np.float32)
 
 
 def greedy_sensed_only(state, p: WorldParams) -> np.ndarray:

@@ -52,7 +52,9 @@ def test_mesh_inputs_are_what_they_say():
 
 @pytest.mark.slow
 def test_tiny_fuzz_flight_counts_everything_and_changes_nothing(tmp_path):
-    cfg = FuzzConfig(mission=str(MISSIONS_DIR / "relay_3x6.toml"), duration_s=6.0, vehicle_frames=3000,
+    # 12 s of mission: the inputs take about 0.4 s to send, but under load (pytest-xdist's other worker) the
+    # capture thread notes the mission phase late; a 6 s lockstep mission then ended after 1,400 of the 3,000.
+    cfg = FuzzConfig(mission=str(MISSIONS_DIR / "relay_3x6.toml"), duration_s=12.0, vehicle_frames=3000,
                      mesh_datagrams=450, out=str(tmp_path), port_base=_BASE)
     r = run_fuzz(cfg)
     table = format_table(r)

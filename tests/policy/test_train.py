@@ -215,6 +215,9 @@ def test_config_validation_and_round_trip():
         TrainConfig.from_dict({**cfg.to_dict(), "lr_typo": 1})
     with pytest.raises(ConfigError, match="preset"):
         make_config("bogus")
+    with pytest.raises(ConfigError, match="entity_layers needs actor = 'attention'"):
+        make_config("mappo", entity_layers=1)
+    assert make_config("central", entity_layers=1).entity_layers == 1   # central's network is the attention actor
 
 
 def test_eval_transfer_and_json_cli(trained, capsys, tmp_path):

@@ -34,8 +34,13 @@ def greedy_forces(state: Any, p: WorldParams) -> np.ndarray:
     mine = (sensed & nearest).astype(np.float64)
     count = mine.sum(axis=-1, keepdims=True)                     # [B, M, 1]
     centroid = (mine @ node) / np.maximum(count, 1.0)            # [B, M, 2]
-    centre = np.full_like(centroid, 0.5 * p.area_m)
-    target = np.where(count > 0, centroid, centre)
+    return steer(centroid, count, uav, vel, p)
+
+
+def steer(target: np.ndarray, count: np.ndarray, uav: np.ndarray, vel: np.ndarray, p: WorldParams) -> np.ndarray:
+    """[B, M, 2] damped proportional forces toward ``target`` [B, M, 2]; a UAV whose ``count`` [B, M, 1]
+    of assigned nodes is 0 heads for the area centre instead. Shared with the diagnostics in results/diag."""
+    target = np.where(count > 0, target, np.full_like(target, 0.5 * p.area_m))
     force = p.uav_mass_kg * (KP_PER_S2 * (target - uav) - KD_PER_S * vel)
     return np.clip(force, -p.max_force_n, p.max_force_n).astype(np.float32)
 
