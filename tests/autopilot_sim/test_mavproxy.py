@@ -39,6 +39,12 @@ def _mavproxy_exe():
 needs_mavproxy = pytest.mark.skipif(_mavproxy_exe() is None, reason="MAVProxy is not installed")
 
 
+# Every wait below ends as soon as its line or state shows up; the slack only keeps a MAVProxy process
+# that a busy machine slows (pytest-xdist's other worker beside training runs) from failing the test:
+# "AP: Armed by external command" once came, but the "ARMED" line not within 3 s.
+LOAD_SLACK = 3.0
+
+
 class MavProxy:
     """A headless mavproxy.py on a pipe. ``send`` types a command; ``expect`` waits for console output."""
 
@@ -69,6 +75,7 @@ class MavProxy:
     def expect(self, pattern, timeout_s=5.0):
         """The first new console line matching ``pattern`` (regex); AssertionError with the output if none."""
         rx = re.compile(pattern)
+        timeout_s *= LOAD_SLACK
         end = time.monotonic() + timeout_s
         while True:
             left = end - time.monotonic()
@@ -109,6 +116,7 @@ class MavProxy:
 
 
 def _wait_truth(sim, pred, timeout_s, what):
+    timeout_s *= LOAD_SLACK
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         t = sim.truth(0)
