@@ -8,19 +8,27 @@ from typing import Optional, Sequence
 
 
 def read_progress(path: str | Path) -> dict[str, list[float]]:
-    """A progress.csv as columns of floats (empty cells are NaN)."""
-    cols: dict[str, list[float]] = {}
+    """A progress.csv as columns of floats (empty cells are NaN).
+
+    ``uavlink train --resume`` appends to the CSV from the checkpoint's step, so a run stopped after
+    its last checkpoint logs some steps twice. The later rows win: they are the updates that the
+    final checkpoint comes from; the earlier ones were discarded with the stopped process."""
+    rows: list[dict[str, float]] = []
     with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            for k, v in row.items():
+        for raw in csv.DictReader(f):
+            row = {}
+            for k, v in raw.items():
                 try:
-                    x = float(v) if v not in ("", None) else math.nan
+                    row[k] = float(v) if v not in ("", None) else math.nan
                 except ValueError:
-                    x = math.nan
-                cols.setdefault(k, []).append(x)
-    if not cols:
+                    row[k] = math.nan
+            step = row.get("global_step", math.nan)
+            while rows and not math.isnan(step) and rows[-1].get("global_step", -math.inf) >= step:
+                rows.pop()
+            rows.append(row)
+    if not rows:
         raise ValueError(f"{path}: no rows")
-    return cols
+    return {k: [r.get(k, math.nan) for r in rows] for k in rows[0]}
 
 
 def smooth(y: Sequence[float], window: int) -> list[float]:

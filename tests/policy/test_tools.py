@@ -35,6 +35,18 @@ def test_seeds_sharing_a_label_are_one_band(tmp_path):
         group_runs([a, d], ["x", "x"], "charts/episode_coverage", 1)
 
 
+def test_a_resumed_runs_repeated_steps_keep_the_later_rows(tmp_path):
+    # stopped at 300 after the checkpoint at 200: the resume logs 300 again, then goes on
+    csv = tmp_path / "progress.csv"
+    csv.write_text("global_step,charts/episode_coverage\n100,0.1\n200,0.2\n300,0.9\n300,0.3\n400,0.4\n")
+    cols = read_progress(csv)
+    assert cols["global_step"] == [100, 200, 300, 400]
+    assert cols["charts/episode_coverage"] == [0.1, 0.2, 0.3, 0.4]
+    # a resume from an earlier checkpoint drops every row logged after it
+    csv.write_text("global_step,charts/episode_coverage\n100,0.1\n200,0.9\n300,0.9\n200,0.2\n300,0.3\n")
+    assert read_progress(csv)["charts/episode_coverage"] == [0.1, 0.2, 0.3]
+
+
 def test_train_set_overrides_are_typed():
     assert _parse_sets(["lr=3e-4", "update_epochs=3", "clip_vloss=false", "action_dist=clip"]) == \
         {"lr": 3e-4, "update_epochs": 3, "clip_vloss": False, "action_dist": "clip"}
