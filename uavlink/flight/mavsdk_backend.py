@@ -34,6 +34,11 @@ FLIGHT_MODES = {"READY": "AUTO.READY", "TAKEOFF": "AUTO.TAKEOFF", "HOLD": "AUTO.
 CONNECT_TIMEOUT_S = 20.0
 POSITION_RATE_HZ = 50.0
 POLL_S = 0.01
+#: After MAVSDK reports the disarm, stay this long before reporting "landed". MAVSDK can learn of a disarm
+#: up to a second before the vehicle's next 1 Hz HEARTBEAT carries it, and the launcher stops the
+#: vehicles as soon as every agent has landed: without the wait a tlog could end on an armed HEARTBEAT
+#: (seen once in CI under load). One heartbeat period plus a margin.
+DISARM_SETTLE_S = 1.2
 
 
 def available() -> bool:
@@ -210,6 +215,7 @@ class MavsdkAgent(Agent):
                 self.error = f"land: {exc}"
             link.streaming = False
             await self._wait(lambda: not tel.armed, 120.0, "disarm after landing", lambda: f"{tel.altitude_m:.2f} m")
+            await asyncio.sleep(DISARM_SETTLE_S)
         self.phase = "landed"
         self.finished = True
         self._ticks.put_nowait({"type": "stop"})
