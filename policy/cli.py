@@ -46,7 +46,7 @@ def _nonneg_int(text: str) -> int:
     return v
 
 
-def _parse_sets(items: list[str]) -> dict[str, Any]:
+def parse_sets(items: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` overrides of TrainConfig fields, VALUE parsed as the field's type."""
     import dataclasses
 
@@ -86,7 +86,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                      num_steps=args.num_steps, torch_threads=args.threads, run_name=args.run_name,
                      progress=not args.no_progress)
     try:
-        overrides.update(_parse_sets(args.set or []))
+        overrides.update(parse_sets(args.set or []))
         cfg = make_config(args.preset, **overrides)
         cfg = _whole_updates(cfg, asked=args.steps is not None)
         result = train(cfg, resume=args.resume)

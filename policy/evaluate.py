@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -114,7 +113,7 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
                       disable=not progress, dynamic_ncols=True, leave=False):
             edges[:, t] = obs["comm_mask"].sum(dim=(1, 2)).numpy()
             if state_policy is not None:
-                force = torch.as_tensor(state_policy(_numpy_state(env.state)))
+                force = torch.as_tensor(state_policy(numpy_state(env.state)))
             else:
                 force = torch.zeros(episodes, p.num_uavs, 2) if policy is None else policy(obs)
             obs, reward, _, truncated, info = env.step(force)
@@ -128,7 +127,9 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
             "snapshots": np.stack(snaps, 1), "snapshot_uav": np.stack(snap_uav, 1), "uav0": uav0}
 
 
-def _numpy_state(state):
+def numpy_state(state):
+    """The world state with its torch arrays as numpy ones: what the numpy controllers (heuristics,
+    planner) take."""
     return state.replace(**{k: getattr(state, k).numpy() for k in
                             ("uav_pos_m", "uav_vel_m_s", "node_pos_m", "node_wp_m", "node_speed_m_s", "key", "step")})
 

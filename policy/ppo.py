@@ -29,7 +29,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Optional
 
 import torch
 import torch.nn.functional as F
@@ -217,6 +217,17 @@ CSV_FIELDS = (
     "losses/explained_variance", "losses/actor_grad_norm", "losses/critic_grad_norm",
     "time/rollout_s", "time/update_s", "time/process_cpu_s",
 )
+
+
+def checkpoint_payload(cfg: TrainConfig, world, actor, critic, value_norm, opt_a, opt_c,
+                       gen: torch.Generator, *, global_step: int, update: int) -> dict:
+    """Everything ``train(cfg, resume=...)`` needs to continue a run exactly where it stopped."""
+    return {
+        "config": cfg.to_dict(), "world": world.to_dict(), "actor": actor.state_dict(),
+        "critic": critic.state_dict(), "value_norm": value_norm.state_dict(),
+        "optim_actor": opt_a.state_dict(), "optim_critic": opt_c.state_dict(),
+        "generator": gen.get_state(), "global_step": global_step, "update": update,
+    }
 
 
 def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
@@ -433,12 +444,8 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
         bar.update(B * T)
         bar.set_postfix(sps=f"{sps:.0f}", cov=f"{last_cov:.3f}", rew=f"{row['charts/reward']:.3f}")
         if update % cfg.checkpoint_every == 0 or update == cfg.num_updates or stop.requested:
-            payload = {
-                "config": cfg.to_dict(), "world": world.to_dict(), "actor": actor.state_dict(),
-                "critic": critic.state_dict(), "value_norm": value_norm.state_dict(),
-                "optim_actor": opt_a.state_dict(), "optim_critic": opt_c.state_dict(),
-                "generator": gen.get_state(), "global_step": global_step, "update": update,
-            }
+            payload = checkpoint_payload(cfg, world, actor, critic, value_norm, opt_a, opt_c, gen,
+                                         global_step=global_step, update=update)
             save_checkpoint(run_dir / "checkpoints" / f"step_{global_step:09d}.pt", payload)
             ckpt_path = save_checkpoint(run_dir / "checkpoints" / "latest.pt", payload)
         if stop.requested:

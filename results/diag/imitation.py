@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from greedy_information import disk_sensed_only
 
 from policy.actor import build_actor
-from policy.evaluate import _numpy_state, rollout
+from policy.evaluate import numpy_state, rollout
 from policy.presets import make_config
 from uavlink.env.vector_env import DroneConnectVectorEnv
 from uavlink.world import WorldParams
@@ -37,7 +37,7 @@ KEYS = ("self", "nodes", "node_mask", "uavs", "uav_mask", "comm_mask", "pos")
 
 
 def expert(env, p):
-    return torch.as_tensor(disk_sensed_only(_numpy_state(env.state), p, lead_s=1.0))
+    return torch.as_tensor(disk_sensed_only(numpy_state(env.state), p, lead_s=1.0))
 
 
 def collect_expert(p, envs: int, seed: int) -> dict:
@@ -66,8 +66,8 @@ def main() -> None:
                     help="a TrainConfig override of the actor, e.g. entity_layers=1 or actor=mlp")
     a = ap.parse_args()
     p = WorldParams(num_uavs=5, num_nodes=10, comm="rc", obs="po")
-    from policy.cli import _parse_sets
-    cfg = make_config("ours", seed=a.seed, **_parse_sets(a.set))
+    from policy.cli import parse_sets
+    cfg = make_config("ours", seed=a.seed, **parse_sets(a.set))
     print(f"actor {cfg.actor}, entity_layers {cfg.entity_layers}, uav_entities {cfg.uav_entities}", flush=True)
     gen = torch.Generator().manual_seed(a.seed)
     actor = build_actor(cfg, p.max_force_n, gen, sensing_radius_m=p.sensing_radius_m)

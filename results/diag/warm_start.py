@@ -16,8 +16,8 @@ import argparse
 import torch
 
 from policy.checkpoint import save_checkpoint
-from policy.cli import _parse_sets
-from policy.ppo import build_run
+from policy.cli import parse_sets
+from policy.ppo import build_run, checkpoint_payload
 from policy.presets import make_config
 
 
@@ -33,16 +33,12 @@ def main() -> None:
     a = ap.parse_args()
     name = a.run_name or a.out.rsplit("/", 1)[-1].removesuffix(".pt")
     cfg = make_config("ours", seed=a.seed, total_steps=a.steps, out_dir=a.out_dir, run_name=name,
-                      **_parse_sets(a.set))
+                      **parse_sets(a.set))
     gen = torch.Generator().manual_seed(cfg.seed)
     world, actor, critic, value_norm, opt_a, opt_c = build_run(cfg, gen)
     actor.load_state_dict(torch.load(a.actor_state, weights_only=True))   # raises if it does not fit cfg
-    save_checkpoint(a.out, {
-        "config": cfg.to_dict(), "world": world.to_dict(), "actor": actor.state_dict(),
-        "critic": critic.state_dict(), "value_norm": value_norm.state_dict(),
-        "optim_actor": opt_a.state_dict(), "optim_critic": opt_c.state_dict(),
-        "generator": gen.get_state(), "global_step": 0, "update": 0,
-    })
+    save_checkpoint(a.out, checkpoint_payload(cfg, world, actor, critic, value_norm, opt_a, opt_c, gen,
+                                              global_step=0, update=0))
     print(f"wrote {a.out}: run {cfg.run_name} in {cfg.out_dir}, {cfg.total_steps} steps, lr {cfg.lr}")
 
 

@@ -1,7 +1,7 @@
 """uavlink plot-curves and train --set."""
 import pytest
 
-from policy.cli import _parse_sets
+from policy.cli import parse_sets
 from policy.config import ConfigError
 from policy.plots import group_runs, plot_curves, read_progress, smooth
 from uavlink.cli import main as uavlink_main
@@ -48,8 +48,8 @@ def test_a_resumed_runs_repeated_steps_keep_the_later_rows(tmp_path):
 
 
 def test_train_set_overrides_are_typed():
-    assert _parse_sets(["lr=3e-4", "update_epochs=3", "clip_vloss=false", "action_dist=clip"]) == \
+    assert parse_sets(["lr=3e-4", "update_epochs=3", "clip_vloss=false", "action_dist=clip"]) == \
         {"lr": 3e-4, "update_epochs": 3, "clip_vloss": False, "action_dist": "clip"}
     for bad in (["nope=1"], ["lr"], ["update_epochs=two"], ["clip_vloss=maybe"]):
         with pytest.raises(ConfigError):
-            _parse_sets(bad)
+            parse_sets(bad)
