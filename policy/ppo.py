@@ -260,8 +260,10 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     writer = SummaryWriter(str(run_dir / "tb"))
     writer.add_text("config", "\n".join(f"|{k}|{v}|" for k, v in cfg.to_dict().items()))
     csv_path = run_dir / "progress.csv"
-    new_csv = not csv_path.exists()
-    csv_file = open(csv_path, "a", newline="")
+    # a resumed run appends (plots keep the later of repeated steps); a fresh one starts a new CSV
+    # rather than appending a second run to an old one in the same folder
+    new_csv = resume is None or not csv_path.exists()
+    csv_file = open(csv_path, "a" if resume is not None else "w", newline="")
     csv_out = csv.DictWriter(csv_file, fieldnames=CSV_FIELDS)
     if new_csv:
         csv_out.writeheader()

@@ -27,7 +27,8 @@ each method gets the same tuning budget (issue 9)::
 A trial is one training run (``policy.ppo.train``, one torch thread) and one
 ``uavlink eval`` of its last checkpoint; its eval JSON lands in
 OUT/NAME/evals/, the same files ``uavlink table`` reads. A trial whose eval
-JSON is already there is not run again (a sweep picks up where it stopped).
+JSON is already there is not run again, and one stopped part-way continues from
+its last checkpoint (a sweep picks up where it stopped; ``--force`` starts over).
 A trial that fails is reported with its error and the others go on.
 
 Engines: Ray (the optional extra ``pip install -e '.[sweep]'``) schedules the
@@ -183,10 +184,12 @@ def load_spec(path: str | os.PathLike) -> SweepSpec:
 
 
 # ------------------------------------------------------------------------------ one trial
-def run_trial(trial: Trial, root: str, episodes: int) -> dict[str, Any]:
+def run_trial(trial: Trial, root: str, episodes: int, fresh: bool = False) -> dict[str, Any]:
     """Train and evaluate one trial in this process; never raises (a failure is returned, with its error).
 
-    Module-level and given plain data, so that Ray can ship it to a worker."""
+    A trial whose run folder already has a checkpoint of the same settings (a sweep that was stopped)
+    continues from it, unless ``fresh``. Module-level and given plain data, so that Ray can ship it to
+    a worker."""
     from .evaluate import evaluate
     from .ppo import train
     from .presets import make_config
@@ -199,7 +202,15 @@ def run_trial(trial: Trial, root: str, episodes: int) -> dict[str, Any]:
     try:
         cfg = make_config(trial.preset, seed=trial.seed, out_dir=str(root_p / "runs"), run_name=trial.name,
                           torch_threads=1, progress=False, **trial.overrides)
-        result = train(cfg)
+        latest = root_p / "runs" / trial.name / "checkpoints" / "latest.pt"
+        resume = None if fresh or not latest.is_file() else _resume_point(latest, cfg)
+        if resume is not None:
+            res["resumed_from_step"] = resume[1]
+        result = train(cfg, resume=resume[0] if resume else None)
+        if result.interrupted:
+            # not evaluated: an eval JSON would mark the trial done at a part of its budget
+            raise RuntimeError(f"stopped at step {result.global_step} of {cfg.total_steps}; run the sweep again "
+                               f"to continue it from {result.checkpoint}")
         ev = evaluate(result.checkpoint, episodes=episodes)
         eval_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = eval_path.with_suffix(".json.tmp")
@@ -212,6 +223,24 @@ def run_trial(trial: Trial, root: str, episodes: int) -> dict[str, Any]:
         res.update(ok=False, error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc(limit=8))
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     return res
+
+
+def _resume_point(latest: Path, cfg: Any) -> tuple[str, int]:
+    """(latest, its step) when that checkpoint is this trial's run stopped part-way; a SweepError when the
+    folder holds a run of other settings, which continuing would silently mix into this trial."""
+    from .checkpoint import config_of, load_checkpoint
+
+    data = load_checkpoint(latest)
+    stored, _ = config_of(data)
+    free = {"progress", "torch_threads"}     # how it runs, not what it learns
+    a = {k: v for k, v in stored.to_dict().items() if k not in free}
+    b = {k: v for k, v in cfg.to_dict().items() if k not in free}
+    diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+    if diff:
+        said = "; ".join(f"{k} {a.get(k)!r} there, {b.get(k)!r} here" for k in diff[:4])
+        raise SweepError(f"{latest.parent.parent} holds a run of other settings ({said}); delete that folder, "
+                         f"or pass --force to start the trial over")
+    return str(latest), int(data.get("global_step", 0))
 
 
 def _cached(trial: Trial, root: Path) -> dict[str, Any] | None:
@@ -237,13 +266,14 @@ def ray_available() -> bool:
     return True
 
 
-def _run_inprocess(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None]) -> None:
+def _run_inprocess(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None],
+                   fresh: bool) -> None:
     for t in todo:
-        done(run_trial(t, str(root), episodes))
+        done(run_trial(t, str(root), episodes, fresh))
 
 
 def _run_ray(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None],
-             address: str | None, max_concurrent: int | None) -> None:
+             address: str | None, max_concurrent: int | None, fresh: bool) -> None:
     import ray
 
     if not ray.is_initialized():
@@ -256,7 +286,7 @@ def _run_ray(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[d
     # process on two cores made training 20-50x slower).
     remote = ray.remote(num_cpus=1, max_retries=0)(run_trial)
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
-    pending = {remote.options(runtime_env=env).remote(t, str(root), episodes): t for t in todo}
+    pending = {remote.options(runtime_env=env).remote(t, str(root), episodes, fresh): t for t in todo}
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
         for ref in ready:
@@ -303,9 +333,9 @@ def run_sweep(spec: SweepSpec, *, engine: str = "auto", address: str | None = No
 
     t0 = time.perf_counter()
     if use_ray:
-        _run_ray(todo, root, spec.episodes, done, address, max_concurrent)
+        _run_ray(todo, root, spec.episodes, done, address, max_concurrent, force)
     else:
-        _run_inprocess(todo, root, spec.episodes, done)
+        _run_inprocess(todo, root, spec.episodes, done, force)
     bar.close()
     ordered = [results[t.name] for t in trials if t.name in results]
     out = {"name": spec.name, "engine": "ray" if use_ray else "inprocess", "address": address,
@@ -346,7 +376,7 @@ def register(sub: Any) -> None:
                    help="ray, inprocess, or auto: Ray when it is installed (default auto)")
     p.add_argument("--max-concurrent", type=int, default=None, metavar="K",
                    help="local Ray: trials at once (default: the CPU count; one CPU and one torch thread each)")
-    p.add_argument("--force", action="store_true", help="re-run trials whose eval JSON already exists")
+    p.add_argument("--force", action="store_true", help="re-run every trial from scratch, even those with an eval JSON or a checkpoint")
     p.add_argument("--json", action="store_true", help="print sweep.json's content as one JSON object")
 
     def run(a: Any) -> int:

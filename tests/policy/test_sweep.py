@@ -74,6 +74,43 @@ def test_a_failed_trial_is_reported_and_the_others_run(tmp_path, monkeypatch, ca
     assert (tmp_path / "out" / "tiny" / "evals" / "ours_lr0.002_s1_eval.json").is_file()
 
 
+def test_a_stopped_trial_continues_from_its_checkpoint_and_a_changed_one_is_refused(tmp_path, monkeypatch):
+    import policy.ppo
+    from policy.interrupt import StopRequest
+
+    class StopAfterOneUpdate(StopRequest):      # what Ctrl-C does: finish the update, save, stop
+        def __init__(self) -> None:
+            super().__init__()
+            self.requested = True
+
+    path = write_spec(tmp_path, grid="lr = [1e-3]", steps=1600)      # 2 updates of 800 env steps
+    spec = load_spec(path)
+    run_csv = spec.root / "runs" / "ours_lr0.001_s1" / "progress.csv"
+    monkeypatch.setattr(policy.ppo, "StopRequest", StopAfterOneUpdate)
+    out = run_sweep(spec, engine="inprocess", progress=False)
+    assert out["failed"] == ["ours_lr0.001_s1"]
+    assert "stopped at step 800 of 1600; run the sweep again" in out["trials"][0]["error"]
+    assert not list((spec.root / "evals").glob("*.json"))       # a part-trained trial is not marked done
+    monkeypatch.undo()
+
+    out = run_sweep(spec, engine="inprocess", progress=False)
+    assert out["failed"] == [] and out["trials"][0]["resumed_from_step"] == 800
+    updates = [r.split(",")[1] for r in run_csv.read_text().splitlines()[1:]]
+    assert updates == ["1", "2"]                                  # one run, continued, not restarted
+
+    # the same trial name with other settings: refused, not mixed into the old run
+    path.write_text(path.read_text().replace("num_minibatches = 2", "num_minibatches = 4"))
+    (spec.root / "evals" / "ours_lr0.001_s1_eval.json").unlink()
+    out = run_sweep(load_spec(path), engine="inprocess", progress=False)
+    err = out["trials"][0]["error"]
+    assert "holds a run of other settings (" in err and "num_minibatches 2 there, 4 here" in err
+    assert "--force" in err
+    out = run_sweep(load_spec(path), engine="inprocess", progress=False, force=True)
+    assert out["failed"] == [] and "resumed_from_step" not in out["trials"][0]
+    rows = run_csv.read_text().splitlines()
+    assert [r.split(",")[1] for r in rows[1:]] == ["1", "2"] and rows[0].startswith("global_step")
+
+
 @pytest.mark.parametrize("grid,extra,match", [
     ("lr = [-1.0]", "", r"trial ours_lr-1_s1: TrainConfig.lr must be > 0"),
     ("bogus = [1]", "", r"trial ours_bogus1_s1"),
