@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,7 +131,7 @@ def stagger_episodes(envs: DroneConnectVectorEnv, episode_steps: int, gen: torch
     consecutive updates would see different data distributions.
 
     Done before training with zero force (L - 1 steps of each env, not counted as training steps):
-    env i is restarted (its next episode) at warm-up step L - 1 - c_i.
+    env i is restarted (its next episode) after warm-up step L - 2 - c_i, or at the end for c_i = 0.
     """
     B, L = envs.num_envs, episode_steps
     phase = torch.randint(0, L, (B,), generator=gen)
@@ -142,8 +143,10 @@ def stagger_episodes(envs: DroneConnectVectorEnv, episode_steps: int, gen: torch
             if s > 0 and bool(restart.any()):
                 obs, _ = envs.reset(options={"reset_mask": restart})
             obs, _, _, _, _ = envs.step(zero)
-    if obs is None:  # L == 1
-        obs, _ = envs.reset(options={"reset_mask": torch.ones(B, dtype=torch.bool)})
+        # phase 0 restarts after the last warm-up step (without this it stayed at L - 1, drawn twice as often)
+        fresh = phase == 0
+        if obs is None or bool(fresh.any()):
+            obs, _ = envs.reset(options={"reset_mask": fresh})
     return obs
 
 
@@ -237,6 +240,12 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
         cfg_stored, _ = config_of(ckpt)
         cfg = cfg_stored.replace(total_steps=max(cfg.total_steps, cfg_stored.total_steps), progress=cfg.progress,
                                  torch_threads=cfg.torch_threads)
+        if cfg.anneal_lr and cfg.num_updates > cfg_stored.num_updates:
+            # the linear schedule is stretched over the new total, so the lr steps up here; say so
+            done = int(ckpt.get("update", 0))
+            before = cfg.lr * (1.0 - done / cfg_stored.num_updates)
+            print(f"resume: {cfg.total_steps} steps is more than this run's {cfg_stored.total_steps}: the annealed lr "
+                  f"goes on from {cfg.lr * (1.0 - done / cfg.num_updates):.3g}, not {before:.3g}", file=sys.stderr)
     torch.set_num_threads(cfg.torch_threads)
     gen = torch.Generator().manual_seed(cfg.seed)
     world, actor, critic, value_norm, opt_a, opt_c = build_run(cfg, gen)

@@ -1,6 +1,5 @@
 """The RL pieces of the trainer in isolation: GAE with same-step autoreset, value targets under value
 normalization, the action distributions, and the critic's folded pair layer."""
-import math
 
 import pytest
 import torch
@@ -109,3 +108,14 @@ def test_stagger_episodes_spreads_the_phases():
     assert torch.equal(steps, phase)                       # env i is phase_i steps into an episode
     assert len(set(steps.tolist())) > 16                   # spread, not synchronized
     assert obs["self"].shape == (32, 2, 4)
+    # every phase, 0 and L - 1 included, once per L on average (phase 0 once landed on L - 1)
+    env = DroneConnectVectorEnv(400, num_uavs=2, num_nodes=3, episode_steps=4)
+    env.reset(seed=0)
+    obs = stagger_episodes(env, 4, torch.Generator().manual_seed(1))
+    phase = torch.randint(0, 4, (400,), generator=torch.Generator().manual_seed(1))
+    steps = torch.as_tensor(env._steps_host)
+    assert torch.equal(steps, phase) and set(steps.tolist()) == {0, 1, 2, 3}
+    assert torch.equal(torch.as_tensor(env.state.step), steps)
+    one = DroneConnectVectorEnv(8, num_uavs=2, num_nodes=3, episode_steps=1)
+    one.reset(seed=0)
+    assert stagger_episodes(one, 1, torch.Generator().manual_seed(1))["self"].shape == (8, 2, 4)

@@ -112,10 +112,12 @@ def test_malformed_checkpoints_raise_clear_errors(trained, tmp_path):
         load_checkpoint(tmp_path / "evil.pt")
 
 
-def test_resume_continues_the_run(trained, tmp_path):
+def test_resume_continues_the_run(trained, tmp_path, capsys):
     result, cfg = trained
     more = cfg.replace(total_steps=cfg.total_steps + cfg.batch_size, out_dir=str(tmp_path))
     r2 = train(more, resume=str(result.checkpoint))
+    assert cfg.anneal_lr   # a longer budget re-stretches the lr schedule: said, not silent
+    assert "the annealed lr goes on from" in capsys.readouterr().err
     assert r2.global_step == cfg.total_steps + cfg.batch_size
     rows = (r2.run_dir / "progress.csv").read_text().splitlines()
     assert rows[-1].split(",")[1] == str(cfg.num_updates + 1)
