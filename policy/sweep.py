@@ -232,7 +232,8 @@ def _resume_point(latest: Path, cfg: Any) -> tuple[str, int]:
 
     data = load_checkpoint(latest)
     stored, _ = config_of(data)
-    free = {"progress", "torch_threads"}     # how it runs, not what it learns
+    # how and where it runs, not what it learns (out_dir may be spelled relative or absolute)
+    free = {"progress", "torch_threads", "out_dir", "run_name"}
     a = {k: v for k, v in stored.to_dict().items() if k not in free}
     b = {k: v for k, v in cfg.to_dict().items() if k not in free}
     diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
