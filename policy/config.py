@@ -24,6 +24,7 @@ ENTITY_AGGS = ("attention", "mean")
 UPDATE_FNS = ("gru", "mlp")
 VALUE_LOSSES = ("mse", "huber")
 ACTION_DISTS = ("tanh", "clip")
+REWARD_MODES = ("team", "difference")
 
 #: Fields added after the first checkpoints were written, with the value that reproduces those
 #: checkpoints when a stored config lacks them (a missing field otherwise takes today's default).
@@ -107,6 +108,11 @@ class TrainConfig:
     """Normalize value targets by a running mean/std (PopArt-lite: stats only, no weight rescale)."""
     value_norm_beta: float = 0.99
     """Exponential decay of the running mean/std of the value targets (per update)."""
+    reward_mode: str = "team"
+    """'team': every UAV is trained on the shared team reward (eq. 1_reward, the paper). 'difference':
+    UAV i is trained on its difference reward R(all) - R(all but i) (``uavlink.world.metrics.
+    difference_rewards``), with a per-UAV value head on the centralized critic and per-UAV GAE; a
+    credit-assignment option, not the paper's method. Needs num_uavs >= 2 and no joint ratio."""
     joint_ratio: bool = False
     """One importance ratio for the joint action (single-agent PPO, preset 'central') instead of one per agent."""
 
@@ -188,7 +194,7 @@ class TrainConfig:
         if self.preset not in PRESETS:
             raise bad("preset", f"must be one of {PRESETS}")
         for name, choices in (("actor", ACTOR_KINDS), ("entity_agg", ENTITY_AGGS), ("update_fn", UPDATE_FNS),
-                              ("value_loss", VALUE_LOSSES), ("action_dist", ACTION_DISTS), ("comm", ("uc", "rc")), ("obs", ("fo", "po"))):
+                              ("value_loss", VALUE_LOSSES), ("action_dist", ACTION_DISTS), ("reward_mode", REWARD_MODES), ("comm", ("uc", "rc")), ("obs", ("fo", "po"))):
             if getattr(self, name) not in choices:
                 raise bad(name, f"must be one of {choices}")
         for name in ("num_uavs", "num_nodes", "total_steps", "num_envs", "num_steps", "update_epochs",
@@ -205,6 +211,8 @@ class TrainConfig:
                 raise bad(name, "must be an integer >= 0")
         if self.entity_layers and self.actor != "attention":
             raise bad("entity_layers", f"needs actor = 'attention' (the {self.actor!r} actor has no entity set to relate)")
+        if self.reward_mode == "difference" and (self.joint_ratio or self.num_uavs < 2):
+            raise bad("reward_mode", "'difference' needs num_uavs >= 2 and joint_ratio off (one ratio per UAV)")
         if self.d_model % 2:
             raise bad("d_model", "must be even (h^a and E^agg take d/2 each)")
         if self.bounded_std and not self.log_std_min < self.log_std_max:

@@ -2,15 +2,16 @@
 
 It reads the global state s = {S_i} U {u_j} as ``(uav [B,M,4], nodes [B,N,4])``
 (``DroneConnectVectorEnv.global_state()``: scaled positions and velocities)
-and returns one value per env (the team reward is shared).
+and returns one value per env (the team reward is shared), or with ``per_agent`` one value per
+UAV [B, M] (``reward_mode = 'difference'``: each UAV has its own reward).
 
 Coverage depends on UAV-node distances, so besides per-entity embeddings
 the critic builds a feature for every (UAV, node) pair from both embeddings
 and their offset/distance (in units of r_cov), pools it over UAVs (max and
 mean: "is node j near some UAV / how many") and over nodes, and then
 pools those over nodes and UAVs (mean and max). Every pooling is a
-symmetric function, so V is invariant to permuting UAVs or nodes, and it
-accepts any M >= 1 and N >= 1.
+symmetric function, so V is invariant to permuting UAVs or nodes (the per-agent
+values permute with the UAVs), and it accepts any M >= 1 and N >= 1.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from .actor import MLP1, init_linear
 
 class SetCritic(nn.Module):
     def __init__(self, hidden: int = 64, pos_scale: float = 50.0 / 12.0,
-                 generator: Optional[torch.Generator] = None) -> None:
+                 generator: Optional[torch.Generator] = None, per_agent: bool = False) -> None:
         """``pos_scale`` turns a difference of scaled positions into units of r_cov
         (half the area / r_cov with the SPEC defaults)."""
         super().__init__()
@@ -40,10 +41,13 @@ class SetCritic(nn.Module):
         self.pair_u = init_linear(nn.Linear(h, h), math.sqrt(2.0), generator)
         self.pair_n = init_linear(nn.Linear(h, h, bias=False), math.sqrt(2.0), generator)
         self.pair_g = init_linear(nn.Linear(3, h, bias=False), math.sqrt(2.0), generator)
-        self.out = MLP1(6 * h, 2 * h, 1, generator)
+        self.per_agent = bool(per_agent)
+        # per agent: the pooled team features beside UAV i's own (mean and max over its pairs)
+        self.out = MLP1(8 * h if per_agent else 6 * h, 2 * h, 1, generator)
 
     def forward(self, uav: Tensor, nodes: Tensor) -> Tensor:
-        """uav [B,M,4], nodes [B,N,4] -> V [B] (in the normalized value scale when value norm is on).
+        """uav [B,M,4], nodes [B,N,4] -> V [B], or [B,M] per agent (in the normalized value scale when
+        value norm is on).
 
         The pair layer is relu(W_u e_i + W_n e_j + W_g [off_ij; dist_ij] + b). The offset part of W_g is
         linear in the positions (off_ij = s (x_j - p_i)), so it is folded into the per-UAV and per-node
@@ -73,9 +77,14 @@ class SetCritic(nn.Module):
         per_node = torch.cat([pair.amax(dim=1), pair.mean(dim=1)], dim=-1)        # [B,N,2h]
         per_uav = pair.mean(dim=2)                                                 # [B,M,h]
         pooled = torch.cat([per_node.mean(1), per_node.amax(1), per_uav.mean(1), per_uav.amax(1)], dim=-1)
+        if self.per_agent:
+            m = pair.shape[1]
+            own = torch.cat([pooled[:, None].expand(-1, m, -1), per_uav, pair.amax(dim=2)], dim=-1)  # [B,M,8h]
+            return self.out(own).squeeze(-1)
         return self.out(pooled).squeeze(-1)
 
 
 def build_critic(cfg, generator: Optional[torch.Generator] = None, coverage_radius_m: float = 12.0,
                  area_m: float = 100.0) -> SetCritic:
-    return SetCritic(cfg.critic_hidden, 0.5 * area_m / coverage_radius_m, generator)
+    return SetCritic(cfg.critic_hidden, 0.5 * area_m / coverage_radius_m, generator,
+                     per_agent=cfg.reward_mode == "difference")

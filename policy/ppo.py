@@ -8,10 +8,11 @@
    after the rollout the critic scores all T x B global states in a few
    large batches. Truncated episodes (200 steps, same-step autoreset) are
    bootstrapped: r_t += gamma * V(final_global_state).
-2. **GAE** on the team reward (one value per env), lambda-returns as targets.
+2. **GAE** on the team reward (one value per env), lambda-returns as targets; with
+   ``reward_mode = 'difference'``, on each UAV's difference reward with the critic's per-UAV value.
 3. **Update** for ``update_epochs`` epochs of ``num_minibatches`` minibatches:
    clipped surrogate with one importance ratio per agent and the shared team
-   advantage (joint ratio for 'central'), value loss on normalized targets
+   advantage (joint ratio for 'central'; each UAV's own advantage under 'difference'), value loss on normalized targets
    (running mean/std, PopArt-lite), entropy bonus, grad-norm clipping,
    linear lr annealing.
 4. **Log** (tqdm, TensorBoard ``charts/`` and ``losses/``, CSV) and
@@ -185,7 +186,7 @@ def value_targets(value_norm: Optional["ValueNorm"], returns: Tensor, old_values
 
 
 def batched_critic(critic: nn.Module, uav: Tensor, nodes: Tensor, chunk: int = 4096) -> Tensor:
-    """critic(uav, nodes) over a large batch in chunks (bounded memory) -> [B]."""
+    """critic(uav, nodes) over a large batch in chunks (bounded memory) -> [B] (or [B, M] per agent)."""
     if uav.shape[0] <= chunk:
         return critic(uav, nodes)
     return torch.cat([critic(uav[i:i + chunk], nodes[i:i + chunk]) for i in range(0, uav.shape[0], chunk)])
@@ -277,7 +278,8 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     if new_csv:
         csv_out.writeheader()
 
-    envs = DroneConnectVectorEnv(cfg.num_envs, params=world)
+    per_agent = cfg.reward_mode == "difference"
+    envs = DroneConnectVectorEnv(cfg.num_envs, params=world, difference_rewards=per_agent)
     B, T, M, N = cfg.num_envs, cfg.num_steps, world.num_uavs, world.num_nodes
     # a resumed run starts fresh episodes on seeds no earlier update used
     obs, info = envs.reset(seed=cfg.train_seed + B * (start_update - 1))
@@ -293,9 +295,10 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     s_gnodes = torch.zeros(T, B, N, 4)
     s_action = torch.zeros(T, B, M, 2)
     s_logp = torch.zeros(T, B, M)
-    s_value = torch.zeros(T, B)      # denormalized V(s_t)
-    s_vnorm = torch.zeros(T, B)      # critic output (normalized scale) for value clipping
-    s_reward = torch.zeros(T, B)
+    vshape = (T, B, M) if per_agent else (T, B)   # one value and reward per UAV under 'difference'
+    s_value = torch.zeros(vshape)    # denormalized V(s_t)
+    s_vnorm = torch.zeros(vshape)    # critic output (normalized scale) for value clipping
+    s_reward = torch.zeros(vshape)   # what is trained on: the team reward, or each UAV's difference reward
     s_done = torch.zeros(T, B)       # 1 where the episode ended at step t
 
     ep_cov = torch.zeros(B)
@@ -338,7 +341,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
                 s_logp[t] = action_logp(sample, mu, log_std, f_max, squash)
 
                 obs, reward, terminated, truncated, info = envs.step(force)
-                s_reward[t] = reward
+                s_reward[t] = info["difference_reward"] if per_agent else reward
                 ep_cov += info["coverage"]; ep_ret += reward; ep_len += 1
                 roll_cov += info["coverage"].mean(); roll_ovl += info["overlap_rate"].mean(); roll_rew += reward.mean()
                 done = terminated | truncated
@@ -354,7 +357,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
                 gstate = envs.global_state()
             # The critic scores every state of the rollout in a few large batches (not T small ones).
             s_vnorm.copy_(batched_critic(critic, s_guav.reshape(T * B, M, -1), s_gnodes.reshape(T * B, N, -1))
-                          .reshape(T, B))
+                          .reshape(vshape))
             denorm = value_norm.denormalize if cfg.value_norm else (lambda x: x)  # noqa: E731
             s_value.copy_(denorm(s_vnorm))
             next_v = denorm(critic(*gstate))
@@ -366,7 +369,8 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
         t_roll = t_upd - t_roll
 
         # ---- 2. GAE on the team reward ----------------------------------------------------
-        adv = compute_gae(s_reward, s_value, s_done, next_v, cfg.gamma, cfg.gae_lambda)
+        adv = compute_gae(s_reward, s_value, s_done[..., None] if per_agent else s_done, next_v, cfg.gamma,
+                          cfg.gae_lambda)
         returns = adv + s_value
         if cfg.value_norm:
             value_norm.update(returns)
@@ -375,10 +379,10 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
         flat = lambda x: x.reshape(T * B, *x.shape[2:])  # noqa: E731
         b_obs = {k: flat(v) for k, v in s_obs.items()}
         b_guav, b_gnodes, b_action, b_logp = flat(s_guav), flat(s_gnodes), flat(s_action), flat(s_logp)
-        b_adv, b_ret = adv.reshape(-1), returns.reshape(-1)
+        b_adv, b_ret = flat(adv), flat(returns)                              # [T*B] or [T*B, M]
         # Targets and the old predictions (for value clipping) on the same, just-updated scale:
         # the old normalized outputs s_vnorm were on the previous update's scale.
-        b_target, b_vold = value_targets(value_norm if cfg.value_norm else None, b_ret, s_value.reshape(-1))
+        b_target, b_vold = value_targets(value_norm if cfg.value_norm else None, b_ret, flat(s_value))
         actor.train(); critic.train()
         clipfracs, kls = [], []
         pg_l = v_l = ent_l = gn_a = gn_c = torch.zeros(())
@@ -400,7 +404,8 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
                 a = b_adv[idx]
                 if cfg.norm_adv:
                     a = (a - a.mean()) / (a.std() + 1e-8)
-                a = a[:, None]                                                 # shared team advantage
+                if not per_agent:
+                    a = a[:, None]                                             # shared team advantage
                 pg_l = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
                 ent_l = gaussian_entropy(log_std, f_max, squash)               # per-agent Gaussian entropy
                 v = critic(b_guav[idx], b_gnodes[idx])
@@ -428,7 +433,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
         t_upd = time.perf_counter() - t_upd
         with torch.no_grad():
             var_y = b_ret.var()
-            ev = float("nan") if var_y == 0 else float(1 - (b_ret - s_value.reshape(-1)).var() / var_y)
+            ev = float("nan") if var_y == 0 else float(1 - (b_ret - flat(s_value)).var() / var_y)
         elapsed = time.perf_counter() - t_start
         sps = (global_step - steps_at_start) / max(elapsed, 1e-9)
         last_cov = float(roll_cov / T)

@@ -165,3 +165,23 @@ def test_cuda_matches_cpu():
         torch.testing.assert_close(og["nodes"].cpu(), oc["nodes"], rtol=0, atol=1e-4)
         torch.testing.assert_close(rg.cpu(), rc, rtol=0, atol=1e-4)
         assert torch.equal(og["node_mask"].cpu(), oc["node_mask"])
+
+
+def test_difference_rewards_ride_in_info_only_when_asked():
+    from uavlink.world.metrics import coverage_stats
+
+    env = DroneConnectVectorEnv(8, difference_rewards=True, num_uavs=3, num_nodes=5)
+    env.reset(seed=11)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        _, r, _, _, info = env.step(torch.randn(8, 3, 2, generator=g) * 2)
+    s = env.state
+    d = info["difference_reward"]
+    assert d.shape == (8, 3)
+    without0 = coverage_stats(s.uav_pos_m[:, 1:], s.node_pos_m, env.params).reward
+    assert torch.allclose(d[:, 0], r - without0, atol=1e-6)
+    plain = DroneConnectVectorEnv(8, num_uavs=3, num_nodes=5)
+    plain.reset(seed=11)
+    assert "difference_reward" not in plain.step(torch.zeros(8, 3, 2))[4]
+    with pytest.raises(ValueError, match="at least 2 UAVs"):
+        DroneConnectVectorEnv(2, difference_rewards=True, num_uavs=1, num_nodes=3)

@@ -94,6 +94,20 @@ def test_critic_folded_pair_layer_equals_the_literal_one():
         assert torch.allclose(c(u, x), c.forward_reference(u, x), atol=1e-4)
 
 
+def test_per_agent_critic_values_permute_with_the_uavs():
+    c = SetCritic(16, 50.0 / 12.0, torch.Generator().manual_seed(0), per_agent=True).double()
+    g = torch.Generator().manual_seed(3)
+    u = torch.rand(4, 5, 4, generator=g, dtype=torch.float64) * 2 - 1
+    x = torch.rand(4, 9, 4, generator=g, dtype=torch.float64) * 2 - 1
+    v = c(u, x)
+    assert v.shape == (4, 5)
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    assert torch.allclose(c(u[:, perm], x), v[:, perm], atol=1e-10)
+    assert torch.allclose(c(u, x[:, torch.randperm(9, generator=g)]), v, atol=1e-10)
+    assert torch.allclose(c.forward_reference(u, x), v, atol=1e-10)
+    assert not torch.allclose(v[:, 0], v[:, 1])       # each UAV gets its own value
+
+
 def test_stagger_episodes_spreads_the_phases():
     from uavlink.env.vector_env import DroneConnectVectorEnv
 

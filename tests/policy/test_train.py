@@ -196,6 +196,24 @@ def test_every_preset_trains_one_update(preset, tmp_path):
     assert 0.0 <= ev["coverage_mean"] <= 1.0
 
 
+def test_difference_rewards_train_on_each_uavs_own_reward(tmp_path):
+    """reward_mode='difference': per-UAV values and advantages, and the run resumes and evaluates."""
+    cfg = make_config("ours", num_uavs=3, num_nodes=4, total_steps=128, num_envs=2, num_steps=32,
+                      num_minibatches=2, update_epochs=1, progress=False, out_dir=str(tmp_path), torch_threads=1,
+                      reward_mode="difference", run_name="dr")
+    r = train(cfg)
+    ck = load_checkpoint(r.checkpoint)
+    assert ck["critic"]["out.fc1.weight"].shape[1] == 8 * cfg.critic_hidden     # the per-UAV head
+    r2 = train(cfg.replace(total_steps=192), resume=str(r.checkpoint))
+    assert r2.global_step == 192
+    ev = evaluate(r2.checkpoint, episodes=2, milp=False)
+    assert 0.0 <= ev["coverage_mean"] <= 1.0
+    with pytest.raises(ConfigError, match="reward_mode"):
+        make_config("central", reward_mode="difference")
+    with pytest.raises(ConfigError, match="reward_mode"):
+        make_config("ours", num_uavs=1, reward_mode="difference")
+
+
 def test_mappo_preset_uses_mappo_hyperparameters():
     cfg = make_config("mappo")
     # lr of train_mpe_spread.sh (simple_spread), ppo_epoch 5 (Suggestion 3, harder tasks)

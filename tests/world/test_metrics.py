@@ -74,3 +74,38 @@ def test_step_reward_is_coverage_of_the_new_state():
     np.testing.assert_allclose(stats.coverage, again.coverage, atol=1e-12)
     before = coverage_stats(s0.uav_pos_m, s0.node_pos_m, p)
     assert not np.allclose(stats.reward, before.reward)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_difference_reward_is_the_team_reward_lost_without_each_uav(backend):
+    """D_i against R(all) - R(all but i) recomputed by coverage_stats, on random states with
+    ties and nodes exactly at r_cov, and on the hand-built one."""
+    from uavlink.world.metrics import difference_rewards, uav_node_distance_m
+
+    p = WorldParams(num_uavs=4, num_nodes=7)
+    rng = np.random.default_rng(5)
+    uav = rng.uniform(0, 100, (64, 4, 2))
+    node = rng.uniform(0, 100, (64, 7, 2))
+    uav[0, 1] = uav[0, 0]                          # two UAVs on one spot: a tie for every node
+    node[1, 0] = uav[1, 2] + [12.0, 0.0]           # a node at exactly r_cov
+    uav[2, :2] = [[50.0, 50.0], [53.0, 50.0]]
+    node[2, :] = [[51.5, 50.0]] * 7                # equidistant from two UAVs: each is not needed
+    if backend == "torch":
+        uav, node = torch.tensor(uav), torch.tensor(node)
+    d = difference_rewards(uav_node_distance_m(uav, node), p)
+    full = np.asarray(coverage_stats(uav, node, p).reward)
+    for i in range(4):
+        keep = [k for k in range(4) if k != i]
+        without = np.asarray(coverage_stats(uav[:, keep], node, p).reward)
+        assert np.allclose(np.asarray(d)[:, i], full - without, atol=1e-9)
+    assert np.allclose(np.asarray(d)[2, :2], 0.0)   # neither of two equal UAVs is needed
+    assert np.asarray(d).min() >= -1e-12            # removing a UAV never raises the reward
+
+    # hand-built: UAV 0 alone covers node 0 (5 m; next 20.6 m), UAV 1 alone node 3 and is nearest to node 2
+    h = P
+    dh = np.asarray(difference_rewards(uav_node_distance_m(np.array([UAVS]), np.array([NODES])), h))[0]
+    d0 = 0.25 + 0.1 * ((math.hypot(20, 5) - 5) / 4 + 0.0) / 12        # node 1 is a tie (10 m from both)
+    d1 = 0.25 + 0.1 * ((math.hypot(20, 12) - 12) + (math.hypot(50, 50) - math.hypot(30, 50))) / 4 / 12
+    assert dh.tolist() == pytest.approx([d0, d1], abs=1e-6)
+    with pytest.raises(ValueError, match="at least 2 UAVs"):
+        difference_rewards(np.zeros((1, 1, 3)), WorldParams(num_uavs=1, num_nodes=3))

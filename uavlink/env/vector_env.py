@@ -12,6 +12,7 @@ from gymnasium.vector.utils import batch_space
 from uavlink.world import WorldParams, comm_graph, coverage_stats, global_state, initial_state, observe
 from uavlink.world import rng, step as world_step
 from uavlink.world.core import WorldState
+from uavlink.world import metrics as world_metrics
 
 from . import spaces as dc_spaces
 from .gym_env import params_from_kwargs
@@ -74,7 +75,9 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
     ``final_obs`` and ``final_global_state`` are present only on steps where
     some env ended; ``"_final"`` is always present. ``info`` always has
     ``"coverage"`` [B] and ``"overlap_rate"`` [B] of the state after the step
-    (before any autoreset, so they belong to the reward's transition).
+    (before any autoreset, so they belong to the reward's transition). Built with
+    ``difference_rewards=True``, ``info["difference_reward"]`` [B, M] holds each UAV's difference
+    reward of the transition (``uavlink.world.metrics.difference_rewards``; needs M >= 2).
 
     For a centralized critic, ``global_state()`` returns the current
     ``(uav [B, M, 4], nodes [B, N, 4])``; ``comm_graph()`` returns
@@ -85,7 +88,7 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int, params: WorldParams | None = None, device: Any = "cpu",
-                 **world_kwargs: Any) -> None:
+                 difference_rewards: bool = False, **world_kwargs: Any) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.params = params_from_kwargs(params, **world_kwargs)
@@ -98,6 +101,9 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._m = self.params.num_uavs
+        if difference_rewards and self._m < 2:
+            raise ValueError(f"difference_rewards needs at least 2 UAVs, got num_uavs={self._m}")
+        self._difference_rewards = bool(difference_rewards)
         self._seeds = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self._episodes = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         # Step counts mirrored on the host, so that truncation needs no device sync.
@@ -168,6 +174,8 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         info: dict[str, Any] = {"coverage": stats.coverage, "overlap_rate": stats.overlap_rate,
                                 "_final": truncated}
+        if self._difference_rewards:
+            info["difference_reward"] = world_metrics.difference_rewards(geometry.dist, p)
         if done_host.any():
             info["final_obs"] = obs
             info["final_global_state"] = global_state(state, p)

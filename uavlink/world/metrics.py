@@ -129,3 +129,33 @@ def coverage_from_distance(dist_m: Any, p: WorldParams) -> CoverageStats:
     overlap = n_overlap / clip_min(n_cov, 1.0)
     reward = p.lambda_cov * coverage - p.lambda_dist * mean_last(nearest) / rc
     return CoverageStats(nearest, float_to_bool(cov_f), astype(count_f, xp.int64), coverage, overlap, reward)
+
+
+def difference_rewards(dist_m: Any, p: WorldParams) -> Any:
+    """Each UAV's difference reward D_i = R(all UAVs) - R(all UAVs but i), [..., M].
+
+    R is the team reward of ``coverage_from_distance`` (eq. 1_reward). Removing UAV i changes
+    R only at the nodes where i is the nearest UAV: the coverage term loses node j when i is its only
+    UAV within r_cov, and the distance term sees d_j grow to the second-nearest distance. So
+    D_i = lambda_cov mean_j 1[d_ij <= r_cov, no other UAV within r_cov]
+        + lambda_dist mean_j 1[i nearest to j] (second_j - nearest_j) / r_cov.
+    A tie for the nearest gives second_j = nearest_j, so neither tied UAV is credited.
+
+    Why: the team reward is shared by all M UAVs, so one UAV's action moves it by a fraction that its
+    advantage estimate hardly sees (results/README.md, "The critic hardly sees one UAV's action").
+    D_i holds only what UAV i changes now, and its gradient in UAV i's action is the team reward's:
+    R(all but i) does not depend on it (Wolpert and Tumer's difference rewards). Needs M >= 2.
+    """
+    m = dist_m.shape[-2]
+    if m < 2:
+        raise ValueError(f"difference rewards need at least 2 UAVs, got {m}")
+    xp = backend(dist_m)
+    rc = p.coverage_radius_m
+    srt = np.sort(dist_m, axis=-2) if xp is np else xp.sort(dist_m, dim=-2).values
+    nearest, second = srt[..., 0, :], srt[..., 1, :]                      # [..., N]
+    within = le_float(dist_m, rc)                                         # [..., M, N] 0/1
+    alone = le_float(count_axis(within, -2), 1.0)                         # [..., N] at most one UAV covers j
+    is_nearest = astype(dist_m == nearest[..., None, :], dist_m.dtype)    # [..., M, N]
+    cov = mean_last(within * alone[..., None, :])
+    gap = mean_last(is_nearest * (second - nearest)[..., None, :])
+    return p.lambda_cov * cov + p.lambda_dist * gap / rc
