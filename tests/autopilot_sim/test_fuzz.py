@@ -1,7 +1,6 @@
 """Hypothesis fuzz: thousands of malformed frames through receive_bytes (the UDP layer's path),
 then the vehicle still flies."""
 
-import math
 import struct
 
 from hypothesis import HealthCheck, given, settings, strategies as st

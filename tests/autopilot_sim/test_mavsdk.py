@@ -1,7 +1,6 @@
 """MAVSDK-Python 4.x as the client (real time, speed-up 1)."""
 
 import asyncio
-import math
 
 import pytest
 

@@ -5,7 +5,6 @@ The message timestamps are the sim clock; the vehicle is ticked at 100 Hz in bet
 
 import os
 
-import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 

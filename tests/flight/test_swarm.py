@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from uavlink.flight.mission import MISSIONS_DIR, load_mission
+from uavlink.flight.mission import load_mission
 from uavlink.flight.traces import read_tlog
 
 pytestmark = pytest.mark.slow

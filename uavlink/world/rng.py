@@ -83,7 +83,6 @@ def uniform(h: Any, dtype: Any = None) -> Any:
 
 def normal_from_hash(h: Any, dtype: Any = None) -> Any:
     """A standard normal per hash, by Box-Muller over two derived uniforms."""
-    xp = namespace(h)
     u1 = uniform(combine(h, _NORMAL_KEYS[0]), dtype)
     u2 = uniform(combine(h, _NORMAL_KEYS[1]), dtype)
     return box_muller(u1, u2)
