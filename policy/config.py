@@ -112,7 +112,8 @@ class TrainConfig:
     """'team': every UAV is trained on the shared team reward (eq. 1_reward, the paper). 'difference':
     UAV i is trained on its difference reward R(all) - R(all but i) (``uavlink.world.metrics.
     difference_rewards``), with a per-UAV value head on the centralized critic and per-UAV GAE; a
-    credit-assignment option, not the paper's method. Needs num_uavs >= 2 and no joint ratio."""
+    credit-assignment option, not the paper's method (the 'ours' preset uses it). Needs one ratio per UAV
+    (no ``joint_ratio``)."""
     joint_ratio: bool = False
     """One importance ratio for the joint action (single-agent PPO, preset 'central') instead of one per agent."""
 
@@ -211,8 +212,8 @@ class TrainConfig:
                 raise bad(name, "must be an integer >= 0")
         if self.entity_layers and self.actor != "attention":
             raise bad("entity_layers", f"needs actor = 'attention' (the {self.actor!r} actor has no entity set to relate)")
-        if self.reward_mode == "difference" and (self.joint_ratio or self.num_uavs < 2):
-            raise bad("reward_mode", "'difference' needs num_uavs >= 2 and joint_ratio off (one ratio per UAV)")
+        if self.reward_mode == "difference" and self.joint_ratio:
+            raise bad("reward_mode", "'difference' needs joint_ratio off (one ratio and one advantage per UAV)")
         if self.d_model % 2:
             raise bad("d_model", "must be even (h^a and E^agg take d/2 each)")
         if self.bounded_std and not self.log_std_min < self.log_std_max:

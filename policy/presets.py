@@ -1,7 +1,8 @@
 """Named presets: the same trainer (policy.ppo) with different TrainConfig values.
 
 * ``ours``     the paper's dual-attention actor (entity attention + K=1 round of
-               neighbour self-attention, GRU update), centralized critic.
+               neighbour self-attention, GRU update), centralized critic; each UAV is
+               trained on its difference reward (``reward_mode``), not the shared one.
 * ``nocomm``   ablation: no message rounds (K = 0, h_K = h0), so no bytes are sent.
 * ``meanpool`` ablation: mean pooling over the sensed nodes instead of entity attention.
 * ``mappo``    Yu et al. 2022, "The Surprising Effectiveness of PPO in Cooperative
@@ -51,8 +52,11 @@ MAPPO_HPARAMS: dict[str, Any] = dict(
 
 PRESET_VALUES: dict[str, dict[str, Any]] = {
     # lr 5e-3: the winner of results/sweeps/ours_screen.toml (lr x epochs, 1e6 steps, 2 seeds); the
-    # critic keeps 2e-3, which the screen did not vary.
-    "ours": dict(actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru", lr=5e-3),
+    # critic keeps 2e-3, which the screen did not vary. Difference rewards (each UAV trains on what it
+    # adds to the team reward): 0.652 +- 0.013 at 2e6 steps on 3 seeds against the team reward's 0.620 +-
+    # 0.007 (results/sweeps/ours_difference_confirm/); --set reward_mode=team is the paper's shared reward.
+    "ours": dict(actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru", lr=5e-3,
+                 reward_mode="difference"),
     "nocomm": dict(actor="attention", entity_agg="attention", num_rounds=0),
     "meanpool": dict(actor="attention", entity_agg="mean", num_rounds=1, update_fn="gru"),
     "mappo": MAPPO_HPARAMS,

@@ -26,7 +26,7 @@ from uavlink.world import core
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("checkpoint", nargs="?", default="results/ours_5x10_rc_po.pt")
+    ap.add_argument("checkpoint", nargs="?", default="results/ours_team_5x10_rc_po.pt")
     ap.add_argument("--agent", type=int, default=3, help="the UAV whose step-0 noise is flipped")
     ap.add_argument("--envs", type=int, default=512)
     ap.add_argument("--draws", type=int, default=8, help="future noise draws (even; half estimate, half truth)")

@@ -7,7 +7,7 @@ import numpy as np, torch
 torch.set_num_threads(1)
 from policy.evaluate import checkpoint_policy, rollout
 from uavlink.env.heuristics import greedy_forces
-pol, p = checkpoint_policy(sys.argv[1] if len(sys.argv) > 1 else "results/ours_5x10_rc_po.pt")
+pol, p = checkpoint_policy(sys.argv[1] if len(sys.argv) > 1 else "results/ours_team_5x10_rc_po.pt")
 ro = rollout(pol, p, 50)
 rg = rollout(None, p, 50, state_policy=lambda st: greedy_forces(st, p))
 co, cg = ro["coverage"], rg["coverage"]

@@ -13,7 +13,7 @@ torch.set_num_threads(1)
 
 
 def main() -> None:
-    pol, p = checkpoint_policy(sys.argv[1] if len(sys.argv) > 1 else "results/ours_5x10_rc_po.pt")
+    pol, p = checkpoint_policy(sys.argv[1] if len(sys.argv) > 1 else "results/ours_team_5x10_rc_po.pt")
     actor = pol.actor
     g = torch.Generator().manual_seed(0)
 

@@ -183,5 +183,7 @@ def test_difference_rewards_ride_in_info_only_when_asked():
     plain = DroneConnectVectorEnv(8, num_uavs=3, num_nodes=5)
     plain.reset(seed=11)
     assert "difference_reward" not in plain.step(torch.zeros(8, 3, 2))[4]
-    with pytest.raises(ValueError, match="at least 2 UAVs"):
-        DroneConnectVectorEnv(2, difference_rewards=True, num_uavs=1, num_nodes=3)
+    solo = DroneConnectVectorEnv(2, difference_rewards=True, num_uavs=1, num_nodes=3)
+    solo.reset(seed=1)
+    _, r1, _, _, i1 = solo.step(torch.ones(2, 1, 2))
+    assert torch.equal(i1["difference_reward"][:, 0], r1)      # one UAV: its difference reward is R

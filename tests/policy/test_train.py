@@ -210,8 +210,8 @@ def test_difference_rewards_train_on_each_uavs_own_reward(tmp_path):
     assert 0.0 <= ev["coverage_mean"] <= 1.0
     with pytest.raises(ConfigError, match="reward_mode"):
         make_config("central", reward_mode="difference")
-    with pytest.raises(ConfigError, match="reward_mode"):
-        make_config("ours", num_uavs=1, reward_mode="difference")
+    assert make_config("ours").reward_mode == "difference"       # the preset; 'team' is the paper's reward
+    assert make_config("nocomm").reward_mode == "team"
 
 
 def test_mappo_preset_uses_mappo_hyperparameters():

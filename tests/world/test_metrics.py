@@ -107,5 +107,6 @@ def test_difference_reward_is_the_team_reward_lost_without_each_uav(backend):
     d0 = 0.25 + 0.1 * ((math.hypot(20, 5) - 5) / 4 + 0.0) / 12        # node 1 is a tie (10 m from both)
     d1 = 0.25 + 0.1 * ((math.hypot(20, 12) - 12) + (math.hypot(50, 50) - math.hypot(30, 50))) / 4 / 12
     assert dh.tolist() == pytest.approx([d0, d1], abs=1e-6)
-    with pytest.raises(ValueError, match="at least 2 UAVs"):
-        difference_rewards(np.zeros((1, 1, 3)), WorldParams(num_uavs=1, num_nodes=3))
+    one = WorldParams(num_uavs=1, num_nodes=3)
+    d1 = np.array([[[3.0, 20.0, 11.0]]])
+    assert np.allclose(difference_rewards(d1, one)[..., 0], coverage_stats(None, None, one, dist_m=d1).reward)

@@ -77,7 +77,7 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
     ``"coverage"`` [B] and ``"overlap_rate"`` [B] of the state after the step
     (before any autoreset, so they belong to the reward's transition). Built with
     ``difference_rewards=True``, ``info["difference_reward"]`` [B, M] holds each UAV's difference
-    reward of the transition (``uavlink.world.metrics.difference_rewards``; needs M >= 2).
+    reward of the transition (``uavlink.world.metrics.difference_rewards``).
 
     For a centralized critic, ``global_state()`` returns the current
     ``(uav [B, M, 4], nodes [B, N, 4])``; ``comm_graph()`` returns
@@ -101,8 +101,6 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._m = self.params.num_uavs
-        if difference_rewards and self._m < 2:
-            raise ValueError(f"difference_rewards needs at least 2 UAVs, got num_uavs={self._m}")
         self._difference_rewards = bool(difference_rewards)
         self._seeds = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self._episodes = torch.zeros(num_envs, dtype=torch.int64, device=self.device)

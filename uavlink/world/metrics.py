@@ -144,11 +144,12 @@ def difference_rewards(dist_m: Any, p: WorldParams) -> Any:
     Why: the team reward is shared by all M UAVs, so one UAV's action moves it by a fraction that its
     advantage estimate hardly sees (results/README.md, "The critic hardly sees one UAV's action").
     D_i holds only what UAV i changes now, and its gradient in UAV i's action is the team reward's:
-    R(all but i) does not depend on it (Wolpert and Tumer's difference rewards). Needs M >= 2.
+    R(all but i) does not depend on it (Wolpert and Tumer's difference rewards). With one UAV, R of
+    no UAVs is taken as 0, so D_0 = R: any constant gives the same gradient.
     """
     m = dist_m.shape[-2]
     if m < 2:
-        raise ValueError(f"difference rewards need at least 2 UAVs, got {m}")
+        return coverage_from_distance(dist_m, p).reward[..., None]
     xp = backend(dist_m)
     rc = p.coverage_radius_m
     srt = np.sort(dist_m, axis=-2) if xp is np else xp.sort(dist_m, dim=-2).values
