@@ -14,8 +14,10 @@ ev() {  # ev CHECKPOINT OUT.json [extra eval args]
     echo "wrote results/$out" >&2
 }
 
-# 5x10 RC+PO: ours (the preset's defaults, lr 5e-3), 3 seeds; ours with lr 2e-3 (the previous default), 2 seeds
+# 5x10 RC+PO: ours (the preset: difference rewards), 3 seeds; ours with the team reward (the preset until
+# the seventh session, lr 5e-3), 3 seeds; ours with lr 2e-3 and the team reward (the first default), 2 seeds
 for s in 1 2 3; do
+    ev runs/sweeps/ours_difference_confirm/runs/ours_s$s/checkpoints/latest.pt ours_diff_5x10_rc_po_s${s}_eval.json
     ev runs/final/ours_lr005_5x10_rc_po_s$s/checkpoints/latest.pt ours_5x10_rc_po_s${s}_eval.json
 done
 for s in 1 2; do
@@ -32,8 +34,9 @@ ev runs/final/central_5x10_uc_fo_s1/checkpoints/latest.pt central_5x10_uc_fo_s1_
 # the reference rows of the centralized baseline's own setting (UC+FO; greedy then senses every node)
 uavlink eval --reference greedy --num-uavs 5 --num-nodes 10 --comm uc --obs fo --no-progress \
     --out results/greedy_5x10_uc_fo_eval.json > /dev/null && echo "wrote results/greedy_5x10_uc_fo_eval.json" >&2
-# an eval-time ablation: the committed actor (seed 1) with every link down
+# an eval-time ablation: the committed actor (seed 1) with every link down, and the team-reward one
 ev results/ours_5x10_rc_po.pt ours_5x10_rc_po_s1_nomsg_eval.json --no-messages
+ev results/ours_team_5x10_rc_po.pt ours_team_5x10_rc_po_s1_nomsg_eval.json --no-messages
 # the reference controllers on the same episodes and bound
 uavlink eval --reference greedy --num-uavs 5 --num-nodes 10 --comm rc --obs po --no-progress \
     --out results/greedy_5x10_rc_po_eval.json > /dev/null && echo "wrote results/greedy_5x10_rc_po_eval.json" >&2

@@ -36,6 +36,9 @@ def main() -> None:
     torch.set_num_threads(1)
     data = load_checkpoint(a.checkpoint)
     cfg = TrainConfig.from_dict(data["config"]).replace(num_envs=a.envs, num_steps=1, progress=False)
+    if cfg.reward_mode != "team":
+        raise SystemExit(f"{a.checkpoint}: its critic values each UAV's {cfg.reward_mode} reward; this script "
+                         "measures a team-reward critic (results/ours_team_5x10_rc_po.pt)")
     gen = torch.Generator().manual_seed(a.seed)
     p, actor, critic, vn, _, _ = build_run(cfg, gen)
     actor.load_state_dict(data["actor"])
