@@ -28,7 +28,8 @@ REWARD_MODES = ("team", "difference")
 
 #: Fields added after the first checkpoints were written, with the value that reproduces those
 #: checkpoints when a stored config lacks them (a missing field otherwise takes today's default).
-LEGACY_DEFAULTS: dict[str, Any] = {"uav_entities": False, "message_pos": False, "bounded_std": False}
+LEGACY_DEFAULTS: dict[str, Any] = {"uav_entities": False, "message_pos": False, "bounded_std": False,
+                                   "reward_mode": "team"}
 
 #: Seeds of the training envs: env i of a run with seed K resets with
 #: ``TRAIN_SEED_BASE + K * 2**32 + i`` (plus num_envs * update on resume), far

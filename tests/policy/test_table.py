@@ -106,3 +106,15 @@ def test_eval_reference_cli(capsys):
     assert rc == 0 and out.count("\n") == 1
     data = json.loads(out)
     assert data["preset"] == "greedy" and data["trained"]["reference"] and data["num_uavs"] == 2
+
+
+def test_a_run_stored_before_a_field_existed_keeps_its_legacy_value(tmp_path):
+    """A config written before ``reward_mode`` existed trained on the team reward: it gets its own row,
+    labelled so, and does not pool with today's ours (difference rewards) of the same seed."""
+    now = _eval(tmp_path, "now", seed=1, cov=0.65)
+    old = _eval(tmp_path, "old", seed=1, cov=0.62)
+    data = json.loads(old.read_text())
+    del data["trained"]["config"]["reward_mode"]
+    old.write_text(json.dumps(data))
+    rows = aggregate(load_evals([now, old]))
+    assert [r.preset for r in rows] == ["ours", "ours (reward_mode=team)"]
