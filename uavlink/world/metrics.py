@@ -155,7 +155,7 @@ def difference_rewards(dist_m: Any, p: WorldParams) -> Any:
     srt = np.sort(dist_m, axis=-2) if xp is np else xp.sort(dist_m, dim=-2).values
     nearest, second = srt[..., 0, :], srt[..., 1, :]                      # [..., N]
     within = le_float(dist_m, rc)                                         # [..., M, N] 0/1
-    alone = le_float(count_axis(within, -2), 1.0)                         # [..., N] at most one UAV covers j
+    alone = le_float(count_over_uavs(within), 1.0)                        # [..., N] at most one UAV covers j
     is_nearest = astype(dist_m == nearest[..., None, :], dist_m.dtype)    # [..., M, N]
     cov = mean_last(within * alone[..., None, :])
     gap = mean_last(is_nearest * (second - nearest)[..., None, :])
