@@ -71,17 +71,28 @@ class SetCritic(nn.Module):
         dist = off.norm(dim=-1, keepdim=True)
         geo = torch.cat([off, dist], dim=-1)
         pair = F.relu(self.pair_u(eu)[:, :, None] + self.pair_n(en)[:, None] + self.pair_g(geo))  # [B,M,N,h]
-        return self._pool(pair)
+        return self._pool(pair, literal=True)
 
-    def _pool(self, pair: Tensor) -> Tensor:
+    def _pool(self, pair: Tensor, literal: bool = False) -> Tensor:
         per_node = torch.cat([pair.amax(dim=1), pair.mean(dim=1)], dim=-1)        # [B,N,2h]
         per_uav = pair.mean(dim=2)                                                 # [B,M,h]
         pooled = torch.cat([per_node.mean(1), per_node.amax(1), per_uav.mean(1), per_uav.amax(1)], dim=-1)
-        if self.per_agent:
+        if not self.per_agent:
+            return self.out(pooled).squeeze(-1)
+        own_max = pair.amax(dim=2)                                                 # [B,M,h]
+        if literal:
             m = pair.shape[1]
-            own = torch.cat([pooled[:, None].expand(-1, m, -1), per_uav, pair.amax(dim=2)], dim=-1)  # [B,M,8h]
+            own = torch.cat([pooled[:, None].expand(-1, m, -1), per_uav, own_max], dim=-1)  # [B,M,8h]
             return self.out(own).squeeze(-1)
-        return self.out(pooled).squeeze(-1)
+        # The first layer on [pooled; per_uav; own_max] split by columns: the pooled part is the same for
+        # every UAV, so it is multiplied once per env instead of once per UAV and no [B,M,8h] copy is
+        # built (the critic's update ran about 1.7x the team critic's cost with the concat).
+        fc1 = self.out.fc1
+        k, h = pooled.shape[-1], per_uav.shape[-1]
+        w = fc1.weight
+        hid = (F.linear(pooled, w[:, :k], fc1.bias)[:, None] + F.linear(per_uav, w[:, k:k + h])
+               + F.linear(own_max, w[:, k + h:]))
+        return self.out.fc2(F.relu(hid)).squeeze(-1)
 
 
 def build_critic(cfg, generator: Optional[torch.Generator] = None, coverage_radius_m: float = 12.0,
