@@ -24,6 +24,14 @@ each method gets the same tuning budget (issue 9)::
     lr = [2e-3, 5e-3]
     update_epochs = [2, 4]
 
+Instead of [grid], a sweep may list its points one by one, for a screen that moves one knob
+at a time from a winner (the product of two one-point axes would add a point nobody asked for)::
+
+    [[points]]
+    ent_coef = 0.0
+    [[points]]
+    log_std_max = 0.25
+
 A trial is one training run (``policy.ppo.train``, one torch thread) and one
 ``uavlink eval`` of its last checkpoint; its eval JSON lands in
 OUT/NAME/evals/, the same files ``uavlink table`` reads. A trial whose eval
@@ -51,7 +59,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 ENGINES = ("auto", "ray", "inprocess")
-_TOP_KEYS = {"name", "presets", "steps", "seeds", "episodes", "out", "world", "fixed", "grid"}
+_TOP_KEYS = {"name", "presets", "steps", "seeds", "episodes", "out", "world", "fixed", "grid", "points"}
 _WORLD_KEYS = ("num_uavs", "num_nodes", "comm", "obs")
 #: TrainConfig fields the sweep owns; a grid or [fixed] entry may not set them.
 _OWNED = {"preset", "seed", "total_steps", "out_dir", "run_name", "progress", "torch_threads", *_WORLD_KEYS}
@@ -81,18 +89,24 @@ class SweepSpec:
     grid: dict[str, tuple[Any, ...]]
     fixed: dict[str, Any] = field(default_factory=dict)
     episodes: int = 50
+    points: tuple[dict[str, Any], ...] = ()
+    """Explicit grid points ([[points]]); when given, they replace the product of ``grid``."""
     out: str = "runs/sweeps"
 
     @property
     def root(self) -> Path:
         return Path(self.out) / self.name
 
-    def trials(self) -> list[Trial]:
+    def grid_points(self) -> list[dict[str, Any]]:
+        if self.points:
+            return [dict(p) for p in self.points]
         keys = list(self.grid)
+        return [dict(zip(keys, values)) for values in itertools.product(*(self.grid[k] for k in keys))]
+
+    def trials(self) -> list[Trial]:
         out = []
         for preset in self.presets:
-            for values in itertools.product(*(self.grid[k] for k in keys)):
-                point = dict(zip(keys, values))
+            for point in self.grid_points():
                 tag = "_".join(f"{k}{_fmt(v)}" for k, v in point.items())
                 for seed in self.seeds:
                     name = "_".join(x for x in (preset, tag, f"s{seed}") if x)
@@ -160,15 +174,25 @@ def load_spec(path: str | os.PathLike) -> SweepSpec:
     for k, v in grid.items():
         if not isinstance(v, list) or not v:
             raise SweepError(f"{path}: [grid] {k} must be a non-empty list of values, got {v!r}")
-    owned = sorted((set(fixed) | set(grid)) & _OWNED)
+    points = need("points", list, [])
+    if points and grid:
+        raise SweepError(f"{path}: give [grid] or [[points]], not both")
+    if any(not isinstance(p, dict) or not p for p in points):
+        raise SweepError(f"{path}: each [[points]] entry must be a table of TrainConfig values, got {points!r}")
+    point_keys = set().union(*(set(p) for p in points)) if points else set()
+    if len({json.dumps(p, sort_keys=True) for p in points}) != len(points):
+        raise SweepError(f"{path}: [[points]] has duplicates")
+    grid_keys = set(grid) | point_keys
+    owned = sorted((set(fixed) | grid_keys) & _OWNED)
     if owned:
         raise SweepError(f"{path}: {owned} are set by the sweep itself (presets, seeds, steps, [world], out), "
                          f"not by [fixed] or [grid]")
-    both = sorted(set(fixed) & set(grid))
+    both = sorted(set(fixed) & grid_keys)
     if both:
-        raise SweepError(f"{path}: {both} appear in both [fixed] and [grid]")
+        raise SweepError(f"{path}: {both} appear in both [fixed] and [grid] / [[points]]")
     spec = SweepSpec(name=name, presets=tuple(presets), steps=steps, seeds=tuple(seeds), world=world,
                      grid={k: tuple(v) for k, v in grid.items()}, fixed=fixed, episodes=episodes,
+                     points=tuple(dict(p) for p in points),
                      out=need("out", str, "runs/sweeps"))
     for t in spec.trials():
         try:
@@ -344,7 +368,7 @@ def run_sweep(spec: SweepSpec, *, engine: str = "auto", address: str | None = No
            "ranking": rank(ordered), "wall_s": round(time.perf_counter() - t0, 1),
            "spec": {"presets": list(spec.presets), "steps": spec.steps, "seeds": list(spec.seeds),
                     "world": spec.world, "fixed": spec.fixed, "grid": {k: list(v) for k, v in spec.grid.items()},
-                    "episodes": spec.episodes}}
+                    "points": [dict(p) for p in spec.points], "episodes": spec.episodes}}
     (root / "sweep.json").write_text(json.dumps(out, indent=2, sort_keys=True, default=str) + "\n")
     return out
 

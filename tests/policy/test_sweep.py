@@ -111,7 +111,21 @@ def test_a_stopped_trial_continues_from_its_checkpoint_and_a_changed_one_is_refu
     assert [r.split(",")[1] for r in rows[1:]] == ["1", "2"] and rows[0].startswith("global_step")
 
 
+def test_listed_points_replace_the_product_of_the_grid(tmp_path):
+    # one knob at a time from a winner: two points, not the four of a 2 x 2 product
+    path = write_spec(tmp_path, grid="", extra="[[points]]\nent_coef = 0.0\n[[points]]\nlog_std_max = 0.25\n")
+    trials = load_spec(path).trials()
+    assert [t.name for t in trials] == ["ours_ent_coef0_s1", "ours_log_std_max0.25_s1"]
+    assert trials[0].overrides["ent_coef"] == 0.0 and "log_std_max" not in trials[0].overrides
+    assert trials[1].overrides["log_std_max"] == 0.25 and "ent_coef" not in trials[1].overrides
+    assert trials[1].overrides["num_minibatches"] == 2          # [fixed] still applies
+
+
 @pytest.mark.parametrize("grid,extra,match", [
+    ("lr = [1e-3]", "[[points]]\nent_coef = 0.0\n", r"give \[grid\] or \[\[points\]\], not both"),
+    ("", "[[points]]\nent_coef = 0.0\n[[points]]\nent_coef = 0.0\n", r"\[\[points\]\] has duplicates"),
+    ("", "[[points]]\nnum_minibatches = 4\n", r"appear in both \[fixed\] and"),
+    ("", "[[points]]\nseed = 3\n", r"set by the sweep itself"),
     ("lr = [-1.0]", "", r"trial ours_lr-1_s1: TrainConfig.lr must be > 0"),
     ("bogus = [1]", "", r"trial ours_bogus1_s1"),
     ("seed = [1, 2]", "", r"set by the sweep itself"),
