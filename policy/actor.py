@@ -114,6 +114,26 @@ class MLPUpdate(nn.Module):
         return self.mlp(torch.cat([h, m], dim=-1))
 
 
+class ResidualUpdate(nn.Module):
+    """f_upd(h, m) = h + MLP([h; m]) with the MLP's output layer at zero: at initialisation h_k = h_{k-1},
+    so an actor with messages starts as the one without (nocomm) and the round adds only what it learns."""
+
+    def __init__(self, d: int, generator: Optional[torch.Generator]) -> None:
+        super().__init__()
+        self.mlp = MLP1(2 * d, d, d, generator, out_gain=0.0)
+
+    def forward(self, h: Tensor, m: Tensor) -> Tensor:
+        return h + self.mlp(torch.cat([h, m], dim=-1))
+
+
+def make_update(update_fn: str, d: int, generator: Optional[torch.Generator]) -> nn.Module:
+    if update_fn == "gru":
+        return GRUUpdate(d, generator)
+    if update_fn == "residual":
+        return ResidualUpdate(d, generator)
+    return MLPUpdate(d, generator)
+
+
 class NeighbourRound(nn.Module):
     """One round k of neighbour self-attention with its own W_q^c, W_k^c, W_v^c and f_upd; with ``edge``,
     the sender's relative offset enters its key and value through g (one hidden ReLU layer)."""
@@ -128,7 +148,7 @@ class NeighbourRound(nn.Module):
         self.wq = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
         self.wk = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
         self.wv = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
-        self.upd = GRUUpdate(d, generator) if update_fn == "gru" else MLPUpdate(d, generator)
+        self.upd = make_update(update_fn, d, generator)
         # nn.Identity keeps old (edge-free) checkpoints' state dicts unchanged.
         self.g = MLP1(EDGE_DIM, d, 2 * d, generator) if edge else nn.Identity()
 

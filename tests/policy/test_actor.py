@@ -16,13 +16,25 @@ VARIANTS = {
     # self-attention among the sensed entities before the pooling (entity_layers, not in the paper)
     "entity_attn": dict(num_rounds=1, update_fn="gru", entity_agg="attention", uav_entities=True, message_pos=True,
                         entity_layers=1),
+    # h_k = h_{k-1} + MLP([h; m]) (update_fn 'residual'); its zero output layer is redrawn in make_actor
+    "residual": dict(num_rounds=2, update_fn="residual", entity_agg="attention", uav_entities=True, message_pos=True),
 }
+
+
+def wake_residual_rounds(actor, seed=1):
+    """A residual round starts as the identity (its output layer is zero), so messages could not show in
+    an invariance test; give those layers random weights."""
+    g = torch.Generator().manual_seed(seed)
+    for rnd in actor.rounds:
+        if hasattr(rnd.upd, "mlp") and not rnd.upd.mlp.fc2.weight.any():
+            torch.nn.init.orthogonal_(rnd.upd.mlp.fc2.weight, gain=1.0, generator=g)
+    return actor
 
 
 def make_actor(name, seed=0):
     g = torch.Generator().manual_seed(seed)
     # head_gain 1.0: a non-trivial head, so that a missed dependency shows in the actions
-    return DualAttentionActor(64, generator=g, head_gain=1.0, **VARIANTS[name]).double().eval()
+    return wake_residual_rounds(DualAttentionActor(64, generator=g, head_gain=1.0, **VARIANTS[name])).double().eval()
 
 
 def world_obs(uav_xy, uav_vel, node_xy, node_vel, comm, p):
@@ -322,3 +334,22 @@ def test_critic_is_permutation_invariant():
     torch.testing.assert_close(v, v_perm)
     assert not torch.allclose(v, v_other.flip(0))  # it does read the UAV-node geometry
     assert critic(uav[:, :1], nodes[:, :1]).shape == (3,)
+
+
+def test_a_residual_round_starts_as_no_messages_and_can_learn_them():
+    """update_fn 'residual': at initialisation h_K = h0, so the actor is the nocomm function of its own
+    weights (cutting every link changes nothing), yet the round's output layer gets a gradient."""
+    g = torch.Generator().manual_seed(0)
+    actor = DualAttentionActor(64, generator=g, head_gain=1.0, **VARIANTS["residual"]).double()
+    obs = random_obs(3, 4, 5, seed=11, p_link=1.0)
+    cut = dict(obs, comm_mask=torch.zeros_like(obs["comm_mask"]))
+    out = actor.forward_pre(obs)
+    h0 = actor.encode(obs["self"], obs["nodes"], obs["node_mask"], obs["uavs"], obs["uav_mask"])
+    torch.testing.assert_close(out, actor.head_pre(h0, h0), rtol=0, atol=1e-12)
+    torch.testing.assert_close(out, actor.forward_pre(cut), rtol=0, atol=1e-12)
+    out.pow(2).sum().backward()
+    assert actor.rounds[-1].upd.mlp.fc2.weight.grad.abs().sum() > 0
+    # once it has learnt something, the messages count
+    wake_residual_rounds(actor)
+    with torch.no_grad():
+        assert not torch.allclose(actor.forward_pre(obs), actor.forward_pre(cut))
