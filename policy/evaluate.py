@@ -95,7 +95,7 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
     ``progress`` shows a tqdm bar (one tick per step of all episodes) on stderr.
 
     Returns per-step arrays [E, T] of coverage, overlap and reward, the
-    directed comm edges per step [E, T], node snapshots [E, S, N, 2] (m) of the
+    directed comm edges per step [E, T] and their summed length [E, T] (m), node snapshots [E, S, N, 2] (m) of the
     states after steps snapshot_every, 2*snapshot_every, ... and the UAV
     positions [E, S, M, 2] at those snapshots and at the start [E, M, 2].
     """
@@ -106,12 +106,14 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
     uav0 = uav_xy_m(env.global_state()[0], p)
     T = p.episode_steps
     cov = np.zeros((episodes, T)); ovl = np.zeros((episodes, T)); rew = np.zeros((episodes, T))
-    edges = np.zeros((episodes, T))
+    edges = np.zeros((episodes, T)); link_m = np.zeros((episodes, T))
     snaps, snap_uav = [], []
     with torch.no_grad():
         for t in tqdm(range(T), desc=f"rollout ({episodes} episodes)", unit="step", file=sys.stderr,
                       disable=not progress, dynamic_ncols=True, leave=False):
             edges[:, t] = obs["comm_mask"].sum(dim=(1, 2)).numpy()
+            pos = obs["pos"]
+            link_m[:, t] = (obs["comm_mask"].to(pos.dtype) * torch.cdist(pos, pos)).sum(dim=(1, 2)).numpy()
             if state_policy is not None:
                 force = torch.as_tensor(state_policy(numpy_state(env.state)))
             else:
@@ -123,7 +125,7 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
                 g = info["final_global_state"] if t == T - 1 else env.global_state()
                 snaps.append(nodes_xy_m(g[1], p)); snap_uav.append(uav_xy_m(g[0], p))
     env.close()
-    return {"coverage": cov, "overlap": ovl, "reward": rew, "edges": edges,
+    return {"coverage": cov, "overlap": ovl, "reward": rew, "edges": edges, "link_m": link_m,
             "snapshots": np.stack(snaps, 1), "snapshot_uav": np.stack(snap_uav, 1), "uav0": uav0}
 
 
@@ -252,6 +254,8 @@ def _report(preset: str, trained: dict[str, Any], r: dict[str, Any], world: Worl
         "reward_per_step": float(r["reward"].mean()), "episode_return": float(r["reward"].sum(1).mean()),
         "no_messages": False, "comm_bytes_per_step": 0.0,
         "mean_degree": float(r["edges"].mean() / world.num_uavs) if "edges" in r else 0.0,
+        # how far a message travels: a link much shorter than r_s tells little that sensing does not
+        "mean_link_m": float(r["link_m"].sum() / max(r["edges"].sum(), 1.0)) if "link_m" in r else 0.0,
         "rollout_s": round(rollout_s, 3),
     }
     if milp:

@@ -4,6 +4,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 import torch
 
@@ -288,3 +289,17 @@ def test_eval_with_links_down_sends_nothing_and_matches_an_empty_graph(trained):
     assert ev["coverage_mean"] == pytest.approx(float(ref["coverage"].mean(1).mean()))
     full = evaluate(result.checkpoint, episodes=3, milp=False, comm="uc")
     assert full["comm_bytes_per_step"] > 0 and full["no_messages"] is False
+
+
+def test_eval_link_length_is_the_mean_distance_of_the_linked_pairs():
+    """Under UC every pair is linked, so the mean link length is the mean UAV-UAV distance of the
+    positions each step's observation was made at (the start, then the state after each step)."""
+    from uavlink.world import WorldParams
+    p = WorldParams(num_uavs=3, num_nodes=4, comm="uc", obs="fo")
+    g = torch.Generator().manual_seed(0)
+    r = rollout(lambda o: (torch.rand(2, 3, 2, generator=g) * 2 - 1) * p.max_force_n, p, 2, snapshot_every=1)
+    pos = np.concatenate([r["uav0"][:, None], r["snapshot_uav"][:, :-1]], axis=1)       # [E, T, M, 2]
+    d = np.linalg.norm(pos[:, :, :, None] - pos[:, :, None, :], axis=-1)
+    want = d.sum() / (d.shape[0] * d.shape[1] * 3 * 2)                                   # 6 directed pairs
+    assert r["edges"].mean() == pytest.approx(6.0)
+    assert r["link_m"].sum() / r["edges"].sum() == pytest.approx(want, rel=1e-5)
