@@ -126,11 +126,29 @@ class ResidualUpdate(nn.Module):
         return h + self.mlp(torch.cat([h, m], dim=-1))
 
 
+class ResidualLNUpdate(nn.Module):
+    """f_upd(h, m) = h + W2 tanh(W1 LayerNorm([h; m])), W2 at zero: ``ResidualUpdate`` with units that
+    cannot die. The ReLU units of 'residual' went inactive on every input during training
+    (results/README.md, "Do the messages help?"); the LayerNorm keeps their inputs at unit scale and
+    tanh passes a gradient on both sides of zero."""
+
+    def __init__(self, d: int, generator: Optional[torch.Generator]) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(2 * d)
+        self.fc1 = init_linear(nn.Linear(2 * d, d), 1.0, generator)
+        self.fc2 = init_linear(nn.Linear(d, d), 0.0, generator)
+
+    def forward(self, h: Tensor, m: Tensor) -> Tensor:
+        return h + self.fc2(torch.tanh(self.fc1(self.norm(torch.cat([h, m], dim=-1)))))
+
+
 def make_update(update_fn: str, d: int, generator: Optional[torch.Generator]) -> nn.Module:
     if update_fn == "gru":
         return GRUUpdate(d, generator)
     if update_fn == "residual":
         return ResidualUpdate(d, generator)
+    if update_fn == "residual_ln":
+        return ResidualLNUpdate(d, generator)
     return MLPUpdate(d, generator)
 
 

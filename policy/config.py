@@ -21,7 +21,7 @@ from uavlink.world import WorldParams
 PRESETS = ("ours", "nocomm", "meanpool", "mappo", "central")
 ACTOR_KINDS = ("attention", "mlp", "joint")
 ENTITY_AGGS = ("attention", "mean")
-UPDATE_FNS = ("gru", "mlp", "residual")
+UPDATE_FNS = ("gru", "mlp", "residual", "residual_ln")
 VALUE_LOSSES = ("mse", "huber")
 ACTION_DISTS = ("tanh", "clip")
 REWARD_MODES = ("team", "difference")
@@ -132,7 +132,8 @@ class TrainConfig:
     (policy.actor.EntitySelfAttention); 0 is the paper's actor. Attention actors only."""
     update_fn: str = "gru"
     """f_upd: 'gru' (a GRUCell), 'mlp' (one-hidden-layer ReLU MLP over [h; m]) or 'residual' (h + that MLP,
-    its output layer at zero, so the actor starts as nocomm and the round adds only what it learns)."""
+    its output layer at zero, so the actor starts as nocomm and the round adds only what it learns) or
+    'residual_ln' (the same with a LayerNorm and tanh units, which cannot die as the ReLUs of 'residual' did)."""
     mlp_hidden: int = 64
     """Hidden width of the 'mlp' and 'joint' actors (MAPPO: 64)."""
     mlp_layers: int = 2

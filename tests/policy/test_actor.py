@@ -18,6 +18,8 @@ VARIANTS = {
                         entity_layers=1),
     # h_k = h_{k-1} + MLP([h; m]) (update_fn 'residual'); its zero output layer is redrawn in make_actor
     "residual": dict(num_rounds=2, update_fn="residual", entity_agg="attention", uav_entities=True, message_pos=True),
+    "residual_ln": dict(num_rounds=1, update_fn="residual_ln", entity_agg="attention", uav_entities=True,
+                        message_pos=True),
 }
 
 
@@ -26,8 +28,9 @@ def wake_residual_rounds(actor, seed=1):
     an invariance test; give those layers random weights."""
     g = torch.Generator().manual_seed(seed)
     for rnd in actor.rounds:
-        if hasattr(rnd.upd, "mlp") and not rnd.upd.mlp.fc2.weight.any():
-            torch.nn.init.orthogonal_(rnd.upd.mlp.fc2.weight, gain=1.0, generator=g)
+        fc2 = rnd.upd.mlp.fc2 if hasattr(rnd.upd, "mlp") else getattr(rnd.upd, "fc2", None)
+        if fc2 is not None and not fc2.weight.any():
+            torch.nn.init.orthogonal_(fc2.weight, gain=1.0, generator=g)
     return actor
 
 
@@ -336,11 +339,13 @@ def test_critic_is_permutation_invariant():
     assert critic(uav[:, :1], nodes[:, :1]).shape == (3,)
 
 
-def test_a_residual_round_starts_as_no_messages_and_can_learn_them():
-    """update_fn 'residual': at initialisation h_K = h0, so the actor is the nocomm function of its own
-    weights (cutting every link changes nothing), yet the round's output layer gets a gradient."""
+@pytest.mark.parametrize("name", ["residual", "residual_ln"])
+def test_a_residual_round_starts_as_no_messages_and_can_learn_them(name):
+    """update_fn 'residual' / 'residual_ln': at initialisation h_K = h0, so the actor is the nocomm
+    function of its own weights (cutting every link changes nothing), yet the round's output layer gets
+    a gradient."""
     g = torch.Generator().manual_seed(0)
-    actor = DualAttentionActor(64, generator=g, head_gain=1.0, **VARIANTS["residual"]).double()
+    actor = DualAttentionActor(64, generator=g, head_gain=1.0, **VARIANTS[name]).double()
     obs = random_obs(3, 4, 5, seed=11, p_link=1.0)
     cut = dict(obs, comm_mask=torch.zeros_like(obs["comm_mask"]))
     out = actor.forward_pre(obs)
@@ -348,7 +353,8 @@ def test_a_residual_round_starts_as_no_messages_and_can_learn_them():
     torch.testing.assert_close(out, actor.head_pre(h0, h0), rtol=0, atol=1e-12)
     torch.testing.assert_close(out, actor.forward_pre(cut), rtol=0, atol=1e-12)
     out.pow(2).sum().backward()
-    assert actor.rounds[-1].upd.mlp.fc2.weight.grad.abs().sum() > 0
+    upd = actor.rounds[-1].upd
+    assert (upd.mlp.fc2 if name == "residual" else upd.fc2).weight.grad.abs().sum() > 0
     # once it has learnt something, the messages count
     wake_residual_rounds(actor)
     with torch.no_grad():

@@ -24,6 +24,7 @@ from uavlink.flight.reference import sensed_inputs
     ("ours", {"uav_entities": False, "message_pos": False}),    # the first version's encoding
     ("ours", {"entity_layers": 1}),
     ("ours", {"update_fn": "residual"}),       # zero output layer at init: redrawn below, so messages count
+    ("ours", {"update_fn": "residual_ln"}),
     ("mappo", {}),
 ])
 @pytest.mark.parametrize("obs", ["po", "fo"])
@@ -31,8 +32,9 @@ def test_batched_path_equals_the_flight_stack_path(tmp_path, preset, overrides, 
     cfg = make_config(preset, num_uavs=4, num_nodes=6, obs=obs, head_gain=1.0, **overrides)
     _, actor, critic, vn, oa, oc = build_run(cfg, torch.Generator().manual_seed(3))
     for rnd in getattr(actor, "rounds", []):
-        if cfg.update_fn == "residual":
-            torch.nn.init.orthogonal_(rnd.upd.mlp.fc2.weight, gain=1.0, generator=torch.Generator().manual_seed(4))
+        if cfg.update_fn.startswith("residual"):
+            fc2 = rnd.upd.mlp.fc2 if cfg.update_fn == "residual" else rnd.upd.fc2
+            torch.nn.init.orthogonal_(fc2.weight, gain=1.0, generator=torch.Generator().manual_seed(4))
     data = {"config": cfg.to_dict(), "world": cfg.world_params().to_dict(), "actor": actor.state_dict(),
             "critic": critic.state_dict(), "value_norm": vn.state_dict(), "global_step": 0, "update": 0}
     path = export_actor(data, tmp_path / "actor.pt")
