@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from uavlink.env.vector_env import DroneConnectVectorEnv
+from uavlink.world.channel import pairwise_distance_m
 from uavlink.world import WorldParams
 from uavlink.world.observation import decode_global_positions_m
 
@@ -113,7 +114,7 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
                       disable=not progress, dynamic_ncols=True, leave=False):
             edges[:, t] = obs["comm_mask"].sum(dim=(1, 2)).numpy()
             pos = obs["pos"]
-            link_m[:, t] = (obs["comm_mask"].to(pos.dtype) * torch.cdist(pos, pos)).sum(dim=(1, 2)).numpy()
+            link_m[:, t] = (obs["comm_mask"].to(pos.dtype) * pairwise_distance_m(pos)).sum(dim=(1, 2)).numpy()
             if state_policy is not None:
                 force = torch.as_tensor(state_policy(numpy_state(env.state)))
             else:
