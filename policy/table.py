@@ -9,8 +9,11 @@ eval JSON that `uavlink eval` wrote, so the table is as reproducible as they are
 """
 from __future__ import annotations
 
+import glob as _glob
 import json
 import math
+import re as _re
+import shlex as _shlex
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Sequence
@@ -146,3 +149,109 @@ def markdown(rows: Sequence[Row]) -> str:
                      f"{r.trained or 'same'} | {steps} | {seeds} | {pm(r.coverage)} | {r.overlap[0]:.3f} | "
                      f"{ratio} | {r.bytes_per_step:.0f} |")
     return "\n".join(lines)
+
+
+# --- Tables in Markdown files -------------------------------------------------------------------
+#
+# A table in the docs is a block that names the `uavlink table` command that prints it:
+#
+#     <!-- uavlink table results/ours_diff_5x10_rc_po_s*_eval.json results/greedy_5x10_rc_po_eval.json -->
+#     | method | M | ... |
+#     <!-- end uavlink table -->
+#
+# The arguments are paths or glob patterns relative to the repository root, expanded in sorted order.
+# ``python -m policy.table --write`` regenerates every block from the committed JSON, and ``--check``
+# (which the tests run) fails when a block differs from what its command prints, so no number in a
+# table is ever typed by hand.
+
+
+BLOCK_START = "<!-- uavlink table "
+BLOCK_END = "<!-- end uavlink table -->"
+_BLOCK = _re.compile(r"^<!-- uavlink table (?P<args>.+?) -->\n(?P<body>.*?)^<!-- end uavlink table -->$",
+                     _re.MULTILINE | _re.DOTALL)
+
+#: The Markdown files whose table blocks are generated, relative to the repository root.
+DOC_GLOBS = ("README.md", "docs/**/*.md", "results/**/*.md", "experiments/**/*.md")
+
+
+def expand(patterns: Sequence[str], root: Path) -> list[Path]:
+    """The eval files a block names: each pattern's matches, sorted, in the order of the patterns."""
+    out: list[Path] = []
+    for pat in patterns:
+        hits = sorted(Path(p) for p in _glob.glob(str(root / pat), recursive=True))
+        if not hits:
+            raise TableError(f"{pat}: matches no file under {root}")
+        out.extend(h for h in hits if h not in out)
+    return out
+
+
+def render_block(args: str, root: Path) -> str:
+    """What ``uavlink table ARGS`` prints, run from ``root``."""
+    return markdown(aggregate(load_evals(expand(_shlex.split(args), root)))) + "\n"
+
+
+def regenerate(text: str, root: Path, *, where: str = "") -> str:
+    """``text`` with every table block replaced by its command's output."""
+    starts = text.count(BLOCK_START)
+    blocks = list(_BLOCK.finditer(text))
+    if len(blocks) != starts or text.count(BLOCK_END) != starts:
+        raise TableError(f"{where or 'text'}: {starts} table block start(s), {text.count(BLOCK_END)} end(s), "
+                         f"{len(blocks)} complete block(s); each '{BLOCK_START}...-->' line needs its own "
+                         f"'{BLOCK_END}' line")
+    out, last = [], 0
+    for b in blocks:
+        try:
+            body = render_block(b["args"], root)
+        except TableError as exc:
+            line = text.count("\n", 0, b.start()) + 1
+            raise TableError(f"{where}:{line}: {exc}") from None
+        out += [text[last:b.start("body")], body]
+        last = b.end("body")
+    out.append(text[last:])
+    return "".join(out)
+
+
+def doc_files(root: Path) -> list[Path]:
+    files: set[Path] = set()
+    for pat in DOC_GLOBS:
+        files.update(Path(p) for p in _glob.glob(str(root / pat), recursive=True))
+    return sorted(f for f in files if BLOCK_START in f.read_text())
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m policy.table",
+                                description="Regenerate the `uavlink table` blocks of the Markdown docs from "
+                                            "the committed eval JSON.")
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--write", action="store_true", help="rewrite every block that differs")
+    mode.add_argument("--check", action="store_true", help="exit 1 naming each block that differs")
+    p.add_argument("files", nargs="*", type=Path,
+                   help=f"Markdown files (default: every file with a block among {', '.join(DOC_GLOBS)})")
+    p.add_argument("--root", type=Path, default=Path("."), help="repository root the block paths are relative to")
+    args = p.parse_args(argv)
+    files = args.files or doc_files(args.root)
+    stale = []
+    try:
+        for f in files:
+            old = f.read_text()
+            new = regenerate(old, args.root, where=str(f))
+            if new != old:
+                stale.append(f)
+                if args.write:
+                    f.write_text(new)
+    except (OSError, TableError) as exc:
+        print(f"policy.table: {exc}", file=sys.stderr)
+        return 2
+    for f in stale:
+        print(f"{'rewrote' if args.write else 'out of date'}: {f}", file=sys.stderr)
+    if args.check and stale:
+        print("run `python -m policy.table --write` to regenerate them", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

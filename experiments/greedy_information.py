@@ -1,7 +1,7 @@
 """How much of the greedy heuristic's score comes from knowing where every UAV is, and how far a
 controller with only the learned actor's information (sensed nodes, sensed UAVs) can go. Run from the
 repository root:
-    python results/diag/greedy_information.py
+    python experiments/greedy_information.py
 
 `greedy_forces` calls a sensed node "mine" when no UAV at all is nearer to it: it reads the true
 positions of the whole team, which no UAV of the 5x10 RC+PO task can sense. This variant keeps

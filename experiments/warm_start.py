@@ -4,7 +4,7 @@ normalizer and both Adam states are fresh, exactly as a new run builds them; onl
 differ. This asks whether PPO keeps, loses or improves on what imitation found, without touching the
 trainer. Run from the repository root:
 
-    python results/diag/warm_start.py runs/diag/imitation_entattn.pt runs/diag/warm/ours_entattn_bc_s1.pt \
+    python experiments/warm_start.py runs/diag/imitation_entattn.pt runs/diag/warm/ours_entattn_bc_s1.pt \
         --seed 1 --steps 998400 --set entity_layers=1 --set lr=1e-3
     uavlink train --resume runs/diag/warm/ours_entattn_bc_s1.pt
     uavlink eval runs/diag/<run name>/checkpoints/latest.pt --out runs/diag/<run name>_eval.json

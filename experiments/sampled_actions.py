@@ -1,7 +1,7 @@
 """Does the deterministic action (F_max tanh(mu), what eval and flight use) lose coverage against the
 Gaussian that training sampled? The committed checkpoint on the 50 evaluation episodes, with the mean
 action and with sampled actions at 0.5x and 1x the trained std. Run from the repository root:
-    python results/diag/sampled_actions.py [CHECKPOINT]
+    python experiments/sampled_actions.py [CHECKPOINT]
 """
 import sys
 

@@ -9,7 +9,7 @@ The table gives its spread and its correlation with the expected effect, measure
 A value near 0 at small k means the critic does not see what one action changes, and GAE's
 short-horizon terms carry no credit for it.
 
-    python results/diag/critic_credit.py [CHECKPOINT] [--agent 3] [--envs 512] [--draws 8]
+    python experiments/critic_credit.py [CHECKPOINT] [--agent 3] [--envs 512] [--draws 8]
 
 Takes about 2 min on one shared core. A diagnostic: it changes nothing in training.
 """

@@ -1,6 +1,6 @@
 """Ours (the committed checkpoint) against the greedy heuristic on the 50 evaluation episodes, by phase of
 the episode: coverage, overlap, and how close the UAVs fly to each other. Run from the repository root:
-    python results/diag/ours_vs_greedy.py [CHECKPOINT]
+    python experiments/ours_vs_greedy.py [CHECKPOINT]
 """
 import sys
 import numpy as np, torch

@@ -10,10 +10,10 @@ rollouts follow the expert with probability beta (1 -> 0 over the iterations), e
 Then it scores the student's deterministic action on the 50 evaluation episodes of `uavlink eval`.
 
 Run from the repository root (about 20 min on one core; 2.2x that with --set entity_layers=1):
-    python results/diag/imitation.py [--iters 10] [--set entity_layers=1]
+    python experiments/imitation.py [--iters 10] [--set entity_layers=1]
 With --iters 1 it is plain behaviour cloning on the expert's own states, and prints the training and
 held-out errors every 500 steps (the capacity test):
-    python results/diag/imitation.py --iters 1 --envs 256 --grad-steps 4000 [--out runs/diag/imitation_actor.pt]
+    python experiments/imitation.py --iters 1 --envs 256 --grad-steps 4000 [--out runs/diag/imitation_actor.pt]
 """
 import argparse
 import sys
