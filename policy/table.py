@@ -155,20 +155,24 @@ def markdown(rows: Sequence[Row]) -> str:
 #
 # A table in the docs is a block that names the `uavlink table` command that prints it:
 #
-#     <!-- uavlink table results/ours_diff_5x10_rc_po_s*_eval.json results/greedy_5x10_rc_po_eval.json -->
+#     <!-- uavlink table results/evals/ours_diff_5x10_rc_po_s*_eval.json results/evals/greedy_5x10_rc_po_eval.json -->
 #     | method | M | ... |
 #     <!-- end uavlink table -->
 #
 # The arguments are paths or glob patterns relative to the repository root, expanded in sorted order.
+# A benchmark's table is a block over the JSON the benchmark wrote (see `json_table`):
+#
+#     <!-- json table results/bench/flight.json realtime vehicles sim_processes:"sim processes" -->
+#     <!-- end json table -->
+#
 # ``python -m policy.table --write`` regenerates every block from the committed JSON, and ``--check``
 # (which the tests run) fails when a block differs from what its command prints, so no number in a
 # table is ever typed by hand.
 
-
 BLOCK_START = "<!-- uavlink table "
 BLOCK_END = "<!-- end uavlink table -->"
-_BLOCK = _re.compile(r"^<!-- uavlink table (?P<args>.+?) -->\n(?P<body>.*?)^<!-- end uavlink table -->$",
-                     _re.MULTILINE | _re.DOTALL)
+JSON_START = "<!-- json table "
+JSON_END = "<!-- end json table -->"
 
 #: The Markdown files whose table blocks are generated, relative to the repository root.
 DOC_GLOBS = ("README.md", "docs/**/*.md", "results/**/*.md", "experiments/**/*.md")
@@ -190,18 +194,70 @@ def render_block(args: str, root: Path) -> str:
     return markdown(aggregate(load_evals(expand(_shlex.split(args), root)))) + "\n"
 
 
-def regenerate(text: str, root: Path, *, where: str = "") -> str:
-    """``text`` with every table block replaced by its command's output."""
-    starts = text.count(BLOCK_START)
-    blocks = list(_BLOCK.finditer(text))
-    if len(blocks) != starts or text.count(BLOCK_END) != starts:
-        raise TableError(f"{where or 'text'}: {starts} table block start(s), {text.count(BLOCK_END)} end(s), "
-                         f"{len(blocks)} complete block(s); each '{BLOCK_START}...-->' line needs its own "
-                         f"'{BLOCK_END}' line")
+def _lookup(row: Any, path: str) -> Any:
+    for part in path.split("."):
+        if isinstance(row, dict) and part in row:
+            row = row[part]
+        elif isinstance(row, list) and part.isdigit() and int(part) < len(row):
+            row = row[int(part)]
+        else:
+            raise TableError(f"no field {path!r} in a row")
+    return row
+
+
+def json_table(args: str, root: Path) -> str:
+    """A table of rows from a committed JSON file (a benchmark's ``--json`` output).
+
+    ``FILE ROWS COLUMN...``: ROWS is the dotted path of the list of rows in the file; each COLUMN is
+    ``path`` or ``path:header`` or ``path:header:format``, where format is a Python format spec
+    (``.1f``, ``.1%``, ``,``)."""
+    parts = _shlex.split(args)
+    if len(parts) < 3:
+        raise TableError(f"json table {args!r}: expected FILE ROWS COLUMN...")
+    path, rows_at, cols = root / parts[0], parts[1], parts[2:]
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise TableError(f"{parts[0]}: cannot read JSON ({exc})") from None
+    rows = _lookup(data, rows_at)
+    if not isinstance(rows, list) or not rows:
+        raise TableError(f"{parts[0]}: {rows_at!r} is not a list of rows")
+    specs = []
+    for c in cols:
+        field, header, fmt = (c.split(":", 2) + ["", ""])[:3]
+        specs.append((field, header or field, fmt))
+    lines = ["| " + " | ".join(h for _, h, _ in specs) + " |", "|" + "---|" * len(specs)]
+    for i, row in enumerate(rows):
+        cells = []
+        for field, _, fmt in specs:
+            try:
+                v = _lookup(row, field)
+            except TableError as exc:
+                raise TableError(f"{parts[0]}: row {i}: {exc}") from None
+            cells.append(format(v, fmt) if fmt and isinstance(v, (int, float)) and not isinstance(v, bool)
+                         else str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+#: (start marker, end marker, renderer) of each kind of generated block.
+KINDS = ((BLOCK_START, BLOCK_END, render_block), (JSON_START, JSON_END, json_table))
+
+
+def _regenerate_kind(text: str, root: Path, where: str, start: str, end: str, render) -> str:
+    pattern = _re.compile("^" + _re.escape(start) + r"(?P<args>.+?) -->\n(?P<body>.*?)^" + _re.escape(end) + "$",
+                          _re.MULTILINE | _re.DOTALL)
+    starts = len(_re.findall("^" + _re.escape(start), text, _re.MULTILINE))
+    ends = len(_re.findall("^" + _re.escape(end) + "$", text, _re.MULTILINE))
+    blocks = list(pattern.finditer(text))
+    if not (len(blocks) == starts == ends):
+        raise TableError(f"{where or 'text'}: {starts} table block start(s), {ends} end(s), "
+                         f"{len(blocks)} complete block(s); each '{start}...-->' line needs its own "
+                         f"'{end}' line")
     out, last = [], 0
     for b in blocks:
         try:
-            body = render_block(b["args"], root)
+            body = render(b["args"], root)
         except TableError as exc:
             line = text.count("\n", 0, b.start()) + 1
             raise TableError(f"{where}:{line}: {exc}") from None
@@ -211,11 +267,18 @@ def regenerate(text: str, root: Path, *, where: str = "") -> str:
     return "".join(out)
 
 
+def regenerate(text: str, root: Path, *, where: str = "") -> str:
+    """``text`` with every generated block replaced by its command's output."""
+    for start, end, render in KINDS:
+        text = _regenerate_kind(text, root, where, start, end, render)
+    return text
+
+
 def doc_files(root: Path) -> list[Path]:
     files: set[Path] = set()
     for pat in DOC_GLOBS:
         files.update(Path(p) for p in _glob.glob(str(root / pat), recursive=True))
-    return sorted(f for f in files if BLOCK_START in f.read_text())
+    return sorted(f for f in files if any(start in f.read_text() for start, _, _ in KINDS))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
