@@ -48,6 +48,7 @@ nav:
       - Run directory: reference/run-directory.md
       - Exit codes and interrupts: reference/exit-codes.md
       - The results folder: reference/results-layout.md
+      - Dependencies: reference/dependencies.md
   - Explanation:
       - Design: explanation/design.md
       - Architecture: explanation/architecture.md
