@@ -1,6 +1,6 @@
 """The paper's results table from `uavlink eval --out` JSON files: mean +- std over seeds.
 
-``uavlink table results/*_eval.json`` groups evaluations that differ only in
+``uavlink table results/evals/*_eval.json`` groups evaluations that differ only in
 the training seed (same preset, training world, evaluation world and step
 budget) and prints one Markdown row per group, with the across-seed mean and
 std of the per-seed coverage means (the paper's "mean +- std over 3 seeds").
