@@ -208,7 +208,8 @@ def _lookup(row: Any, path: str) -> Any:
 def json_table(args: str, root: Path) -> str:
     """A table of rows from a committed JSON file (a benchmark's ``--json`` output).
 
-    ``FILE ROWS COLUMN...``: ROWS is the dotted path of the list of rows in the file; each COLUMN is
+    ``FILE ROWS COLUMN...``: ROWS is the dotted path of the list of rows in the file (``.``: the whole
+    file is one row); each COLUMN is
     ``path`` or ``path:header`` or ``path:header:format``, where format is a Python format spec
     (``.1f``, ``.1%``, ``,``)."""
     parts = _shlex.split(args)
@@ -219,7 +220,7 @@ def json_table(args: str, root: Path) -> str:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise TableError(f"{parts[0]}: cannot read JSON ({exc})") from None
-    rows = _lookup(data, rows_at)
+    rows = [data] if rows_at == "." else _lookup(data, rows_at)
     if not isinstance(rows, list) or not rows:
         raise TableError(f"{parts[0]}: {rows_at!r} is not a list of rows")
     specs = []

@@ -1,5 +1,6 @@
 """Every table in the README and the docs is the output of the `uavlink table` command its block names,
 run on the committed eval JSON: regenerate each block and compare."""
+import json
 import re
 from pathlib import Path
 
@@ -49,3 +50,18 @@ def test_broken_blocks_are_named(tmp_path, capsys):
     doc.write_text(f"<!-- uavlink table README.md -->\n{BLOCK_END}\n")
     assert main(["--check", "--root", str(REPO), str(doc)]) == 2
     assert "README.md: cannot read an eval JSON" in capsys.readouterr().err
+
+
+def test_a_json_table_is_its_rows_and_a_missing_field_is_named(tmp_path):
+    from policy.table import JSON_END
+
+    (tmp_path / "bench.json").write_text(json.dumps({"runs": [{"n": 5, "cpu": {"s": 1.234}, "ok": True},
+                                                               {"n": 10, "cpu": {"s": 0.5}, "ok": False}]}))
+    doc = f'<!-- json table bench.json runs n:"vehicles" cpu.s:"CPU (s)":.1f ok -->\n| typed |\n{JSON_END}\n'
+    out = regenerate(doc, tmp_path)
+    assert out.splitlines()[1:5] == ["| vehicles | CPU (s) | ok |", "|---|---|---|", "| 5 | 1.2 | True |",
+                                     "| 10 | 0.5 | False |"]
+    assert regenerate(out, tmp_path) == out
+    with pytest.raises(TableError, match=r"row 1: no field 'cpu.ms'"):
+        (tmp_path / "bench.json").write_text(json.dumps({"runs": [{"cpu": {"ms": 1}} , {"cpu": {}}]}))
+        regenerate(f"<!-- json table bench.json runs cpu.ms -->\n{JSON_END}\n", tmp_path)
