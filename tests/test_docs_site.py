@@ -22,7 +22,7 @@ def test_the_cli_reference_has_every_command_and_option():
 
     text = _hook().cli_reference()
     parser = build_parser()
-    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)][0].choices
+    subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
     for name, sub in subs.items():
         assert f"## `uavlink {name}`" in text, name
         for action in sub._actions:
