@@ -52,7 +52,7 @@ def test_wheel_ships_the_missions_and_the_committed_actor(wheel):
 
 def test_installed_missions_find_the_installed_actor(wheel, tmp_path):
     zipfile.ZipFile(wheel).extractall(tmp_path / "site")
-    code = ("from uavlink.flight.mission import DEFAULT_MISSION, load_mission; "
+    code = ("from uavlink.flight.mission.model import DEFAULT_MISSION, load_mission; "
             "p = load_mission(DEFAULT_MISSION).checkpoint_path(); print(DEFAULT_MISSION); print(p); "
             "assert p.is_file(), p")
     r = subprocess.run([sys.executable, "-I", "-c", f"import sys; sys.path.insert(0, {str(tmp_path / 'site')!r}); "

@@ -60,10 +60,10 @@ def test_configured_rates_replace_the_defaults():
 
 
 def test_client_interval_wins_and_zero_restores_the_configured_rate():
-    """The flight agent's startup requests (uavlink.flight.agent.STREAM_RATES_HZ) on a vehicle booted with a
+    """The flight agent's startup requests (uavlink.flight.agent.agent.STREAM_RATES_HZ) on a vehicle booted with a
     mission's stream_rates: the agent's requests win for the messages it names; the rest keep the mission's
     rate; interval 0 goes back to the mission's rate, not PX4's."""
-    from uavlink.flight.agent import STREAM_RATES_HZ
+    from uavlink.flight.agent.agent import STREAM_RATES_HZ
 
     mission_rates = {"LOCAL_POSITION_NED": 10, "SYS_STATUS": 2, "ATTITUDE": 20}
     link = Link(Vehicle(1, VehicleConfig(stream_rates_hz=mission_rates)))

@@ -8,15 +8,15 @@ import sys
 import numpy as np
 import pytest
 
-from uavlink.flight.agent import Agent, AgentConfig
-from uavlink.flight.control import (ControlAuthError, ControlDecodeError, ControlReceiver, ControlReplayError,
+from uavlink.flight.agent.agent import Agent, AgentConfig
+from uavlink.flight.protocol.control import (ControlAuthError, ControlDecodeError, ControlReceiver, ControlReplayError,
                                     ControlSender, seal)
-from uavlink.flight.keys import AgentKeys, LinkKeys, agent_payload, load_agent_keys, read_key_fd
-from uavlink.flight.launch import Runner
-from uavlink.flight.mesh import MeshAuthError, MeshReceiver, encode_message, mission_id_of
-from uavlink.flight.mission import MISSIONS_DIR, MeshSettings, load_mission
-from uavlink.flight.policy import Actor
-from uavlink.flight.radio import RadioCore
+from uavlink.flight.protocol.keys import AgentKeys, LinkKeys, agent_payload, load_agent_keys, read_key_fd
+from uavlink.flight.launch.launch import Runner
+from uavlink.flight.protocol.mesh import MeshAuthError, MeshReceiver, encode_message, mission_id_of
+from uavlink.flight.mission.model import MISSIONS_DIR, MeshSettings, load_mission
+from uavlink.flight.agent.decision import Actor
+from uavlink.flight.host.radio import RadioCore
 from uavlink.world.channel import link_snr_db
 from uavlink.world.params import WorldParams
 
@@ -136,7 +136,7 @@ def test_forged_eor_does_not_close_a_round(agent):
 def test_agent_and_host_refuse_to_run_without_a_key(tmp_path, standin_actor):
     env = {k: v for k, v in os.environ.items() if k != "UAVLINK_MESH_KEY"}
     mission = str(MISSIONS_DIR / "relay_3x6.toml")
-    for cmd in ([sys.executable, "-m", "uavlink.flight.agent_process", "--mission", mission, "--uav", "0", "--out",
+    for cmd in ([sys.executable, "-m", "uavlink.flight.agent", "--mission", mission, "--uav", "0", "--out",
                  str(tmp_path), "--checkpoint", str(standin_actor), "--mav-base-port", "39000",
                  "--mesh-base-port", "39100", "--host-port", "39200"],
                 [sys.executable, "-m", "uavlink.flight.host", "--mission", mission, "--out", str(tmp_path),
@@ -179,7 +179,7 @@ def test_launcher_reports_an_unscripted_kill(tmp_path, capsys):
     """An agent that obeyed a kill the mission did not script exited 0; the run must still fail (rc 4)."""
     import io
 
-    from uavlink.flight.launch import _check_agent_results
+    from uavlink.flight.launch.launch import _check_agent_results
 
     mission = load_mission(MISSIONS_DIR / "relay_3x6.toml")
     (tmp_path / "logs").mkdir()

@@ -5,9 +5,9 @@ import asyncio
 import numpy as np
 import pytest
 
-from uavlink.flight.batching import ActorBatcher
-from uavlink.flight.mission import MISSIONS_DIR, load_mission
-from uavlink.flight.policy import ROWS_MIN, Actor, AgentDecision, StepInputs, decide_all, neighbour_slots, observation
+from uavlink.flight.agent.batching import ActorBatcher
+from uavlink.flight.mission.model import MISSIONS_DIR, load_mission
+from uavlink.flight.agent.decision import ROWS_MIN, Actor, AgentDecision, StepInputs, decide_all, neighbour_slots, observation
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from uavlink.flight.control import (HEADER, TAG_SIZE, VERSION_TICK, ControlDecodeError, ControlReceiver,
-                                    ControlSender, _tag, decode_tick, encode_tick)
+from uavlink.flight.protocol.auth import tag as _tag
+from uavlink.flight.protocol.control import (HEADER, TAG_SIZE, VERSION_TICK, ControlDecodeError, ControlReceiver,
+                                             ControlSender, decode_tick, encode_tick)
 
 MID = 0x1234ABCD
 KEYS = tuple(bytes([i]) * 32 for i in range(4))

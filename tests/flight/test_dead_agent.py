@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from uavlink.flight.mission import MISSIONS_DIR
+from uavlink.flight.mission.model import MISSIONS_DIR
 
 from launchproc import LaunchProcess
 
@@ -25,7 +25,7 @@ def _agent_pid(uav: int, mesh_base: int) -> int | None:
             argv = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if (b"uavlink.flight.agent_process" in argv and b"--uav" in argv and argv[argv.index(b"--uav") + 1] ==
+        if (b"uavlink.flight.agent" in argv and b"--uav" in argv and argv[argv.index(b"--uav") + 1] ==
                 str(uav).encode() and str(mesh_base).encode() in argv):
             return int(d.name)
     return None

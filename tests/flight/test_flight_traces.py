@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from uavlink.flight.mission import MISSIONS_DIR, load_mission
-from uavlink.flight.radio import iter_deliveries
-from uavlink.flight.traces import positions_from_tlogs, read_jsonl, read_tlog, step_times_ms
+from uavlink.flight.mission.model import MISSIONS_DIR, load_mission
+from uavlink.flight.host.radio import iter_deliveries
+from uavlink.flight.runs.traces import positions_from_tlogs, read_jsonl, read_tlog, step_times_ms
 from uavlink.world.channel import link_snr_db
 from uavlink.world.rng import scenario_key
 
@@ -198,7 +198,7 @@ def test_radio_blackout(tmp_path_factory, standin_actor):
 def test_animate_plays_the_flown_run_and_the_summary_has_coverage_over_time(relay, tmp_path):
     from PIL import Image
 
-    from uavlink.flight.summary import summary_figure
+    from uavlink.flight.runs.summary import summary_figure
 
     gif = tmp_path / "flight.gif"
     r = subprocess.run([sys.executable, "-m", "uavlink", "animate", str(relay), "--out", str(gif), "--stride", "8",

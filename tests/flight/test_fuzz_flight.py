@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from autopilot_sim import Vehicle
-from uavlink.flight.control import CONTROL_MAGIC, ControlAuthError, ControlReceiver
-from uavlink.flight.fuzz import FuzzConfig, format_table, run_fuzz
-from uavlink.flight.fuzz_inputs import REJECT_COUNTERS, corrupt_tag, forged_control, garbage, vehicle_frames
-from uavlink.flight.mesh import MeshAuthError, MeshReceiver, encode_message
-from uavlink.flight.mission import MISSIONS_DIR
+from uavlink.flight.protocol.control import CONTROL_MAGIC, ControlAuthError, ControlReceiver
+from uavlink.flight.tools.fuzz import FuzzConfig, format_table, run_fuzz
+from uavlink.flight.tools.fuzz_inputs import REJECT_COUNTERS, corrupt_tag, forged_control, garbage, vehicle_frames
+from uavlink.flight.protocol.mesh import MeshAuthError, MeshReceiver, encode_message
+from uavlink.flight.mission.model import MISSIONS_DIR
 
 _BASE = 47000 + (os.getpid() % 20) * 300
 

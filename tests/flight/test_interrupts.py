@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from uavlink.flight.launch import EXIT_INTERRUPTED, LANDING_NOTICE
-from uavlink.flight.mission import MISSIONS_DIR
+from uavlink.flight.launch.launch import EXIT_INTERRUPTED, LANDING_NOTICE
+from uavlink.flight.mission.model import MISSIONS_DIR
 
 from launchproc import LaunchProcess
 

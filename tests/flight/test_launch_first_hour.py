@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from uavlink.cli import build_parser, main
-from uavlink.flight.catalog import find_mission
-from uavlink.flight.mission import MISSIONS_DIR, shipped_missions
-from uavlink.flight.progress import ProgressLine
+from uavlink.flight.mission.catalog import find_mission
+from uavlink.flight.mission.model import MISSIONS_DIR, shipped_missions
+from uavlink.flight.launch.progress import ProgressLine
 
 REPO = Path(__file__).resolve().parents[2]
 TRAINING_CKPT = REPO / "results" / "ours_5x10_rc_po.pt"

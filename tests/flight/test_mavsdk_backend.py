@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from uavlink.flight.launch import launch
-from uavlink.flight.traces import read_tlog
+from uavlink.flight.launch.launch import launch
+from uavlink.flight.runs.traces import read_tlog
 
 pytest.importorskip("mavsdk")
 pytestmark = pytest.mark.slow

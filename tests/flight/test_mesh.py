@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from uavlink.flight.mesh import (BadLength, BadMagic, MeshAuthError, MeshReceiver, ReplayedMessage, StaleMessage,
+from uavlink.flight.protocol.mesh import (BadLength, BadMagic, MeshAuthError, MeshReceiver, ReplayedMessage, StaleMessage,
                                  TruncatedMessage, WrongMission, decode_message, encode_message, mission_id_of)
-from uavlink.flight.keys import LinkKeys
-from uavlink.flight.mission import MeshSettings
-from uavlink.flight.radio import RadioCore, iter_deliveries
+from uavlink.flight.protocol.keys import LinkKeys
+from uavlink.flight.mission.model import MeshSettings
+from uavlink.flight.host.radio import RadioCore, iter_deliveries
 from uavlink.world.channel import link_snr_db
 from uavlink.world.params import WorldParams
 

@@ -4,8 +4,8 @@ import tomllib
 
 import pytest
 
-from uavlink.flight.launch import launch
-from uavlink.flight.mission import MISSIONS_DIR, MissionError, load_mission, mission_from_dict, shipped_missions
+from uavlink.flight.launch.launch import launch
+from uavlink.flight.mission.model import MISSIONS_DIR, MissionError, load_mission, mission_from_dict, shipped_missions
 
 BASE = {"name": "t", "num_uavs": 3, "num_nodes": 6, "checkpoint": "actor.pt"}
 
@@ -154,7 +154,8 @@ def test_launch_names_a_missing_checkpoint(tmp_path, capsys):
 
 def test_stream_rates_reach_the_vehicles(tmp_path):
     """A mission's stream_rates become the simulated vehicles' boot rates (the host's sim config)."""
-    from uavlink.flight.host import Host, Ports
+    from uavlink.flight.host.process import Host
+    from uavlink.flight.protocol.ports import port_layout
 
     f = tmp_path / "m.toml"
     f.write_text('name = "sr"\nnum_uavs = 2\nnum_nodes = 3\ncheckpoint = "a.pt"\n'
@@ -163,7 +164,7 @@ def test_stream_rates_reach_the_vehicles(tmp_path):
     assert m.stream_rates == {"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 0.0, "SYS_STATUS": 2.5}
     assert m.to_dict()["stream_rates"] == m.stream_rates
     assert mission_from_dict(BASE).stream_rates == {}
-    host = Host(m, tmp_path, lockstep=True, speedup=1.0, ports=Ports(30000), master_key=bytes(32))
+    host = Host(m, tmp_path, lockstep=True, speedup=1.0, ports=port_layout(30000), master_key=bytes(32))
     assert dict(host.sim_config.vehicle.stream_rates_hz) == m.stream_rates
     msg = str(pytest.raises(MissionError, mission_from_dict, _with("stream_rates.ATTITUDE", -1)).value)
     assert "0 < hz <= 1000, or 0 to turn the stream off" in msg

@@ -8,9 +8,9 @@ import pytest
 from PIL import Image
 
 from uavlink.cli import main
-from uavlink.flight.mission import MISSIONS_DIR, load_mission
-from uavlink.flight.playback import load_playback
-from uavlink.flight.summary import summary_figure
+from uavlink.flight.mission.model import MISSIONS_DIR, load_mission
+from uavlink.flight.runs.playback import load_playback
+from uavlink.flight.runs.summary import summary_figure
 
 STEPS = 100
 

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from uavlink.flight.mission import DEFAULT_MISSION, load_mission
+from uavlink.flight.mission.model import DEFAULT_MISSION, load_mission
 
 pytestmark = pytest.mark.slow
 ACTOR = load_mission(DEFAULT_MISSION).checkpoint_path()

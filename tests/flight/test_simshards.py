@@ -16,8 +16,8 @@ import pytest
 from pymavlink import mavutil
 
 from autopilot_sim.params import SimConfig
-from uavlink.flight.simshards import ShardedSim, shard_ranges
-from uavlink.flight.traces import read_tlog
+from uavlink.flight.host.shards import ShardedSim, shard_ranges
+from uavlink.flight.runs.traces import read_tlog
 
 _BASE = 36000 + (os.getpid() % 40) * 100
 
@@ -116,7 +116,7 @@ def test_the_shards_do_not_outlive_a_killed_host(tmp_path):
     code = textwrap.dedent(f"""
         import sys, threading, time
         from autopilot_sim.params import SimConfig
-        from uavlink.flight.simshards import ShardedSim
+        from uavlink.flight.host.shards import ShardedSim
         sim = ShardedSim(SimConfig(count=4, listen_base_port={_BASE + 40}, remote_base_port={_BASE}), 2)
         sim.open()
         threading.Thread(target=sim.run, daemon=True).start()

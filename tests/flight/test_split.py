@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from uavlink.flight.keys import read_key_file, write_key_file
-from uavlink.flight.launch import EXIT_INTERRUPTED, auto_agents_per_process
-from uavlink.flight.mission import MISSIONS_DIR
-from uavlink.flight.traces import read_tlog
-from uavlink.flight.watchdog import AgentWatch
+from uavlink.flight.protocol.keys import read_key_file, write_key_file
+from uavlink.flight.launch.launch import EXIT_INTERRUPTED, auto_agents_per_process
+from uavlink.flight.mission.model import MISSIONS_DIR
+from uavlink.flight.runs.traces import read_tlog
+from uavlink.flight.protocol.liveness import AgentWatch
 
 from launchproc import LaunchProcess
 

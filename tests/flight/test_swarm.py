@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from uavlink.flight.mission import load_mission
-from uavlink.flight.traces import read_tlog
+from uavlink.flight.mission.model import load_mission
+from uavlink.flight.runs.traces import read_tlog
 
 pytestmark = pytest.mark.slow
 _BASE = 47000 + (os.getpid() % 20) * 300

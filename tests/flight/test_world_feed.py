@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from uavlink.flight.mission import DEFAULT_MISSION, load_mission
-from uavlink.flight.world import Truth, WorldCore
+from uavlink.flight.mission.model import DEFAULT_MISSION, load_mission
+from uavlink.flight.host.world_feed import Truth, WorldCore
 from uavlink.world.frames import env_to_ned
 
 
@@ -30,9 +30,9 @@ def test_ticks_carry_the_sensed_uavs(obs):
     t0 = out.ticks[0]
     if obs == "po":
         # UAV 1 is 20 m away, 3 is 25 m away but its vehicle is down, 4 is 56 m away, 2 far away
-        assert t0["uav_idx"] == [1]
+        assert t0.uav_idx.tolist() == [1]
     else:
-        assert t0["uav_idx"] == [1, 2, 4]
-    np.testing.assert_allclose(t0["uav_pos"][0], xy[1], atol=1e-4)
-    np.testing.assert_allclose(t0["uav_vel"][0], [-0.25, 0.5], atol=1e-6)   # NED (0.5, -0.25) -> env (east, north)
-    assert all(i not in out.ticks[i]["uav_idx"] for i in out.ticks)
+        assert t0.uav_idx.tolist() == [1, 2, 4]
+    np.testing.assert_allclose(t0.uav_pos[0], xy[1], atol=1e-4)
+    np.testing.assert_allclose(t0.uav_vel[0], [-0.25, 0.5], atol=1e-6)   # NED (0.5, -0.25) -> env (east, north)
+    assert all(i not in out.ticks[i].uav_idx for i in out.ticks)

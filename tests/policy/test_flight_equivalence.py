@@ -2,7 +2,7 @@
 
 The same exported actor is run two ways on the same env states: the trainer's batched
 ``actor(obs)`` over the env's observation dict, and the flight stack's own decision code
-(``uavlink.flight.policy.decide_all`` on the inputs a live agent gets: its telemetry, the sensed
+(``uavlink.flight.agent.decision.decide_all`` on the inputs a live agent gets: its telemetry, the sensed
 nodes and UAVs, the messages with h and position along the comm graph). The forces must agree.
 """
 import numpy as np
@@ -14,8 +14,8 @@ from policy.export import export_actor
 from policy.ppo import build_run
 from policy.presets import make_config
 from uavlink.env.vector_env import DroneConnectVectorEnv
-from uavlink.flight.policy import Actor, decide_all
-from uavlink.flight.reference import sensed_inputs
+from uavlink.flight.agent.decision import Actor, decide_all
+from uavlink.flight.runs.reference import sensed_inputs
 
 
 @pytest.mark.parametrize("preset,overrides", [

@@ -2,7 +2,7 @@
 of a flown run from its traces, or of a built-in policy.
 
 This is an adapter: the checkpoint's actions come only from ``policy.evaluate.checkpoint_policy`` (the
-one obs-to-actor call), and a run is read by ``uavlink.flight.playback``; all drawing is
+one obs-to-actor call), and a run is read by ``uavlink.flight.runs.playback``; all drawing is
 ``uavlink.env.render``.
 """
 from __future__ import annotations
@@ -134,10 +134,10 @@ def animate_checkpoint(args: argparse.Namespace) -> int:
 
 
 def animate_run(args: argparse.Namespace) -> int:
-    """A flown run from its traces (uavlink.flight.playback)."""
+    """A flown run from its traces (uavlink.flight.runs.playback)."""
     from tqdm import tqdm
 
-    from uavlink.flight.playback import PlaybackError, load_playback
+    from uavlink.flight.runs.playback import PlaybackError, load_playback
 
     from .render import render_rgb_array, save_snapshot_png
 

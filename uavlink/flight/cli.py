@@ -6,7 +6,10 @@ from typing import Any
 
 
 def register(sub: Any) -> None:
-    from . import bench, catalog, fuzz, launch, merge, replay
+    from uavlink.flight.launch import launch
+    from uavlink.flight.mission import catalog
+    from uavlink.flight.runs import merge, replay
+    from uavlink.flight.tools import bench, fuzz
 
     launch.register(sub)
     catalog.register(sub)

@@ -8,7 +8,7 @@ or ``window_s`` after the first request, whichever comes first: the ticks and en
 of one step reach the agents within a fraction of a millisecond of each other, but not in one turn.
 
 No information crosses between agents: the actor is row-independent, and ``Actor``'s padding makes it
-row-independent bit for bit (see ``uavlink.flight.policy.ROWS_MIN``), so a batched decision equals
+row-independent bit for bit (see ``uavlink.flight.agent.decision.ROWS_MIN``), so a batched decision equals
 the decision the agent would make alone (``uavlink replay`` recomputes each one alone and compares).
 """
 from __future__ import annotations
@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from .policy import Actor
+from uavlink.flight.agent.decision import Actor
 
 
 class ActorBatcher:
-    """The async face of :class:`~uavlink.flight.policy.Actor` for the agents of one process.
+    """The async face of :class:`~uavlink.flight.agent.decision.Actor` for the agents of one process.
 
     ``encode``/``aggregate``/``head`` take and return one agent's rows ([1, ...] arrays), like ``Actor``'s.
     With ``enabled`` False every call runs at once, alone (``--no-batch``: the per-agent reference)."""

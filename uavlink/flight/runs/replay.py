@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from .mission import MissionError, load_mission
-from .policy import Actor, ActorLoadError, AgentDecision, StepInputs, emb_digest, f32_b64, neighbour_slots
-from .summary import read_jsonl
-from .traces import read_tlog, sample_near
+from uavlink.flight.mission.model import MissionError, load_mission
+from uavlink.flight.agent.decision import Actor, ActorLoadError, AgentDecision, StepInputs, emb_digest, f32_b64, neighbour_slots
+from uavlink.flight.runs.summary import read_jsonl
+from uavlink.flight.runs.traces import read_tlog, sample_near
 
 
 class ReplayError(RuntimeError):

@@ -45,12 +45,12 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from .catalog import MissionNotFound, find_mission
-from .host import Ports
-from .keys import agent_payload, host_payload, key_id, key_pipe, new_master_key
-from .mesh import mission_id_of
-from .mission import DEFAULT_MISSION, Mission, MissionError, load_mission
-from .progress import ProgressLine
+from uavlink.flight.mission.catalog import MissionNotFound, find_mission
+from uavlink.flight.protocol.ports import LAYOUT_TEXT, check_port_base, port_layout
+from uavlink.flight.protocol.keys import agent_payload, host_payload, key_id, key_pipe, new_master_key
+from uavlink.flight.protocol.mesh import mission_id_of
+from uavlink.flight.mission.model import DEFAULT_MISSION, Mission, MissionError, load_mission
+from uavlink.flight.launch.progress import ProgressLine
 
 EXIT_INTERRUPTED = 130
 AGENT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -194,9 +194,7 @@ def check_args(duration_s: float | None, speedup: float, agents_per_process: int
             return f"{name} must be a positive number of seconds, got {v:g}"
     if isinstance(sim_processes, bool) or not isinstance(sim_processes, int) or not 0 <= sim_processes <= 64:
         return f"--sim-processes must be a whole number in 0..64 (0: the vehicles in the host process), got {sim_processes!r}"
-    if port_base is not None and not 1024 <= port_base <= 65535 - 2200 - 200:
-        return f"--port-base must be in 1024..{65535 - 2400} (the launch uses PORT .. PORT+2100+M), got {port_base}"
-    return None
+    return check_port_base(port_base)
 
 
 RUN_FILES = ("summary.json", "host.json", "events.jsonl", "world.jsonl", "deliveries.jsonl")
@@ -225,7 +223,7 @@ def port_clash(log_text: str) -> str | None:
         if m:
             return (f"UDP port {m.group(2)} on {m.group(1)} is already in use (another uavlink launch, "
                     f"autopilot-sim or PX4 SITL?); pass --port-base P to move every port of this launch "
-                    f"(vehicles P.. and P+1000.., host P+2000, mesh P+2100..)")
+                    f"({LAYOUT_TEXT})")
     return None
 
 
@@ -310,7 +308,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                 "speedup": None if lockstep else speedup, "duration_s": mission.duration_s, "port_base": port_base}
     master = None
     if role == "agents":   # the key first: a wrong or missing key file is the likeliest mistake of this side
-        from .keys import MissingKey, read_key_file
+        from uavlink.flight.protocol.keys import MissingKey, read_key_file
 
         try:
             master, theirs = read_key_file(mesh_key_file)
@@ -333,7 +331,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
               f"or choose another --out", file=err)
         return 2
     ckpt = Path(checkpoint) if checkpoint else mission.checkpoint_path()
-    from .policy import Actor, ActorLoadError
+    from uavlink.flight.agent.decision import Actor, ActorLoadError
 
     try:
         actor = Actor(ckpt)
@@ -356,7 +354,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
     for f in stale + [out / n for n in ("events.jsonl", "summary.json", "summary.png", "host.json")]:
         if f.is_file():
             f.unlink()
-    ports = Ports(port_base)
+    ports = port_layout(port_base)
     # The mission file the children read (with the resolved checkpoint and duration), kept with the run.
     run_mission = out / "mission.toml"
     src = Path(mission_path).read_text()
@@ -374,7 +372,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         master = new_master_key()
     key_file = None
     if role == "vehicles":
-        from .keys import write_key_file
+        from uavlink.flight.protocol.keys import write_key_file
 
         key_file = Path(mesh_key_file) if mesh_key_file else out / "mesh.key"
         try:
@@ -413,7 +411,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
                      "--bind", bind, "--connect-timeout-s", str(connect_timeout_s),
                      "--peer-timeout-s", str(peer_timeout_s)]
     else:
-        agent_net = ports.args()
+        agent_net = ["--mav-base-port", str(ports.mav_remote), "--mesh-base-port", str(ports.mesh), "--host-port", str(ports.host)]
     runners: list[Runner] = []
     agents: list[Runner] = []
     signals: list[int] = []
@@ -488,7 +486,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
             groups = [list(range(k, min(k + agents_per_process, m))) for k in range(0, m, agents_per_process)]
             for g in groups:
                 name = "agent " + ",".join(map(str, g))
-                r = Runner(name, [py, "-m", "uavlink.flight.agent_process", "--mission", str(run_mission), "--uav",
+                r = Runner(name, [py, "-m", "uavlink.flight.agent", "--mission", str(run_mission), "--uav",
                                   ",".join(map(str, g)), "--out", str(out), *agent_net, *mode_args,
                                   "--backend", backend],
                            out / "logs" / (f"agent-{g[0]}.log" if len(g) == 1 else f"agent-{g[0]}-{g[-1]}.log"), env,
@@ -592,7 +590,7 @@ def launch(mission_path: str | Path | None = None, *, lockstep: bool = False, sp
         rc = EXIT_INTERRUPTED
     if role == "agents":
         return _finish_agents_side(out, mission, rc, interrupted, err)
-    from .summary import build_summary, plot_summary
+    from uavlink.flight.runs.summary import build_summary, plot_summary
 
     if not (out / "host.json").exists():
         print(f"uavlink launch: no host.json in {out}: nothing to summarise", file=err)
@@ -634,7 +632,7 @@ def _check_vehicle_side(out: Path, rc: int, interrupted: bool, err: Any) -> int:
 def _finish_agents_side(out: Path, mission: Mission, rc: int, interrupted: bool, err: Any) -> int:
     """The agents side writes what it has (logs/agent-<i>.json, events.jsonl); the summary needs the vehicle
     side's traces too (``uavlink merge``)."""
-    from .summary import merge_events
+    from uavlink.flight.runs.summary import merge_events
 
     if not interrupted:
         scripted = {e.uav for e in mission.events if e.action in ("kill_agent", "kill_vehicle")}
@@ -692,7 +690,7 @@ def register(sub: Any) -> None:
     p.add_argument("--out", default=None, help="run directory (default runs/<mission>-<time>)")
     p.add_argument("--force", action="store_true", help="overwrite --out when it already holds a run")
     p.add_argument("--port-base", type=int, default=None,
-                   help="move every UDP port: vehicles PORT.. and PORT+1000.., host PORT+2000, mesh PORT+2100.. "
+                   help=f"move every UDP port P: {LAYOUT_TEXT} "
                         "(default: PX4 SITL's 14540.. / 14580.., host 15000, mesh 15100..)")
     p.add_argument("--agents-per-process", default="auto",
                    help="agents sharing one process (each keeps its own sockets and actor); auto: one process per "

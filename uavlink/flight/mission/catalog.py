@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .mission import MISSIONS_DIR, MissionError, load_mission, shipped_missions
+from uavlink.flight.mission.model import MISSIONS_DIR, MissionError, load_mission, shipped_missions
 
 
 class MissionNotFound(LookupError):

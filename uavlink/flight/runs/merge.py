@@ -36,10 +36,10 @@ def _run_json(d: Path, role: str) -> dict[str, Any]:
 
 def merge_runs(vehicles: Path, agents: Path, out: Path, force: bool = False,
                checkpoint: str | None = None) -> dict[str, Any]:
-    from .launch import existing_run
-    from .mission import load_mission
-    from .policy import Actor
-    from .summary import build_summary, plot_summary
+    from uavlink.flight.launch.launch import existing_run
+    from uavlink.flight.mission.model import load_mission
+    from uavlink.flight.agent.decision import Actor
+    from uavlink.flight.runs.summary import build_summary, plot_summary
 
     vrun, arun = _run_json(vehicles, "vehicles"), _run_json(agents, "agents")
     if not vrun.get("key_id") or vrun.get("key_id") != arun.get("key_id"):
@@ -85,7 +85,7 @@ def merge_runs(vehicles: Path, agents: Path, out: Path, force: bool = False,
 
 
 def _cmd(a: Any) -> int:
-    from .policy import ActorLoadError
+    from uavlink.flight.agent.decision import ActorLoadError
 
     try:
         s = merge_runs(Path(a.vehicles_dir), Path(a.agents_dir), Path(a.out), a.force, a.checkpoint)

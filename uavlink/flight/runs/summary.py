@@ -11,7 +11,7 @@ from uavlink.world.channel import adjacency, link_snr_db
 from uavlink.world.frames import env_to_ned
 from uavlink.world.rng import scenario_key
 
-from .mission import Mission
+from uavlink.flight.mission.model import Mission
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -80,7 +80,7 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
         "interrupted": bool(interrupted or host.get("interrupted", False)),
     }
     if actor is not None and steps:
-        from .reference import reference_rollout
+        from uavlink.flight.runs.reference import reference_rollout
 
         ref = reference_rollout(actor, p, mission.seed, steps)
         s["env_reference"] = {"coverage_mean": ref["coverage_mean"], "coverage_per_step": ref["coverage_per_step"],

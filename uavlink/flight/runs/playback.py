@@ -19,8 +19,8 @@ import numpy as np
 
 from uavlink.world import WorldParams
 
-from .mission import Mission, MissionError, load_mission
-from .summary import read_jsonl
+from uavlink.flight.mission.model import Mission, MissionError, load_mission
+from uavlink.flight.runs.summary import read_jsonl
 
 
 class PlaybackError(ValueError):

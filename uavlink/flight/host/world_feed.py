@@ -30,7 +30,8 @@ from uavlink.world.metrics import coverage_stats, uav_node_distance_m
 from uavlink.world.observation import sensing_mask, uav_sensing_mask
 from uavlink.world.rng import scenario_key
 
-from .mission import Event, Mission
+from uavlink.flight.mission.model import Event, Mission
+from uavlink.flight.protocol.control import Tick
 
 START_POS_TOL_M = 0.1
 START_ALT_TOL_M = 0.2
@@ -53,8 +54,8 @@ class Truth:
 
 @dataclass
 class PeriodOutput:
-    ticks: dict[int, dict[str, Any]]
-    """agent index -> tick datagram (JSON-able)."""
+    ticks: dict[int, Tick]
+    """agent index -> its tick."""
     record: dict[str, Any]
     """one line of world.jsonl."""
     actions: list[tuple[str, Any]] = field(default_factory=list)
@@ -161,27 +162,24 @@ class WorldCore:
             self.phase = "done"
             record["phase"] = "done"
 
-        ticks: dict[int, dict[str, Any]] = {}
+        ticks: dict[int, Tick] = {}
         dist = uav_node_distance_m(uav_xy[None], self.node_pos)[0]
         sensed = sensing_mask(dist, p)
         # Other UAVs are sensed like nodes, from true positions (SPEC 3); a vehicle that is down is not.
         sensed_uav = uav_sensing_mask(uav_node_distance_m(uav_xy, uav_xy), p) & flying[None, :]
+        t_ms = int(round(sim_time_s * 1000))
         for i in range(len(truths)):
             if i in self.dead_agents:
                 continue
-            tick: dict[str, Any] = {"type": "tick", "t_ms": int(round(sim_time_s * 1000)), "period": self.period,
-                                    "phase": self.phase, "step": self.step, "alt_m": p.altitude_m}
+            clock = dict(t_ms=t_ms, period=self.period, phase=self.phase, step=self.step, alt_m=p.altitude_m)
             if self.phase == "startup":
-                tick["start_xy"] = [float(v) for v in self.start_xy[i]]
+                tick = Tick(**clock, start_xy=(float(self.start_xy[i][0]), float(self.start_xy[i][1])))
             elif self.phase == "mission":
-                idx = np.nonzero(sensed[i])[0]
-                tick["node_idx"] = idx.tolist()
-                tick["node_pos"] = self.node_pos[0, idx].tolist()
-                tick["node_vel"] = node_vel[0, idx].tolist()
-                uidx = np.nonzero(sensed_uav[i])[0]
-                tick["uav_idx"] = uidx.tolist()
-                tick["uav_pos"] = uav_xy[uidx].tolist()
-                tick["uav_vel"] = uav_vel[uidx].tolist()
+                idx, uidx = np.nonzero(sensed[i])[0], np.nonzero(sensed_uav[i])[0]
+                tick = Tick(**clock, node_idx=idx, node_pos=self.node_pos[0, idx], node_vel=node_vel[0, idx],
+                            uav_idx=uidx, uav_pos=uav_xy[uidx], uav_vel=uav_vel[uidx])
+            else:
+                tick = Tick(**clock)
             ticks[i] = tick
         return PeriodOutput(ticks, record, actions, out_pos, score)
 

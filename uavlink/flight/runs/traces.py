@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from .link import AGENT_SYSID, LEGACY_AGENT_SYSIDS, px4_mode_name
-from .summary import read_jsonl
+from uavlink.flight.agent.link import AGENT_SYSID, LEGACY_AGENT_SYSIDS, px4_mode_name
+from uavlink.flight.runs.summary import read_jsonl
 
 
 @dataclass

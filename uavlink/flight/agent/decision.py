@@ -287,7 +287,7 @@ class AgentDecision:
     """One step of one agent, driven by the caller round by round.
 
     Each actor call can be made by the caller instead (``h0=``, ``h=``, ``force=``): the agent process
-    batches the calls of its agents (:mod:`uavlink.flight.batching`) and hands each its own row."""
+    batches the calls of its agents (:mod:`uavlink.flight.agent.batching`) and hands each its own row."""
 
     def __init__(self, actor: Actor, p: WorldParams, index: int, inp: StepInputs,
                  obs: AgentObservation | None = None, h0: np.ndarray | None = None) -> None:

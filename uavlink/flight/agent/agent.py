@@ -50,13 +50,13 @@ import numpy as np
 
 from uavlink.world.frames import ned_to_env, ned_vel_to_env
 
-from .link import MAV, LinkLost, MavLink, Sample
-from .control import CONTROL_MAGIC, ControlError, ControlReceiver
-from .keys import AgentKeys
-from .mesh import MeshError, MeshReceiver, encode_message, mission_id_of
-from .mission import Mission
-from .batching import ActorBatcher
-from .policy import (Actor, AgentDecision, StepInputs, altitude_hold_vd, b64_f32, emb_digest, neighbour_slots,
+from uavlink.flight.agent.link import MAV, LinkLost, MavLink, Sample
+from uavlink.flight.protocol.control import CONTROL_MAGIC, ControlError, ControlMessage, ControlReceiver, End, Eor, Kill, Tick
+from uavlink.flight.protocol.keys import AgentKeys
+from uavlink.flight.protocol.mesh import MeshError, MeshReceiver, encode_message, mission_id_of
+from uavlink.flight.mission.model import Mission
+from uavlink.flight.agent.batching import ActorBatcher
+from uavlink.flight.agent.decision import (Actor, AgentDecision, StepInputs, altitude_hold_vd, b64_f32, emb_digest, neighbour_slots,
                      observation)
 
 STALE_TELEMETRY_S = 1.0
@@ -99,6 +99,16 @@ class CommandFailed(AgentError):
 
 
 @dataclass(frozen=True)
+class ReceivedTick:
+    """A tick as the agent queues it: the message and when it arrived (wall clocks, for the latency split)."""
+
+    tick: Tick
+    rx_wall_s: float
+    """time.monotonic() at arrival."""
+    rx_unix: float
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     index: int
     url: str
@@ -131,7 +141,8 @@ class Agent:
         self._took_off = False
         self._arm_sent = False
         self._parked: tuple[str, asyncio.Future, Any] | None = None
-        self._ticks: asyncio.Queue = asyncio.Queue()
+        self._ticks: asyncio.Queue[ReceivedTick | None] = asyncio.Queue()
+        """The ticks to act on, in order; None: stop."""
         self._eor: set[tuple[int, int]] = set()
         self._inbox: dict[tuple[int, int], dict[int, np.ndarray]] = {}
         self._closed: set[tuple[int, int]] = set()
@@ -148,7 +159,7 @@ class Agent:
         self.steps_done = 0
         self.overruns = 0
         self.phase = "connect"
-        self.last_tick: dict[str, Any] = {}
+        self.last_tick: Tick | None = None
         self._land_requested = asyncio.Event()
         cfg.out_dir.joinpath("logs").mkdir(parents=True, exist_ok=True)
         self._events = open(cfg.out_dir / "logs" / f"events-{self.i}.jsonl", "w", buffering=1 << 16)
@@ -251,13 +262,13 @@ class Agent:
         under this agent's downlink key, or counted as rejected (nothing is dropped uncounted)."""
         if data[:4] == CONTROL_MAGIC:
             try:
-                msg = self.ctl.accept(data)
+                msg = self.ctl.receive(data)
             except ControlError:
                 return
             self._on_control(msg)
             return
         try:
-            m = self.rx.accept(data, self.last_tick.get("step", -1))
+            m = self.rx.accept(data, self.last_tick.step if self.last_tick is not None else -1)
         except MeshError:
             return
         k = (m.step, m.round)
@@ -267,28 +278,22 @@ class Agent:
         self._inbox.setdefault(k, {})[m.sender] = m.embedding
         self._changed.set()
 
-    def _on_control(self, msg: dict[str, Any]) -> None:
-        t = msg.get("type")
-        try:
-            if t == "tick":
-                msg["rx_wall_s"], msg["rx_unix"] = time.monotonic(), time.time()
-                self.tick_ms = max(self.tick_ms, int(msg["t_ms"]))
-                self._ticks.put_nowait(msg)
-            elif t == "eor":
-                k = (int(msg["step"]), int(msg["round"]))
-                self._eor.add(k)
-                self._resolve("eor", k)
-            elif t == "kill":
-                self.kill()
-            elif t == "end":   # the host is shutting down: the flight is over
-                self.finished = self.finished or self.phase in ("land", "landed")
-                if self.phase == "land" and msg.get("armed") is False:
-                    # down and disarmed in the host's truth: the HEARTBEAT saying so (1 Hz) may not be in yet
-                    self.phase = "landed"
-                self._ticks.put_nowait({"type": "stop"})
-        except (KeyError, TypeError, ValueError):
-            self.ctl.counters.rejected_decode += 1   # authenticated but malformed: a host bug, still counted
-            self.ctl.counters.accepted -= 1
+    def _on_control(self, msg: ControlMessage) -> None:
+        if isinstance(msg, Tick):
+            self.tick_ms = max(self.tick_ms, msg.t_ms)
+            self._ticks.put_nowait(ReceivedTick(msg, time.monotonic(), time.time()))
+        elif isinstance(msg, Eor):
+            k = (msg.step, msg.round)
+            self._eor.add(k)
+            self._resolve("eor", k)
+        elif isinstance(msg, Kill):
+            self.kill()
+        elif isinstance(msg, End):   # the host is shutting down: the flight is over
+            self.finished = self.finished or self.phase in ("land", "landed")
+            if self.phase == "land" and msg.armed is False:
+                # down and disarmed in the host's truth: the HEARTBEAT saying so (1 Hz) may not be in yet
+                self.phase = "landed"
+            self._ticks.put_nowait(None)
         self._changed.set()
 
     def _send_host(self, payload: bytes) -> None:
@@ -302,7 +307,7 @@ class Agent:
             return
         self.killed = True
         self.batcher.leave(self.i)
-        self._ticks.put_nowait({"type": "stop"})
+        self._ticks.put_nowait(None)
         self._event({"t": self.now_ms / 1000.0, "uav": self.i, "killed": True})
         self.close()
         self._changed.set()
@@ -453,23 +458,23 @@ class Agent:
                              lambda: f"{tel.altitude_m:.2f} m")
         self.phase = "landed"
         self.finished = True
-        self._ticks.put_nowait({"type": "stop"})
+        self._ticks.put_nowait(None)
 
     # ------------------------------------------------------------------ per-period work
     def _setpoint(self, vn: float, ve: float, vd: float) -> None:
         self.link.velocity_setpoint(self.now_ms, vn, ve, vd)
         self.setpoints_sent += 1
 
-    def _filler(self, tick: dict[str, Any]) -> tuple[float, float, float]:
+    def _filler(self, tick: Tick) -> tuple[float, float, float]:
         """The setpoint of a period without a policy step (startup, landing)."""
         s = self.link.telemetry.latest
-        if s is None or not self.offboard_hold or self.landing or tick.get("phase") == "done":
+        if s is None or not self.offboard_hold or self.landing or tick.phase == "done":
             return 0.0, 0.0, 0.0
         alt = -s.pos_ned_m[2]
         vd = altitude_hold_vd(alt, self.p.altitude_m)
-        if self.offboard and "start_xy" in tick:
+        if self.offboard and tick.start_xy is not None:
             xy, _ = ned_to_env(np.asarray(s.pos_ned_m, np.float64), self.p.area_m)
-            err = np.asarray(tick["start_xy"], np.float64) - xy
+            err = np.asarray(tick.start_xy, np.float64) - xy
             d = float(np.hypot(*err))
             if d > 1e-6:
                 sp = min(PREPOSITION_SPEED_M_S, PREPOSITION_GAIN_1_S * d, math.sqrt(2 * PREPOSITION_BRAKE_M_S2 * d))
@@ -479,25 +484,26 @@ class Agent:
 
     async def _tick_loop(self) -> None:
         while True:
-            tick = await self._ticks.get()
-            if tick.get("type") == "stop" or self.killed:
+            got = await self._ticks.get()
+            if got is None or self.killed:
                 return
             while not self.cfg.lockstep and not self._ticks.empty():   # behind (speed-up): keep the newest tick
                 nxt = self._ticks.get_nowait()
-                if nxt.get("type") == "stop":
+                if nxt is None:
                     return
                 self.overruns += 1
-                tick = nxt
+                got = nxt
+            tick = got.tick
             self.last_tick = tick
-            if tick.get("phase") == "done" and not self.landing:
+            if tick.phase == "done" and not self.landing:
                 self.request_land()
-            if tick.get("phase") == "mission" and self.offboard_hold and not self.landing:
+            if tick.phase == "mission" and self.offboard_hold and not self.landing:
                 self.batcher.join(self.i)
-                await self._control_step(tick)
+                await self._control_step(got)
             else:
                 self.batcher.leave(self.i)
                 if self.cfg.lockstep:
-                    await self._at_boundary(int(tick["t_ms"]))
+                    await self._at_boundary(tick.t_ms)
                 self._setpoint(*self._filler(tick))
 
     async def _at_boundary(self, t_ms: int) -> None:
@@ -539,22 +545,17 @@ class Agent:
         if k not in self._eor and not self.killed:
             await self._park("eor", k, guard)
 
-    async def _control_step(self, tick: dict[str, Any]) -> None:
-        k, t_ms = int(tick["step"]), int(tick["t_ms"])
+    async def _control_step(self, got: ReceivedTick) -> None:
+        tick = got.tick
+        k, t_ms = tick.step, tick.t_ms
         s = await self._sample(t_ms)
         stale = s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
         if s is None:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
         xy, alt = ned_to_env(np.asarray(s.pos_ned_m, np.float32), self.p.area_m)
         vel = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32))
-        n, u = len(tick.get("node_idx", [])), len(tick.get("uav_idx", []))
-        inp = StepInputs(k, xy.astype(np.float32), vel.astype(np.float32), float(alt),
-                         np.asarray(tick.get("node_idx", []), np.int64),
-                         np.asarray(tick.get("node_pos", []), np.float32).reshape(n, 2),
-                         np.asarray(tick.get("node_vel", []), np.float32).reshape(n, 2),
-                         np.asarray(tick.get("uav_idx", []), np.int64),
-                         np.asarray(tick.get("uav_pos", []), np.float32).reshape(u, 2),
-                         np.asarray(tick.get("uav_vel", []), np.float32).reshape(u, 2))
+        inp = StepInputs(k, xy.astype(np.float32), vel.astype(np.float32), float(alt), tick.node_idx,
+                         tick.node_pos, tick.node_vel, tick.uav_idx, tick.uav_pos, tick.uav_vel)
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         obs = observation(inp, self.p)
         dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
@@ -587,7 +588,7 @@ class Agent:
         if not self.cfg.lockstep and self._last_sp is not None and self._last_sp[0] == k - 1:
             self.jitter_ms.append(abs((sp_mono - self._last_sp[1]) - self.p.dt_s / self.cfg.speedup) * 1000.0)
         self._last_sp = (k, sp_mono)
-        t_rx = tick.get("rx_wall_s", t_enc)
+        t_rx = got.rx_wall_s
         split_ms = [round((t_enc - t_rx) * 1e3, 3), round((t_mesh - t_enc) * 1e3, 3), round((sp_mono - t_mesh) * 1e3, 3)]
         if len(self._closed) > 256:
             self._closed = {x for x in self._closed if x[0] >= k - 4}
@@ -603,7 +604,7 @@ class Agent:
             "inputs": inp.to_json(), "received": received,
             "pos_ned": [float(v) for v in s.pos_ned_m], "vel_ned": [float(v) for v in s.vel_ned_m_s],
             "wall_unix": sp_unix, "tel_to_sp_ms": tel_to_sp_ms, "split_ms": split_ms,
-            "tick_rx_unix": tick.get("rx_unix"),
+            "tick_rx_unix": got.rx_unix,
         }, deferred=True)
 
 

@@ -24,7 +24,7 @@ shards), flushes its tlogs on SIGTERM, and stops by itself when the pipe
 to the host closes (a killed host leaves no orphan).
 
 :class:`ShardedSim` is the host's side. It has the part of
-``AutopilotSim``'s interface that :class:`uavlink.flight.host.Host` uses,
+``AutopilotSim``'s interface that :class:`uavlink.flight.host.process.Host` uses,
 so the host runs the same code with either.
 """
 from __future__ import annotations
@@ -255,14 +255,14 @@ class ShardedSim:
     def open(self) -> None:
         """Start the shards and wait until each has bound its ports (raises OSError with the shard's error).
 
-        A shard is ``python -m uavlink.flight.simshards --fd N`` (a plain subprocess, not multiprocessing's
+        A shard is ``python -m uavlink.flight.host.shards --fd N`` (a plain subprocess, not multiprocessing's
         spawn, which re-imports the parent's main module); its SimConfig comes pickled over the socketpair."""
         first_ned = self.config.initial_ned_m
         for a, b in self.ranges:
             cfg = replace(self.config, count=b - a, first_index=a,
                           initial_ned_m=None if first_ned is None else tuple(first_ned[a:b]))
             parent, child = socket.socketpair()
-            proc = subprocess.Popen([sys.executable, "-m", "uavlink.flight.simshards", "--fd", str(child.fileno())],
+            proc = subprocess.Popen([sys.executable, "-m", "uavlink.flight.host.shards", "--fd", str(child.fileno())],
                                     pass_fds=[child.fileno()], stdin=subprocess.DEVNULL)
             child.close()
             conn = Connection(parent.detach())
@@ -387,7 +387,7 @@ class ShardedSim:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.simshards",
+    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.host.shards",
                                  description="one autopilot_sim shard of a host (started by ShardedSim)")
     ap.add_argument("--fd", type=int, required=True, help="the socketpair end to the host")
     a = ap.parse_args(argv)

@@ -17,8 +17,8 @@ from pymavlink.dialects.v20 import common as M
 
 from autopilot_sim import Vehicle
 
-from .control import CONTROL_MAGIC, seal
-from .mesh import MAGIC, TAG_SIZE
+from uavlink.flight.protocol.control import CONTROL_MAGIC, seal
+from uavlink.flight.protocol.mesh import MAGIC, TAG_SIZE
 
 REJECT_COUNTERS = ("bad_prefix", "bad_crc", "bad_length", "truncated", "bad_other", "unknown_msgid",
                    "unsigned_rejected", "bad_signature", "signature_replays", "foreign_target", "own_sysid_echo")

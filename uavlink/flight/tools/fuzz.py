@@ -33,13 +33,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .control import CONTROL_MAGIC, HEADER as CONTROL_HEADER, VERSION_TICK as CONTROL_VERSION_TICK
-from .control import ControlError, decode_tick
-from .fuzz_inputs import REJECT_COUNTERS, corrupt_tag, forged_control, garbage, vehicle_frames
-from .host import Ports
-from .mesh import MAGIC, mission_id_of
-from .mission import DEFAULT_MISSION, MISSIONS_DIR, load_mission
-from .summary import read_jsonl
+from uavlink.flight.protocol.control import CONTROL_MAGIC, HEADER as CONTROL_HEADER, VERSION_TICK as CONTROL_VERSION_TICK
+from uavlink.flight.protocol.control import ControlError, decode_tick
+from uavlink.flight.tools.fuzz_inputs import REJECT_COUNTERS, corrupt_tag, forged_control, garbage, vehicle_frames
+from uavlink.flight.protocol.ports import port_layout
+from uavlink.flight.protocol.mesh import MAGIC, mission_id_of
+from uavlink.flight.mission.model import DEFAULT_MISSION, MISSIONS_DIR, load_mission
+from uavlink.flight.runs.summary import read_jsonl
 
 RADIO_KINDS = {   # kind -> (what the radio must count it as, needs raw sockets)
     "radio: garbage from a stray socket": (("unknown_source",), False),
@@ -130,7 +130,7 @@ class Fuzzer:
         self.cfg = cfg
         self.m = num_uavs
         self.mission_id = mission_id
-        self.ports = Ports(cfg.port_base)
+        self.ports = port_layout(cfg.port_base)
         self.mesh_ports = {self.ports.mesh + i: i for i in range(num_uavs)}
         self.vehicle_ports = [self.ports.mav_listen + i for i in range(num_uavs)]
         self.raw = cfg.raw_sockets and _raw_available()
@@ -366,8 +366,8 @@ def _compare_flights(clean: Path, fuzzed: Path) -> dict[str, Any]:
 
 
 def run_fuzz(cfg: FuzzConfig) -> dict[str, Any]:
-    from .launch import launch
-    from .replay import replay
+    from uavlink.flight.launch.launch import launch
+    from uavlink.flight.runs.replay import replay
 
     mpath = Path(cfg.mission)
     if not mpath.exists() and (MISSIONS_DIR / f"{cfg.mission}.toml").exists():

@@ -41,26 +41,13 @@ import numpy as np
 
 from uavlink.world.frames import env_to_ned
 
-from .control import ControlSender
-from .keys import LinkKeys, MissingKey, load_host_master
-from .mesh import mission_id_of
-from .mission import Mission, load_mission
-from .radio import RadioCore, Send
-from .world import Truth, WorldCore
-
-
-class Ports:
-    """UDP port layout. Defaults follow PX4 SITL for the vehicles (SPEC section 4)."""
-
-    def __init__(self, base: int | None = None) -> None:
-        if base is None:
-            self.mav_remote, self.mav_listen, self.host, self.mesh = 14540, 14580, 15000, 15100
-        else:
-            self.mav_remote, self.mav_listen, self.host, self.mesh = base, base + 1000, base + 2000, base + 2100
-
-    def args(self) -> list[str]:
-        return ["--mav-base-port", str(self.mav_remote), "--mesh-base-port", str(self.mesh),
-                "--host-port", str(self.host)]
+from uavlink.flight.protocol.control import ControlMessage, ControlSender, End, Eor, Kill
+from uavlink.flight.protocol.ports import Ports, port_layout
+from uavlink.flight.protocol.keys import LinkKeys, MissingKey, load_host_master
+from uavlink.flight.protocol.mesh import mission_id_of
+from uavlink.flight.mission.model import Mission, load_mission
+from uavlink.flight.host.radio import RadioCore, Send
+from uavlink.flight.host.world_feed import Truth, WorldCore
 
 
 class Host:
@@ -129,20 +116,20 @@ class Host:
 
     # ---------------------------------------------------------------- sockets
     def _addr(self, i: int) -> tuple[str, int]:
-        return (self.agents_ip, self.ports.mesh + i)
+        return (self.agents_ip, self.ports.agent_mesh(i))
 
     def _sender_of(self, addr: Any) -> int | None:
         i = addr[1] - self.ports.mesh
         return i if addr[0] == self.agents_ip and 0 <= i < self.p.num_uavs else None
 
-    def _control(self, obj: dict[str, Any], i: int) -> None:
+    def _control(self, obj: ControlMessage, i: int) -> None:
         """Seal a control message for agent i and send it (call holding the lock: sequence order)."""
         self._sendto(self.control.seal(i, obj), i)
 
     def _emit(self, sends: list[Send]) -> None:
         for s in sends:
             if s.data is None:
-                payload = self.control.seal(s.receiver, {"type": "eor", "step": s.step, "round": s.round})
+                payload = self.control.seal(s.receiver, Eor(s.step, s.round))
             else:
                 payload = s.data
             if s.delay_s > 0:
@@ -199,7 +186,7 @@ class Host:
             step = self.world.step
             for act, arg in out.actions:
                 if act in ("kill_agent", "kill_vehicle"):
-                    self._control({"type": "kill"}, arg)
+                    self._control(Kill(), arg)
                     self._emit(self.radio.kill(arg))
                     if act == "kill_vehicle":
                         self.sim.kill_vehicle(arg)
@@ -256,7 +243,7 @@ class Host:
             raise OSError(exc.errno, f"radio: cannot bind UDP {self.bind_host}:{self.ports.host}: {exc.strerror}") from exc
         self.sock.setblocking(False)
         if self.sim_processes:
-            from .simshards import ShardedSim
+            from uavlink.flight.host.shards import ShardedSim
 
             self.sim = ShardedSim(self.sim_config, self.sim_processes)
         else:
@@ -272,7 +259,7 @@ class Host:
         with self.lock:
             for i in range(self.p.num_uavs):
                 v = self.sim.vehicles[i] if self.sim is not None and i < len(self.sim.vehicles) else None
-                self._control({"type": "end", "armed": bool(v.armed) if v is not None else None}, i)
+                self._control(End(bool(v.armed) if v is not None else None), i)
         time.sleep(0.2)
         self.stop_event.set()
         if self.sim is not None:
@@ -344,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"host: {exc}", file=sys.stderr)
         return 2
     try:
-        host = Host(mission, Path(a.out), a.lockstep, a.speedup, Ports(a.port_base), master, bind_host=a.bind,
+        host = Host(mission, Path(a.out), a.lockstep, a.speedup, port_layout(a.port_base), master, bind_host=a.bind,
                     agents_host=a.agents_at, lockstep_startup_timeout_s=(
                         None if a.connect_timeout_s is None else a.connect_timeout_s + 5.0),
                     sim_processes=a.sim_processes)
@@ -375,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     ended = "signal"
     watch = None
     if a.connect_timeout_s is not None or a.peer_timeout_s is not None:
-        from .watchdog import VehicleWatch
+        from uavlink.flight.protocol.liveness import VehicleWatch
 
         watch = VehicleWatch(a.connect_timeout_s or float("inf"), a.peer_timeout_s or float("inf"), t0)
     while not stop.is_set():

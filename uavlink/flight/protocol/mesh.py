@@ -40,24 +40,34 @@ Exception tree::
 from __future__ import annotations
 
 import hashlib
-import hmac
 import struct
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
+
 import numpy as np
+
+from uavlink.flight.protocol import auth
+from uavlink.flight.protocol.auth import TAG_SIZE, retag
+from uavlink.flight.protocol.counters import Counters
+
+__all__ = ["MAGIC", "VERSION", "HEADER", "HEADER_SIZE", "TAG_SIZE", "MeshError", "MeshDecodeError",
+           "TruncatedMessage", "BadMagic", "BadVersion", "BadLength", "WrongMission", "MeshAuthError",
+           "MeshReplayError", "ReplayedMessage", "StaleMessage", "MeshMessage", "MeshCounters", "MeshReceiver",
+           "mission_id_of", "encode_message", "retag", "peek_header", "decode_message", "check_uplink"]
 
 MAGIC = b"UVLM"
 VERSION = 1
 HEADER = struct.Struct(">4sBIHIBH")
 HEADER_SIZE = HEADER.size
-TAG_SIZE = 16
 
 
 class MeshError(Exception):
-    """Base of the mesh protocol errors."""
+    """Base of the mesh protocol errors; ``fate`` names the counter a rejection goes to (``auth.FATE_COUNTER``)."""
+
+    fate = auth.FATE_DECODE
 
 
 class MeshDecodeError(MeshError):
-    pass
+    fate = auth.FATE_DECODE
 
 
 class TruncatedMessage(MeshDecodeError):
@@ -77,23 +87,23 @@ class BadLength(MeshDecodeError):
 
 
 class WrongMission(MeshDecodeError):
-    pass
+    fate = auth.FATE_MISSION
 
 
 class MeshAuthError(MeshError):
-    pass
+    fate = auth.FATE_AUTH
 
 
 class MeshReplayError(MeshError):
-    pass
+    fate = auth.FATE_REPLAY
 
 
 class ReplayedMessage(MeshReplayError):
-    pass
+    fate = auth.FATE_REPLAY
 
 
 class StaleMessage(MeshReplayError):
-    pass
+    fate = auth.FATE_STALE
 
 
 @dataclass(frozen=True)
@@ -115,24 +125,13 @@ def mission_id_of(name: str, seed: int) -> int:
     return int.from_bytes(hashlib.sha256(f"{name}:{seed}".encode()).digest()[:4], "big")
 
 
-def _tag(key: bytes, body: bytes) -> bytes:
-    return hmac.new(key, body, hashlib.sha256).digest()[:TAG_SIZE]
-
-
 def encode_message(key: bytes, mission_id: int, sender: int, step: int, rnd: int, embedding: np.ndarray) -> bytes:
     """Bytes of one message. Raises ValueError for values that do not fit the header (our bug, not the peer's)."""
     emb = np.ascontiguousarray(embedding, dtype="<f4").reshape(-1)
     if not (0 <= sender < 2 ** 16 and 0 <= step < 2 ** 32 and 0 <= rnd < 256 and emb.size < 2 ** 16):
         raise ValueError(f"mesh header out of range: sender={sender} step={step} round={rnd} dim={emb.size}")
-    body = HEADER.pack(MAGIC, VERSION, mission_id & 0xFFFFFFFF, sender, step, rnd, emb.size) + emb.tobytes()
-    return body + _tag(key, body)
-
-
-def retag(key: bytes, data: bytes) -> bytes:
-    """``data`` (an authenticated message) with its tag replaced by one under ``key``: the radio's copy
-    for one receiver. Only the tag changes, so the body (header and payload) is the sender's, bit for bit."""
-    body = data[:-TAG_SIZE]
-    return body + _tag(key, body)
+    return auth.seal(key, HEADER.pack(MAGIC, VERSION, mission_id & 0xFFFFFFFF, sender, step, rnd, emb.size)
+                     + emb.tobytes())
 
 
 def peek_header(data: bytes) -> tuple[int, int, int, int, int]:
@@ -157,17 +156,26 @@ def decode_message(key: bytes, data: bytes, mission_id: int | None = None, dim: 
         raise BadLength(f"{len(data)} bytes, the header announces {need}")
     if dim is not None and d != dim:
         raise BadLength(f"dim {d}, expected {dim}")
-    body, tag = data[:-TAG_SIZE], data[-TAG_SIZE:]
-    if not hmac.compare_digest(tag, _tag(key, body)):
+    if not auth.verify(key, data):
         raise MeshAuthError(f"bad HMAC tag from claimed sender {sender} (step {step}, round {rnd})")
     if mission_id is not None and mid != mission_id:
         raise WrongMission(f"mission id {mid:#010x}, expected {mission_id:#010x}")
-    emb = np.frombuffer(body, dtype="<f4", count=d, offset=HEADER_SIZE).astype(np.float32)
+    emb = np.frombuffer(data, dtype="<f4", count=d, offset=HEADER_SIZE).astype(np.float32)
     return MeshMessage(mid, sender, step, rnd, emb)
 
 
+def check_uplink(key: bytes, data: bytes, source: int, mission_id: int) -> tuple[int, int]:
+    """The radio's check of a datagram from agent ``source``: its (step, round), or a MeshError. The header
+    must claim that sender and the tag verify under that agent's uplink key."""
+    _mid, claimed, step, rnd, _dim = peek_header(data)
+    if claimed != source:
+        raise MeshAuthError(f"source is agent {source}, header claims sender {claimed}")
+    decode_message(key, data, mission_id)
+    return step, rnd
+
+
 @dataclass
-class MeshCounters:
+class MeshCounters(Counters):
     """Message counters. The radio fills sent/delivered/dropped_*; receivers fill received/late/rejected."""
 
     sent: int = 0
@@ -182,13 +190,6 @@ class MeshCounters:
     rejected_replay: int = 0
     rejected_stale: int = 0
     rejected_mission: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-    def add(self, other: "MeshCounters") -> None:
-        for f in fields(self):
-            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
 
 
 @dataclass
@@ -206,45 +207,26 @@ class MeshReceiver:
     dim: int
     window_steps: int = 20
     counters: MeshCounters = field(default_factory=MeshCounters)
-    _seen: set = field(default_factory=set)
-    _newest_step: int = -1
+    _replay: auth.ReplayWindow = field(init=False)
+
+    def __post_init__(self) -> None:
+        self._replay = auth.ReplayWindow(self.window_steps, 64)
 
     def accept(self, data: bytes, current_step: int | None = None) -> MeshMessage:
         c = self.counters
         c.received += 1
         try:
             msg = decode_message(self.key, data, self.mission_id, self.dim)
-        except WrongMission:
-            c.rejected += 1
-            c.rejected_mission += 1
+            fate = self._replay.admit(msg.key, msg.step, current_step)
+            if fate == auth.FATE_STALE:
+                raise StaleMessage(f"step {msg.step} is older than the window "
+                                   f"({self._replay.reference(current_step)} - {self.window_steps})")
+            if fate == auth.FATE_REPLAY:
+                raise ReplayedMessage(f"(sender, step, round) = {msg.key} seen before")
+        except MeshError as exc:
+            auth.count_rejection(c, exc.fate)
             raise
-        except MeshDecodeError:
-            c.rejected += 1
-            c.rejected_decode += 1
-            raise
-        except MeshAuthError:
-            c.rejected += 1
-            c.rejected_auth += 1
-            raise
-        ref = max(self._newest_step, current_step if current_step is not None else -1)
-        if msg.step < ref - self.window_steps:
-            c.rejected += 1
-            c.rejected_stale += 1
-            raise StaleMessage(f"step {msg.step} is older than the window ({ref} - {self.window_steps})")
-        if msg.key in self._seen:
-            c.rejected += 1
-            c.rejected_replay += 1
-            raise ReplayedMessage(f"(sender, step, round) = {msg.key} seen before")
-        self._seen.add(msg.key)
-        if msg.step > self._newest_step:
-            self._newest_step = msg.step
-            self._prune()
         return msg
 
     def count_late(self) -> None:
         self.counters.late += 1
-
-    def _prune(self) -> None:
-        low = self._newest_step - self.window_steps
-        if len(self._seen) > 64:
-            self._seen = {k for k in self._seen if k[1] >= low}

@@ -15,7 +15,7 @@ from uavlink.world.observation import sensing_mask, uav_sensing_mask
 from uavlink.world.params import WorldParams
 from uavlink.world.rng import scenario_key
 
-from .policy import Actor, StepInputs, decide_all
+from uavlink.flight.agent.decision import Actor, StepInputs, decide_all
 
 
 def sensed_inputs(step: int, uav_xy: np.ndarray, uav_vel: np.ndarray, alt_m: float, node_xy: np.ndarray,

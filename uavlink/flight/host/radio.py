@@ -34,10 +34,10 @@ from uavlink.world import rng
 from uavlink.world.channel import link_snr_db
 from uavlink.world.params import WorldParams
 
-from .keys import LinkKeys
-from .mesh import (MeshAuthError, MeshCounters, MeshDecodeError, WrongMission, decode_message, peek_header,
-                   retag)
-from .mission import MeshSettings
+from uavlink.flight.mission.model import MeshSettings
+from uavlink.flight.protocol import auth
+from uavlink.flight.protocol.keys import LinkKeys
+from uavlink.flight.protocol.mesh import MeshCounters, MeshError, check_uplink, retag
 
 OUTCOMES = ("delivered", "dropped_snr", "dropped_loss", "late")
 _DELIVERED, _DROPPED_SNR, _DROPPED_LOSS, _LATE = range(4)
@@ -97,7 +97,7 @@ class RadioCore:
     _closed: set = field(default_factory=set)
     current_step: int = -1
     edges_per_step: dict = field(default_factory=dict)  # step -> delivered messages in round 0
-    _taken: set = field(default_factory=set)       # (sender, step, round) accepted once
+    _taken: auth.ReplayWindow = field(init=False)  # (sender, step, round) accepted once
 
     def __post_init__(self) -> None:
         if self.keys is None or len(self.keys.up) != self.params.num_uavs:
@@ -105,6 +105,7 @@ class RadioCore:
         if not self.live:
             self.live = set(range(self.params.num_uavs))
         self.extra_loss = float(self.settings.extra_loss)
+        self._taken = auth.ReplayWindow(self.settings.replay_window_steps, 4096, follow_newest=False)
 
     # -------------------------------------------------------------- inputs from the world
     def set_step_positions(self, step: int, pos_ned_m: np.ndarray) -> None:
@@ -170,34 +171,15 @@ class RadioCore:
             c.rejected += 1
             return []
         try:
-            _mid, claimed, step, rnd, _dim = peek_header(data)
-            if claimed != sender:
-                raise MeshAuthError(f"source is agent {sender}, header claims sender {claimed}")
-            decode_message(self.keys.up[sender], data, self.mission_id)
-        except WrongMission:
-            c.rejected += 1
-            c.rejected_mission += 1
+            step, rnd = check_uplink(self.keys.up[sender], data, sender, self.mission_id)
+        except MeshError as exc:
+            auth.count_rejection(c, exc.fate)
             return []
-        except MeshDecodeError:
-            c.rejected += 1
-            c.rejected_decode += 1
+        # older than anything still remembered (a replay cannot be told apart): stale; taken once
+        fate = self._taken.admit((sender, step, rnd), step, self.current_step)
+        if fate is not None:
+            auth.count_rejection(c, fate)
             return []
-        except MeshAuthError:
-            c.rejected += 1
-            c.rejected_auth += 1
-            return []
-        window = self.settings.replay_window_steps
-        if self.current_step >= 0 and step < self.current_step - window:
-            c.rejected += 1          # older than anything still remembered: a replay cannot be told apart
-            c.rejected_stale += 1
-            return []
-        if (sender, step, rnd) in self._taken:
-            c.rejected += 1
-            c.rejected_replay += 1
-            return []
-        self._taken.add((sender, step, rnd))
-        if len(self._taken) > 4096:
-            self._taken = {x for x in self._taken if x[1] >= self.current_step - window}
         if sender not in self.live:
             return []
         self.silent.discard(sender)

@@ -1,4 +1,4 @@
-"""The agent process: ``python -m uavlink.flight.agent_process`` runs one or more agents (asyncio).
+"""The agent process: ``python -m uavlink.flight.agent.process`` runs one or more agents (asyncio).
 
 It lives apart from :mod:`agent` so that the two vehicle backends (:mod:`agent`, pymavlink, and
 :mod:`mavsdk_backend`, which subclasses it) are chosen here, and neither module imports the other's
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     # The launcher starts us with these blocked (a signal during the interpreter's start-up stays pending):
     # with the handlers set, let them in.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
-    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.agent_process", description="companion agents")
+    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.agent", description="companion agents")
     ap.add_argument("--mission", required=True)
     ap.add_argument("--uav", required=True, help="comma-separated agent indices run by this process")
     ap.add_argument("--out", required=True)
@@ -61,9 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-batch", action="store_true",
                     help="one actor call per agent (the per-agent reference) instead of one per ready batch")
     a = ap.parse_args(argv)
-    from .keys import MissingKey, load_agent_keys
-    from .mesh import mission_id_of
-    from .mission import load_mission
+    from uavlink.flight.protocol.keys import MissingKey, load_agent_keys
+    from uavlink.flight.protocol.mesh import mission_id_of
+    from uavlink.flight.mission.model import load_mission
 
     if a.backend == "mavsdk" and (a.lockstep or a.speedup != 1.0):
         ap.error("--backend mavsdk runs in real time only (speed-up 1, no --lockstep): MAVSDK's timers are wall-clock")
@@ -75,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     except MissingKey as exc:
         print(f"uavlink agent: {exc}", file=sys.stderr)
         return 2
-    from .agent import Agent, AgentConfig
-    from .policy import Actor
+    from uavlink.flight.agent.agent import Agent, AgentConfig
+    from uavlink.flight.agent.decision import Actor
 
     actor = Actor(a.checkpoint or mission.checkpoint_path())
     actor.warmup(mission.world, batch_sizes=(1, len(idx)))
@@ -85,11 +85,11 @@ def main(argv: list[str] | None = None) -> int:
             write_unstarted_result(out, i, "interrupted while the actor loaded")
         return 0
     if a.backend == "mavsdk":
-        from .mavsdk_backend import MavsdkAgent as AgentClass
+        from uavlink.flight.agent.mavsdk_backend import MavsdkAgent as AgentClass
     else:
         AgentClass = Agent
 
-    from .batching import ActorBatcher
+    from uavlink.flight.agent.batching import ActorBatcher
 
     batcher = ActorBatcher(actor, enabled=not a.no_batch)
 
@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         lost: dict[int, str] = {}
         watch = None
         if a.connect_timeout_s is not None or a.peer_timeout_s is not None:
-            from .watchdog import watch_agents
+            from uavlink.flight.protocol.liveness import watch_agents
 
             watch = asyncio.create_task(watch_agents(agents, (a.host_addr, a.host_port), a.connect_timeout_s,
                                                      a.peer_timeout_s, lost))
@@ -158,8 +158,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def write_unstarted_result(out: Path, i: int, why: str) -> None:
     """agent-<i>.json of an agent that never started flying (stopped while loading)."""
-    from .control import ControlCounters
-    from .mesh import MeshCounters
+    from uavlink.flight.protocol.control import ControlCounters
+    from uavlink.flight.protocol.mesh import MeshCounters
 
     res: dict[str, Any] = {"uav": i, "finished": False, "killed": False, "interrupted": True, "error": None,
                            "note": why, "setpoints_sent": 0, "steps": 0, "overruns": 0, "mesh": MeshCounters().as_dict(),

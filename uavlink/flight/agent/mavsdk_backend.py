@@ -23,10 +23,11 @@ import math
 import time
 from typing import Any, Callable
 
-from .agent import Agent, AgentConfig, AgentError, CommandFailed
-from .link import LinkError, Sample, Telemetry, parse_url
-from .mission import Mission
-from .policy import Actor
+from uavlink.flight.agent.agent import Agent, AgentConfig, AgentError, CommandFailed
+from uavlink.flight.protocol.control import ControlMessage, Tick
+from uavlink.flight.agent.link import LinkError, Sample, Telemetry, parse_url
+from uavlink.flight.mission.model import Mission
+from uavlink.flight.agent.decision import Actor
 
 FLIGHT_MODES = {"READY": "AUTO.READY", "TAKEOFF": "AUTO.TAKEOFF", "HOLD": "AUTO.LOITER", "MISSION": "AUTO.MISSION",
                 "RETURN_TO_LAUNCH": "AUTO.RTL", "LAND": "AUTO.LAND", "OFFBOARD": "OFFBOARD", "MANUAL": "MANUAL",
@@ -158,8 +159,8 @@ class MavsdkAgent(Agent):
         """Sim time now: the last world tick plus the wall time since (speed-up 1)."""
         return int(self.tick_ms + (time.monotonic() - self._tick_wall) * 1000.0)
 
-    def _on_control(self, msg: dict[str, Any]) -> None:
-        if msg.get("type") == "tick":
+    def _on_control(self, msg: ControlMessage) -> None:
+        if isinstance(msg, Tick):
             self._tick_wall = time.monotonic()
         super()._on_control(msg)
 
@@ -218,4 +219,4 @@ class MavsdkAgent(Agent):
             await asyncio.sleep(DISARM_SETTLE_S)
         self.phase = "landed"
         self.finished = True
-        self._ticks.put_nowait({"type": "stop"})
+        self._ticks.put_nowait(None)

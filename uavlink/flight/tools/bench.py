@@ -51,12 +51,12 @@ from typing import Any
 
 import numpy as np
 
-from .host import Ports
-from .keys import agent_payload, host_payload, new_master_key
-from .launch import Runner
-from .mesh import mission_id_of
-from .mission import DEFAULT_MISSION, load_mission
-from .summary import read_jsonl
+from uavlink.flight.protocol.ports import LAYOUT_TEXT, port_layout
+from uavlink.flight.protocol.keys import agent_payload, host_payload, new_master_key
+from uavlink.flight.launch.launch import Runner
+from uavlink.flight.protocol.mesh import mission_id_of
+from uavlink.flight.mission.model import DEFAULT_MISSION, load_mission
+from uavlink.flight.runs.summary import read_jsonl
 
 JITTER_LIMIT_MS = 20.0
 MISSED_LIMIT = 0.01
@@ -133,7 +133,7 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
     mission_path.write_text(bench_mission_toml(num_uavs, seconds, checkpoint, altitude_m))
     mission = load_mission(mission_path)
     app = agents_per_process or max(1, math.ceil(num_uavs / 2))
-    ports = Ports(port_base)
+    ports = port_layout(port_base)
     py = sys.executable
     env = dict(os.environ)
     env.pop("UAVLINK_MESH_KEY", None)
@@ -157,8 +157,8 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
         for k in range(0, num_uavs, app):
             g = list(range(k, min(k + app, num_uavs)))
             r = Runner(f"agents {g[0]}..{g[-1]}",
-                       [py, "-m", "uavlink.flight.agent_process", "--mission", str(mission_path), "--uav",
-                        ",".join(map(str, g)), "--out", str(out), *ports.args(), "--speedup", "1"]
+                       [py, "-m", "uavlink.flight.agent", "--mission", str(mission_path), "--uav",
+                        ",".join(map(str, g)), "--out", str(out), *["--mav-base-port", str(ports.mav_remote), "--mesh-base-port", str(ports.mesh), "--host-port", str(ports.host)], "--speedup", "1"]
                        + ([] if batching else ["--no-batch"]),
                        out / "logs" / f"agent-{g[0]}-{g[-1]}.log", env, key_payload=agent_payload(master, mission_id, g))
             runners.append(r.start())
@@ -395,7 +395,7 @@ def register(sub: Any) -> None:
                    help="agents sharing one process/asyncio loop (default: each count split over 2 processes)")
     p.add_argument("--checkpoint", default=None, help="exported actor (default: the relay_5x10 mission's)")
     p.add_argument("--out", default=None, help="folder for the runs' traces (default runs/bench-flight-<time>)")
-    p.add_argument("--port-base", type=int, default=42000, help="first UDP port (each run uses base .. base+2200+M)")
+    p.add_argument("--port-base", type=int, default=42000, help=f"first UDP port P (each run uses {LAYOUT_TEXT})")
     p.add_argument("--batching", default="on",
                    help="on: each agent process shares its agents' actor calls (the default); off: one call per "
                         "agent; on,off: both, side by side for each count")

@@ -1,0 +1,10 @@
+"""The agent process (``python -m uavlink.flight.agent``): companion agents that fly one vehicle each.
+
+Runs in the agent processes (one or more agents each, asyncio). An agent talks MAVLink to its vehicle
+(pymavlink link or MAVSDK), receives ticks and mesh deliveries from the host, and decides with the
+exported actor through the pure decision function (:mod:`uavlink.flight.agent.decision`), which the run
+tools share for replay.
+
+May import: :mod:`uavlink.flight.protocol`, :mod:`uavlink.flight.mission`, :mod:`uavlink.world`, torch
+(the exported actor only) and pymavlink/mavsdk. Never :mod:`uavlink.flight.host` or ``policy``.
+"""
