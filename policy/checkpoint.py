@@ -34,7 +34,7 @@ from uavlink.world import WorldParams
 from .actor import build_actor
 from .config import ConfigError, TrainConfig
 from .critic import build_critic
-from .filekind import TRAINING, wrong_kind_hint
+from uavlink.filekind import TRAINING, wrong_kind_hint
 
 FORMAT = "uavlink-policy"
 VERSION = 1

@@ -12,7 +12,8 @@ from uavlink.flight.agent.agent import Agent, AgentConfig
 from uavlink.flight.protocol.control import (ControlAuthError, ControlDecodeError, ControlReceiver, ControlReplayError,
                                     ControlSender, seal)
 from uavlink.flight.protocol.keys import AgentKeys, LinkKeys, agent_payload, load_agent_keys, read_key_fd
-from uavlink.flight.launch.launch import Runner
+from uavlink.flight.launch.runner import Runner
+from uavlink.flight.protocol.plan import AgentsPlan, HostPlan, RunPlan
 from uavlink.flight.protocol.mesh import MeshAuthError, MeshReceiver, encode_message, mission_id_of
 from uavlink.flight.mission.model import MISSIONS_DIR, MeshSettings, load_mission
 from uavlink.flight.agent.decision import Actor
@@ -136,11 +137,11 @@ def test_forged_eor_does_not_close_a_round(agent):
 def test_agent_and_host_refuse_to_run_without_a_key(tmp_path, standin_actor):
     env = {k: v for k, v in os.environ.items() if k != "UAVLINK_MESH_KEY"}
     mission = str(MISSIONS_DIR / "relay_3x6.toml")
-    for cmd in ([sys.executable, "-m", "uavlink.flight.agent", "--mission", mission, "--uav", "0", "--out",
-                 str(tmp_path), "--checkpoint", str(standin_actor), "--mav-base-port", "39000",
-                 "--mesh-base-port", "39100", "--host-port", "39200"],
-                [sys.executable, "-m", "uavlink.flight.host", "--mission", mission, "--out", str(tmp_path),
-                 "--port-base", "39300"]):
+    plan = RunPlan(mission, str(tmp_path), port_base=39000, host=HostPlan(),
+                   agents=AgentsPlan(mav_base_port=39000, checkpoint=str(standin_actor)))
+    (tmp_path / "run.json").write_text(json.dumps({"plan": plan.to_dict()}))
+    for cmd in ([sys.executable, "-m", "uavlink.flight.agent", "--plan", str(tmp_path / "run.json"), "--uav", "0"],
+                [sys.executable, "-m", "uavlink.flight.host", "--plan", str(tmp_path / "run.json")]):
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
         assert r.returncode == 2, (cmd, r.returncode, r.stderr[-2000:])
         assert "no mesh key" in r.stderr and "UAVLINK_MESH_KEY" in r.stderr, r.stderr
@@ -179,7 +180,7 @@ def test_launcher_reports_an_unscripted_kill(tmp_path, capsys):
     """An agent that obeyed a kill the mission did not script exited 0; the run must still fail (rc 4)."""
     import io
 
-    from uavlink.flight.launch.launch import _check_agent_results
+    from uavlink.flight.launch.finish import _check_agent_results
 
     mission = load_mission(MISSIONS_DIR / "relay_3x6.toml")
     (tmp_path / "logs").mkdir()

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 _BASE = 30000 + (os.getpid() % 20) * 300
 
 
-def _agent_pid(uav: int, mesh_base: int) -> int | None:
+def _agent_pid(uav: int, out: Path) -> int | None:
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
@@ -26,7 +26,7 @@ def _agent_pid(uav: int, mesh_base: int) -> int | None:
         except OSError:
             continue
         if (b"uavlink.flight.agent" in argv and b"--uav" in argv and argv[argv.index(b"--uav") + 1] ==
-                str(uav).encode() and str(mesh_base).encode() in argv):
+                str(uav).encode() and str(out / "run.json").encode() in argv):
             return int(d.name)
     return None
 
@@ -36,7 +36,7 @@ def test_the_swarm_flies_on_when_an_agent_process_dies(tmp_path, standin_actor):
     launch = LaunchProcess([MISSIONS_DIR / "relay_3x6.toml", "--lockstep", "--duration", "8", "--out", out,
                             "--checkpoint", standin_actor, "--port-base", _BASE, "--agents-per-process", "1"])
     launch.wait_for("stage mission")
-    pid = _agent_pid(2, _BASE + 2100)
+    pid = _agent_pid(2, out)
     assert pid is not None, "".join(launch.lines)
     os.kill(pid, signal.SIGKILL)      # a crash: no landing, no goodbye
     rc, err = launch.finish(300)

@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from uavlink.flight.launch.launch import EXIT_INTERRUPTED, LANDING_NOTICE
+from uavlink.flight.launch.finish import EXIT_INTERRUPTED
+from uavlink.flight.launch.supervise import LANDING_NOTICE
 from uavlink.flight.mission.model import MISSIONS_DIR
 
 from launchproc import LaunchProcess

@@ -168,3 +168,15 @@ def test_stream_rates_reach_the_vehicles(tmp_path):
     assert dict(host.sim_config.vehicle.stream_rates_hz) == m.stream_rates
     msg = str(pytest.raises(MissionError, mission_from_dict, _with("stream_rates.ATTITUDE", -1)).value)
     assert "0 < hz <= 1000, or 0 to turn the stream off" in msg
+
+
+@pytest.mark.parametrize("path", shipped_missions(), ids=lambda p: p.stem)
+def test_a_mission_written_from_its_dataclass_loads_back_to_itself(path, tmp_path):
+    """The launcher writes the run's mission.toml from the Mission (checkpoint resolved, duration set)."""
+    from uavlink.flight.mission.writer import write_mission
+
+    m = load_mission(path)
+    m = m.replace(checkpoint=str(m.checkpoint_path()), duration_s=m.duration_s + 0.5)
+    write_mission(m, tmp_path / "mission.toml")
+    back = load_mission(tmp_path / "mission.toml")
+    assert back == m.replace(source=str(tmp_path / "mission.toml"))

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from uavlink.flight.protocol.keys import read_key_file, write_key_file
-from uavlink.flight.launch.launch import EXIT_INTERRUPTED, auto_agents_per_process
+from uavlink.flight.launch.finish import EXIT_INTERRUPTED
+from uavlink.flight.launch.plan import auto_agents_per_process
 from uavlink.flight.mission.model import MISSIONS_DIR
 from uavlink.flight.runs.traces import read_tlog
 from uavlink.flight.protocol.liveness import AgentWatch

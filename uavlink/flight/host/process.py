@@ -42,10 +42,11 @@ import numpy as np
 from uavlink.world.frames import env_to_ned
 
 from uavlink.flight.protocol.control import ControlMessage, ControlSender, End, Eor, Kill
-from uavlink.flight.protocol.ports import Ports, port_layout
+from uavlink.flight.protocol.ports import Ports
 from uavlink.flight.protocol.keys import LinkKeys, MissingKey, load_host_master
 from uavlink.flight.protocol.mesh import mission_id_of
-from uavlink.flight.mission.model import Mission, load_mission
+from uavlink.flight.mission.model import Mission, MissionError, load_mission
+from uavlink.flight.protocol.plan import HostPlan, PlanError, RunPlan, read_plan
 from uavlink.flight.host.radio import RadioCore, Send
 from uavlink.flight.host.world_feed import Truth, WorldCore
 
@@ -296,49 +297,43 @@ def _stage(phase: str, armed: list[bool]) -> str:
     return "mission" if phase == "mission" else "landing"
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.host")
-    ap.add_argument("--mission", required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--lockstep", action="store_true")
-    ap.add_argument("--speedup", type=float, default=1.0)
-    ap.add_argument("--duration", type=float, default=None)
-    ap.add_argument("--port-base", type=int, default=None)
-    ap.add_argument("--max-sim-s", type=float, default=None)
-    ap.add_argument("--max-wall-s", type=float, default=None)
+def _args(argv: list[str] | None) -> Any:
+    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.host",
+                                 description="the host process of a run: reads the launcher's plan")
+    ap.add_argument("--plan", required=True, help="the run's run.json (written by uavlink launch)")
     ap.add_argument("--key-fd", type=int, default=None,
                     help="read the mesh master key from this inherited pipe (the launcher's way; else UAVLINK_MESH_KEY)")
-    ap.add_argument("--exit-at-done", action="store_true",
-                    help="end after the mission's last step without waiting for the landings (benchmarks)")
-    ap.add_argument("--sim-processes", type=int, default=0,
-                    help="0: the vehicles in this process; K >= 1: in K processes of their own (simshards.py)")
-    ap.add_argument("--bind", default="127.0.0.1", help="address the vehicles and the radio listen on")
-    ap.add_argument("--agents-at", default="127.0.0.1", help="address of the agents' mesh sockets")
-    ap.add_argument("--connect-timeout-s", type=float, default=None,
-                    help="split launch: end (exit 3) unless every vehicle heard from an agent within this wall time")
-    ap.add_argument("--peer-timeout-s", type=float, default=None,
-                    help="split launch: end (exit 4) after this wall time without MAVLink from any agent")
-    a = ap.parse_args(argv)
+    ap.add_argument("--max-sim-s", type=float, default=None, help="end (exit 5) past this sim time "
+                                                                  "(default: the mission's duration + 180 s)")
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _args(argv)
     # The sim thread and the radio thread share the GIL: hand it over within 1 ms (CPython's default 5 ms
     # would let a busy sim tick delay a mesh round by up to that much).
     sys.setswitchinterval(0.001)
-    mission = load_mission(a.mission)
-    if a.duration is not None:
-        mission = mission.replace(duration_s=a.duration)
+    try:
+        plan = read_plan(a.plan)
+        mission = load_mission(plan.mission_file)
+    except (PlanError, MissionError, OSError) as exc:
+        print(f"host: {exc}", file=sys.stderr)
+        return 2
+    hp = plan.host or HostPlan()
     try:
         master = load_host_master(a.key_fd)
     except MissingKey as exc:
         print(f"host: {exc}", file=sys.stderr)
         return 2
     try:
-        host = Host(mission, Path(a.out), a.lockstep, a.speedup, port_layout(a.port_base), master, bind_host=a.bind,
-                    agents_host=a.agents_at, lockstep_startup_timeout_s=(
-                        None if a.connect_timeout_s is None else a.connect_timeout_s + 5.0),
-                    sim_processes=a.sim_processes)
+        host = Host(mission, Path(plan.out), plan.lockstep, plan.speedup, plan.ports, master, bind_host=hp.bind,
+                    agents_host=hp.agents_at, lockstep_startup_timeout_s=(
+                        None if plan.connect_timeout_s is None else plan.connect_timeout_s + 5.0),
+                    sim_processes=hp.sim_processes)
     except OSError as exc:   # --agents-at does not resolve
-        print(f"host: --agents-at {a.agents_at}: {exc}", file=sys.stderr)
+        print(f"host: --agents-at {hp.agents_at}: {exc}", file=sys.stderr)
         return 3
-    host.exit_at_done = a.exit_at_done
+    host.exit_at_done = hp.exit_at_done
     try:
         host.start()
     except OSError as exc:
@@ -357,40 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     sys.stdout.write(json.dumps({"type": "ready", "pid": os.getpid()}) + "\n")
     sys.stdout.flush()
     max_sim = a.max_sim_s if a.max_sim_s is not None else 180.0 + mission.duration_s
-    t0 = time.monotonic()
-    rc = 0
-    ended = "signal"
-    watch = None
-    if a.connect_timeout_s is not None or a.peer_timeout_s is not None:
-        from uavlink.flight.protocol.liveness import VehicleWatch
-
-        watch = VehicleWatch(a.connect_timeout_s or float("inf"), a.peer_timeout_s or float("inf"), t0)
-    while not stop.is_set():
-        if host.finished.is_set():
-            ended = "finished"
-            break
-        stop.wait(0.1)
-        if host.interrupted and not any(v.armed for v in host.sim.vehicles):
-            ended = "interrupted_on_ground"
-            break   # interrupted before anything armed (e.g. while the agents load): no period will come
-        if host.sim.error is not None:
-            print(f"host: autopilot_sim failed: {host.sim.error!r}", file=sys.stderr)
-            rc, ended = 4, "sim_error"
-            break
-        if host.sim.sim_time_s > max_sim:
-            print(f"host: sim time {host.sim.sim_time_s:.1f} s exceeded the limit {max_sim:.1f} s "
-                  f"(phase {host.world.phase})", file=sys.stderr)
-            rc, ended = 5, "sim_time_limit"
-            break
-        lost = watch.check(time.monotonic(), host.sim.vehicles) if watch is not None else None
-        if lost is not None and not host.finished.is_set():
-            ended, rc, why = lost
-            print(f"host: {why}", file=sys.stderr)
-            break
-        if a.max_wall_s is not None and time.monotonic() - t0 > a.max_wall_s:
-            print(f"host: wall time limit {a.max_wall_s} s exceeded (phase {host.world.phase})", file=sys.stderr)
-            rc, ended = 5, "wall_time_limit"
-            break
+    rc, ended = _run_until_end(host, stop, plan, max_sim, hp.max_wall_s)
     if ended == "signal" and host.finished.is_set():
         ended = "finished"
     host.ended = ended
@@ -398,6 +360,39 @@ def main(argv: list[str] | None = None) -> int:
     sys.stdout.write(json.dumps({"type": "done", "rc": rc, "interrupted": res["interrupted"]}) + "\n")
     sys.stdout.flush()
     return rc
+
+
+def _run_until_end(host: Host, stop: threading.Event, plan: RunPlan, max_sim: float,
+                   max_wall_s: float | None) -> tuple[int, str]:
+    """Wait until the flight ends, one way or another: (exit code, host.json "ended")."""
+    t0 = time.monotonic()
+    watch = None
+    if plan.connect_timeout_s is not None or plan.peer_timeout_s is not None:
+        from uavlink.flight.protocol.liveness import VehicleWatch
+
+        watch = VehicleWatch(plan.connect_timeout_s or float("inf"), plan.peer_timeout_s or float("inf"), t0)
+    while not stop.is_set():
+        if host.finished.is_set():
+            return 0, "finished"
+        stop.wait(0.1)
+        if host.interrupted and not any(v.armed for v in host.sim.vehicles):
+            return 0, "interrupted_on_ground"   # interrupted before anything armed: no period will come
+        if host.sim.error is not None:
+            print(f"host: autopilot_sim failed: {host.sim.error!r}", file=sys.stderr)
+            return 4, "sim_error"
+        if host.sim.sim_time_s > max_sim:
+            print(f"host: sim time {host.sim.sim_time_s:.1f} s exceeded the limit {max_sim:.1f} s "
+                  f"(phase {host.world.phase})", file=sys.stderr)
+            return 5, "sim_time_limit"
+        lost = watch.check(time.monotonic(), host.sim.vehicles) if watch is not None else None
+        if lost is not None and not host.finished.is_set():
+            ended, rc, why = lost
+            print(f"host: {why}", file=sys.stderr)
+            return rc, ended
+        if max_wall_s is not None and time.monotonic() - t0 > max_wall_s:
+            print(f"host: wall time limit {max_wall_s} s exceeded (phase {host.world.phase})", file=sys.stderr)
+            return 5, "wall_time_limit"
+    return 0, "signal"
 
 
 if __name__ == "__main__":

@@ -53,7 +53,9 @@ import numpy as np
 
 from uavlink.flight.protocol.ports import LAYOUT_TEXT, port_layout
 from uavlink.flight.protocol.keys import agent_payload, host_payload, new_master_key
-from uavlink.flight.launch.launch import Runner
+from uavlink.flight.launch.runner import Runner
+from uavlink.flight.launch.supervise import child_env
+from uavlink.flight.protocol.plan import AGENT_MODULE, HOST_MODULE, AgentsPlan, HostPlan, ProcessPlan, RunPlan
 from uavlink.flight.protocol.mesh import mission_id_of
 from uavlink.flight.mission.model import DEFAULT_MISSION, load_mission
 from uavlink.flight.runs.summary import read_jsonl
@@ -133,19 +135,22 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
     mission_path.write_text(bench_mission_toml(num_uavs, seconds, checkpoint, altitude_m))
     mission = load_mission(mission_path)
     app = agents_per_process or max(1, math.ceil(num_uavs / 2))
-    ports = port_layout(port_base)
-    py = sys.executable
-    env = dict(os.environ)
-    env.pop("UAVLINK_MESH_KEY", None)
-    env.setdefault("OMP_NUM_THREADS", "1")
+    env = child_env()
     master = new_master_key()
     mission_id = mission_id_of(mission.name, mission.seed)
     limit = wall_limit_s or (120.0 + 4.0 * seconds)
-    host = Runner(f"host ({num_uavs} vehicles, world, radio)",
-                  [py, "-m", "uavlink.flight.host", "--mission", str(mission_path), "--out", str(out), "--speedup", "1",
-                   "--port-base", str(port_base), "--exit-at-done", "--max-wall-s", str(limit),
-                   "--sim-processes", str(sim_processes)],
-                  out / "logs" / "host.log", env, pipe_stdout=True, key_payload=host_payload(master))
+    groups = [tuple(range(k, min(k + app, num_uavs))) for k in range(0, num_uavs, app)]
+    plan = RunPlan(str(mission_path.resolve()), str(out), speedup=1.0, port_base=port_base,
+                   host=HostPlan(max_wall_s=limit, sim_processes=sim_processes, exit_at_done=True),
+                   agents=AgentsPlan(mav_base_port=port_layout(port_base).mav_remote, batch=batching),
+                   processes=(ProcessPlan(f"host ({num_uavs} vehicles, world, radio)", HOST_MODULE, (), "logs/host.log"),
+                              *(ProcessPlan(f"agents {g[0]}..{g[-1]}", AGENT_MODULE, g, f"logs/agent-{g[0]}-{g[-1]}.log")
+                                for g in groups)))
+    plan_file = out / "run.json"
+    plan_file.write_text(json.dumps({"plan": plan.to_dict()}))
+    hp = plan.processes[0]
+    host = Runner(hp.name, plan.argv(hp, plan_file), out / hp.log, env, pipe_stdout=True,
+                  key_payload=host_payload(master))
     runners = [host]
     load0 = _loadavg()
     t0 = time.monotonic()
@@ -154,13 +159,9 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
         q: queue.Queue = queue.Queue()
         threading.Thread(target=_drain, args=(host.proc, q), daemon=True).start()
         _wait_ready(host, q)
-        for k in range(0, num_uavs, app):
-            g = list(range(k, min(k + app, num_uavs)))
-            r = Runner(f"agents {g[0]}..{g[-1]}",
-                       [py, "-m", "uavlink.flight.agent", "--mission", str(mission_path), "--uav",
-                        ",".join(map(str, g)), "--out", str(out), *["--mav-base-port", str(ports.mav_remote), "--mesh-base-port", str(ports.mesh), "--host-port", str(ports.host)], "--speedup", "1"]
-                       + ([] if batching else ["--no-batch"]),
-                       out / "logs" / f"agent-{g[0]}-{g[-1]}.log", env, key_payload=agent_payload(master, mission_id, g))
+        for ap in plan.processes[1:]:
+            r = Runner(ap.name, plan.argv(ap, plan_file), out / ap.log, env,
+                       key_payload=agent_payload(master, mission_id, list(ap.uavs)))
             runners.append(r.start())
         if host.wait(limit + 10.0) is None:
             raise BenchError(f"{host.name} still running after {limit + 10.0:.0f} s:\n{host.log_tail()}")
