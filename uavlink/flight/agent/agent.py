@@ -25,8 +25,10 @@ disarm, before the takeoff), wait for the disarm, exit. A "kill" from the
 host (scripted agent failure) stops the agent at once, as a dead companion
 computer would.
 
+The per-period work (one setpoint per tick, the policy step) is :class:`~uavlink.flight.agent.period.PeriodLoop`.
+
 Input: every datagram on the mesh socket is a control message
-(:mod:`control`) or a radio delivery (:mod:`mesh`), each authenticated under
+(``protocol/control.py``) or a radio delivery (``protocol/mesh.py``), each authenticated under
 this agent's downlink key; anything else is counted and dropped.
 
 Exceptions::
@@ -48,32 +50,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from uavlink.world.frames import ned_to_env, ned_vel_to_env
-
-from uavlink.flight.agent.link import MAV, LinkLost, MavLink, Sample
+from uavlink.flight.agent.link import MAV, LinkLost, MavLink
 from uavlink.flight.protocol.control import CONTROL_MAGIC, ControlError, ControlMessage, ControlReceiver, End, Eor, Kill, Tick
 from uavlink.flight.protocol.keys import AgentKeys
-from uavlink.flight.protocol.mesh import MeshError, MeshReceiver, encode_message, mission_id_of
+from uavlink.flight.protocol.mesh import MeshError, MeshReceiver, mission_id_of
 from uavlink.flight.mission.model import Mission
 from uavlink.flight.agent.batching import ActorBatcher
-from uavlink.flight.agent.decision import (Actor, AgentDecision, StepInputs, altitude_hold_vd, b64_f32, emb_digest, neighbour_slots,
-                     observation)
-
-STALE_TELEMETRY_S = 1.0
-STREAM_RATES_HZ = (
-    (MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0),   # a sample on every 0.1 s boundary
-    (MAV.MAVLINK_MSG_ID_ATTITUDE, None),             # None: off (SET_MESSAGE_INTERVAL -1), unused here
-    (MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None),
-    (MAV.MAVLINK_MSG_ID_GPS_RAW_INT, None),
-    (MAV.MAVLINK_MSG_ID_VFR_HUD, None),
-)
-"""What the agent asks of the onboard link: PX4 streams ATTITUDE at 100 Hz and GLOBAL_POSITION_INT at
-50 Hz there; a companion computer turns off what it does not read (HEARTBEAT, SYS_STATUS,
-EXTENDED_SYS_STATE, HOME_POSITION, BATTERY_STATUS, SYSTEM_TIME stay at their defaults)."""
-PREPOSITION_GAIN_1_S = 2.0
-PREPOSITION_SPEED_M_S = 5.0
-PREPOSITION_BRAKE_M_S2 = 3.0
-
+from uavlink.flight.agent.decision import Actor
+from uavlink.flight.agent.period import STREAM_RATES_HZ, PeriodLoop, ReceivedTick
 
 STARTUP_PHASES = ("connect", "configure", "arm", "takeoff", "stream", "offboard")
 
@@ -99,16 +83,6 @@ class CommandFailed(AgentError):
 
 
 @dataclass(frozen=True)
-class ReceivedTick:
-    """A tick as the agent queues it: the message and when it arrived (wall clocks, for the latency split)."""
-
-    tick: Tick
-    rx_wall_s: float
-    """time.monotonic() at arrival."""
-    rx_unix: float
-
-
-@dataclass(frozen=True)
 class AgentConfig:
     index: int
     url: str
@@ -122,7 +96,7 @@ class AgentConfig:
     bind_host: str = "127.0.0.1"
 
 
-class Agent:
+class Agent(PeriodLoop):
     def __init__(self, cfg: AgentConfig, mission: Mission, actor: Actor, batcher: ActorBatcher | None = None) -> None:
         self.cfg, self.mission, self.actor = cfg, mission, actor
         self.batcher = batcher if batcher is not None else ActorBatcher(actor)
@@ -459,158 +433,6 @@ class Agent:
         self.phase = "landed"
         self.finished = True
         self._ticks.put_nowait(None)
-
-    # ------------------------------------------------------------------ per-period work
-    def _setpoint(self, vn: float, ve: float, vd: float) -> None:
-        self.link.velocity_setpoint(self.now_ms, vn, ve, vd)
-        self.setpoints_sent += 1
-
-    def _filler(self, tick: Tick) -> tuple[float, float, float]:
-        """The setpoint of a period without a policy step (startup, landing)."""
-        s = self.link.telemetry.latest
-        if s is None or not self.offboard_hold or self.landing or tick.phase == "done":
-            return 0.0, 0.0, 0.0
-        alt = -s.pos_ned_m[2]
-        vd = altitude_hold_vd(alt, self.p.altitude_m)
-        if self.offboard and tick.start_xy is not None:
-            xy, _ = ned_to_env(np.asarray(s.pos_ned_m, np.float64), self.p.area_m)
-            err = np.asarray(tick.start_xy, np.float64) - xy
-            d = float(np.hypot(*err))
-            if d > 1e-6:
-                sp = min(PREPOSITION_SPEED_M_S, PREPOSITION_GAIN_1_S * d, math.sqrt(2 * PREPOSITION_BRAKE_M_S2 * d))
-                ve, vn = err / d * sp
-                return float(vn), float(ve), vd
-        return 0.0, 0.0, vd
-
-    async def _tick_loop(self) -> None:
-        while True:
-            got = await self._ticks.get()
-            if got is None or self.killed:
-                return
-            while not self.cfg.lockstep and not self._ticks.empty():   # behind (speed-up): keep the newest tick
-                nxt = self._ticks.get_nowait()
-                if nxt is None:
-                    return
-                self.overruns += 1
-                got = nxt
-            tick = got.tick
-            self.last_tick = tick
-            if tick.phase == "done" and not self.landing:
-                self.request_land()
-            if tick.phase == "mission" and self.offboard_hold and not self.landing:
-                self.batcher.join(self.i)
-                await self._control_step(got)
-            else:
-                self.batcher.leave(self.i)
-                if self.cfg.lockstep:
-                    await self._at_boundary(tick.t_ms)
-                self._setpoint(*self._filler(tick))
-
-    async def _at_boundary(self, t_ms: int) -> None:
-        """Lockstep, outside the mission: let the startup / landing sequence react to the state at this
-        boundary before this period's setpoint goes out. The sim handles a command on receipt and waits
-        for every setpoint before it advances, so a command sent here always takes effect at ``t_ms``
-        (sent after the setpoint, it would land in this period or the next, as the scheduler decides)."""
-        guard = time.monotonic() + 2.0
-        while self.link.telemetry.time_ms < t_ms - 1 and time.monotonic() < guard and not self.killed:   # -1:
-            # time_boot_ms truncates (32.3 s is stamped 32299 ms)
-            await self._park("sample", None, guard - time.monotonic())
-        self._boundaries += 1
-        waiters, self._boundary_waiters = self._boundary_waiters, []
-        for f in waiters:
-            if not f.done():
-                f.set_result(None)
-        for _ in range(4):      # the sequence's reaction is synchronous up to its next wait: one turn is enough
-            await asyncio.sleep(0)
-
-    async def _sample(self, t_ms: int) -> Sample | None:
-        """The LOCAL_POSITION_NED sample of the period boundary ``t_ms``. Lockstep: the one stamped t_ms (the
-        stream is phase-locked to the boundaries). Free clock: the stream is not phase-locked to the control
-        period (as with PX4), so the newest sample of the last stream interval before t_ms also counts."""
-        tel = self.link.telemetry
-        guard = 2.0 if self.cfg.lockstep else 0.5 * self.p.dt_s / self.cfg.speedup
-        recent_ms = -1 if self.cfg.lockstep else int(1000.0 / STREAM_RATES_HZ[0][1]) + 1
-        wall0 = time.monotonic()
-        while True:
-            s = tel.sample_at(t_ms)
-            if s is None and recent_ms >= 0 and tel.latest is not None and tel.latest.time_ms >= t_ms - recent_ms:
-                s = tel.latest
-            if s is not None or time.monotonic() - wall0 > guard or self.killed:
-                return s if s is not None else tel.latest
-            await self._park("sample", None, guard - (time.monotonic() - wall0))
-
-    async def _round_closed(self, k: tuple[int, int]) -> None:
-        guard = (self.mission.mesh.round_guard_wall_s + 1.0) if self.cfg.lockstep \
-            else self.mission.mesh.round_budget_s / self.cfg.speedup
-        if k not in self._eor and not self.killed:
-            await self._park("eor", k, guard)
-
-    async def _control_step(self, got: ReceivedTick) -> None:
-        tick = got.tick
-        k, t_ms = tick.step, tick.t_ms
-        s = await self._sample(t_ms)
-        stale = s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
-        if s is None:
-            s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
-        xy, alt = ned_to_env(np.asarray(s.pos_ned_m, np.float32), self.p.area_m)
-        vel = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32))
-        inp = StepInputs(k, xy.astype(np.float32), vel.astype(np.float32), float(alt), tick.node_idx,
-                         tick.node_pos, tick.node_vel, tick.uav_idx, tick.uav_pos, tick.uav_vel)
-        c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
-        obs = observation(inp, self.p)
-        dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
-        t_enc = time.monotonic()
-        received, heard = [], []
-        for r in range(self.actor.num_rounds):
-            h = dec.message()
-            self._send_host(encode_message(self.cfg.keys.up, self.mission_id, self.i, k, r, h))
-            await self._round_closed((k, r))
-            self._closed.add((k, r))
-            self._eor.discard((k, r))
-            rec = self._inbox.pop((k, r), {})
-            received.append({str(sdr): b64_f32(e) for sdr, e in sorted(rec.items())})
-            heard.append(sorted(rec))
-            slots = neighbour_slots(rec, self.i, self.p.num_uavs, self.actor)
-            dec.receive(*slots, h=await self.batcher.aggregate(*dec.aggregate_args(*slots)))
-        if self.killed:
-            return
-        t_mesh = time.monotonic()
-        d = dec.finish(force=await self.batcher.head(dec.h0, dec.h))
-        if self.killed:
-            return
-        sp = np.zeros(3, np.float32) if stale else d.v_sp_ned_m_s
-        self._setpoint(float(sp[0]), float(sp[1]), float(sp[2]))
-        sp_mono, sp_unix = time.monotonic(), time.time()
-        self.steps_done += 1
-        tel_to_sp_ms = (sp_mono - s.rx_wall_s) * 1000.0 if s.rx_wall_s > 0 else None
-        if tel_to_sp_ms is not None:
-            self.latency_ms.append(tel_to_sp_ms)
-        if not self.cfg.lockstep and self._last_sp is not None and self._last_sp[0] == k - 1:
-            self.jitter_ms.append(abs((sp_mono - self._last_sp[1]) - self.p.dt_s / self.cfg.speedup) * 1000.0)
-        self._last_sp = (k, sp_mono)
-        t_rx = got.rx_wall_s
-        split_ms = [round((t_enc - t_rx) * 1e3, 3), round((t_mesh - t_enc) * 1e3, 3), round((sp_mono - t_mesh) * 1e3, 3)]
-        if len(self._closed) > 256:
-            self._closed = {x for x in self._closed if x[0] >= k - 4}
-            self._inbox = {x: v for x, v in self._inbox.items() if x[0] >= k - 4}
-        self._event({
-            "t": t_ms / 1000.0, "uav": self.i, "step": k, "t_ms": t_ms, "telemetry_ms": s.time_ms, "stale": stale,
-            "obs_digest": d_digest(dec), "action": [float(v) for v in d.force_n],
-            "setpoint": [float(v) for v in sp], "v_sp_xy": [float(v) for v in d.v_sp_xy_m_s],
-            "neighbours": heard,
-            "dropped": {"late": self.rx.counters.late - c0["late"],
-                        "rejected": self.rx.counters.rejected - c0["rejected"]},
-            "sent_digest": [emb_digest(h) for h in d.h_sent],
-            "inputs": inp.to_json(), "received": received,
-            "pos_ned": [float(v) for v in s.pos_ned_m], "vel_ned": [float(v) for v in s.vel_ned_m_s],
-            "wall_unix": sp_unix, "tel_to_sp_ms": tel_to_sp_ms, "split_ms": split_ms,
-            "tick_rx_unix": got.rx_unix,
-        }, deferred=True)
-
-
-def d_digest(dec: AgentDecision) -> str:
-    return dec.digest
-
 
 def _pcts(xs: list[float]) -> dict[str, float]:
     if not xs:

@@ -11,7 +11,7 @@ import os
 import signal
 import subprocess
 from pathlib import Path
-from typing import IO, Sequence
+from typing import Sequence
 
 from uavlink.flight.protocol.keys import key_pipe
 

@@ -29,6 +29,26 @@ VEHICLE_KINDS = ("random bytes", "bit flip", "truncated", "bad length", "unknown
                  "foreign target", "own sysid echo")
 
 
+RADIO_KINDS = {   # kind -> (what the radio must count it as, needs raw sockets)
+    "radio: garbage from a stray socket": (("unknown_source",), False),
+    "radio: garbage, spoofed agent source": (("rejected_decode",), True),
+    "radio: forged tag, spoofed agent source": (("rejected_auth",), True),
+    "radio: another agent's message, spoofed source": (("rejected_auth",), True),
+    "radio: replayed genuine, spoofed source": (("rejected_replay", "rejected_stale"), True),
+}
+AGENT_KINDS = {   # kind -> (counters at the agent, needs raw sockets / capture)
+    "agent: garbage ('{' non-JSON, random)": (("mesh.rejected_decode",), False),
+    "agent: forged control, plain JSON": (("mesh.rejected_decode",), False),
+    "agent: forged control, wrong key": (("control.rejected_auth",), False),
+    "agent: forged mesh message (bad tag)": (("mesh.rejected_auth",), True),
+    "agent: relayed agent-to-radio datagram": (("mesh.rejected_auth",), True),
+    "agent: relayed radio delivery (other receiver)": (("mesh.rejected_auth",), True),
+    "agent: replayed radio delivery": (("mesh.rejected_replay", "mesh.rejected_stale"), True),
+    "agent: relayed control (other receiver)": (("control.rejected_auth",), True),
+    "agent: replayed control": (("control.rejected_replay",), True),
+}
+
+
 @dataclass
 class VehicleFrames:
     """Datagrams for vehicle i (index), each one malformed or not addressed to it, and what it must count."""
