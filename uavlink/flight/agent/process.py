@@ -86,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
             write_unstarted_result(out, i, "interrupted while the actor loaded")
         return 0
     batcher = ActorBatcher(actor, enabled=ap.batch)
+    print(f"agents {a.uav} of {mission.name}: actor {actor.digest[:12]}, {ap.backend} backend, vehicle link "
+          f"{ap.mav_url.format(i=idx[0], port=ap.mav_base_port + idx[0])}.., mesh port {plan.ports.agent_mesh(idx[0])}..",
+          file=sys.stderr, flush=True)
     rss_base = _proc_memory_kib()
     cpu0, wall0 = time.process_time(), time.monotonic()
     rc = asyncio.run(_run_agents(plan, mission, idx, keys, actor, batcher, stop_asked))

@@ -339,6 +339,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"host: {exc}", file=sys.stderr)
         return 3
+    ports, m = plan.ports, mission.num_uavs
+    print(f"host: {mission.name}, {m} vehicles ({'lockstep' if plan.lockstep else f'speed-up {plan.speedup:g}'}): "
+          f"MAVLink on {hp.bind}:{ports.vehicle_in(0)}..{ports.vehicle_in(m - 1)}, radio on {hp.bind}:{ports.host}, "
+          f"agents at {hp.agents_at}:{ports.agent_mesh(0)}..{ports.agent_mesh(m - 1)}", file=sys.stderr, flush=True)
 
     def on_usr1(*_: Any) -> None:
         host.interrupted = True

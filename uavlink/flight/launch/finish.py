@@ -13,7 +13,7 @@ from typing import Any
 
 from uavlink.flight.agent.decision import Actor
 from uavlink.flight.mission.model import Mission
-from uavlink.flight.runs.summary import build_summary, merge_events, plot_summary
+from uavlink.flight.runs.summary import build_summary, drop_event_parts, merge_events, plot_summary
 
 EXIT_INTERRUPTED = 130
 
@@ -32,6 +32,7 @@ def finish(out: Path, role: str, mission: Mission, actor: Actor, rc: int, interr
     elif not interrupted:
         rc = _check_agent_results(out, mission, err) or rc
     s = build_summary(out, mission, actor, interrupted)
+    drop_event_parts(out)
     try:
         plot_summary(out, mission)
     except Exception as exc:  # noqa: BLE001 - the PNG is a convenience; the JSON is the record

@@ -39,7 +39,7 @@ def merge_runs(vehicles: Path, agents: Path, out: Path, force: bool = False,
     from uavlink.flight.launch.plan import existing_run
     from uavlink.flight.mission.model import load_mission
     from uavlink.flight.agent.decision import Actor
-    from uavlink.flight.runs.summary import build_summary, plot_summary
+    from uavlink.flight.runs.summary import build_summary, drop_event_parts, plot_summary
 
     vrun, arun = _run_json(vehicles, "vehicles"), _run_json(agents, "agents")
     if not vrun.get("key_id") or vrun.get("key_id") != arun.get("key_id"):
@@ -77,6 +77,7 @@ def merge_runs(vehicles: Path, agents: Path, out: Path, force: bool = False,
     mission = load_mission(out / "mission.toml")
     host = json.loads((out / "host.json").read_text())
     s = build_summary(out, mission, actor, bool(host.get("interrupted")))
+    drop_event_parts(out)
     try:
         plot_summary(out, mission)
     except Exception as exc:  # noqa: BLE001 - the PNG is a convenience; the JSON is the record

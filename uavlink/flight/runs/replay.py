@@ -146,8 +146,7 @@ def register(sub: Any) -> None:
                   f"tlog inputs {r['tlog_inputs_checked'] - len(r['tlog_input_mismatches'])}/{r['tlog_inputs_checked']}, "
                   f"tlog setpoints {r['tlog_setpoints_checked'] - len(r['tlog_setpoint_mismatches'])}/"
                   f"{r['tlog_setpoints_checked']}, neighbour embeddings "
-                  f"{r['neighbour_checked'] - len(r['neighbour_mismatches'])}/{r['neighbour_checked']} match",
-                  file=sys.stderr)
+                  f"{r['neighbour_checked'] - len(r['neighbour_mismatches'])}/{r['neighbour_checked']} match")
         return 0 if r["ok"] else 1
 
     p.set_defaults(func=run)

@@ -29,15 +29,27 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
 
 
 def merge_events(out: Path) -> list[dict[str, Any]]:
-    """logs/events-<i>.jsonl -> events.jsonl, ordered by (step, uav)."""
+    """logs/events-<i>.jsonl -> events.jsonl, ordered by (step, uav). Without the per-agent files (merged
+    and dropped before), events.jsonl is read as it is."""
+    parts = sorted((out / "logs").glob("events-*.jsonl"))
+    if not parts and (out / "events.jsonl").is_file():
+        return read_jsonl(out / "events.jsonl")
     recs = []
-    for p in sorted((out / "logs").glob("events-*.jsonl")):
+    for p in parts:
         recs += read_jsonl(p)
     recs.sort(key=lambda r: (r.get("step", 1 << 30), r["uav"], r.get("t", 0)))
     with open(out / "events.jsonl", "w") as f:
         for r in recs:
             f.write(json.dumps(r, separators=(",", ":")) + "\n")
     return recs
+
+
+def drop_event_parts(out: Path) -> None:
+    """Remove logs/events-<i>.jsonl once events.jsonl holds them all (a summarised run keeps one copy). The
+    agents side of a split launch keeps its parts: ``uavlink merge`` merges them with the vehicle side."""
+    if (out / "events.jsonl").is_file():
+        for p in (out / "logs").glob("events-*.jsonl"):
+            p.unlink()
 
 
 def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: bool = False) -> dict[str, Any]:
