@@ -54,15 +54,13 @@ def main(argv: list[str] | None = None) -> int:
     # with the handlers set, let them in.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
     a = _args(argv)
-    from uavlink.flight.mission.model import MissionError, load_mission
     from uavlink.flight.protocol.keys import MissingKey, load_agent_keys
     from uavlink.flight.protocol.mesh import mission_id_of
-    from uavlink.flight.protocol.plan import AgentsPlan, PlanError, read_plan
+    from uavlink.flight.protocol.plan import AgentsPlan, PlanError, read_run
 
     try:
-        plan = read_plan(a.plan)
-        mission = load_mission(plan.mission_file)
-    except (PlanError, MissionError, OSError) as exc:
+        plan, mission = read_run(a.plan)
+    except PlanError as exc:
         print(f"uavlink agent: {exc}", file=sys.stderr)
         return 2
     ap = plan.agents or AgentsPlan()

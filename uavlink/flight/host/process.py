@@ -45,8 +45,8 @@ from uavlink.flight.protocol.control import ControlMessage, ControlSender, End, 
 from uavlink.flight.protocol.ports import Ports
 from uavlink.flight.protocol.keys import LinkKeys, MissingKey, load_host_master
 from uavlink.flight.protocol.mesh import mission_id_of
-from uavlink.flight.mission.model import Mission, MissionError, load_mission
-from uavlink.flight.protocol.plan import HostPlan, PlanError, RunPlan, read_plan
+from uavlink.flight.mission.model import Mission
+from uavlink.flight.protocol.plan import HostPlan, PlanError, RunPlan, read_run
 from uavlink.flight.host.radio import RadioCore, Send
 from uavlink.flight.host.world_feed import Truth, WorldCore
 
@@ -314,9 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     # would let a busy sim tick delay a mesh round by up to that much).
     sys.setswitchinterval(0.001)
     try:
-        plan = read_plan(a.plan)
-        mission = load_mission(plan.mission_file)
-    except (PlanError, MissionError, OSError) as exc:
+        plan, mission = read_run(a.plan)
+    except PlanError as exc:
         print(f"host: {exc}", file=sys.stderr)
         return 2
     hp = plan.host or HostPlan()

@@ -25,6 +25,7 @@ from uavlink.flight.mission.writer import write_mission
 from uavlink.flight.protocol.keys import MissingKey, key_id, new_master_key, read_key_file, write_key_file
 from uavlink.flight.protocol.plan import (AGENT_MODULE, HOST_MODULE, AgentsPlan, HostPlan, ProcessPlan, RunPlan)
 from uavlink.flight.protocol.ports import check_port_base, port_layout
+from uavlink.flight.runs.traces import existing_run
 
 
 class PlanProblem(Exception):
@@ -121,20 +122,6 @@ def check_args(duration_s: float | None, speedup: float, agents_per_process: int
     if isinstance(sim_processes, bool) or not isinstance(sim_processes, int) or not 0 <= sim_processes <= 64:
         return f"--sim-processes must be a whole number in 0..64 (0: the vehicles in the host process), got {sim_processes!r}"
     return check_port_base(port_base)
-
-
-RUN_FILES = ("summary.json", "host.json", "events.jsonl", "world.jsonl", "deliveries.jsonl")
-
-
-def existing_run(out: Path) -> str | None:
-    """The non-empty trace file that shows ``out`` already holds a flight, or None. A launch that
-    never flew (a port clash, say) leaves only run.json and logs/, and may be retried in place."""
-    if not out.is_dir():
-        return None
-    for f in [out / n for n in RUN_FILES] + sorted(out.glob("vehicle-*.tlog")):
-        if f.is_file() and f.stat().st_size > 0:
-            return f.name
-    return None
 
 
 ROLES = ("both", "vehicles", "agents")

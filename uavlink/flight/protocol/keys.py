@@ -32,6 +32,7 @@ import json
 import os
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 KEY_BYTES = 32
 ENV_VAR = "UAVLINK_MESH_KEY"
@@ -111,7 +112,7 @@ def key_pipe(payload: bytes) -> int:
     return r
 
 
-def read_key_fd(fd: int) -> dict:
+def read_key_fd(fd: int) -> dict[str, Any]:
     """Read and close the launcher's key pipe."""
     chunks = []
     try:
@@ -124,9 +125,12 @@ def read_key_fd(fd: int) -> dict:
     except OSError as exc:
         raise MissingKey(f"cannot read the key pipe (--key-fd {fd}): {exc.strerror}") from None
     try:
-        return json.loads(b"".join(chunks))
+        obj = json.loads(b"".join(chunks))
     except ValueError:
         raise MissingKey(f"the key pipe (--key-fd {fd}) does not hold a key") from None
+    if not isinstance(obj, dict):
+        raise MissingKey(f"the key pipe (--key-fd {fd}) does not hold a key")
+    return obj
 
 
 def _env_master(who: str) -> bytes:
@@ -177,7 +181,7 @@ RUN_FIELDS = ("mission", "seed", "num_uavs", "lockstep", "speedup", "duration_s"
 """What the key file says about the vehicle side's run, so the agents side can refuse a mismatch by name."""
 
 
-def write_key_file(path: "os.PathLike[str] | str", master: bytes, run: dict) -> None:
+def write_key_file(path: "os.PathLike[str] | str", master: bytes, run: dict[str, Any]) -> None:
     """The master key of a ``--vehicles-only`` run, for its ``--agents-only`` side: JSON, created with mode
     0600 (owner only) and renamed into place, so no other user ever sees it, even half-written. ``run``
     holds RUN_FIELDS. The key is never printed; the file is removed when the vehicle side ends."""
@@ -194,7 +198,7 @@ def write_key_file(path: "os.PathLike[str] | str", master: bytes, run: dict) -> 
     os.replace(tmp, path)
 
 
-def read_key_file(path: "os.PathLike[str] | str") -> tuple[bytes, dict]:
+def read_key_file(path: "os.PathLike[str] | str") -> tuple[bytes, dict[str, Any]]:
     """(master key, run) from a key file that ``write_key_file`` wrote. MissingKey, naming the file and
     the problem (never the key), when it is missing, readable by others, or not a key file."""
     import stat

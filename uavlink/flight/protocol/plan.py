@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uavlink.flight.mission.model import Mission, MissionError, load_mission
 from uavlink.flight.protocol.ports import Ports, port_layout
 
 HOST_MODULE = "uavlink.flight.host"
@@ -121,3 +122,12 @@ def read_plan(path: str | Path) -> RunPlan:
         return RunPlan.from_dict(data["plan"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise PlanError(f"{path}: no readable run plan ({type(exc).__name__}: {exc})") from None
+
+
+def read_run(path: str | Path) -> tuple[RunPlan, Mission]:
+    """What a child starts from: the plan in a run.json and the mission it names; PlanError (one line)."""
+    plan = read_plan(path)
+    try:
+        return plan, load_mission(plan.mission_file)
+    except (MissionError, OSError) as exc:
+        raise PlanError(f"{plan.mission_file}: {exc}") from None

@@ -36,7 +36,7 @@ def _run_json(d: Path, role: str) -> dict[str, Any]:
 
 def merge_runs(vehicles: Path, agents: Path, out: Path, force: bool = False,
                checkpoint: str | None = None) -> dict[str, Any]:
-    from uavlink.flight.launch.plan import existing_run
+    from uavlink.flight.runs.traces import existing_run
     from uavlink.flight.mission.model import load_mission
     from uavlink.flight.agent.decision import Actor
     from uavlink.flight.runs.summary import build_summary, drop_event_parts, plot_summary

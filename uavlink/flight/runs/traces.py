@@ -88,3 +88,17 @@ def positions_from_tlogs(traces: list[VehicleTrace], t_ms: int) -> np.ndarray | 
             return None
         rows.append((m.x, m.y, m.z))
     return np.asarray(rows, np.float64)
+
+
+RUN_FILES = ("summary.json", "host.json", "events.jsonl", "world.jsonl", "deliveries.jsonl")
+
+
+def existing_run(out: Path) -> str | None:
+    """The non-empty trace file that shows ``out`` already holds a flight, or None. A launch that
+    never flew (a port clash, say) leaves only run.json and logs/, and may be retried in place."""
+    if not out.is_dir():
+        return None
+    for f in [out / n for n in RUN_FILES] + sorted(out.glob("vehicle-*.tlog")):
+        if f.is_file() and f.stat().st_size > 0:
+            return f.name
+    return None
