@@ -3,7 +3,7 @@
 The world runs on the sim's period listener (sim thread, at every 0.1 s
 boundary; with ``--sim-processes K`` the vehicles run in K processes of
 their own and the listener runs when all of them reported the period, see
-simshards.py); the radio runs in its own thread on one UDP socket that the
+shards.py); the radio runs in its own thread on one UDP socket that the
 agents send their round messages to. Both share :class:`Host`'s lock.
 
 Output (in the run directory): vehicle-<i>.tlog (by the sim), world.jsonl
@@ -15,6 +15,8 @@ launcher shows them); errors go to stderr.
 Signals: SIGUSR1 ends the mission now (the world goes to "done", the agents
 land: the launcher's Ctrl-C), SIGTERM/SIGINT stop the host at once (exit 0:
 a stop that was asked for is not a failure).
+
+Configuration: the launcher's run plan (``--plan RUN_DIR/run.json``, see ``protocol/plan.py``).
 
 Keys: the master key comes from the launcher's pipe (``--key-fd``) or
 ``UAVLINK_MESH_KEY``; without one the host refuses to start (exit 2). Every
@@ -59,7 +61,7 @@ class Host:
         from autopilot_sim.params import SimConfig, VehicleConfig
 
         self.sim_processes = sim_processes
-        """0: the vehicles run in this process (a thread); K >= 1: in K processes of their own (simshards)."""
+        """0: the vehicles run in this process (a thread); K >= 1: in K processes of their own (shards.py)."""
         self.mission, self.out, self.lockstep, self.speedup, self.ports = mission, out, lockstep, speedup, ports
         self.bind_host = bind_host
         """Where the vehicles' MAVLink ports and the radio listen (loopback unless the agents run elsewhere)."""
@@ -102,7 +104,7 @@ class Host:
         self.ended = "running"
         """How the host's run ended (host.json "ended"): finished (every vehicle down after "done"), signal,
         interrupted_on_ground, sim_error, sim_time_limit or wall_time_limit; in a split launch also no_agents,
-        agents_lost or agents_left (see watchdog.VehicleWatch)."""
+        agents_lost or agents_left (see protocol.liveness.VehicleWatch)."""
         """End right after the mission's last step, without waiting for the landings (benchmarks)."""
         self.sock: socket.socket | None = None
         self._delayed: list = []
@@ -350,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGUSR1, on_usr1)
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    # The launcher starts the host with these blocked (see launch.Runner.defer_signals): handled from here on.
+    # The launcher starts the host with these blocked (see launch.runner.Runner.defer_signals): handled from here on.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1))
     sys.stdout.write(json.dumps({"type": "ready", "pid": os.getpid()}) + "\n")
     sys.stdout.flush()

@@ -8,7 +8,7 @@ datagrams. So each side counts what it receives and gives up with a message, not
 
 Wall time on purpose: a silent peer stops the sim clock too (lockstep waits for setpoints), so sim time
 cannot measure the silence. The logic is pure (counters and a clock in, a problem string out);
-``host.py`` and ``agent_process.py`` feed it.
+``host/process.py`` and ``agent/process.py`` feed it.
 """
 from __future__ import annotations
 
