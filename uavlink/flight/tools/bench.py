@@ -57,7 +57,8 @@ from uavlink.flight.launch.runner import Runner
 from uavlink.flight.launch.supervise import child_env
 from uavlink.flight.protocol.plan import AGENT_MODULE, HOST_MODULE, AgentsPlan, HostPlan, ProcessPlan, RunPlan
 from uavlink.flight.protocol.mesh import mission_id_of
-from uavlink.flight.mission.model import DEFAULT_MISSION, load_mission
+from uavlink.flight.mission.model import DEFAULT_MISSION, Mission, load_mission
+from uavlink.flight.mission.writer import write_mission
 from uavlink.flight.runs.summary import read_jsonl
 
 JITTER_LIMIT_MS = 20.0
@@ -90,15 +91,13 @@ def bench_area_m(num_uavs: int) -> float:
     return round(max(100.0, 100.0 * math.sqrt(num_uavs / 5.0)), 1)
 
 
-def bench_mission_toml(num_uavs: int, seconds: float, checkpoint: Path, altitude_m: float = 10.0) -> str:
+def bench_mission(num_uavs: int, seconds: float, checkpoint: Path, altitude_m: float = 10.0) -> Mission:
     """The real-time benchmark's mission: M UAVs, 2M nodes at relay_5x10's densities (as the swarm
     missions), RC+PO, default channel, vehicle and mesh."""
-    return "\n".join([
-        f'name = "bench_rt_{num_uavs}"',
-        f'description = "uavlink bench flight: {num_uavs} vehicles + agents in real time"',
-        f"num_uavs = {num_uavs}", f"num_nodes = {2 * num_uavs}", 'comm = "rc"', 'obs = "po"', "seed = 0",
-        f"altitude_m = {altitude_m}", f"duration_s = {seconds}", f'checkpoint = "{checkpoint.resolve()}"',
-        "", "[world]", f"area_m = {bench_area_m(num_uavs)}", ""])
+    return Mission(name=f"bench_rt_{num_uavs}", description=f"uavlink bench flight: {num_uavs} vehicles + agents "
+                   f"in real time", num_uavs=num_uavs, num_nodes=2 * num_uavs, comm="rc", obs="po", seed=0,
+                   altitude_m=altitude_m, duration_s=seconds, checkpoint=str(checkpoint.resolve()),
+                   world_overrides={"area_m": bench_area_m(num_uavs)})
 
 
 def _drain(proc: subprocess.Popen, q: queue.Queue) -> None:
@@ -132,7 +131,7 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
     """Fly one real-time benchmark mission and analyse its traces (see the module docstring)."""
     out.mkdir(parents=True, exist_ok=True)
     mission_path = out / "mission.toml"
-    mission_path.write_text(bench_mission_toml(num_uavs, seconds, checkpoint, altitude_m))
+    write_mission(bench_mission(num_uavs, seconds, checkpoint, altitude_m), mission_path)
     mission = load_mission(mission_path)
     app = agents_per_process or max(1, math.ceil(num_uavs / 2))
     env = child_env()
