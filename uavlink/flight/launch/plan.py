@@ -260,10 +260,10 @@ def build_plan(o: LaunchOptions, mission: Mission, run_mission: Path, out: Path,
         ports = port_layout(o.port_base)
         if o.role == "agents":
             ip = socket.gethostbyname(o.vehicles_at or "")
-            agents = AgentsPlan(f"udpout:{ip}:{{port}}", ports.mav_listen, ip, bind, o.backend, True, str(ckpt))
+            agents = AgentsPlan(f"udpout:{ip}:{{port}}", ports.mav_listen, ip, bind, o.backend, True, str(ckpt.resolve()))
         else:
             agents = AgentsPlan("udpin:127.0.0.1:{port}", ports.mav_remote, "127.0.0.1", bind, o.backend, True,
-                                str(ckpt))
+                                str(ckpt.resolve()))
         m = mission.num_uavs
         for k in range(0, m, apps):
             g = tuple(range(k, min(k + apps, m)))
