@@ -1,10 +1,13 @@
-"""TorchScript export of the decentralized actor, for the flight stack.
+"""Export of the decentralized actor for the flight stack: a weights-only file, data and not code.
 
-``export_actor(checkpoint, "actor.pt")`` writes a ``torch.jit.save`` file
-that loads with ``torch.jit.load`` alone (no ``policy`` import). Per
-vehicle (A = 1; float32 tensors)::
+``export_actor(checkpoint, "actor.pt")`` writes the file ``policy.actor_file`` describes: one dict that
+``torch.load(path, weights_only=True)`` reads, ``{"format": "uavlink-actor", "version": 3, "config":
+META, "state_dict": WEIGHTS}``. META is JSON: the TrainConfig, the training WorldParams, the global
+step, this interface (``INTERFACE``) and the attributes below. ``policy.actor_file.load_actor_file``
+rebuilds the network from ``policy.actor`` (the definition training uses) and loads the weights
+strictly; nothing in the file runs on load. Per vehicle (A = 1; float32 tensors)::
 
-    m = torch.jit.load("actor.pt")
+    m = load_actor_file("actor.pt")
     h0 = m.encode(self_feat [1,4], node_feat [1,N,5], node_mask [1,N] bool,
                   uav_feat [1,M,5], uav_mask [1,M] bool)                       # -> [1, d]
     h = h0
@@ -16,22 +19,19 @@ vehicle (A = 1; float32 tensors)::
 Attributes: ``num_rounds`` (K; 0 = no messages), ``message_dim`` (d), ``uav_entities`` (whether
 encode reads the UAV entities), ``message_pos`` (whether messages carry positions), ``actor_api`` (2;
 files of the first version have no such attribute and take encode(self, nodes, mask) and
-aggregate(k, h, neigh_h, neigh_mask)),
-``max_force_n``, ``config_json`` (a JSON string: the TrainConfig, the
-training WorldParams, the global step and this interface). The same JSON is
-stored as the extra file ``config.json`` (``torch.jit.load(path,
-_extra_files={"config.json": ""})``). Features come from
-``uavlink.world.observation`` (the same encoding as the env).
+aggregate(k, h, neigh_h, neigh_mask)), ``max_force_n``, ``config_json`` (META as a JSON string).
+Features come from ``uavlink.world.observation`` (the same encoding as the env).
+
+Actor files of earlier versions (1 and 2) are TorchScript archives; they still fly, with a warning,
+because ``torch.jit.load`` runs code stored in the file (``policy.actor_file``).
 """
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from .actor_file import VERSION, save_actor_file
 from .checkpoint import CheckpointError, load_actor, load_checkpoint
 
 INTERFACE = {
@@ -55,19 +55,12 @@ def export_actor(checkpoint: Any, out: str | os.PathLike) -> Path:
     actor, cfg, world = load_actor(data)
     if not cfg.decentralized:
         raise ExportError(f"preset {cfg.preset!r} has a joint (centralized) actor; only per-UAV actors export")
-    meta = {"format": "uavlink-actor", "version": 2, "train_config": cfg.to_dict(), "world": world.to_dict(),
+    meta = {"format": "uavlink-actor", "version": VERSION, "train_config": cfg.to_dict(), "world": world.to_dict(),
             "global_step": int(data.get("global_step", 0)), "num_rounds": int(actor.num_rounds),
             "message_dim": int(actor.message_dim), "max_force_n": float(actor.max_force_n),
             "uav_entities": bool(actor.uav_entities), "message_pos": bool(actor.message_pos), "actor_api": 2,
             "interface": INTERFACE}
-    text = json.dumps(meta, sort_keys=True)
-    actor.config_json = text
-    actor = actor.float().eval().requires_grad_(False)  # inference only: no autograd graph on the vehicle
-    scripted = torch.jit.script(actor)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    torch.jit.save(scripted, str(out), _extra_files={"config.json": text})
-    return out
+    return save_actor_file(out, actor, meta)
 
 
 __all__ = ["export_actor", "ExportError", "CheckpointError", "INTERFACE"]

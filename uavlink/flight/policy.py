@@ -57,10 +57,14 @@ class Actor:
         if not path.is_file():
             raise ActorLoadError(f"checkpoint not found: {path}")
         extra = {"config.json": ""}
+        from policy.actor_file import ActorFileError, load_actor_file  # weights-only; TorchScript with a warning
+
         try:
-            self.m = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
+            self.m = load_actor_file(path, extra)
+        except ActorFileError as exc:
+            raise ActorLoadError(str(exc)) from None
         except Exception as exc:  # noqa: BLE001 - any load failure is a bad checkpoint
-            raise ActorLoadError(f"cannot load TorchScript actor {path}: {exc}") from exc
+            raise ActorLoadError(f"cannot load actor {path}: {exc}") from exc
         self.m.eval()
         for name in ("encode", "aggregate", "head"):
             if not hasattr(self.m, name):
