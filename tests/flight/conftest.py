@@ -1,6 +1,10 @@
 """Fixtures of the flight-stack tests: a small TorchScript stand-in with the exported actor's
-interface (encode / aggregate / head, num_rounds, message_dim). Tests only, never shipped."""
+interface (encode / aggregate / head, num_rounds, message_dim). Tests only, never shipped.
 
+The stand-in is an actor file of the first version (TorchScript, no ``actor_api``), so the tests that
+fly it also fly the legacy load path; its TorchScriptActorWarning is expected there and filtered."""
+
+import warnings
 from pathlib import Path
 
 import pytest
@@ -54,11 +58,15 @@ def pytest_collection_modifyitems(items):
     for item in items:
         if here in Path(item.path).resolve().parents:
             item.add_marker(pytest.mark.xdist_group("flight"))
+            if "standin_actor" in getattr(item, "fixturenames", ()):
+                item.add_marker(pytest.mark.filterwarnings("ignore::policy.actor_file.TorchScriptActorWarning"))
 
 
 def make_standin(path: Path, num_rounds: int = 2, message_dim: int = 64) -> Path:
-    m = torch.jit.script(StandInActor(num_rounds, message_dim))
-    torch.jit.save(m, str(path), _extra_files={"config.json": '{"stand_in": true}'})
+    with warnings.catch_warnings():  # torch deprecates torch.jit.script / save; this builds a legacy file on purpose
+        warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*torch\.jit")
+        m = torch.jit.script(StandInActor(num_rounds, message_dim))
+        torch.jit.save(m, str(path), _extra_files={"config.json": '{"stand_in": true}'})
     return path
 
 

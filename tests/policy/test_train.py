@@ -126,11 +126,14 @@ def test_resume_continues_the_run(trained, tmp_path, capsys):
 
 EXPORT_CHECK = textwrap.dedent("""
     import sys, json, torch
-    m = torch.jit.load(sys.argv[1])
+    d = torch.load(sys.argv[1], weights_only=True)          # plain data: read without the project's code
+    assert "policy" not in sys.modules and "uavlink" not in sys.modules
+    assert d["format"] == "uavlink-actor" and set(d) == {"format", "version", "config", "state_dict"}
+    from policy.actor_file import load_actor_file
     ex = {"config.json": ""}
-    torch.jit.load(sys.argv[1], _extra_files=ex)
+    m = load_actor_file(sys.argv[1], ex)
     cfg = json.loads(ex["config.json"])
-    assert json.loads(m.config_json) == cfg and cfg["num_rounds"] == m.num_rounds
+    assert json.loads(m.config_json) == cfg == d["config"] and cfg["num_rounds"] == m.num_rounds
     o = torch.load(sys.argv[2])
     s, c, pos = o["self"], o["comm_mask"], o["pos"]
     B, M = s.shape[:2]
@@ -152,12 +155,11 @@ EXPORT_CHECK = textwrap.dedent("""
             f = m.head(h0[i], h[i])
             assert f.dtype == torch.float32 and f.shape == (1, 2)
             out[e, i] = f[0]
-    assert "policy" not in sys.modules and "uavlink" not in sys.modules
     torch.save(out, sys.argv[3])
 """)
 
 
-def test_exported_actor_matches_checkpoint_without_policy_import(trained, tmp_path):
+def test_exported_actor_is_plain_data_and_matches_checkpoint(trained, tmp_path):
     result, cfg = trained
     path = export_actor(result.checkpoint, tmp_path / "actor.pt")
     actor, _, _ = load_actor(result.checkpoint)
