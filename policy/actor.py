@@ -35,7 +35,9 @@ exactly the same parts (a test holds it equal to the per-UAV path).
 ``MLPActor`` (preset 'mappo') has the same three parts with no messages
 (num_rounds = 0). ``JointActor`` (preset 'central') maps the joint
 observation of all M UAVs to the joint action, so it has no per-UAV parts.
-Every module here is TorchScript-compatible (``policy.export``).
+``policy.export`` writes a per-UAV actor's weights and config, and the flight stack rebuilds it from
+this module (``policy.actor_file``). The modules stay TorchScript-compatible: actor files of earlier
+versions are TorchScript exports of them.
 """
 import math
 from typing import Dict, List, Optional

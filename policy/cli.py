@@ -344,7 +344,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the rows as one JSON object on stdout")
     p.set_defaults(func=cmd_table)
 
-    p = subparsers.add_parser("export", help="TorchScript export of the decentralized actor")
+    p = subparsers.add_parser(
+        "export", help="write the decentralized actor as a weights-only file (data, no code) for the flight stack",
+        description="Write a training checkpoint's per-UAV actor as a weights-only file: a dict that "
+                    "torch.load(weights_only=True) reads (format 'uavlink-actor', version, JSON config, state_dict). "
+                    "uavlink launch rebuilds the network from the installed code and loads the weights; nothing in "
+                    "the file runs. Actor files of earlier versions (TorchScript) still fly, with a warning, since "
+                    "loading them runs code from the file.")
     p.add_argument("checkpoint", help="training checkpoint (.pt written by uavlink train)")
     p.add_argument("--out", required=True, metavar="FILE", help="the exported actor (what `uavlink launch --checkpoint` flies)")
     p.set_defaults(func=cmd_export)

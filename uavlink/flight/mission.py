@@ -158,7 +158,7 @@ class Mission:
     altitude_m: float = 20.0
     duration_s: float = 20.0
     checkpoint: str = ""
-    """Path of the exported TorchScript actor; relative paths are relative to the mission file."""
+    """Path of the exported actor (``uavlink export``); relative paths are relative to the mission file."""
     description: str = ""
     channel: ChannelParams = field(default_factory=ChannelParams)
     world_overrides: Mapping[str, Any] = field(default_factory=dict)
@@ -343,7 +343,7 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
             raise MissionError("checkpoint", "must be a non-empty path string")
         kw["checkpoint"] = data["checkpoint"]
     else:
-        raise MissionError("checkpoint", "required: the exported actor (TorchScript .pt)")
+        raise MissionError("checkpoint", "required: the exported actor (the .pt file `uavlink export` writes)")
     if "channel" in data:
         kw["channel"] = _section("channel.", ChannelParams, data["channel"])
     if "world" in data:
