@@ -26,8 +26,9 @@ import os
 import pickle
 import warnings
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import torch
 from torch import nn
@@ -147,5 +148,12 @@ def _load_torchscript(p: Path, extra_files: dict[str, str] | None) -> nn.Module:
     return m.eval()
 
 
-__all__ = ["FORMAT", "VERSION", "ActorFileError", "TorchScriptActorWarning", "save_actor_file", "load_actor_file",
-           "is_torchscript"]
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "ActorFileError",
+    "TorchScriptActorWarning",
+    "is_torchscript",
+    "load_actor_file",
+    "save_actor_file",
+]

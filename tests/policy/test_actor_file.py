@@ -9,8 +9,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from policy.actor_file import (FORMAT, VERSION, ActorFileError, TorchScriptActorWarning, is_torchscript,
-                               load_actor_file)
+from policy.actor_file import (
+    FORMAT,
+    VERSION,
+    ActorFileError,
+    TorchScriptActorWarning,
+    is_torchscript,
+    load_actor_file,
+)
 from policy.checkpoint import load_actor
 from policy.export import export_actor
 from policy.filekind import EXPORTED, TRAINING, file_kind
@@ -65,7 +71,7 @@ def test_loading_the_export_never_calls_torch_jit(exported, monkeypatch):
 
 
 def test_weights_only_and_torchscript_exports_decide_bit_for_bit_alike(exported, tmp_path):
-    actor, cfg, world = load_actor(CKPT)
+    actor, _, world = load_actor(CKPT)
     actor.config_json = json.dumps({"stand": "old"})
     old_path = _torchscript(actor.float().eval().requires_grad_(False), tmp_path / "old.pt")
     with pytest.warns(TorchScriptActorWarning):
