@@ -12,17 +12,42 @@ small arrays of a single env.
 """
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import array_api_compat
 import numpy as np
 
-try:  # torch is a dependency, but keep numpy-only use importable without it.
-    import torch as _torch
-    _Tensor = _torch.Tensor
-except ImportError:  # pragma: no cover
-    _torch = None
-    _Tensor = ()
+
+# torch is imported lazily: importing it costs seconds, and ``uavlink --help``, the one-line errors and
+# numpy-only users (the single env, the flight stack's maths) never need it. A torch tensor can only
+# exist once some module has imported torch, so until then no array is a tensor; the first type check
+# that finds torch loaded binds the real module and class here, and from then on every check is the
+# plain ``isinstance(x, torch.Tensor)``.
+class _TensorProbe(type):
+    def __instancecheck__(cls, x: Any) -> bool:
+        torch = sys.modules.get("torch")
+        if torch is None or not hasattr(torch, "Tensor"):  # not imported, or half way through its import
+            return False
+        _bind_torch(torch)
+        return isinstance(x, torch.Tensor)
+
+
+class _TensorUntilTorchLoads(metaclass=_TensorProbe):
+    """Stands in for ``torch.Tensor`` until torch is imported (see ``_TensorProbe``)."""
+
+
+_torch: Any = None
+_Tensor: Any = _TensorUntilTorchLoads
+
+
+def _bind_torch(torch: Any) -> None:
+    global _torch, _Tensor
+    _torch, _Tensor = torch, torch.Tensor
+
+
+if "torch" in sys.modules and hasattr(sys.modules["torch"], "Tensor"):
+    _bind_torch(sys.modules["torch"])
 
 
 def namespace(*arrays: Any):
@@ -73,11 +98,12 @@ def is_cpu_torch(x: Any) -> bool:
 def exact_cpu_matmul() -> bool:
     """True when float32 CPU matmuls are plain IEEE (no TF32/bf16 shortcut), so
     that a product with a 0/+-1 matrix is an exact gather."""
-    if _torch is None or _torch.get_float32_matmul_precision() != "highest":
+    torch = sys.modules.get("torch")
+    if torch is None or torch.get_float32_matmul_precision() != "highest":
         return False
-    if getattr(_torch.backends, "fp32_precision", "none") not in ("none", "ieee"):
+    if getattr(torch.backends, "fp32_precision", "none") not in ("none", "ieee"):
         return False
-    mk = getattr(getattr(_torch.backends, "mkldnn", None), "matmul", None)
+    mk = getattr(getattr(torch.backends, "mkldnn", None), "matmul", None)
     return getattr(mk, "fp32_precision", "none") in ("none", "ieee")
 
 
