@@ -120,13 +120,17 @@ def _whole_updates(cfg: Any, asked: bool) -> Any:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    if (args.checkpoint is None) == (args.reference is None):
+        return _fail("eval takes a CHECKPOINT or --reference {greedy,replanner}, not both and not neither")
+    if args.checkpoint is not None and not Path(args.checkpoint).is_file():
+        # Said before torch is imported (seconds), in the words of policy.checkpoint.CheckpointError.
+        return _fail(f"bad checkpoint {args.checkpoint}: no such file")
+
     import torch
 
     from .checkpoint import CheckpointError
     from .evaluate import EvalError, evaluate, evaluate_reference
 
-    if (args.checkpoint is None) == (args.reference is None):
-        return _fail("eval takes a CHECKPOINT or --reference {greedy,replanner}, not both and not neither")
     torch.set_num_threads(args.threads)
     cache = None if args.no_cache else Path(args.cache_dir)
     try:
