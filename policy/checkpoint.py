@@ -29,12 +29,12 @@ from typing import Any, Mapping
 import torch
 from torch import nn
 
+from uavlink.filekind import TRAINING, wrong_kind_hint
 from uavlink.world import WorldParams
 
 from .actor import build_actor
 from .config import ConfigError, TrainConfig
 from .critic import build_critic
-from .filekind import TRAINING, wrong_kind_hint
 
 FORMAT = "uavlink-policy"
 VERSION = 1
