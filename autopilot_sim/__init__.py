@@ -16,10 +16,10 @@ Layers (protocol logic never owns a socket):
 * :mod:`autopilot_sim.cli`, :mod:`autopilot_sim.bench`  -- command line and benchmark
 """
 
-from .params import SimConfig, VehicleConfig, PARAM_SPECS
-from .vehicle import Counters, Vehicle, VehicleTruth, ned_to_geodetic, geodetic_to_ned
+from .params import PARAM_SPECS, SimConfig, VehicleConfig
 from .server import AutopilotSim
 from .tlog import TlogWriter
+from .vehicle import Counters, Vehicle, VehicleTruth, geodetic_to_ned, ned_to_geodetic
 
 __all__ = ["AutopilotSim", "SimConfig", "VehicleConfig", "PARAM_SPECS", "Vehicle", "VehicleTruth", "Counters",
            "TlogWriter", "ned_to_geodetic", "geodetic_to_ned"]

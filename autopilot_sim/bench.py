@@ -38,7 +38,6 @@ import socket
 import subprocess
 import sys
 import time
-from typing import List, Optional
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -63,7 +62,7 @@ def _rss_bytes() -> int:
         return 0
 
 
-def _load_1m() -> Optional[float]:
+def _load_1m() -> float | None:
     try:
         return round(os.getloadavg()[0], 2)
     except OSError:
@@ -135,7 +134,7 @@ def bench_lockstep(count: int = 5, sim_seconds: float = 30.0, port_base: int = D
     sim = AutopilotSim(cfg)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     encs = [mavlink.MAVLink(None, 245, 190) for _ in range(count)]
-    frames: List[bytes] = []
+    frames: list[bytes] = []
     for i, e in enumerate(encs):
         frames.append(e.set_position_target_local_ned_encode(0, i + 1, 1, 1, 0x9C7, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0,
                                                              0).pack(e))
@@ -164,7 +163,7 @@ def bench_lockstep(count: int = 5, sim_seconds: float = 30.0, port_base: int = D
             "guard_expiries": sim.stats.lockstep_guard_expiries}
 
 
-def _child_cmd(count: int, seconds: float, port_base: int, flying: bool, first: int = 0) -> List[str]:
+def _child_cmd(count: int, seconds: float, port_base: int, flying: bool, first: int = 0) -> list[str]:
     return ([sys.executable, "-m", "autopilot_sim.bench", "--one", str(count), "--first", str(first),
              "--seconds", str(seconds), "--port-base", str(port_base)] + ([] if flying else ["--on-ground"]))
 
@@ -191,7 +190,7 @@ def _run_sharded(count: int, processes: int, seconds: float, port_base: int, fly
     procs = [subprocess.Popen(_child_cmd(n, seconds, port_base, flying, a), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for a, n in ranges]
     parts = []
-    for (a, n), pr in zip(ranges, procs):
+    for (_, n), pr in zip(ranges, procs):
         out, err = pr.communicate(timeout=120 + 4 * seconds)
         parts.append(_child_result(n, pr.returncode, out, err))
     ticks, over = sum(r["ticks"] for r in parts), sum(r["overruns"] for r in parts)
@@ -210,7 +209,7 @@ def _run_sharded(count: int, processes: int, seconds: float, port_base: int, fly
     }
 
 
-def _table(rt: List[dict]) -> str:
+def _table(rt: list[dict]) -> str:
     rows = ["| vehicles | physics ticks overrun | p99 tick lateness | CPU per vehicle | memory per vehicle "
             "| load (1 min) | real time? |", "|---|---|---|---|---|---|---|"]
     for r in rt:
@@ -222,7 +221,7 @@ def _table(rt: List[dict]) -> str:
     return "\n".join(rows)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="autopilot-sim bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--counts", default="50,100,200,254", help="vehicle counts to try (comma separated)")
     p.add_argument("--seconds", type=float, default=5.0, help="wall seconds per real-time run")

@@ -10,14 +10,13 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-from typing import List, Optional, Tuple
 
 from .params import SimConfig, VehicleConfig, check_stream_rates
 
 __all__ = ["main", "build_parser", "config_from_args", "parse_home", "parse_stream_rate", "read_signing_key"]
 
 
-def parse_home(text: str) -> Tuple[float, float, float]:
+def parse_home(text: str) -> tuple[float, float, float]:
     parts = text.split(",")
     if len(parts) != 3:
         raise argparse.ArgumentTypeError(f"--home must be LAT,LON,ALT (three numbers), got {text!r}")
@@ -47,7 +46,7 @@ def read_signing_key(path: str) -> bytes:
                      f"(got {len(data)} bytes)")
 
 
-def parse_stream_rate(text: str) -> Tuple[str, float]:
+def parse_stream_rate(text: str) -> tuple[str, float]:
     """``NAME=HZ`` (e.g. ``LOCAL_POSITION_NED=10``; ``ATTITUDE=0`` turns the stream off)."""
     name, sep, hz = text.partition("=")
     if not sep:
@@ -85,7 +84,8 @@ def _positive_float(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="autopilot-sim",
-                                usage="autopilot-sim [-h] --count N [options]\n       autopilot-sim bench [--counts ...] [--json]",
+                                usage=("autopilot-sim [-h] --count N [options]\n"
+                                       "       autopilot-sim bench [--counts ...] [--json]"),
                                 description="Simulate N MAVLink autopilots (PX4 SITL ports: vehicle i listens "
                                             "on 14580+i and sends to 14540+i).",
                                 epilog="autopilot-sim bench: how many vehicles run in real time, and the lockstep "
@@ -130,7 +130,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
                      remote_host=args.remote_host)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "bench":
         from .bench import main as bench_main

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import List
 
 __all__ = ["TickStats", "wall_monotonic_s", "wall_unix_s"]
 
@@ -36,7 +35,7 @@ class TickStats:
     lockstep_startup_timeouts: int = 0
     lockstep_dropped: int = 0
     """Lockstep: times the barrier stopped waiting for a silent vehicle (SimConfig.lockstep_drop_after)."""
-    lateness_samples_s: List[float] = field(default_factory=list)
+    lateness_samples_s: list[float] = field(default_factory=list)
     """Up to the last 20 000 tick latenesses (speed-up mode), for percentiles."""
 
     def record_lateness(self, late_s: float, tick_wall_s: float) -> None:

@@ -22,13 +22,14 @@ Rules (SPEC section 4):
 from __future__ import annotations
 
 import math
-from typing import Callable, Dict, Optional
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from .counters import Counters
 from .geo import geodetic_to_ned
-from .model import ModelLimits, PointMassState, position_velocity_cmd, step as model_step
+from .model import ModelLimits, PointMassState, position_velocity_cmd
+from .model import step as model_step
 from .modes import AP_MODES, HOLD_MODE, INITIAL_MODE, PX4_MODES, ModeInfo, px4_mode_from_custom
 from .params import VehicleConfig
 
@@ -66,18 +67,18 @@ class Setpoint:
 
 
 class Commander:
-    def __init__(self, config: VehicleConfig, params: Dict[str, float], counters: Counters, say: Say) -> None:
+    def __init__(self, config: VehicleConfig, params: dict[str, float], counters: Counters, say: Say) -> None:
         self.config = config
         self.flavour = config.flavour
         self.params = params
         self.counters = counters
         self.say = say
-        self._modes: Dict[str, ModeInfo] = PX4_MODES if self.flavour == "px4" else AP_MODES
+        self._modes: dict[str, ModeInfo] = PX4_MODES if self.flavour == "px4" else AP_MODES
         self._mode_by_custom = {m.custom_mode: m for m in self._modes.values()}
 
         self.state = PointMassState()
         self.time_s = 0.0
-        self._last_physics_s: Optional[float] = None
+        self._last_physics_s: float | None = None
         self.faults: set = set()
 
         self.armed = False
@@ -86,16 +87,16 @@ class Commander:
         self._hold = (0.0, 0.0, 0.0)
         self._takeoff_d = 0.0
         self._rtl_phase = "climb"
-        self._armed_at: Optional[float] = None
+        self._armed_at: float | None = None
         self._airborne_since_arm = False
-        self._landed_at: Optional[float] = None
+        self._landed_at: float | None = None
         self._was_airborne = False
 
-        self._sp: Optional[Setpoint] = None
-        self._sp_last_s: Optional[float] = None
-        self._sp_run_start_s: Optional[float] = None
-        self._offboard_pending_since: Optional[float] = None
-        self._failsafe_since: Optional[float] = None
+        self._sp: Setpoint | None = None
+        self._sp_last_s: float | None = None
+        self._sp_run_start_s: float | None = None
+        self._offboard_pending_since: float | None = None
+        self._failsafe_since: float | None = None
         self._fence_outside = False
 
         self.battery_consumed_mah = 0.0
@@ -122,7 +123,7 @@ class Commander:
                  "ardupilot": {"land": "LAND", "rtl": "RTL", "hold": "LOITER", "takeoff": "GUIDED"}}
         return self._modes[names[self.flavour][behaviour]]
 
-    def prearm_failure(self) -> Optional[str]:
+    def prearm_failure(self) -> str | None:
         if self.faults:
             return f"Preflight Fail: {sorted(self.faults)[0]} unhealthy"
         if self.battery_fraction < self.params["BAT_CRIT_THR"]:
@@ -292,7 +293,7 @@ class Commander:
         return (now_s - self._sp_last_s <= 1.0 / cfg.offboard_min_rate_hz
                 and now_s - self._sp_run_start_s > cfg.offboard_min_duration_s)
 
-    def accept_setpoint(self, sp: "Setpoint", now_s: float) -> None:
+    def accept_setpoint(self, sp: Setpoint, now_s: float) -> None:
         """A valid setpoint (parsed and checked by the receiver): it feeds offboard entry and loss."""
         gap = 1.0 / self.config.offboard_min_rate_hz
         if self._sp_last_s is None or now_s - self._sp_last_s > gap:

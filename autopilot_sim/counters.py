@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Dict
 
 __all__ = ["Counters"]
 
@@ -51,7 +50,7 @@ class Counters:
     auto_disarms: int = 0
     battery_warnings: int = 0
 
-    def as_dict(self) -> Dict[str, int]:
+    def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @property

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import inspect
 import struct
-from typing import Callable, Dict
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -89,12 +89,12 @@ def _payload_fn(msg_cls: type) -> Callable[..., bytes]:
         raise TypeError(f"{msg_cls.__name__}: text fields are not packed here (use pymavlink)")
     sig = ", ".join(p.name if p.default is p.empty else f"{p.name}={p.default!r}" for p in params)
     src = f"def payload({sig}):\n    return _pack({', '.join(wire)})\n"
-    ns: Dict[str, object] = {"_pack": msg_cls.unpacker.pack}
+    ns: dict[str, object] = {"_pack": msg_cls.unpacker.pack}
     exec(compile(src, f"<autopilot_sim.frames {msg_cls.msgname}>", "exec"), ns)  # noqa: S102 - fixed source
     return ns["payload"]  # type: ignore[return-value]
 
 
-_CACHE: Dict[str, FramePacker] = {}
+_CACHE: dict[str, FramePacker] = {}
 
 
 def packer(name: str) -> FramePacker:

@@ -20,7 +20,6 @@ A mode with a ``deny`` reason is rejected by DO_SET_MODE with that reason
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Optional, Tuple
 
 __all__ = ["ModeInfo", "PX4_MODES", "AP_MODES", "px4_custom_mode", "px4_mode_from_custom",
            "HOLD_MODE", "INITIAL_MODE"]
@@ -32,14 +31,14 @@ class ModeInfo:
     custom_mode: int
     behaviour: str
     armable: bool = True
-    deny: Optional[str] = None
+    deny: str | None = None
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 
-def px4_mode_from_custom(custom_mode: int) -> Tuple[int, int]:
+def px4_mode_from_custom(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
@@ -58,7 +57,7 @@ _px4 = [
     ("STABILIZED", 7, 0, "hold", True, "no RC: manual modes unavailable"),
 ]
 
-PX4_MODES: Dict[str, ModeInfo] = {
+PX4_MODES: dict[str, ModeInfo] = {
     name: ModeInfo(name, px4_custom_mode(main, sub), beh, armable, deny)
     for name, main, sub, beh, armable, deny in _px4
 }
@@ -77,7 +76,7 @@ _ap = [
     ("BRAKE", 17, "hold", True, None),
 ]
 
-AP_MODES: Dict[str, ModeInfo] = {
+AP_MODES: dict[str, ModeInfo] = {
     name: ModeInfo(name, num, beh, armable, deny) for name, num, beh, armable, deny in _ap
 }
 

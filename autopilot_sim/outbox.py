@@ -11,8 +11,6 @@ back to pymavlink's encoder when signing is on.
 
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Tuple
-
 from pymavlink.dialects.v20 import common as mavlink
 
 from .counters import Counters
@@ -29,7 +27,7 @@ class _Sink:
     __slots__ = ("frames",)
 
     def __init__(self) -> None:
-        self.frames: List[bytes] = []
+        self.frames: list[bytes] = []
 
     def write(self, buf) -> None:
         self.frames.append(bytes(buf))
@@ -41,9 +39,9 @@ class Outbox:
         self.mav = MAV.MAVLink(self._sink, srcSystem=sysid, srcComponent=compid)
         self.counters = counters
         self.statustext_min_interval_s = statustext_min_interval_s
-        self._text_last: Dict[str, float] = {}
+        self._text_last: dict[str, float] = {}
 
-    def take(self) -> List[bytes]:
+    def take(self) -> list[bytes]:
         """Return and forget the frames produced since the last call (one MAVLink frame each)."""
         frames = self._sink.frames
         if frames:
@@ -73,7 +71,7 @@ class Outbox:
         c.tx_messages += 1
         c.tx_bytes += len(buf)
 
-    def statustext(self, severity: int, text: str, now_s: float, key: Optional[str] = None) -> None:
+    def statustext(self, severity: int, text: str, now_s: float, key: str | None = None) -> None:
         """Send a STATUSTEXT (at most once per ``statustext_min_interval_s`` for the same key)."""
         k = key or text
         last = self._text_last.get(k)
@@ -84,5 +82,5 @@ class Outbox:
         self.counters.statustext_sent += 1
         self.send(self.mav.statustext_encode(severity, text.encode("ascii", "replace")[:50]))
 
-    def ack(self, command: int, result: int, src: Tuple[int, int]) -> None:
+    def ack(self, command: int, result: int, src: tuple[int, int]) -> None:
         self.send(self.mav.command_ack_encode(command, result, 0, 0, src[0], src[1]))

@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Dict, List, Optional, Tuple
 
 __all__ = [
     "VehicleConfig",
@@ -55,13 +54,13 @@ __all__ = [
     "MAX_STREAM_RATE_HZ",
 ]
 
-PX4_STREAM_RATES_HZ: Dict[str, float] = {
+PX4_STREAM_RATES_HZ: dict[str, float] = {
     "HEARTBEAT": 1.0, "SYS_STATUS": 5.0, "SYSTEM_TIME": 1.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 100.0,
     "LOCAL_POSITION_NED": 30.0, "GLOBAL_POSITION_INT": 50.0, "VFR_HUD": 4.0, "BATTERY_STATUS": 0.5,
     "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0,
 }
 """The periodic streams and their rates on PX4's onboard (offboard API) link [Hz]."""
-STREAM_NAMES: Tuple[str, ...] = tuple(n for n in PX4_STREAM_RATES_HZ if n != "HEARTBEAT")
+STREAM_NAMES: tuple[str, ...] = tuple(n for n in PX4_STREAM_RATES_HZ if n != "HEARTBEAT")
 """The streams whose rate can be configured (HEARTBEAT stays at 1 Hz: clients drop a link after 3 s without it)."""
 MAX_STREAM_RATE_HZ = 1000.0
 
@@ -74,14 +73,14 @@ class ParamSpec:
     """One row of the parameter table."""
 
     name: str
-    config_field: Optional[str]
+    config_field: str | None
     param_type: int
     min_value: float
     max_value: float
     read_only: bool = False
 
 
-PARAM_SPECS: Tuple[ParamSpec, ...] = (
+PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("MIS_TAKEOFF_ALT", "mis_takeoff_alt_m", PARAM_TYPE_REAL32, 0.5, 100.0),
     ParamSpec("COM_OF_LOSS_T", "com_of_loss_t_s", PARAM_TYPE_REAL32, 0.1, 60.0),
     ParamSpec("COM_FAIL_ACT_T", "com_fail_act_t_s", PARAM_TYPE_REAL32, 0.0, 60.0),
@@ -113,13 +112,13 @@ def _finite(name: str, value: float) -> None:
     _check(math.isfinite(value), name, f"must be finite, got {value!r}")
 
 
-def check_stream_rates(rates, name: str = "stream_rates_hz") -> Tuple[Tuple[str, float], ...]:
+def check_stream_rates(rates, name: str = "stream_rates_hz") -> tuple[tuple[str, float], ...]:
     """Validate stream rates (a mapping or ``(name, hz)`` pairs) into sorted ``(name, hz)`` pairs.
 
     Raises :class:`ValueError` naming the bad entry: an unknown message name, HEARTBEAT, a rate that is
     not a number, or one outside 0 < hz <= 1000 (0 turns the stream off)."""
     items = list(rates.items()) if hasattr(rates, "items") else list(rates)
-    out: Dict[str, float] = {}
+    out: dict[str, float] = {}
     for item in items:
         _check(isinstance(item, (tuple, list)) and len(item) == 2, name,
                f"must be (MESSAGE_NAME, hz) pairs, got {item!r}")
@@ -176,9 +175,9 @@ class VehicleConfig:
     """Home longitude [deg]."""
     home_alt_m: float = 488.0
     """Home altitude AMSL [m]."""
-    geofence_north_m: Tuple[float, float] = (-60.0, 60.0)
+    geofence_north_m: tuple[float, float] = (-60.0, 60.0)
     """Geofence box, north extent in local NED [m] (area +-50 m plus a 10 m margin)."""
-    geofence_east_m: Tuple[float, float] = (-60.0, 60.0)
+    geofence_east_m: tuple[float, float] = (-60.0, 60.0)
     """Geofence box, east extent in local NED [m]."""
     geofence_alt_max_m: float = 120.0
     """Geofence ceiling above home [m]."""
@@ -212,7 +211,7 @@ class VehicleConfig:
     """An identical command within this window is a resend: same ack, no second action."""
     statustext_min_interval_s: float = 1.0
     """The same STATUSTEXT is not repeated more often than this (sim time)."""
-    stream_rates_hz: Tuple[Tuple[str, float], ...] = ()
+    stream_rates_hz: tuple[tuple[str, float], ...] = ()
     """Rates that replace PX4's defaults at boot, as ``(MESSAGE_NAME, hz)`` pairs (a mapping is accepted
     and stored as sorted pairs); 0 Hz turns a stream off. Names: :data:`STREAM_NAMES`; 0 < hz <= 1000.
     A client's SET_MESSAGE_INTERVAL still changes a rate at run time (0 restores this one)."""
@@ -265,9 +264,9 @@ class VehicleConfig:
             lo, hi = getattr(self, name)
             _check(lo < 0 < hi, name, f"must contain the home position (0), got {(lo, hi)!r}")
 
-    def initial_params(self, sysid: int) -> Dict[str, float]:
+    def initial_params(self, sysid: int) -> dict[str, float]:
         """The parameter table's initial values for a vehicle with ``sysid``."""
-        out: Dict[str, float] = {}
+        out: dict[str, float] = {}
         for spec in PARAM_SPECS:
             if spec.config_field is None:
                 out[spec.name] = float(sysid)
@@ -309,13 +308,13 @@ class SimConfig:
     """Vehicle i sends to remote_host:(remote_base_port + i)."""
     reply_to_sender: bool = True
     """Also send to the source address of received packets when it differs from the fixed remote."""
-    tlog_dir: Optional[str] = None
+    tlog_dir: str | None = None
     """Write vehicle-<i>.tlog (both directions) into this folder."""
-    signing_key: Optional[bytes] = None
+    signing_key: bytes | None = None
     """32-byte MAVLink 2 signing key; with it, unsigned/badly signed input is rejected and output is signed."""
-    epoch_unix_s: Optional[float] = None
+    epoch_unix_s: float | None = None
     """Unix time that sim time 0 maps to (tlog timestamps, signing); None: the wall clock at start()."""
-    initial_ned_m: Optional[Tuple[Tuple[float, ...], ...]] = None
+    initial_ned_m: tuple[tuple[float, ...], ...] | None = None
     """Per-vehicle start position in the shared local NED frame [m]: one ``(north_m, east_m)`` or
     ``(north_m, east_m, 0.0)`` per vehicle (they start on the ground; the home position, i.e. the NED
     origin and the geodetic home, is shared). None: every vehicle starts at the origin."""
@@ -391,7 +390,7 @@ class SimConfig:
         return 1.0 / self.vehicle.physics_rate_hz
 
 
-def shard_ranges(count: int, processes: int) -> List[Tuple[int, int]]:
+def shard_ranges(count: int, processes: int) -> list[tuple[int, int]]:
     """Contiguous [first, end) ranges of near-equal size, one per process (fewer when count < processes)."""
     if count < 1 or processes < 1:
         raise ValueError(f"need count >= 1 and processes >= 1, got {count} and {processes}")

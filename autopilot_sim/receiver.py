@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 import struct
 from collections import deque
-from typing import Deque, Dict, List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -40,8 +39,8 @@ RES_FAILED = MAV.MAV_RESULT_FAILED
 
 
 class Receiver:
-    def __init__(self, sysid: int, compid: int, config: VehicleConfig, params: Dict[str, float], counters: Counters,
-                 commander: Commander, streams: Streams, outbox: Outbox, signing: Optional[Signing],
+    def __init__(self, sysid: int, compid: int, config: VehicleConfig, params: dict[str, float], counters: Counters,
+                 commander: Commander, streams: Streams, outbox: Outbox, signing: Signing | None,
                  record_received: bool = False) -> None:
         self.sysid, self.compid = sysid, compid
         self.config = config
@@ -56,16 +55,16 @@ class Receiver:
         self._rx = MAV.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._rx.robust_parsing = True
         self.record_received = record_received
-        self._received: List[bytes] = []
+        self._received: list[bytes] = []
         self._param_specs = {p.name: p for p in PARAM_SPECS}
         self._param_names = [p.name for p in PARAM_SPECS]
         self.heard_client = False
-        self.client_sysid: Optional[int] = None
+        self.client_sysid: int | None = None
         self.setpoint_seen = False  # set on every setpoint addressed to us; the lockstep barrier clears it
-        self._cmd_cache: Dict[Tuple[int, int, int], Tuple[tuple, float, int]] = {}
-        self._cmd_times: Dict[Tuple[int, int], Deque[float]] = {}
+        self._cmd_cache: dict[tuple[int, int, int], tuple[tuple, float, int]] = {}
+        self._cmd_times: dict[tuple[int, int], deque[float]] = {}
 
-    def take_received(self) -> List[bytes]:
+    def take_received(self) -> list[bytes]:
         """Return and forget the raw frames of decoded input (only with ``record_received``)."""
         r = self._received
         if r:
@@ -205,7 +204,7 @@ class Receiver:
             self.heard_client = True
         self.client_sysid = src_sys
 
-    def _on_command(self, msg, mtype: str, src: Tuple[int, int], now_s: float) -> None:
+    def _on_command(self, msg, mtype: str, src: tuple[int, int], now_s: float) -> None:
         c = self.counters
         c.commands += 1
         cmd = msg.command
@@ -233,7 +232,8 @@ class Receiver:
         prev = self._cmd_cache.get(ckey)
         # Only an accepted command can be acted on twice; a denied one is simply evaluated again.
         if prev is not None and prev[0] == pkey and prev[2] == RES_ACCEPTED and (
-                now_s - prev[1] <= self.config.command_resend_window_s or (confirmation > 0 and now_s - prev[1] <= 5.0)):
+                now_s - prev[1] <= self.config.command_resend_window_s
+                or (confirmation > 0 and now_s - prev[1] <= 5.0)):
             c.command_resends += 1
             self._cmd_cache[ckey] = (pkey, now_s, prev[2])
             self.out.ack(cmd, prev[2], src)
@@ -379,7 +379,7 @@ class Receiver:
         kind = "position" if pos_used else "velocity"
         return Setpoint(kind, n, e, d, vn, ve, vd, yaw, rate, now_s)
 
-    def _param_float(self, name: str) -> Tuple[float, int]:
+    def _param_float(self, name: str) -> tuple[float, int]:
         spec = self._param_specs[name]
         v = self.params[name]
         if spec.param_type == PARAM_TYPE_INT32:
@@ -392,7 +392,8 @@ class Receiver:
     def _send_param(self, index: int) -> None:
         name = self._param_names[index]
         value, ptype = self._param_float(name)
-        self.out.send(self.out.mav.param_value_encode(name.encode("ascii"), value, ptype, len(self._param_names), index))
+        self.out.send(self.out.mav.param_value_encode(name.encode("ascii"), value, ptype, len(self._param_names),
+                                                      index))
 
     def _on_param_read(self, m, now_s: float) -> None:
         idx = m.param_index

@@ -44,7 +44,7 @@ from __future__ import annotations
 import os
 import selectors
 import threading
-from typing import Callable, List, Optional
+from collections.abc import Callable
 
 from .clock import TickStats, wall_monotonic_s, wall_unix_s
 from .params import SimConfig
@@ -54,28 +54,28 @@ from .vehicle import Vehicle, VehicleTruth
 
 __all__ = ["AutopilotSim", "PeriodListener"]
 
-PeriodListener = Callable[[float, List[Vehicle]], None]
+PeriodListener = Callable[[float, list[Vehicle]], None]
 
 
 class AutopilotSim:
     """N simulated autopilots in one process; see the module docstring."""
 
-    def __init__(self, config: Optional[SimConfig] = None) -> None:
+    def __init__(self, config: SimConfig | None = None) -> None:
         self.config = config = config or SimConfig()
-        self.vehicles: List[Vehicle] = []
+        self.vehicles: list[Vehicle] = []
         self.stats = TickStats()
-        self._listeners: List[PeriodListener] = []
-        self._endpoints: List[Optional[UdpEndpoint]] = []
-        self._tlogs: List[Optional[TlogWriter]] = []
-        self._sel: Optional[selectors.BaseSelector] = None
-        self._thread: Optional[threading.Thread] = None
+        self._listeners: list[PeriodListener] = []
+        self._endpoints: list[UdpEndpoint | None] = []
+        self._tlogs: list[TlogWriter | None] = []
+        self._sel: selectors.BaseSelector | None = None
+        self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.RLock()
         self._tick = 0
         self._sim_t = 0.0
         self._started = False
-        self.error: Optional[BaseException] = None
-        self.epoch_unix_s: Optional[float] = config.epoch_unix_s
+        self.error: BaseException | None = None
+        self.epoch_unix_s: float | None = config.epoch_unix_s
         self._period_cv = threading.Condition(self._lock)
         self._lockstep_exempt: set = set()
         self._lockstep_silent: set = set()
@@ -116,7 +116,7 @@ class AutopilotSim:
             raise
         self._started = True
 
-    def start(self) -> "AutopilotSim":
+    def start(self) -> AutopilotSim:
         """Open everything (unless :meth:`open` was called) and run the loop in a background thread."""
         if not self._started:
             self.open()
@@ -124,7 +124,7 @@ class AutopilotSim:
         self._thread.start()
         return self
 
-    def run(self, start_monotonic_s: Optional[float] = None) -> None:
+    def run(self, start_monotonic_s: float | None = None) -> None:
         """Run the loop in this thread until :meth:`request_stop` (opens first if needed).
 
         ``start_monotonic_s``: real-time mode, tick 0 at this CLOCK_MONOTONIC time (the loop sleeps until
@@ -144,7 +144,7 @@ class AutopilotSim:
         self._thread = None
         self._close_io()
 
-    def __enter__(self) -> "AutopilotSim":
+    def __enter__(self) -> AutopilotSim:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -176,7 +176,7 @@ class AutopilotSim:
         with self._lock:
             return self.vehicles[i].truth()
 
-    def truths(self) -> List[VehicleTruth]:
+    def truths(self) -> list[VehicleTruth]:
         with self._lock:
             return [v.truth() for v in self.vehicles]
 
@@ -219,7 +219,7 @@ class AutopilotSim:
     def lockstep_exempt(self, i: int) -> bool:
         return i in self._lockstep_exempt
 
-    def _waited_for(self) -> List[Vehicle]:
+    def _waited_for(self) -> list[Vehicle]:
         """The vehicles the lockstep barrier waits for (call holding the lock)."""
         ex, silent = self._lockstep_exempt, self._lockstep_silent
         return [v for i, v in enumerate(self.vehicles) if v.alive and i not in ex and i not in silent]
@@ -265,7 +265,7 @@ class AutopilotSim:
         return True
 
     # ------------------------------------------------------------------ loop
-    def _run_guarded(self, start_monotonic_s: Optional[float] = None) -> None:
+    def _run_guarded(self, start_monotonic_s: float | None = None) -> None:
         try:
             if self.config.lockstep:
                 self._run_lockstep()
@@ -342,7 +342,7 @@ class AutopilotSim:
             if t is not None:
                 t.flush()
 
-    def _run_speedup(self, start_monotonic_s: Optional[float] = None) -> None:
+    def _run_speedup(self, start_monotonic_s: float | None = None) -> None:
         cfg = self.config
         tpp = cfg.ticks_per_period
         wall_tick = cfg.physics_dt_s / cfg.speedup
@@ -427,7 +427,7 @@ class AutopilotSim:
                     v.setpoint_seen = False
                 for _ in range(tpp):
                     self._advance_one_tick(flush=False)
-                for i, v in enumerate(self.vehicles):
+                for i in range(len(self.vehicles)):
                     self._flush_vehicle(i, self._sim_t)
                 self._period_boundary()
                 now_w = wall_monotonic_s()

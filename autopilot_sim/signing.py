@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-from typing import Dict, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -55,7 +54,7 @@ class Signing:
         encoder.signing.link_id = 0
         encoder.signing.timestamp = self._ts0
         encoder.signing.sign_outgoing = True
-        self.streams: Dict[Tuple[int, int, int], int] = {}
+        self.streams: dict[tuple[int, int, int], int] = {}
 
     @property
     def timestamp(self) -> int:

@@ -29,14 +29,14 @@ with the pre-built packers of :mod:`autopilot_sim.frames`.
 from __future__ import annotations
 
 import math
-from typing import Callable, Dict, List, Optional
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from .commander import FAULT_BITS, Commander
+from .frames import packer
 from .geo import ned_to_geodetic
 from .outbox import Outbox
-from .frames import packer
 from .params import PX4_STREAM_RATES_HZ, VehicleConfig
 
 __all__ = ["Streams", "ID", "DEFAULT_RATES_HZ", "AUTOPILOT_VERSION_ID"]
@@ -96,7 +96,7 @@ class Streams:
         self._send = outbox.send
         self._sendp = outbox.send_packed
         self.epoch_unix_s = epoch_unix_s
-        self.fns: Dict[int, Callable[[float], None]] = {
+        self.fns: dict[int, Callable[[float], None]] = {
             ID["HEARTBEAT"]: self._emit_heartbeat,
             ID["SYS_STATUS"]: self._emit_sys_status,
             ID["SYSTEM_TIME"]: self._emit_system_time,
@@ -112,12 +112,12 @@ class Streams:
         rates = dict(DEFAULT_RATES_HZ)
         rates.update(config.stream_rates_hz)
         # the configured interval of each stream (None: off); SET_MESSAGE_INTERVAL 0 restores it
-        self._default_interval: Dict[int, Optional[float]] = {ID[k]: (1.0 / hz if hz > 0 else None)
+        self._default_interval: dict[int, float | None] = {ID[k]: (1.0 / hz if hz > 0 else None)
                                                               for k, hz in rates.items()}
         self._phase = ((sysid - 1) * _GOLDEN) % 1.0 if spread_phases else 0.0
         self._first = True
         # stream table: msgid -> [next_due_s, interval_s or None (off)]
-        self.table: Dict[int, List] = {mid: [0.0, iv] for mid, iv in self._default_interval.items()}
+        self.table: dict[int, list] = {mid: [0.0, iv] for mid, iv in self._default_interval.items()}
         self._list = list(self.table.items())
 
     def interval_us(self, mid: int) -> int:
@@ -125,7 +125,7 @@ class Streams:
         entry = self.table.get(mid)
         return 0 if entry is None else (-1 if entry[1] is None else int(round(entry[1] * 1e6)))
 
-    def one_shot(self, mid: int) -> Optional[Callable[[float], None]]:
+    def one_shot(self, mid: int) -> Callable[[float], None] | None:
         """The sender of message ``mid`` for MAV_CMD_REQUEST_MESSAGE, or None."""
         return self.fns.get(mid)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import struct
-from typing import Iterable, Optional
+from collections.abc import Iterable
 
 __all__ = ["TlogWriter"]
 
@@ -27,7 +27,7 @@ class TlogWriter:
         self.epoch_unix_s = float(epoch_unix_s)
         d = os.path.dirname(os.path.abspath(path))
         os.makedirs(d, exist_ok=True)
-        self._f: Optional[object] = open(path, "wb", buffering=buffer_bytes)
+        self._f: object | None = open(path, "wb", buffering=buffer_bytes)
         self.frames_written = 0
 
     def write(self, frame: bytes, sim_time_s: float) -> None:
@@ -58,7 +58,7 @@ class TlogWriter:
             self._f.close()
             self._f = None
 
-    def __enter__(self) -> "TlogWriter":
+    def __enter__(self) -> TlogWriter:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -3,21 +3,20 @@
 from __future__ import annotations
 
 import socket
-from typing import List, Optional, Tuple
 
 __all__ = ["UdpEndpoint", "pack_datagrams", "MAX_DATAGRAM_BYTES"]
 
 MAX_DATAGRAM_BYTES = 1400
-Addr = Tuple[str, int]
+Addr = tuple[str, int]
 
 
-def pack_datagrams(frames: List[bytes], limit: int = MAX_DATAGRAM_BYTES) -> List[bytes]:
+def pack_datagrams(frames: list[bytes], limit: int = MAX_DATAGRAM_BYTES) -> list[bytes]:
     """Concatenate frames into datagrams of at most ``limit`` bytes, splitting only between frames
     (PX4 also packs several messages into one datagram)."""
     if len(frames) == 1:
         return frames
-    out: List[bytes] = []
-    cur: List[bytes] = []
+    out: list[bytes] = []
+    cur: list[bytes] = []
     size = 0
     for f in frames:
         n = len(f)
@@ -42,7 +41,7 @@ class UdpEndpoint:
         self.bind_addr = bind
         self.remote = remote
         self.reply_to_sender = reply_to_sender
-        self.last_sender: Optional[Addr] = None
+        self.last_sender: Addr | None = None
         self.send_errors = 0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -56,7 +55,7 @@ class UdpEndpoint:
     def fileno(self) -> int:
         return self.sock.fileno()
 
-    def recv_all(self, max_datagrams: int = 256) -> List[Tuple[bytes, Addr]]:
+    def recv_all(self, max_datagrams: int = 256) -> list[tuple[bytes, Addr]]:
         out = []
         sock = self.sock
         for _ in range(max_datagrams):
@@ -73,7 +72,7 @@ class UdpEndpoint:
     def note_valid_sender(self, addr: Addr) -> None:
         self.last_sender = addr
 
-    def send(self, datagrams: List[bytes]) -> None:
+    def send(self, datagrams: list[bytes]) -> None:
         sock = self.sock
         ls = self.last_sender
         if ls is None or not self.reply_to_sender or ls == self.remote:

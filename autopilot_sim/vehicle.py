@@ -23,7 +23,6 @@ HEARTBEAT at 1 Hz, PX4 or ArduPilot mode encoding; the other rules are in each m
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -48,8 +47,8 @@ class VehicleTruth:
 
     sysid: int
     time_s: float
-    pos_ned_m: Tuple[float, float, float]
-    vel_ned_m_s: Tuple[float, float, float]
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
     yaw_rad: float
     mode: str
     armed: bool
@@ -71,7 +70,7 @@ class Vehicle:
     spread_stream_phases: give this vehicle's slow streams a phase of their own (see :mod:`.streams`).
     """
 
-    def __init__(self, index: int, config: Optional[VehicleConfig] = None, signing_key: Optional[bytes] = None,
+    def __init__(self, index: int, config: VehicleConfig | None = None, signing_key: bytes | None = None,
                  epoch_unix_s: float = 0.0, record_received: bool = False, spread_stream_phases: bool = True) -> None:
         self.config = config = config or VehicleConfig()
         self.index = index
@@ -102,11 +101,11 @@ class Vehicle:
         return self.commander.time_s
 
     @property
-    def pos_ned_m(self) -> Tuple[float, float, float]:
+    def pos_ned_m(self) -> tuple[float, float, float]:
         return self.commander.state.pos_ned_m
 
     @property
-    def vel_ned_m_s(self) -> Tuple[float, float, float]:
+    def vel_ned_m_s(self) -> tuple[float, float, float]:
         return self.commander.state.vel_ned_m_s
 
     @property
@@ -142,12 +141,12 @@ class Vehicle:
         return self.commander.battery_consumed_mah
 
     @property
-    def _hold(self) -> Tuple[float, float, float]:
+    def _hold(self) -> tuple[float, float, float]:
         """The commander's hold point (tests move it to exercise the geofence)."""
         return self.commander._hold
 
     @_hold.setter
-    def _hold(self, value: Tuple[float, float, float]) -> None:
+    def _hold(self, value: tuple[float, float, float]) -> None:
         self.commander._hold = value
 
     @property
@@ -155,7 +154,7 @@ class Vehicle:
         return self.receiver.heard_client
 
     @property
-    def client_sysid(self) -> Optional[int]:
+    def client_sysid(self) -> int | None:
         return self.receiver.client_sysid
 
     @property
@@ -182,11 +181,11 @@ class Vehicle:
         self.commander.faults.clear()
 
     # ------------------------------------------------------------------ I/O boundary
-    def take_output(self) -> List[bytes]:
+    def take_output(self) -> list[bytes]:
         """Return and forget the frames produced since the last call (one MAVLink frame each)."""
         return self.outbox.take()
 
-    def take_received(self) -> List[bytes]:
+    def take_received(self) -> list[bytes]:
         """Return and forget the raw frames of decoded input (only with ``record_received``)."""
         return self.receiver.take_received()
 
@@ -199,7 +198,7 @@ class Vehicle:
         :meth:`receive_bytes` for input from a network)."""
         return self.receiver.handle(msg, now_s)
 
-    def statustext(self, severity: int, text: str, now_s: Optional[float] = None, key: Optional[str] = None) -> None:
+    def statustext(self, severity: int, text: str, now_s: float | None = None, key: str | None = None) -> None:
         """Send a STATUSTEXT (at most once per ``statustext_min_interval_s`` for the same key)."""
         self.outbox.statustext(severity, text, self.commander.time_s if now_s is None else now_s, key)
 

@@ -23,8 +23,9 @@ from __future__ import annotations
 import os
 import pickle
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import torch
 from torch import nn
@@ -76,7 +77,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     except pickle.UnpicklingError as exc:
         raise CheckpointError(p, f"not loadable with weights_only=True ({str(exc).splitlines()[0]})") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise CheckpointError(p, f"not a torch checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise CheckpointError(p, f"not a torch checkpoint ({type(exc).__name__}: {first})") from None
     if not isinstance(data, dict):
         raise CheckpointError(p, f"top level is a {type(data).__name__}, expected a dict")
     if data.get("format") != FORMAT:

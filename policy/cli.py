@@ -185,13 +185,16 @@ def cmd_milp(args: argparse.Namespace) -> int:
     else:
         print(f"M={p.num_uavs} N={p.num_nodes} r_cov={p.coverage_radius_m} m, {out['episodes']} episodes, "
               f"snapshots every {out['snapshot_every']} steps:")
-        print(f"  MILP alpha=0          {out['alpha0']['mean_coverage']:.3f}  ({out['alpha0']['ms_per_solve']:.1f} ms/solve,"
+        print(f"  MILP alpha=0          {out['alpha0']['mean_coverage']:.3f}  "
+              f"({out['alpha0']['ms_per_solve']:.1f} ms/solve,"
               f" all optimal: {out['alpha0']['all_optimal']})")
         print(f"  MILP alpha={out['alpha']:<10g} {out['alpha_pos']['mean_coverage']:.3f}")
-        print(f"  greedy                {out['greedy']['mean_coverage']:.3f}  (greedy <= MILP: {out['greedy_le_milp']})")
+        print(f"  greedy                {out['greedy']['mean_coverage']:.3f}  "
+              f"(greedy <= MILP: {out['greedy_le_milp']})")
         if "planner" in out:
             pl = out["planner"]
-            print(f"  re-planner (flown)    {pl['coverage_mean']:.3f} +- {pl['coverage_std']:.3f}, ratio {pl['milp_ratio']:.3f}"
+            print(f"  re-planner (flown)    {pl['coverage_mean']:.3f} +- {pl['coverage_std']:.3f}, "
+                  f"ratio {pl['milp_ratio']:.3f}"
                   f" (after 5 s: {pl['coverage_after_5s']:.3f}, ratio {pl['milp_ratio_after_5s']:.3f};"
                   f" MILP every {pl['replan_every']} step(s), {pl['wall_s']:.0f} s)")
     return 0
@@ -257,7 +260,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                           "config.json, progress.csv, tb/ and checkpoints/ (latest.pt, and one "
                                           "per checkpoint_every updates). Ctrl-C saves a checkpoint and says where.")
     p.add_argument("--preset", choices=PRESETS, default="ours",
-                   help="method: ours (dual attention + messages), mappo (MLP actor), central (one policy over the full state, joint PPO ratio), "
+                   help="method: ours (dual attention + messages), mappo (MLP actor), "
+                        "central (one policy over the full state, joint PPO ratio), "
                         "nocomm (no messages), meanpool (mean pooling instead of attention)")
     p.add_argument("--num-uavs", type=_positive_int, default=5, metavar="M", help="number of UAVs")
     p.add_argument("--num-nodes", type=_positive_int, default=10, metavar="N", help="number of ground nodes")
@@ -274,7 +278,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--num-steps", type=_positive_int, default=None,
                    help="rollout length per env per update (default: the preset's, 50)")
     p.add_argument("--threads", type=_positive_int, default=None, help=THREADS_HELP)
-    p.add_argument("--run-name", default=None, help="run folder name (default: {preset}_M{M}_N{N}_{comm}_{obs}_s{seed}_{time})")
+    p.add_argument("--run-name", default=None,
+                   help="run folder name (default: {preset}_M{M}_N{N}_{comm}_{obs}_s{seed}_{YYYYMMDD-HHMMSS})")
     p.add_argument("--resume", default=None, metavar="CKPT", help="continue a run from its checkpoint")
     p.add_argument("--set", action="append", default=None, metavar="FIELD=VALUE",
                    help="override any TrainConfig field, e.g. --set lr=3e-4 (repeatable)")
@@ -350,6 +355,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser("export", help="TorchScript export of the decentralized actor")
     p.add_argument("checkpoint", help="training checkpoint (.pt written by uavlink train)")
-    p.add_argument("--out", required=True, metavar="FILE", help="the exported actor (what `uavlink launch --checkpoint` flies)")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="the exported actor (what `uavlink launch --checkpoint` flies)")
     p.set_defaults(func=cmd_export)
 

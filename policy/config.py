@@ -241,7 +241,7 @@ class TrainConfig:
         object.__setattr__(self, "num_updates", max(1, self.total_steps // batch))
         if not self.run_name:
             name = (f"{self.preset}_M{self.num_uavs}_N{self.num_nodes}_{self.comm}_{self.obs}"
-                    f"_s{self.seed}_{int(time.time())}")
+                    f"_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}")   # local date and time, readable
             object.__setattr__(self, "run_name", name)
 
     # ---------------------------------------------------------------------------------

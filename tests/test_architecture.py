@@ -12,7 +12,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 LINT_IMPORTS = shutil.which("lint-imports", path=str(Path(sys.executable).parent)) or shutil.which("lint-imports")
 
-pytestmark = pytest.mark.skipif(LINT_IMPORTS is None, reason="import-linter is not installed (pip install -e '.[test]')")
+pytestmark = pytest.mark.skipif(LINT_IMPORTS is None,
+                                reason="import-linter is not installed (pip install -e '.[test]')")
 
 
 def importlinter_config() -> str:

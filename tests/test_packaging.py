@@ -4,11 +4,11 @@ the mission's relative checkpoint path resolves inside the installed package."""
 import shutil
 import subprocess
 import sys
-import tomllib
 import zipfile
 from pathlib import Path, PurePosixPath
 
 import pytest
+import tomllib
 
 REPO = Path(__file__).resolve().parents[1]
 ACTOR = "ours_5x10_rc_po_actor.pt"

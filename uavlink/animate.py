@@ -16,7 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from uavlink.env.animate import POLICIES, animate_fresh, fail as _fail, frame_size as _size, world_kwargs as _world_kwargs
+from uavlink.env.animate import POLICIES, animate_fresh
+from uavlink.env.animate import fail as _fail
+from uavlink.env.animate import frame_size as _size
+from uavlink.env.animate import world_kwargs as _world_kwargs
 from uavlink.env.animate import write_gif as _write_gif
 
 
@@ -84,7 +87,6 @@ def animate_checkpoint(args: argparse.Namespace) -> int:
 
     from policy.checkpoint import CheckpointError
     from policy.evaluate import checkpoint_policy
-
     from uavlink.env.render import render_rgb_array, save_snapshot_png, snapshot_arrays
     from uavlink.env.vector_env import DroneConnectVectorEnv
 
@@ -106,7 +108,8 @@ def animate_checkpoint(args: argparse.Namespace) -> int:
     coverage: list[float] = []
 
     def frame(t: int, cov: float) -> np.ndarray:
-        return render_rgb_array(**snapshot_arrays(env.state, p), params=p, trails=torch.stack(trail), size_px=_size(args),
+        return render_rgb_array(**snapshot_arrays(env.state, p), params=p, trails=torch.stack(trail),
+                                size_px=_size(args),
                                 title=f"{name}: {p.comm.upper()}+{p.obs.upper()} M={p.num_uavs} N={p.num_nodes} "
                                       f"seed {args.seed}  t={t * p.dt_s:.1f} s  coverage {cov:.2f}")
 
@@ -145,9 +148,8 @@ def animate_run(args: argparse.Namespace) -> int:
     """A flown run from its traces (uavlink.flight.playback)."""
     from tqdm import tqdm
 
-    from uavlink.flight.playback import PlaybackError, load_playback
-
     from uavlink.env.render import render_rgb_array, save_snapshot_png
+    from uavlink.flight.playback import PlaybackError, load_playback
 
     if _world_kwargs(args):
         return _fail("--num-uavs/--num-nodes/--comm/--obs do not apply to a run directory (its mission.toml sets them)")

@@ -18,7 +18,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 # Modules that contribute subcommands, in help order. A module that is not
 # importable (an optional part not installed) is skipped, not faked.

@@ -16,7 +16,8 @@ except ImportError:  # not POSIX: fall back to probing alone
 # Port blocks: block k uses remote ports [REMOTE0 + k * BLOCK, + BLOCK) (the client side, where the vehicle
 # sends) and listen ports [the same + LISTEN_OFFSET] (where the vehicle listens). Everything stays below
 # Linux's ephemeral range (32768+), so no OS-chosen source port can land in a block, and below 30000, where
-# the flight tests' port bases start: pytest-xdist runs the two folders side by side (see pytest_collection_modifyitems).
+# the flight tests' port bases start: pytest-xdist runs the two folders side by side
+# (see pytest_collection_modifyitems).
 REMOTE0 = 20000
 BLOCK = 12  # >= the largest vehicle count a test uses
 LISTEN_OFFSET = 4800

@@ -121,7 +121,7 @@ def test_lockstep_with_every_vehicle_exempt_runs_free_and_still_answers(port_bas
                     next_send = time.monotonic() + 0.2
                 try:
                     data = rx.recv(65535)
-                except socket.timeout:
+                except TimeoutError:
                     continue
                 # Parsing every telemetry datagram in Python is slower than the flood; only parse the
                 # ones that can hold a COMMAND_ACK (msgid 77 in a MAVLink 2 header, little endian).

@@ -7,9 +7,9 @@ import random
 import pytest
 from pymavlink.dialects.v20 import common as M
 
+from autopilot_sim.counters import Counters
 from autopilot_sim.frames import FramePacker, packer
 from autopilot_sim.outbox import Outbox
-from autopilot_sim.counters import Counters
 from autopilot_sim.streams import ID
 from autopilot_sim.vehicle import Vehicle
 

@@ -3,11 +3,12 @@ then the vehicle still flies."""
 
 import struct
 
-from hypothesis import HealthCheck, given, settings, strategies as st
-
 from apsim_helpers import NAN, Link
-from autopilot_sim import Vehicle
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
+
+from autopilot_sim import Vehicle
 
 _proto = M.MAVLink(None, 245, 190)
 GOOD_FRAMES = [

@@ -4,9 +4,9 @@ replays, and the reply address (only a peer that sent a valid frame gets telemet
 import socket
 import time
 
+from apsim_helpers import Link
 from pymavlink.dialects.v20 import common as M
 
-from apsim_helpers import Link
 from autopilot_sim import AutopilotSim, SimConfig, Vehicle
 from autopilot_sim.signing import BAD, OK, REPLAYED, UNSIGNED, Signing
 
@@ -91,7 +91,7 @@ def _heard(sock, seconds):
         try:
             if sock.recv(65535):
                 return True
-        except socket.timeout:
+        except TimeoutError:
             pass
     return False
 

@@ -24,11 +24,11 @@ import threading
 import time
 
 import pytest
-from pymavlink import mavutil
-
 from apsim_helpers import Link
-from autopilot_sim import PARAM_SPECS, AutopilotSim, SimConfig, Vehicle, VehicleConfig
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
+
+from autopilot_sim import PARAM_SPECS, AutopilotSim, SimConfig, Vehicle, VehicleConfig
 
 
 def _mavproxy_exe():

@@ -7,7 +7,8 @@ import pytest
 from autopilot_sim import AutopilotSim, SimConfig
 
 mavsdk = pytest.importorskip("mavsdk")
-from mavsdk.asyncio import Mavsdk, Configuration, ComponentType  # noqa: E402
+# noqa E402 below: these imports must follow importorskip, so that the module skips where mavsdk is missing.
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402

@@ -199,7 +199,7 @@ def test_lockstep_advances_on_setpoints_and_is_deterministic(port_base):
                         lockstep_guard_s=1.0, epoch_unix_s=1.7e9)
         sim = AutopilotSim(cfg)
         periods = []
-        sim.add_period_listener(lambda t, vs: periods.append((round(t, 6), vs[0].truth().pos_ned_m)))
+        sim.add_period_listener(lambda t, vs, periods=periods: periods.append((round(t, 6), vs[0].truth().pos_ned_m)))
         with sim:
             links = [connect(remote + 3 * rep + i) for i in range(2)]
             for i, lk in enumerate(links):

@@ -16,10 +16,10 @@ import subprocess
 import sys
 import time
 
+import conftest
 import pytest
 from pymavlink import mavutil
 
-import conftest
 from autopilot_sim import AutopilotSim, SimConfig, VehicleConfig
 
 SPEEDUP = 10.0
@@ -153,10 +153,10 @@ def test_port_blocks_are_exclusive_across_processes():
     ports that something else has bound are skipped."""
     import socket
     # another "pytest" process holds the blocks it allocates until told to exit
-    code = ("import sys; sys.path.insert(0, %r); import conftest\n"
+    code = (f"import sys; sys.path.insert(0, {os.path.dirname(conftest.__file__)!r}); import conftest\n"
             "blocks = [conftest.allocate_port_block() for _ in range(3)]\n"
             "print(' '.join(str(r) for r, _, _ in blocks), flush=True)\n"
-            "sys.stdin.read()\n") % os.path.dirname(conftest.__file__)
+            "sys.stdin.read()\n")
     other = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         theirs = {int(x) for x in other.stdout.readline().split()}

@@ -2,9 +2,9 @@
 SET_MESSAGE_INTERVAL on top of it, counted in sim time on an in-memory link (no wall clock)."""
 
 import pytest
+from apsim_helpers import Link
 from pymavlink.dialects.v20 import common as M
 
-from apsim_helpers import Link
 from autopilot_sim.cli import build_parser, config_from_args
 from autopilot_sim.params import PX4_STREAM_RATES_HZ, VehicleConfig
 from autopilot_sim.vehicle import Vehicle

@@ -3,10 +3,10 @@
 import math
 
 import pytest
-
 from apsim_helpers import NAN, Link, px4_mode
-from autopilot_sim import Vehicle, VehicleConfig
 from pymavlink.dialects.v20 import common as M
+
+from autopilot_sim import Vehicle, VehicleConfig
 
 ARM, TAKEOFF, LAND, RTL, SET_MODE = 400, 22, 21, 20, 176
 LOITER = px4_mode(4, 3)

@@ -127,7 +127,7 @@ def test_reset_mask_resets_only_masked_envs():
     venv.reset(seed=50, options={"reset_mask": torch.tensor([True, False, False])})
     assert venv.seeds.tolist() == [50, 1, 2] and venv.episodes.tolist() == [0, 1, 0]
     # The step counters follow the reset rows: env 1 truncates 4 steps after env 0 and 2.
-    for t in range(4):
+    for _ in range(4):
         _, _, _, trunc, _ = venv.step(torch.zeros(3, 3, 2))
     assert trunc.tolist() == [False, False, True]
 

@@ -77,7 +77,9 @@ def decentralized(actor, obs):
     b, m = obs["self"].shape[:2]
     out = torch.zeros(b, m, 2, dtype=obs["self"].dtype)
     for e in range(b):
-        row = lambda k, i: obs[k][e, i:i + 1]  # noqa: E731
+        def row(k: str, i: int, e: int = e) -> torch.Tensor:
+            return obs[k][e, i:i + 1]
+
         h0 = [actor.encode(row("self", i), row("nodes", i), row("node_mask", i), row("uavs", i), row("uav_mask", i))
               for i in range(m)]
         h = list(h0)
@@ -246,8 +248,8 @@ def test_empty_sensed_set_gives_zero_summary_and_finite_gradients(name):
     actor = make_actor(name)
     obs = random_obs(2, 3, 5, seed=7)
     nm, um = obs["node_mask"].clone(), obs["uav_mask"].clone()
-    nm[0] = False; um[0] = False          # env 0: no UAV senses anything
-    nm[1, 1] = False; um[1, 1] = False    # env 1: UAV 1 senses nothing
+    nm[0], um[0] = False, False          # env 0: no UAV senses anything
+    nm[1, 1], um[1, 1] = False, False    # env 1: UAV 1 senses nothing
     obs = dict(obs, node_mask=nm, uav_mask=um, nodes=obs["nodes"] * nm[..., None], uavs=obs["uavs"] * um[..., None])
     h0 = actor.encode(obs["self"], obs["nodes"], nm, obs["uavs"], um)
     assert torch.equal(h0[0, :, 32:], torch.zeros(3, 32, dtype=h0.dtype))

@@ -31,7 +31,8 @@ def test_gae_matches_brute_force_with_episode_ends_inside_the_rollout():
     T, B = 12, 3
     rewards, values = torch.randn(T, B, generator=g), torch.randn(T, B, generator=g)
     dones = torch.zeros(T, B)
-    dones[4, 0] = 1; dones[11, 1] = 1; dones[0, 2] = 1; dones[7, 2] = 1
+    for t, b in ((4, 0), (11, 1), (0, 2), (7, 2)):
+        dones[t, b] = 1
     nv = torch.randn(B, generator=g)
     got = compute_gae(rewards, values, dones, nv, 0.97, 0.9)
     assert torch.allclose(got, brute_force_gae(rewards, values, dones, nv, 0.97, 0.9), atol=1e-5)
@@ -41,7 +42,8 @@ def test_gae_truncation_bootstrap_is_the_only_link_across_an_autoreset():
     """With SAME_STEP autoreset values[t+1] belongs to the next episode: it must not leak into step t."""
     T, B = 4, 1
     rewards = torch.tensor([[1.0], [1.0], [1.0 + 0.9 * 5.0], [1.0]])    # step 2 truncated, V(final) = 5
-    values = torch.zeros(T, B); values[3] = 100.0                       # the next episode's first state
+    values = torch.zeros(T, B)
+    values[3] = 100.0                       # the next episode's first state
     dones = torch.tensor([[0.0], [0.0], [1.0], [0.0]])
     adv = compute_gae(rewards, values, dones, torch.zeros(B), 0.9, 1.0)
     assert adv[2, 0] == pytest.approx(5.5)                              # r + gamma V(final), not V=100
@@ -109,9 +111,8 @@ def test_per_agent_critic_values_permute_with_the_uavs():
 
 
 def test_stagger_episodes_spreads_the_phases():
-    from uavlink.env.vector_env import DroneConnectVectorEnv
-
     from policy.ppo import stagger_episodes
+    from uavlink.env.vector_env import DroneConnectVectorEnv
 
     env = DroneConnectVectorEnv(32, num_uavs=2, num_nodes=3)
     env.reset(seed=0)

@@ -42,8 +42,9 @@ def test_two_trial_grid_runs_in_process_and_lands_as_eval_jsons(tmp_path, capsys
     assert [p.name for p in evals] == ["ours_lr0.001_s1_eval.json", "ours_lr0.002_s1_eval.json"]
     rows = aggregate(load_evals(evals))          # the files `uavlink table` reads
     # labelled by what differs from the preset
-    assert len(rows) == 2 and {r.preset for r in rows} == {"ours (lr=0.001, num_envs=8, num_minibatches=2, num_steps=100)",
-                                                           "ours (lr=0.002, num_envs=8, num_minibatches=2, num_steps=100)"}
+    assert len(rows) == 2
+    assert {r.preset for r in rows} == {"ours (lr=0.001, num_envs=8, num_minibatches=2, num_steps=100)",
+                                        "ours (lr=0.002, num_envs=8, num_minibatches=2, num_steps=100)"}
     assert json.loads((spec.root / "sweep.json").read_text())["trials"][0]["ok"]
     # a second run finds both trials evaluated and runs nothing
     again = run_sweep(spec, engine="inprocess", progress=False)

@@ -146,7 +146,8 @@ EXPORT_CHECK = textwrap.dedent("""
                 nb = [j for j in range(M) if bool(c[e, i, j])]
                 neigh = torch.stack([h[j][0] for j in nb])[None] if nb else torch.zeros(1, 0, m.message_dim)
                 npos = pos[e, nb][None] if nb else torch.zeros(1, 0, 2)
-                new.append(m.aggregate(k, h[i], neigh, torch.ones(1, len(nb), dtype=torch.bool), row("pos", e, i), npos))
+                ones = torch.ones(1, len(nb), dtype=torch.bool)
+                new.append(m.aggregate(k, h[i], neigh, ones, row("pos", e, i), npos))
             h = new
         for i in range(M):
             f = m.head(h0[i], h[i])
@@ -162,7 +163,8 @@ def test_exported_actor_matches_checkpoint_without_policy_import(trained, tmp_pa
     path = export_actor(result.checkpoint, tmp_path / "actor.pt")
     actor, _, _ = load_actor(result.checkpoint)
     obs = rollout_obs(cfg)
-    obs = dict(obs, comm_mask=torch.zeros_like(obs["comm_mask"]) | (torch.rand(obs["comm_mask"].shape) < 0.5) & obs["comm_mask"])
+    half = torch.zeros_like(obs["comm_mask"]) | (torch.rand(obs["comm_mask"].shape) < 0.5) & obs["comm_mask"]
+    obs = dict(obs, comm_mask=half)
     torch.save(obs, tmp_path / "obs.pt")
     script = tmp_path / "check.py"
     script.write_text(EXPORT_CHECK)
@@ -193,7 +195,8 @@ def test_every_preset_trains_one_update(preset, tmp_path):
     if preset in ("nocomm", "mappo", "central"):
         assert ev["comm_bytes_per_step"] == 0.0
     else:
-        assert ev["comm_bytes_per_step"] == pytest.approx((4 * 64 + 8) * ev["mean_degree"] * 2)   # h and the position (SPEC 3)
+        # h and the position (SPEC 3)
+        assert ev["comm_bytes_per_step"] == pytest.approx((4 * 64 + 8) * ev["mean_degree"] * 2)
     assert 0.0 <= ev["coverage_mean"] <= 1.0
 
 
@@ -251,10 +254,12 @@ def test_eval_transfer_and_json_cli(trained, capsys, tmp_path):
     assert out.count("\n") == 1
     assert (data["num_uavs"], data["num_nodes"], data["comm"], data["obs"]) == (5, 7, "rc", "po")
     # the training side of the record, which `uavlink table` groups seeds by
-    assert data["trained"]["seed"] == result_cfg_seed(result) and data["trained"]["global_step"] == load_checkpoint(result.checkpoint)["global_step"]
+    assert data["trained"]["seed"] == result_cfg_seed(result)
+    assert data["trained"]["global_step"] == load_checkpoint(result.checkpoint)["global_step"]
     assert (data["trained"]["num_uavs"], data["trained"]["num_nodes"]) != (5, 7)
     assert data["trained"]["config"]["seed"] == data["trained"]["seed"]   # the whole TrainConfig rides along
-    assert 0 < data["milp_bound"] <= 1 and data["milp_ratio"] == pytest.approx(data["coverage_mean"] / data["milp_bound"])
+    assert 0 < data["milp_bound"] <= 1
+    assert data["milp_ratio"] == pytest.approx(data["coverage_mean"] / data["milp_bound"])
     assert data["comm_bytes_per_step"] == pytest.approx((4 * 64 + 8) * data["mean_degree"] * 5)
     assert list((tmp_path / "cache").glob("milp_*.json"))
 

@@ -9,7 +9,9 @@ P = WorldParams()   # dt = 0.1 s, m = 1 kg, F_max = 5 N, v_max = 10 m/s, area 10
 
 
 def _uav(pos, vel, force, p=P):
-    f = lambda x: np.asarray(x, dtype=np.float64)[None]
+    def f(x):
+        return np.asarray(x, dtype=np.float64)[None]
+
     new_pos, new_vel = uav_step(f(pos), f(vel), f(force), p)
     return new_pos[0], new_vel[0]
 

@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from uavlink.world import WorldParams, comm_graph, initial_state, observe, rng, step
-from uavlink.world import gather
+from uavlink.world import WorldParams, comm_graph, gather, initial_state, observe, rng, step
 
 FIELDS = ("self_feat", "node_feat", "node_mask", "comm_mask", "uav_feat", "uav_mask", "pos_m")
 STATE = ("uav_pos_m", "uav_vel_m_s", "node_pos_m", "node_wp_m", "node_speed_m_s", "key", "step")

@@ -7,7 +7,9 @@ from uavlink.world.core import WorldState
 
 
 def _state(uav_xy, uav_vel, node_xy, node_wp, node_speed, dtype=np.float64, key=3, step=0):
-    a = lambda x: np.asarray(x, dtype=dtype)[None]
+    def a(x):
+        return np.asarray(x, dtype=dtype)[None]
+
     return WorldState(a(uav_xy), a(uav_vel), a(node_xy), a(node_wp), a(node_speed),
                       np.array([key], dtype=np.int64), np.array([step], dtype=np.int64))
 

@@ -17,11 +17,9 @@ import numpy as np
 import pytest
 import torch
 
-from uavlink.world import WorldParams, comm_graph, initial_state, observe, rng, step
-from uavlink.world import gather
+from uavlink.world import WorldParams, comm_graph, gather, initial_state, observe, rng, step
 from uavlink.world import xp as world_xp
 from uavlink.world.channel import link_snr_db, pair_shadowing_db
-
 
 # ---------------------------------------------------------------------------
 # Reference: python loops, float64.
@@ -91,22 +89,22 @@ def _reference(state, p: WorldParams) -> dict[str, np.ndarray]:
         ("reward", (b_,)), ("snr", (b_, m_, m_)), ("node_vel", (b_, n_, 2))]}
     half = p.area_m / 2
     for b in range(b_):
-        for l in range(n_):
-            d = wp[b, l] - node[b, l]
+        for j in range(n_):
+            d = wp[b, j] - node[b, j]
             norm = math.hypot(*d)
-            out["node_vel"][b, l] = d / norm * speed[b, l] if norm > 1e-9 else 0.0
+            out["node_vel"][b, j] = d / norm * speed[b, j] if norm > 1e-9 else 0.0
         for i in range(m_):
             out["self"][b, i] = [(uav[b, i, 0] - half) / half, (uav[b, i, 1] - half) / half,
                                  vel[b, i, 0] / p.max_speed_m_s, vel[b, i, 1] / p.max_speed_m_s]
-            for l in range(n_):
-                off = node[b, l] - uav[b, i]
+            for j in range(n_):
+                off = node[b, j] - uav[b, i]
                 dist = math.hypot(*off)
-                out["dist"][b, i, l] = dist
+                out["dist"][b, i, j] = dist
                 sensed = p.obs == "fo" or dist <= p.sensing_radius_m
-                out["mask"][b, i, l] = sensed
+                out["mask"][b, i, j] = sensed
                 if sensed:
-                    v = out["node_vel"][b, l]
-                    out["feat"][b, i, l] = [off[0] / p.sensing_radius_m, off[1] / p.sensing_radius_m,
+                    v = out["node_vel"][b, j]
+                    out["feat"][b, i, j] = [off[0] / p.sensing_radius_m, off[1] / p.sensing_radius_m,
                                             v[0] / p.node_speed_max_m_s, v[1] / p.node_speed_max_m_s,
                                             dist / p.sensing_radius_m]
             for j in range(m_):
@@ -117,12 +115,12 @@ def _reference(state, p: WorldParams) -> dict[str, np.ndarray]:
                 out["snr"][b, i, j] = _ref_snr_db(d, _ref_shadow_db(int(keys[b]), int(steps[b]), i, j, p), p)
         covered = 0
         overlap = 0
-        for l in range(n_):
-            ds = out["dist"][b, :, l]
-            out["nearest"][b, l] = ds.min()
-            out["count"][b, l] = int((ds <= p.coverage_radius_m).sum())
+        for j in range(n_):
+            ds = out["dist"][b, :, j]
+            out["nearest"][b, j] = ds.min()
+            out["count"][b, j] = int((ds <= p.coverage_radius_m).sum())
             covered += ds.min() <= p.coverage_radius_m
-            overlap += out["count"][b, l] > 1
+            overlap += out["count"][b, j] > 1
         out["coverage"][b] = covered / n_
         out["overlap"][b] = overlap / covered if covered else 0.0
         out["reward"][b] = (p.lambda_cov * covered / n_
@@ -242,7 +240,8 @@ def test_pair_shadowing_matches_scalar_draws() -> None:
 def test_link_snr_3d_positions_use_3d_distance() -> None:
     p = WorldParams()
     pos = np.asarray([[[0.0, 0.0, 0.0], [3.0, 4.0, 12.0]]])
-    snr = link_snr_db(pos, np.asarray([1], np.int64), np.asarray([0], np.int64), p.channel.__class__(shadow_sigma_db=0.0))
+    no_shadow = p.channel.__class__(shadow_sigma_db=0.0)
+    snr = link_snr_db(pos, np.asarray([1], np.int64), np.asarray([0], np.int64), no_shadow)
     assert snr[0, 0, 1] == pytest.approx(_ref_snr_db(13.0, 0.0, p))
 
 

@@ -64,7 +64,8 @@ def animate_fresh(args: argparse.Namespace) -> int:
     frames: list[np.ndarray] = []
 
     def frame(t: int, coverage: float) -> np.ndarray:
-        return render_rgb_array(**snapshot_arrays(env.state, p), params=p, trails=np.stack(trail), size_px=frame_size(args),
+        return render_rgb_array(**snapshot_arrays(env.state, p), params=p, trails=np.stack(trail),
+                                size_px=frame_size(args),
                                 title=f"{p.comm.upper()}+{p.obs.upper()} M={p.num_uavs} N={p.num_nodes} "
                                       f"seed {args.seed}  t={t * p.dt_s:.1f} s  coverage {coverage:.2f}")
 

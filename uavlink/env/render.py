@@ -123,7 +123,8 @@ def plot_snapshot(ax: Any, uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any,
             Line2D([], [], color=_link_colour(), linewidth=2, label=f"{params.comm.upper()} link"),
         ]
         if params.obs == "po":
-            handles.append(Line2D([], [], color="gray", linestyle="--", label=f"sensing r_s = {params.sensing_radius_m:g} m"))
+            handles.append(Line2D([], [], color="gray", linestyle="--",
+                                  label=f"sensing r_s = {params.sensing_radius_m:g} m"))
         if trails is not None:
             handles.append(Line2D([], [], color="gray", linewidth=1.0, label="trajectory"))
         ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=7,

@@ -132,7 +132,7 @@ def pair_shadowing_db_pairs(key: Any, step: Any, num_uavs: int, ch: ChannelParam
     prefix = rng.hash_keys_u32(key, STREAM_SHADOW, step)
     h = rng.combine_u32(prefix[..., None], lo_k)
     h = rng.combine_u32(h, hi_k)
-    u = rng.normal_uniforms_u32(h, _np_float(like.dtype))
+    u: Any = rng.normal_uniforms_u32(h, _np_float(like.dtype))   # numpy, or torch for a torch ``like``
     if is_torch(like):
         import torch
         u = torch.from_numpy(u)
@@ -209,6 +209,7 @@ def pair_shadowing_db(key: Any, step: Any, num_uavs: int, ch: ChannelParams, dty
 
     Only the M(M-1)/2 unordered pairs are drawn, then scattered to both halves.
     """
+    like: Any
     if is_torch(key):
         import torch
         like = torch.empty((0,), dtype=dtype if dtype is not None else torch.float64, device=key.device)

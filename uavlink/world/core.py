@@ -10,16 +10,22 @@ coverage functions.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
-
-from collections.abc import Sequence
 
 import numpy as np
 
 from . import rng
-from .channel import (adjacency, complete_graph, link_snr_db, pair_adjacency, pair_distance_m, pair_offset_xy,
-                      pair_snr_db)
+from .channel import (
+    adjacency,
+    complete_graph,
+    link_snr_db,
+    pair_adjacency,
+    pair_distance_m,
+    pair_offset_xy,
+    pair_snr_db,
+)
 from .dynamics import node_move, node_velocity, uav_step
 from .metrics import CoverageStats, coverage_from_distance, uav_node_geometry
 from .observation import Observation, encode_global, encode_nodes_xy, encode_self, encode_uavs
@@ -37,7 +43,7 @@ class WorldState:
     key: Any            # [B] int64 scenario key (see rng.scenario_key)
     step: Any           # [B] int64 steps since reset
 
-    def replace(self, **kw: Any) -> "WorldState":
+    def replace(self, **kw: Any) -> WorldState:
         return dataclasses.replace(self, **kw)
 
     @property
@@ -111,7 +117,7 @@ def step_nodes(node_pos_m: Any, node_wp_m: Any, node_speed_m_s: Any, key: Any, n
     k, t = _host(key), _host(next_step)
     if arrived.ndim == 2:
         k, t = k[b_idx], t[b_idx]
-        where = (b_idx, n_idx)
+        where: tuple[Any, ...] = (b_idx, n_idx)
     else:  # unbatched [N] arrays with scalar key and step
         k, t = np.broadcast_to(k, n_idx.shape), np.broadcast_to(t, n_idx.shape)
         where = (n_idx,)

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 COMM_MODES = ("uc", "rc")
 OBS_MODES = ("fo", "po")
@@ -137,14 +138,14 @@ class WorldParams:
         """A float32 embedding of message_dim values (SPEC: 64 * 4 bytes)."""
         return 4 * self.message_dim
 
-    def replace(self, **changes: Any) -> "WorldParams":
+    def replace(self, **changes: Any) -> WorldParams:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "WorldParams":
+    def from_dict(cls, data: Mapping[str, Any]) -> WorldParams:
         """Build from a plain mapping (a checkpoint, a mission file); unknown keys are an error."""
         data = dict(data)
         channel = data.pop("channel", {}) or {}
