@@ -111,7 +111,7 @@ def animate_checkpoint(args: argparse.Namespace) -> int:
         return render_rgb_array(**snapshot_arrays(env.state, p), params=p, trails=torch.stack(trail),
                                 size_px=_size(args),
                                 title=f"{name}: {p.comm.upper()}+{p.obs.upper()} M={p.num_uavs} N={p.num_nodes} "
-                                      f"seed {args.seed}  t={t * p.dt_s:.1f} s  coverage {cov:.2f}")
+                                      f"seed {args.seed}\nt={t * p.dt_s:.1f} s  coverage {cov:.2f}")
 
     frames = [frame(0, 0.0)]
     with torch.no_grad():
@@ -173,7 +173,7 @@ def animate_run(args: argparse.Namespace) -> int:
         note = ("\nfailsafe: " + ", ".join(f"UAV {i} {m}" for i, m in sorted(failed.items()))) if failed else ""
         frames.append(render_rgb_array(sc.uav_xy, sc.node_xy, sc.covered, sc.snr_db, sc.adjacency, p,
                                        trails=trails[:k + 1], size_px=_size(args),
-                                       title=f"{run.mission.name} flight: step {sc.step}/{scenes[-1].step}, "
+                                       title=f"{run.mission.name} flight\nstep {sc.step}/{scenes[-1].step}, "
                                              f"coverage {sc.coverage:.2f}{note}"))
     _write_gif(args.out, frames, args.fps or 1.0 / (p.dt_s * args.stride))
     mean = run_coverage(Path(args.source), scenes)

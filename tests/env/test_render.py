@@ -55,3 +55,26 @@ def test_render_rgb_array_from_a_torch_state():
     assert img.shape == (360, 320, 3) and img.dtype == np.uint8
     again = render_rgb_array(**arrays, params=P, size_px=(320, 360), dpi=80)   # the cached figure is reused
     assert np.array_equal(img, again)
+
+
+@pytest.mark.parametrize("size_px", [(480, 520), (320, 347), (960, 1040)])
+def test_render_title_and_colour_bar_do_not_overlap(size_px):
+    from uavlink.env import render
+
+    title = "ours_5x10_rc_po.pt: RC+PO M=5 N=10 seed 0\nt=20.0 s  coverage 0.55"
+    render.close_cached_figures()
+    render_rgb_array(UAV, NODE, COVERED, SNR, ADJ, P, title=title, size_px=size_px)
+    (fig, ax, text), = render._FIGURES.values()
+    r = fig.canvas.get_renderer()
+    cax = next(a for a in fig.axes if a is not ax)
+    t_box, map_box, bar_box = text.get_window_extent(r), ax.get_window_extent(r), cax.get_window_extent(r)
+    assert text.get_text() == title
+    assert t_box.y0 >= max(map_box.y1, bar_box.y1), "the title overlaps the map or the colour bar"
+    assert 0 <= t_box.x0 and t_box.x1 <= fig.bbox.x1 and t_box.y1 <= fig.bbox.y1, "the title leaves the frame"
+    assert abs(bar_box.y1 - map_box.y1) < 1.5 and abs(bar_box.y0 - map_box.y0) < 1.5, "bar and map differ in height"
+    assert map_box.x1 < bar_box.x0
+    for label in cax.get_yticklabels():
+        if label.get_text():
+            box = label.get_window_extent(r)
+            assert box.y1 <= t_box.y0 + 1 and box.x1 <= fig.bbox.x1, f"tick label {label.get_text()} is cut off"
+    render.close_cached_figures()

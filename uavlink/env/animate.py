@@ -67,7 +67,7 @@ def animate_fresh(args: argparse.Namespace) -> int:
         return render_rgb_array(**snapshot_arrays(env.state, p), params=p, trails=np.stack(trail),
                                 size_px=frame_size(args),
                                 title=f"{p.comm.upper()}+{p.obs.upper()} M={p.num_uavs} N={p.num_nodes} "
-                                      f"seed {args.seed}  t={t * p.dt_s:.1f} s  coverage {coverage:.2f}")
+                                      f"seed {args.seed}\nt={t * p.dt_s:.1f} s  coverage {coverage:.2f}")
 
     coverage: list[float] = []
     overlap: list[float] = []

@@ -167,7 +167,26 @@ def save_snapshot_png(path: Any, uav_xy: Any, node_xy: Any, covered: Any, snr_db
     fig.savefig(path, format="png")
 
 
-_FIGURES: dict[tuple[Any, ...], tuple[Figure, Any]] = {}
+_FIGURES: dict[tuple[Any, ...], tuple[Figure, Any, Any]] = {}
+
+
+def _frame_layout(fig: Figure, size_px: tuple[int, int]) -> tuple[Any, Any, Any]:
+    """The map axes, the SNR colour-bar axes and the title of a render figure.
+
+    The map is square (equal aspect), so its axes are sized square in pixels and the colour bar is given
+    exactly the map's height: a taller bar would stick out above the map (its top tick label cut off at
+    the figure's edge). The title is a figure text over the full width, wrapped at the figure's edges,
+    above both the map and the bar, so the bar never covers the end of a long title (its coverage).
+    """
+    w_px, h_px = size_px
+    side_px = min(0.70 * w_px, 0.66 * h_px)
+    # The map's top 44 px below the figure's top (room for two title lines); at least 20% below it for
+    # the x label and the legend.
+    left, bottom = 0.12, max(0.2, 1.0 - (44.0 + side_px) / h_px)
+    ax = fig.add_axes((left, bottom, side_px / w_px, side_px / h_px))
+    cax = fig.add_axes((left + side_px / w_px + 0.03, bottom, 0.03, side_px / h_px))
+    title = fig.text(0.5, 1.0 - 6.0 / h_px, "", ha="center", va="top", fontsize=9, wrap=True)
+    return ax, cax, title
 
 
 def render_rgb_array(uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any, adjacency: Any,
@@ -182,20 +201,18 @@ def render_rgb_array(uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any, adjac
     cached = _FIGURES.get(key)
     if cached is None:
         fig = _new_figure(size_px, dpi)
-        ax = fig.add_axes((0.12, 0.2, 0.7, 0.74))
-        links = plot_snapshot(ax, uav_xy, node_xy, covered, snr_db, adjacency, params, trails, title=title,
-                              colorbar=False)
-        cb = fig.colorbar(links, cax=fig.add_axes((0.85, 0.2, 0.03, 0.74)))
+        ax, cax, title_text = _frame_layout(fig, (int(size_px[0]), int(size_px[1])))
+        links = plot_snapshot(ax, uav_xy, node_xy, covered, snr_db, adjacency, params, trails, colorbar=False)
+        cb = fig.colorbar(links, cax=cax)
         cb.set_label("link SNR (dB)", fontsize=8)
         cb.ax.tick_params(labelsize=7)
-        _FIGURES[key] = (fig, ax)
+        _FIGURES[key] = (fig, ax, title_text)
     else:
-        fig, ax = cached
+        fig, ax, title_text = cached
         for artist in [*ax.patches, *ax.collections, *ax.lines, *ax.texts]:
             artist.remove()
-        ax.set_title("")
-        plot_snapshot(ax, uav_xy, node_xy, covered, snr_db, adjacency, params, trails, title=title,
-                      colorbar=False)
+        plot_snapshot(ax, uav_xy, node_xy, covered, snr_db, adjacency, params, trails, colorbar=False)
+    title_text.set_text(title or "")
     fig.canvas.draw()
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
