@@ -112,24 +112,29 @@ def plot_snapshot(ax: Any, uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any,
     if title:
         ax.set_title(title, fontsize=10)
     if legend:
-        handles = [
-            Line2D([], [], marker="^", color="w", markerfacecolor="tab:blue", markeredgecolor="black",
-                   markersize=9, label="UAV"),
-            Line2D([], [], marker="o", color="w", markerfacecolor="tab:blue", alpha=0.3, markersize=12,
-                   label=f"coverage r_cov = {params.coverage_radius_m:g} m"),
-            Line2D([], [], marker="o", color="w", markerfacecolor="tab:green", markeredgecolor="black",
-                   markersize=6, label="node, covered"),
-            Line2D([], [], marker="x", color="tab:red", linestyle="", markersize=6, label="node, uncovered"),
-            Line2D([], [], color=_link_colour(), linewidth=2, label=f"{params.comm.upper()} link"),
-        ]
-        if params.obs == "po":
-            handles.append(Line2D([], [], color="gray", linestyle="--",
-                                  label=f"sensing r_s = {params.sensing_radius_m:g} m"))
-        if trails is not None:
-            handles.append(Line2D([], [], color="gray", linewidth=1.0, label="trajectory"))
-        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=7,
-                  frameon=False)
+        _legend(ax, params, with_trails=trails is not None)
     return links
+
+
+def _legend(ax: Any, params: WorldParams, *, with_trails: bool) -> None:
+    """The legend below the axes: UAV, coverage disc, nodes, link (and sensing radius, trajectory)."""
+    handles = [
+        Line2D([], [], marker="^", color="w", markerfacecolor="tab:blue", markeredgecolor="black",
+               markersize=9, label="UAV"),
+        Line2D([], [], marker="o", color="w", markerfacecolor="tab:blue", alpha=0.3, markersize=12,
+               label=f"coverage r_cov = {params.coverage_radius_m:g} m"),
+        Line2D([], [], marker="o", color="w", markerfacecolor="tab:green", markeredgecolor="black",
+               markersize=6, label="node, covered"),
+        Line2D([], [], marker="x", color="tab:red", linestyle="", markersize=6, label="node, uncovered"),
+        Line2D([], [], color=_link_colour(), linewidth=2, label=f"{params.comm.upper()} link"),
+    ]
+    if params.obs == "po":
+        handles.append(Line2D([], [], color="gray", linestyle="--",
+                              label=f"sensing r_s = {params.sensing_radius_m:g} m"))
+    if with_trails:
+        handles.append(Line2D([], [], color="gray", linewidth=1.0, label="trajectory"))
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=7,
+              frameon=False)
 
 
 def _link_colour() -> Any:
