@@ -1,5 +1,7 @@
 """Which kind of policy file a path is, from its zip layout alone (no torch, nothing unpickled).
 
+It imports nothing of the project, so every floor may use it (the policy code and the flight stack).
+
 Two kinds of ``.pt`` file exist and the commands take different ones:
 
 * a **training checkpoint** (``uavlink train`` writes ``runs/<run>/checkpoints/latest.pt``;

@@ -20,7 +20,7 @@ from policy.actor_file import (
 from policy.checkpoint import load_actor
 from policy.export import export_actor
 from policy.filekind import EXPORTED, TRAINING, file_kind
-from uavlink.flight.policy import Actor, ActorLoadError
+from uavlink.flight.agent.decision import Actor, ActorLoadError
 
 REPO = Path(__file__).resolve().parents[2]
 CKPT = REPO / "results" / "ours_5x10_rc_po.pt"

@@ -5,6 +5,7 @@ Runs in the agent processes (one or more agents each, asyncio). An agent talks M
 exported actor through the pure decision function (:mod:`uavlink.flight.agent.decision`), which the run
 tools share for replay.
 
-May import: :mod:`uavlink.flight.protocol`, :mod:`uavlink.flight.mission`, :mod:`uavlink.world`, torch
-(the exported actor only) and pymavlink/mavsdk. Never :mod:`uavlink.flight.host` or ``policy``.
+May import: :mod:`uavlink.flight.protocol`, :mod:`uavlink.flight.mission`, :mod:`uavlink.world`, torch,
+pymavlink/mavsdk, and of ``policy`` only :mod:`policy.actor_file`, which rebuilds the exported actor from
+the network definition training uses. Never :mod:`uavlink.flight.host`.
 """
