@@ -33,11 +33,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from uavlink.filekind import EXPORTED, TRAINING, file_kind, wrong_kind_hint
 from uavlink.world import WorldParams
 
 from .actor import build_actor
 from .config import ConfigError, TrainConfig
-from .filekind import EXPORTED, TRAINING, file_kind, wrong_kind_hint
 
 FORMAT = "uavlink-actor"
 VERSION = 3

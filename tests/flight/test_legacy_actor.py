@@ -1,4 +1,4 @@
-"""An actor file of an earlier version (TorchScript: results/v1's first-version actor) still flies: the
+"""An actor file of an earlier version (TorchScript: the first version's actor, kept as tests/fixtures/torchscript_v1_actor.pt) still flies: the
 launcher says once, in one line, that loading it runs code from the file, the flight completes and its
 replay is exact."""
 import json
@@ -11,7 +11,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[2]
-V1_ACTOR = REPO / "results" / "v1" / "ours_5x10_rc_po_v1_actor.pt"
+V1_ACTOR = REPO / "tests" / "fixtures" / "torchscript_v1_actor.pt"
 _BASE = 33000 + (os.getpid() % 40) * 100
 
 

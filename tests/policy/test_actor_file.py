@@ -19,13 +19,13 @@ from policy.actor_file import (
 )
 from policy.checkpoint import load_actor
 from policy.export import export_actor
-from policy.filekind import EXPORTED, TRAINING, file_kind
+from uavlink.filekind import EXPORTED, TRAINING, file_kind
 from uavlink.flight.agent.decision import Actor, ActorLoadError
 
 REPO = Path(__file__).resolve().parents[2]
 CKPT = REPO / "results" / "ours_5x10_rc_po.pt"
 COMMITTED = REPO / "results" / "ours_5x10_rc_po_actor.pt"
-V1_ACTOR = REPO / "results" / "v1" / "ours_5x10_rc_po_v1_actor.pt"
+V1_ACTOR = REPO / "tests" / "fixtures" / "torchscript_v1_actor.pt"
 
 
 @pytest.fixture(scope="module")
