@@ -87,6 +87,15 @@ def masked_attention(q: Tensor, k: Tensor, v: Tensor, mask: Tensor) -> Tensor:
     return (w.unsqueeze(-1) * v).sum(-2)
 
 
+def squash_force(mu: Tensor, max_force_n: float) -> Tensor:
+    """The deterministic action of every actor: F_max tanh(mu), in newtons, clamped to [-F_max, F_max].
+
+    The clamp never moves a value: |tanh| <= 1 in floating point and rounding is monotonic, so
+    F_max tanh(mu) already lies in the box. It states the contract, which the env and the flight
+    stack rely on."""
+    return (torch.tanh(mu) * max_force_n).clamp(-max_force_n, max_force_n)
+
+
 class GRUUpdate(nn.Module):
     """f_upd(h, m) = GRUCell(input=m, hidden=h)."""
 
@@ -185,13 +194,38 @@ class NeighbourRound(nn.Module):
         e [B,M,M,3] (receiver i, sender j).
 
         Identical math to ``forward`` with h_all = the team's h, but each UAV's
-        key/value is computed once instead of once per receiver."""
+        key/value is computed once instead of once per receiver. With ``edge``, g and its
+        terms are formed on the linked pairs only (an RC graph links a few of the M*M pairs;
+        the others are masked out of the softmax and get beta = 0, so their g never counts):
+        no [B,M,M,2d] tensor is built, which made the round's backward several times its forward."""
+        q, k, v = self.wq(h), self.wk(h), self.wv(h)
+        scores = torch.matmul(q, k.transpose(-1, -2))
+        b, n, d = h.shape[0], h.shape[1], h.shape[2]
+        recv = torch.zeros(0, dtype=torch.long, device=h.device)
+        bi, ri, si = recv, recv, recv
+        gv = torch.zeros(0, d, dtype=h.dtype, device=h.device)
+        if self.edge:
+            nz = mask.nonzero()
+            bi, ri, si = nz[:, 0], nz[:, 1], nz[:, 2]
+            recv = bi * n + ri                                                    # receiver row in [B*M]
+            gk, gv = self.g(e[bi, ri, si]).split(self.d, dim=-1)                  # [L,d] each
+            extra = (gk * q.reshape(b * n, d)[recv]).sum(-1)                      # [L]
+            scores = scores + torch.zeros_like(scores).index_put((bi, ri, si), extra)
+        scores = scores * (1.0 / math.sqrt(q.shape[-1]))
+        scores = scores.masked_fill(~mask, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
+        beta = torch.softmax(scores, dim=-1) * mask.to(h.dtype)
+        m = torch.matmul(beta, v).reshape(b * n, d)
+        if self.edge:
+            m = m.index_add(0, recv, beta[bi, ri, si].unsqueeze(-1) * gv)
+        return self.upd(h.reshape(b * n, d), m).reshape(b, n, d)
+
+    def forward_team_reference(self, h: Tensor, mask: Tensor, e: Tensor) -> Tensor:
+        """``forward_team`` with g scattered to a dense [B,M,M,2d] tensor (the first batched form; tests
+        hold the two equal)."""
         q, k, v = self.wq(h), self.wk(h), self.wv(h)
         scores = torch.matmul(q, k.transpose(-1, -2))
         g = e
         if self.edge:
-            # g on the linked pairs only (an RC graph links a few of the M*M pairs); the others are
-            # masked out of the softmax and get beta = 0, so their g never counts.
             nz = mask.nonzero()
             idx = (nz[:, 0], nz[:, 1], nz[:, 2])
             g = torch.zeros(e.shape[:-1] + (2 * self.d,), dtype=h.dtype, device=h.device).index_put(
@@ -393,14 +427,12 @@ class DualAttentionActor(nn.Module):
     @torch.jit.export
     def head(self, h0: Tensor, hk: Tensor) -> Tensor:
         """Mean action (a force in newtons, in [-F_max, F_max]) from [h0; h_K]: F_max * tanh(mu)."""
-        mean = torch.tanh(self.head_pre(h0, hk)) * self.max_force_n
-        return mean.clamp(-self.max_force_n, self.max_force_n)
+        return squash_force(self.head_pre(h0, hk), self.max_force_n)
 
     # --- the batched training path ---------------------------------------------------------
     def forward(self, obs: Dict[str, Tensor]) -> Tensor:
         """The env's observation dict ([B,M,...] entries) -> mean force [B,M,2]."""
-        mean = torch.tanh(self.forward_pre(obs)) * self.max_force_n
-        return mean.clamp(-self.max_force_n, self.max_force_n)
+        return squash_force(self.forward_pre(obs), self.max_force_n)
 
     @torch.jit.export
     def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
@@ -517,12 +549,10 @@ class MLPActor(nn.Module):
 
     @torch.jit.export
     def head(self, h0: Tensor, hk: Tensor) -> Tensor:
-        mean = torch.tanh(self.head_pre(h0, hk)) * self.max_force_n
-        return mean.clamp(-self.max_force_n, self.max_force_n)
+        return squash_force(self.head_pre(h0, hk), self.max_force_n)
 
     def forward(self, obs: Dict[str, Tensor]) -> Tensor:
-        mean = torch.tanh(self.forward_pre(obs)) * self.max_force_n
-        return mean.clamp(-self.max_force_n, self.max_force_n)
+        return squash_force(self.forward_pre(obs), self.max_force_n)
 
     @torch.jit.export
     def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
@@ -563,7 +593,7 @@ class JointActor(nn.Module):
         return squeeze_log_std(self.log_std, self.bounded_std, self.log_std_min, self.log_std_max)
 
     def forward(self, obs: Dict[str, Tensor]) -> Tensor:
-        return torch.tanh(self.forward_pre(obs)) * self.max_force_n
+        return squash_force(self.forward_pre(obs), self.max_force_n)
 
     def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
         self_feat, node_feat = obs["self"], obs["nodes"]

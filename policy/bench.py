@@ -12,6 +12,16 @@ is the trainer's own env-steps/s (charts/sps of the last progress.csv row:
 env steps over the training time after the warm-up), read from the run
 folder, so a case stopped at --timeout-s still reports what it reached.
 
+With ``--compare REV`` the cases are this checkout against another git
+revision, side by side in one run: REV is checked out into a scratch
+``git worktree`` (removed afterwards), and its cases run ``uavlink train``
+from there with PYTHONPATH at that tree, so they import REV's ``uavlink``
+and ``policy`` (checked before timing) with this checkout's Python and
+packages. For each thread count T of --threads (default 1 then) it runs
+``this threads=T`` and ``REV threads=T``, interleaved over --repeats, and
+reports this / REV: a speed claim checked on a noisy machine, where only a
+ratio of runs made at the same time means anything.
+
 The acceptance (issue 12): the default runs at least 0.8 x as fast as one
 thread, also with both cores busy. Every case carries the 1-minute load
 average before and after it. Output: a table on stdout, or one JSON object
@@ -50,10 +60,21 @@ def _last_row(csv_path: Path) -> dict[str, str] | None:
     return rows[-1] if rows else None
 
 
+def _child_env(tree: Path | None) -> dict[str, str] | None:
+    """The environment of a case's process: this one's, or with ``tree``'s packages first on the path."""
+    if tree is None:
+        return None
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(tree)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    return env
+
+
 def run_case(label: str, threads: int | None, steps: int, scratch: Path, timeout_s: float,
-             extra: list[str]) -> dict[str, Any]:
-    """One ``uavlink train`` process; its env-steps/s from the run folder's progress.csv."""
-    run = f"bench-{label}"
+             extra: list[str], tree: Path | None = None) -> dict[str, Any]:
+    """One ``uavlink train`` process; its env-steps/s from the run folder's progress.csv.
+
+    With ``tree`` (a checkout of another revision) the process runs there, importing that tree's packages."""
+    run = "bench-" + "".join(ch if ch.isalnum() or ch in "-_=." else "_" for ch in label)
     scratch.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "uavlink", "train", "--steps", str(steps), "--no-progress", "--out", str(scratch),
            "--run-name", run, *extra] + ([] if threads is None else ["--threads", str(threads)])
@@ -61,7 +82,8 @@ def run_case(label: str, threads: int | None, steps: int, scratch: Path, timeout
     t0 = time.perf_counter()
     timed_out = False
     with open(scratch / f"{run}.log", "w") as log:
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, cwd=None if tree is None else str(tree),
+                                env=_child_env(tree))
         try:
             proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
@@ -117,6 +139,127 @@ def bench_train(steps: int, threads: list[int], timeout_s: float, extra: list[st
     }
 
 
+class CompareError(RuntimeError):
+    """The revision to compare against cannot be checked out or imported."""
+
+
+def _git(root: Path, *args: str) -> str:
+    try:
+        res = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise CompareError(f"git {' '.join(args)}: {exc}") from None
+    if res.returncode != 0:
+        msg = (res.stderr.strip().splitlines() or [f"exit status {res.returncode}"])[-1]
+        raise CompareError(f"git {' '.join(args)}: {msg}")
+    return res.stdout.strip()
+
+
+def checkout_root() -> Path:
+    """The git checkout this package runs from (where ``--compare`` resolves its revision)."""
+    here = Path(__file__).resolve().parent
+    try:
+        return Path(_git(here, "rev-parse", "--show-toplevel"))
+    except CompareError:
+        raise CompareError(f"--compare needs a git checkout; {here} is not in one") from None
+
+
+def resolve_revision(root: Path, rev: str) -> str:
+    """The commit hash that ``rev`` names in ``root``, or CompareError."""
+    if not rev or rev.startswith("-"):
+        raise CompareError(f"not a git revision: {rev!r}")
+    try:
+        return _git(root, "rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}")
+    except CompareError:
+        raise CompareError(f"{rev!r} is not a commit of {root}") from None
+
+
+def imported_roots(tree: Path) -> dict[str, str]:
+    """Where a process started as the cases are (cwd and PYTHONPATH at ``tree``) imports uavlink and policy from."""
+    code = "import json, uavlink, policy; print(json.dumps([uavlink.__file__, policy.__file__]))"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(tree),
+                         env=_child_env(tree), timeout=120)
+    if res.returncode != 0:
+        tail = (res.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise CompareError(f"the revision's packages do not import: {tail}")
+    u, p = json.loads(res.stdout.strip().splitlines()[-1])
+    out = {"uavlink": str(Path(u).resolve().parent), "policy": str(Path(p).resolve().parent)}
+    for name, where in out.items():
+        if Path(tree).resolve() not in Path(where).parents:
+            raise CompareError(f"the revision's {name} did not take precedence: it was imported from {where}")
+    return out
+
+
+class ScratchWorktree:
+    """``git worktree add --detach`` of a commit into ``path``, removed (and pruned) on exit."""
+
+    def __init__(self, root: Path, commit: str, path: Path) -> None:
+        self.root, self.commit, self.path = root, commit, path
+
+    def __enter__(self) -> Path:
+        _git(self.root, "worktree", "add", "--detach", "--quiet", str(self.path), self.commit)
+        return self.path
+
+    def __exit__(self, *exc: Any) -> None:
+        try:
+            _git(self.root, "worktree", "remove", "--force", str(self.path))
+        except CompareError:
+            pass  # the folder goes with the temporary directory; prune drops its record
+        try:
+            _git(self.root, "worktree", "prune")
+        except CompareError:
+            pass
+
+
+def bench_compare(rev: str, steps: int, threads: list[int], timeout_s: float, extra: list[str] | None = None,
+                  repeats: int = 1, note: Any = None) -> dict[str, Any]:
+    """This checkout against revision ``rev``, for each thread count, interleaved; the fastest run of each case."""
+    root = checkout_root()
+    commit = resolve_revision(root, rev)
+    best: dict[str, dict[str, Any]] = {}
+    with tempfile.TemporaryDirectory(prefix="uavlink-bench-compare-") as tmp:
+        with ScratchWorktree(root, commit, Path(tmp) / "ref") as tree:
+            roots = imported_roots(tree)
+            for r in range(repeats):
+                for t in threads:
+                    for side, where in (("this", None), (rev, tree)):
+                        label = f"{side} threads={t}"
+                        if note:
+                            note(f"bench train: {label}, {steps} steps (round {r + 1} of {repeats})")
+                        c = run_case(label, t, steps, Path(tmp) / f"r{r}", timeout_s, list(extra or []), where)
+                        c["side"] = "this" if where is None else "ref"
+                        old = best.get(label)
+                        if old is None or (c["env_steps_per_s"] or 0) > (old["env_steps_per_s"] or 0):
+                            best[label] = c
+    cases = list(best.values())
+    ratios: dict[str, float | None] = {}
+    for t in threads:
+        a = best[f"this threads={t}"]["env_steps_per_s"]
+        b = best[f"{rev} threads={t}"]["env_steps_per_s"]
+        ratios[str(t)] = None if a is None or not b else a / b
+    return {
+        "bench": "train-compare", "steps": steps, "timeout_s": timeout_s, "repeats": repeats, "cases": cases,
+        "ref": rev, "ref_commit": commit, "ref_imports": roots, "this_root": str(root),
+        "ratio_this_vs_ref": ratios, "cpu_count": os.cpu_count(),
+        "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
+    }
+
+
+def compare_table(res: dict[str, Any]) -> str:
+    lines = [f"uavlink bench train --compare {res['ref']} ({res['ref_commit'][:10]}): preset ours 5x10 RC+PO, "
+             f"{res['steps']:,} env steps per case (each a `uavlink train` process, best of {res['repeats']}), "
+             f"{res['cpu_count']} CPUs",
+             f"{'case':<28} {'env-steps/s':>12} {'steps done':>10} {'wall s':>7} {'load avg before/after':>22}"]
+    la = lambda v: "-" if not v else f"{v[0]:.2f}"  # noqa: E731
+    for c in res["cases"]:
+        sps = c["env_steps_per_s"]
+        flag = " (timed out)" if c["timed_out"] else (" (failed)" if c["rc"] else "")
+        lines.append(f"{c['case']:<28} {'-' if sps is None else f'{sps:,.0f}':>12} {c['steps_done']:>10,} "
+                     f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>22}{flag}")
+    for t, r in res["ratio_this_vs_ref"].items():
+        lines.append(f"this / {res['ref']} at {t} thread(s): {'-' if r is None else f'{r:.2f}x'}")
+    return "\n".join(lines)
+
+
 def table(res: dict[str, Any]) -> str:
     lines = [f"uavlink bench train: preset ours 5x10 RC+PO, {res['steps']:,} env steps per case "
              f"(each a `uavlink train` process, best of {res['repeats']}), {res['cpu_count']} CPUs",
@@ -161,13 +304,23 @@ def _positive(kind: type):
 
 def run(args: argparse.Namespace) -> int:
     extra = ["--num-envs", str(args.num_envs)] if args.num_envs else []
-    res = bench_train(args.steps, args.threads, args.timeout_s, extra, repeats=args.repeats,
-                      note=lambda m: print(m, file=sys.stderr, flush=True))
+    note = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    if args.compare is not None:
+        try:
+            res = bench_compare(args.compare, args.steps, args.threads or [1], args.timeout_s, extra,
+                                repeats=args.repeats, note=note)
+        except CompareError as exc:
+            print(f"uavlink bench train: --compare {args.compare}: {exc}", file=sys.stderr)
+            return 2
+        render = compare_table
+    else:
+        res = bench_train(args.steps, args.threads or [1, 2], args.timeout_s, extra, repeats=args.repeats, note=note)
+        render = table
     failed = [c for c in res["cases"] if c["rc"] and not c["timed_out"]]
     if args.json:
         print(json.dumps(res))
     else:
-        print(table(res))
+        print(render(res))
     for c in failed:
         print(f"uavlink bench train: case {c['case']} failed (rc {c['rc']}): {c.get('error', '').strip()}",
               file=sys.stderr)
@@ -182,12 +335,14 @@ def register(sub: Any) -> None:
         description=plain_help(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=_positive(int), default=50_000,
                    help="env steps per case (rounded up to whole updates; default 50000)")
-    p.add_argument("--threads", type=_threads_list, default=[1, 2], metavar="T,T",
-                   help="thread counts to run besides the default (default 1,2)")
+    p.add_argument("--threads", type=_threads_list, default=None, metavar="T,T",
+                   help="thread counts to run besides the default (default 1,2; with --compare: 1)")
     p.add_argument("--timeout-s", type=_positive(float), default=180.0,
                    help="stop a case after this many seconds and report the steps/s it reached (default 180)")
     p.add_argument("--repeats", type=_positive(int), default=1,
                    help="runs of each case, interleaved; the fastest is reported (default 1)")
     p.add_argument("--num-envs", type=_positive(int), default=None, help="parallel envs (default: the preset's)")
+    p.add_argument("--compare", default=None, metavar="REV",
+                   help="run this checkout against git revision REV (a scratch worktree), case by case")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     p.set_defaults(func=run)
