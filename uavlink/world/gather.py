@@ -210,14 +210,19 @@ def pairs_to_matrix(x: Any, slot: list[int], num_uavs: int) -> Any:
 def interleave(planes: Any, scale: tuple[float, ...], name: str | None = None) -> Any:
     """[C, *shape] contiguous planes -> [*shape, C] with feature c multiplied by scale[c].
 
+    One elementwise product that reads the planes in order and writes through the result's
+    channel-first view: each value is one exactly rounded product, as in the broadcast form
+    (a masked -0.0 stays -0.0). A product with the diagonal scale matrix gave the same values,
+    but BLAS runs a [rows, C] x [C, C] product with C = 5 about 3x slower than this at 4096 envs.
+
     With ``name`` the result lives in a ``result`` buffer of that name."""
+    import torch
     c = planes.shape[0]
     shape = tuple(planes.shape[1:])
-    w = _matrix("diag", (c, c), lambda: [(i, i, s) for i, s in enumerate(scale)], planes, key=tuple(scale))
-    if name is None:
-        return _mm(planes.reshape(c, -1).t(), w).reshape(shape + (c,))
-    out = result(name, shape + (c,), planes)
-    _mm(planes.reshape(c, -1).t(), w, out=out.view(-1, c))
+    w = _matrix("scale", (c, 1), lambda: [(i, 0, s) for i, s in enumerate(scale)], planes, key=tuple(scale))
+    out = torch.empty(shape + (c,), dtype=planes.dtype, device=planes.device) if name is None \
+        else result(name, shape + (c,), planes)
+    torch.mul(planes, w.view((c,) + (1,) * len(shape)), out=out.movedim(-1, 0))
     return out
 
 

@@ -114,9 +114,9 @@ def encode_nodes_xy(dx: Any, dy: Any, dist_m: Any, node_vel_m_s: Any, p: WorldPa
     for s in shape:
         rows *= s
     if len(shape) == 3 and gather.enabled(dx, 5 * rows):
-        # Five contiguous planes, then one exact matmul with the diagonal scale
-        # writes the interleaved [..., 5] block (gather.interleave): x * (1/r)
-        # rounds once either way, so the values equal the per-feature products.
+        # Five contiguous planes, then one scaled write of the interleaved [..., 5]
+        # block (gather.interleave): x * (1/r) rounds once either way, so the
+        # values equal the per-feature products.
         import torch
         planes = gather.scratch("planes", (5,) + shape, dx)
         gather.tile_xy(node_vel_m_s, shape[-2], out=planes[2:4])
