@@ -134,3 +134,17 @@ def test_result_pool_skips_shared_memory() -> None:
     del a
     b = gather.result("shm", (8,), like)
     assert b.data_ptr() != ptr
+
+
+def test_interleave_is_the_scaled_stack_bit_for_bit() -> None:
+    import torch
+
+    from uavlink.world import gather
+    planes = torch.randn(5, 64, 5, 10, generator=torch.Generator().manual_seed(0))
+    planes[:, 0] = -0.0                      # masked slots of negative offsets: the broadcast form keeps -0.0
+    scale = (1 / 30, 1 / 30, 0.25, 0.25, 1 / 30)
+    want = torch.stack([planes[c] * scale[c] for c in range(5)], -1)
+    for name in (None, "test_interleave"):
+        got = gather.interleave(planes, scale, name=name)
+        assert got.shape == (64, 5, 10, 5) and got.is_contiguous()
+        assert torch.equal(got.view(torch.int32), want.view(torch.int32))
