@@ -93,3 +93,31 @@ def test_steps_20000_round_up_to_22400_at_the_default_batch(capsys):
     assert "--steps 20000 rounded up to 22400 (7 whole updates of 64 envs x 50 steps = 3200)" in capsys.readouterr().err
     same = make_config("ours", total_steps=2_000_000)
     assert _whole_updates(same, asked=True) is same and capsys.readouterr().err == ""
+
+
+def test_bench_train_compare_runs_this_checkout_against_a_revision():
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    # two updates of 8 envs x 50 steps per case
+    r = _uavlink("bench", "train", "--compare", "HEAD", "--steps", "800", "--num-envs", "8", "--json", timeout=400)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout)
+    assert res["ref_commit"] == head
+    cases = {c["case"]: c for c in res["cases"]}
+    assert set(cases) == {"this threads=1", "HEAD threads=1"}
+    assert cases["this threads=1"]["side"] == "this" and cases["HEAD threads=1"]["side"] == "ref"
+    for c in cases.values():
+        assert c["rc"] == 0 and c["steps_done"] == 800 and c["env_steps_per_s"] > 0 and c["torch_threads"] == 1
+    ratio = cases["this threads=1"]["env_steps_per_s"] / cases["HEAD threads=1"]["env_steps_per_s"]
+    assert res["ratio_this_vs_ref"]["1"] == pytest.approx(ratio)
+    # the revision's processes imported the revision's packages, from the scratch worktree, which is gone
+    roots = res["ref_imports"]
+    assert "uavlink-bench-compare-" in roots["uavlink"] and "uavlink-bench-compare-" in roots["policy"]
+    after = subprocess.run(["git", "worktree", "list"], capture_output=True, text=True, check=True).stdout
+    assert "uavlink-bench-compare-" not in after
+
+
+def test_bench_train_compare_rejects_an_unknown_revision():
+    r = _uavlink("bench", "train", "--compare", "no-such-revision-xyz", "--steps", "800", timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1].startswith("uavlink bench train: --compare no-such-revision-xyz: ")
+    assert "Traceback" not in r.stderr
