@@ -27,35 +27,6 @@ from uavlink.world import GLOBAL_NODE_DIM, GLOBAL_UAV_DIM
 from .actor import MLP1, init_linear
 
 
-class ReluPairPool(torch.autograd.Function):
-    """relu of the pair layer's pre-activation [B,M,N,h] and its four poolings, with one fused backward:
-    (max over UAVs [B,N,h], mean over UAVs [B,N,h], mean over nodes [B,M,h], max over nodes [B,M,h]).
-
-    The values are those of ``relu`` then ``amax`` / ``mean``. The backward builds the pair gradient in
-    a few passes (two broadcast means, two scatters at the maxima, the relu mask) instead of autograd's
-    one full-size expand, divide or equality mask per pooling, which made the critic's backward about
-    4x its forward. A maximum is credited to one entry: ``amax`` splits it over ties, which differs
-    only where two positive pair features are exactly equal (a tie at 0 gets no gradient either way,
-    through the relu)."""
-
-    @staticmethod
-    def forward(ctx, pre: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        pair = torch.relu(pre)
-        max_u, arg_u = pair.max(dim=1)
-        max_n, arg_n = pair.max(dim=2)
-        ctx.save_for_backward(pre, arg_u, arg_n)
-        return max_u, pair.mean(dim=1), pair.mean(dim=2), max_n
-
-    @staticmethod
-    def backward(ctx, g_max_u: Tensor, g_mean_u: Tensor, g_mean_n: Tensor, g_max_n: Tensor) -> Tensor:
-        pre, arg_u, arg_n = ctx.saved_tensors
-        m, n = pre.shape[1], pre.shape[2]
-        grad = (g_mean_u / m).unsqueeze(1) + (g_mean_n / n).unsqueeze(2)
-        grad.scatter_add_(1, arg_u.unsqueeze(1), g_max_u.unsqueeze(1))
-        grad.scatter_add_(2, arg_n.unsqueeze(2), g_max_n.unsqueeze(2))
-        return grad.masked_fill_(pre <= 0, 0.0)
-
-
 class SetCritic(nn.Module):
     def __init__(self, hidden: int = 64, pos_scale: float = 50.0 / 12.0,
                  generator: Optional[torch.Generator] = None, per_agent: bool = False) -> None:
@@ -89,8 +60,8 @@ class SetCritic(nn.Module):
         au = self.pair_u(self.uav_enc(uav)) - torch.matmul(uav[..., :2], w_off)        # [B,M,h]
         an = self.pair_n(self.node_enc(nodes)) + torch.matmul(nodes[..., :2], w_off)   # [B,N,h]
         dist = torch.cdist(uav[..., :2].contiguous(), nodes[..., :2].contiguous()) * s  # [B,M,N]
-        pre = torch.addcmul(au[:, :, None] + an[:, None], dist[..., None], wg[:, 2])    # [B,M,N,h]
-        return self._head(*ReluPairPool.apply(pre))
+        pair = torch.addcmul(au[:, :, None] + an[:, None], dist[..., None], wg[:, 2])   # [B,M,N,h]
+        return self._pool(F.relu(pair))
 
     def forward_reference(self, uav: Tensor, nodes: Tensor) -> Tensor:
         """The pair layer written out literally (tests hold ``forward`` equal to it)."""
@@ -103,17 +74,14 @@ class SetCritic(nn.Module):
         return self._pool(pair, literal=True)
 
     def _pool(self, pair: Tensor, literal: bool = False) -> Tensor:
-        """The poolings of the pair features written out (``forward_reference``)."""
-        return self._head(pair.amax(dim=1), pair.mean(dim=1), pair.mean(dim=2), pair.amax(dim=2), literal)
-
-    def _head(self, max_u: Tensor, mean_u: Tensor, per_uav: Tensor, own_max: Tensor, literal: bool = False) -> Tensor:
-        """V from the pair features pooled over UAVs (max, mean: [B,N,h]) and over nodes (mean, max: [B,M,h])."""
-        per_node = torch.cat([max_u, mean_u], dim=-1)                              # [B,N,2h]
+        per_node = torch.cat([pair.amax(dim=1), pair.mean(dim=1)], dim=-1)        # [B,N,2h]
+        per_uav = pair.mean(dim=2)                                                 # [B,M,h]
         pooled = torch.cat([per_node.mean(1), per_node.amax(1), per_uav.mean(1), per_uav.amax(1)], dim=-1)
         if not self.per_agent:
             return self.out(pooled).squeeze(-1)
+        own_max = pair.amax(dim=2)                                                 # [B,M,h]
         if literal:
-            m = per_uav.shape[1]
+            m = pair.shape[1]
             own = torch.cat([pooled[:, None].expand(-1, m, -1), per_uav, own_max], dim=-1)  # [B,M,8h]
             return self.out(own).squeeze(-1)
         # The first layer on [pooled; per_uav; own_max] split by columns: the pooled part is the same for

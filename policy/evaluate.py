@@ -109,7 +109,7 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
     cov = np.zeros((episodes, T)); ovl = np.zeros((episodes, T)); rew = np.zeros((episodes, T))
     edges = np.zeros((episodes, T)); link_m = np.zeros((episodes, T))
     snaps, snap_uav = [], []
-    with torch.no_grad():
+    with torch.inference_mode():   # no autograd bookkeeping at all (the env state never needs it)
         for t in tqdm(range(T), desc=f"rollout ({episodes} episodes)", unit="step", file=sys.stderr,
                       disable=not progress, dynamic_ncols=True, leave=False):
             edges[:, t] = obs["comm_mask"].sum(dim=(1, 2)).numpy()
