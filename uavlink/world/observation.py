@@ -114,22 +114,24 @@ def encode_nodes_xy(dx: Any, dy: Any, dist_m: Any, node_vel_m_s: Any, p: WorldPa
     for s in shape:
         rows *= s
     if len(shape) == 3 and gather.enabled(dx, 5 * rows):
-        # Five contiguous planes, then one scaled write of the interleaved [..., 5]
-        # block (gather.interleave): x * (1/r) rounds once either way, so the
-        # values equal the per-feature products.
+        # Each feature is written straight into its channel of the [..., 5] result
+        # (a strided view): x * (mask / r) is x / r or a signed zero, one rounding,
+        # so the values equal the per-feature products (x / r) * mask.
         import torch
-        planes = gather.scratch("planes", (5,) + shape, dx)
-        gather.tile_xy(node_vel_m_s, shape[-2], out=planes[2:4])
+        out = gather.result("node_feat", shape + (5,), dx)
+        chan = out.movedim(-1, 0)                                       # [5, B, M, N] view
+        vel = gather.scratch("node_vel_tiled", (2,) + shape, dx)
+        gather.tile_xy(node_vel_m_s, shape[-2], out=vel)
         if po:
-            torch.mul(dx, mf, out=planes[0])
-            torch.mul(dy, mf, out=planes[1])
-            planes[2:4] *= mf
-            torch.mul(dist_m, mf, out=planes[4])
+            s_pos = torch.mul(mf, inv, out=gather.scratch("sense_inv", shape, dx))
+            s_vel = torch.mul(mf, inv_v, out=gather.scratch("sense_inv_v", shape, dx))
         else:
-            planes[0] = dx
-            planes[1] = dy
-            planes[4] = dist_m
-        return gather.interleave(planes, (inv, inv, inv_v, inv_v, inv), name="node_feat"), mask
+            s_pos, s_vel = inv, inv_v
+        torch.mul(dx, s_pos, out=chan[0])
+        torch.mul(dy, s_pos, out=chan[1])
+        torch.mul(vel, s_vel, out=chan[2:4])
+        torch.mul(dist_m, s_pos, out=chan[4])
+        return out, mask
     node_vx, node_vy = node_vel_m_s[..., 0], node_vel_m_s[..., 1]
     feat = xp.empty(shape + (5,), dtype=dx.dtype) if xp is np else \
         xp.empty(shape + (5,), dtype=dx.dtype, device=dx.device)
