@@ -191,32 +191,42 @@ class NeighbourRound(nn.Module):
 
     def forward_team(self, h: Tensor, mask: Tensor, e: Tensor) -> Tensor:
         """The same round for a whole team at once: h [B,M,d], mask [B,M,M] (self-loop included),
-        e [B,M,M,3] (receiver i, sender j).
+        e [B,M,M,3] (receiver i, sender j; ``edge_features`` of the offsets, so e_ii = 0).
 
         Identical math to ``forward`` with h_all = the team's h, but each UAV's
         key/value is computed once instead of once per receiver. With ``edge``, g and its
         terms are formed on the linked pairs only (an RC graph links a few of the M*M pairs;
         the others are masked out of the softmax and get beta = 0, so their g never counts):
-        no [B,M,M,2d] tensor is built, which made the round's backward several times its forward."""
+        no [B,M,M,2d] tensor is built, which made the round's backward several times its forward.
+        The self-loops all have e_ii = 0 and share g(0), which is computed once."""
         q, k, v = self.wq(h), self.wk(h), self.wv(h)
         scores = torch.matmul(q, k.transpose(-1, -2))
         b, n, d = h.shape[0], h.shape[1], h.shape[2]
         recv = torch.zeros(0, dtype=torch.long, device=h.device)
         bi, ri, si = recv, recv, recv
         gv = torch.zeros(0, d, dtype=h.dtype, device=h.device)
+        gv_self = torch.zeros(1, d, dtype=h.dtype, device=h.device)
         if self.edge:
-            nz = mask.nonzero()
+            # e_ii = 0, so every self-loop has the same g = g(0): computed once, added on the diagonal.
+            eye = torch.eye(n, dtype=torch.bool, device=mask.device)
+            nz = (mask & ~eye).nonzero()
             bi, ri, si = nz[:, 0], nz[:, 1], nz[:, 2]
             recv = bi * n + ri                                                    # receiver row in [B*M]
             gk, gv = self.g(e[bi, ri, si]).split(self.d, dim=-1)                  # [L,d] each
+            zero = torch.zeros(1, 3, dtype=h.dtype, device=h.device)             # EDGE_DIM
+            gk_self, gv_self = self.g(zero).split(self.d, dim=-1)              # [1,d] each
             extra = (gk * q.reshape(b * n, d)[recv]).sum(-1)                      # [L]
-            scores = scores + torch.zeros_like(scores).index_put((bi, ri, si), extra)
+            scores = scores + torch.zeros_like(scores).index_put((bi, ri, si), extra) \
+                + torch.diag_embed((q * gk_self).sum(-1))
         scores = scores * (1.0 / math.sqrt(q.shape[-1]))
         scores = scores.masked_fill(~mask, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
         beta = torch.softmax(scores, dim=-1) * mask.to(h.dtype)
-        m = torch.matmul(beta, v).reshape(b * n, d)
+        m = torch.matmul(beta, v)
         if self.edge:
+            m = (m + beta.diagonal(dim1=-2, dim2=-1).unsqueeze(-1) * gv_self).reshape(b * n, d)
             m = m.index_add(0, recv, beta[bi, ri, si].unsqueeze(-1) * gv)
+        else:
+            m = m.reshape(b * n, d)
         return self.upd(h.reshape(b * n, d), m).reshape(b, n, d)
 
     def forward_team_reference(self, h: Tensor, mask: Tensor, e: Tensor) -> Tensor:

@@ -9,7 +9,7 @@ import csv
 import pytest
 import torch
 
-from policy.actor import DualAttentionActor, NeighbourRound, squash_force
+from policy.actor import DualAttentionActor, NeighbourRound, edge_features, squash_force
 from policy.critic import SetCritic
 from policy.ppo import train
 from policy.presets import make_config
@@ -32,7 +32,8 @@ def test_sparse_neighbour_round_equals_the_dense_one(edge):
     h = torch.randn(40, 5, 16, dtype=torch.double, generator=g, requires_grad=True)
     mask = (torch.rand(40, 5, 5, generator=g) < 0.3) | torch.eye(5, dtype=torch.bool)
     mask[0] = torch.eye(5, dtype=torch.bool)          # a team with no links at all
-    e = torch.randn(40, 5, 5, 3, dtype=torch.double, generator=g)
+    pos = torch.rand(40, 5, 2, dtype=torch.double, generator=g) * 100
+    e = edge_features(pos.unsqueeze(-3) - pos.unsqueeze(-2), 1 / 30)   # as forward_pre builds it: e_ii = 0
     fast, ref = rnd.forward_team(h, mask, e), rnd.forward_team_reference(h, mask, e)
     torch.testing.assert_close(fast, ref, rtol=0, atol=1e-12)
     params = [h] + list(rnd.parameters())
