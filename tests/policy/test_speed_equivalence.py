@@ -67,3 +67,17 @@ def test_first_updates_log_the_reference_losses(tmp_path, monkeypatch):
     for row_a, row_b in zip(a, b):
         for k in LOSSES:
             assert row_a[k] == pytest.approx(row_b[k], rel=1e-4, abs=1e-6), k
+
+
+def test_profile_train_accounts_for_the_whole_run():
+    from policy.profile_train import profile_train
+
+    out = profile_train(3200)                              # one update of preset ours
+    assert out["steps"] == 3200 and out["env_steps_per_s"] > 0
+    parts = {k: v for k, v in out.items() if k.startswith(("rollout/", "update/"))}
+    for k in ("rollout/env: world step", "rollout/env: observation", "rollout/actor forward",
+              "rollout/critic forward", "update/actor forward", "update/critic forward", "update/backward",
+              "update/optimizer step"):
+        assert parts[k] > 0, k
+    assert sum(parts.values()) == pytest.approx(out["rollout_s"] + out["update_s"], abs=0.02)
+    assert torch.Tensor.backward.__module__.startswith("torch")   # the timers are gone afterwards
