@@ -122,11 +122,11 @@ def encode_nodes_xy(dx: Any, dy: Any, dist_m: Any, node_vel_m_s: Any, p: WorldPa
         chan = out.movedim(-1, 0)                                       # [5, B, M, N] view
         vel = gather.scratch("node_vel_tiled", (2,) + shape, dx)
         gather.tile_xy(node_vel_m_s, shape[-2], out=vel)
+        s_pos: Any = inv       # a tensor of per-pair scales under PO, the plain scale under FO
+        s_vel: Any = inv_v
         if po:
             s_pos = torch.mul(mf, inv, out=gather.scratch("sense_inv", shape, dx))
             s_vel = torch.mul(mf, inv_v, out=gather.scratch("sense_inv_v", shape, dx))
-        else:
-            s_pos, s_vel = inv, inv_v
         torch.mul(dx, s_pos, out=chan[0])
         torch.mul(dy, s_pos, out=chan[1])
         torch.mul(vel, s_vel, out=chan[2:4])
