@@ -7,7 +7,7 @@ Usage::
         sim.wait_sim_time(10.0)
         print(sim.truth(0).pos_ned_m, sim.counters(0))
 
-Ports (SPEC section 4): vehicle i (sysid 1 + i) listens on
+Ports (design.md#mavlink-and-processes): vehicle i (sysid 1 + i) listens on
 ``bind_host:(listen_base_port + i)`` and sends to
 ``remote_host:(remote_base_port + i)``; with ``reply_to_sender`` it also
 answers the source of the last datagram that held a valid frame for it

@@ -3,7 +3,7 @@
 Why not pymavlink's ``check_signature``: it stores a frame's timestamp as the stream's newest
 *before* it compares the signature, so one frame with the signed flag, a client's link id and a
 timestamp of 2**48 - 2, whatever its signature, makes every later genuine frame of that stream
-look like a replay: a permanent lockout (issue 10). Here the order is the one the MAVLink signing
+look like a replay: a permanent lockout. Here the order is the one the MAVLink signing
 spec implies: a frame changes signing state only after its signature verifies.
 
 :meth:`Signing.check` takes one raw frame (bytes in, a verdict out, no socket, no clock):

@@ -17,7 +17,7 @@ The split follows PX4's modules, each owning its state and readable alone:
 =====================  ==========================================================================
 
 HEARTBEAT at 1 Hz, PX4 or ArduPilot mode encoding; the other rules are in each module's docstring
-(SPEC section 4).
+(design.md#mavlink-and-processes).
 """
 
 from __future__ import annotations

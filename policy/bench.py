@@ -1,7 +1,7 @@
 """``uavlink bench train``: training env-steps/s at the default torch threads, against 1 and 2 threads.
 
 On a 2-core machine that other work shares, 2 torch threads made 108-251
-env-steps/s against 5,300-6,700 with one thread (issue 12): the OpenMP
+env-steps/s against 5,300-6,700 with one thread: the OpenMP
 workers spin for a core that is not free. This measures it where you are.
 
 Each case is its own ``uavlink train`` process (preset ours, 5x10 RC+PO,
@@ -22,7 +22,7 @@ packages. For each thread count T of --threads (default 1 then) it runs
 reports this / REV: a speed claim checked on a noisy machine, where only a
 ratio of runs made at the same time means anything.
 
-The acceptance (issue 12): the default runs at least 0.8 x as fast as one
+The acceptance: the default runs at least 0.8 x as fast as one
 thread, also with both cores busy. Every case carries the 1-minute load
 average before and after it. Output: a table on stdout, or one JSON object
 with --json (progress on stderr).
@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 TARGET_RATIO = 0.8
-"""default threads / one thread, at least (issue 12)."""
+"""default threads / one thread, at least."""
 
 
 def _loadavg() -> list[float] | None:

@@ -1,4 +1,4 @@
-"""`uavlink train | eval | milp | export` (SPEC section 6).
+"""`uavlink train | eval | milp | export` (design.md#command-line).
 
 ``register(subparsers)`` is called by ``uavlink.cli``. Each handler returns
 an exit code: 0 on success, 2 for a bad argument or an unusable file (with
@@ -299,7 +299,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("checkpoint", nargs="?", default=None, help="training checkpoint (.pt written by uavlink train)")
     p.add_argument("--reference", choices=("greedy", "replanner"), default=None,
                    help="score a reference controller instead of a checkpoint: the greedy Lloyd heuristic or the "
-                        "full-information MILP re-planner (world from --num-uavs/--num-nodes/--comm/--obs, SPEC "
+                        "full-information MILP re-planner (world from --num-uavs/--num-nodes/--comm/--obs, design doc "
                         "defaults otherwise)")
     p.add_argument("--episodes", type=_positive_int, default=50, help="evaluation episodes (seeds 10000, 10001, ...)")
     p.add_argument("--num-uavs", type=_positive_int, default=None, metavar="M",

@@ -51,9 +51,9 @@ class TrainConfig:
     num_nodes: int = 10
     """N, the number of ground nodes in the training world."""
     comm: str = "rc"
-    """'uc' (complete communication graph) or 'rc' (SNR-threshold graph), SPEC section 2."""
+    """'uc' (complete communication graph) or 'rc' (SNR-threshold graph), design.md#channel."""
     obs: str = "po"
-    """'fo' (every node sensed) or 'po' (nodes within r_s), SPEC section 3."""
+    """'fo' (every node sensed) or 'po' (nodes within r_s), design.md#observation-and-messages."""
     seed: int = 1
     """Seed of the run: parameter init, action sampling, minibatch order and the training envs' seeds."""
 
@@ -158,13 +158,13 @@ class TrainConfig:
     """Upper bound of the log std with ``bounded_std`` (std 0.78: about where the entropy of the
     tanh-squashed action peaks, so more noise would only push actions to the box edges)."""
 
-    # --- observation and messages (SPEC 3) --------------------------------------------
+    # --- observation and messages (design.md#observation-and-messages) --------------------------------------------
     uav_entities: bool = True
     """The other UAVs within r_s (all under FO) are entities of the actor's observation, beside the
-    nodes (SPEC 3). Off: the node-only encoding of the first version."""
+    nodes (design.md#observation-and-messages). Off: the node-only encoding of the first version."""
     message_pos: bool = True
     """Messages carry the sender's position; the receiver uses the relative offset as an edge feature
-    of the neighbour attention (SPEC 3). Off: the paper's position-free message."""
+    of the neighbour attention (design.md#observation-and-messages). Off: the paper's position-free message."""
 
     # --- critic ---------------------------------------------------------------------
     critic_hidden: int = 32
@@ -173,7 +173,7 @@ class TrainConfig:
     # --- machinery --------------------------------------------------------------------
     torch_threads: int = 1
     """torch.set_num_threads for the run. 1: on a 2-core machine that other work shares, 2 threads spin
-    and collapsed to 2-5 % of the one-thread speed (issue 12; `uavlink bench train` measures it)."""
+    and collapsed to 2-5 % of the one-thread speed (`uavlink bench train` measures it)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and always at the end)."""
     out_dir: str = "runs"
@@ -256,7 +256,7 @@ class TrainConfig:
         return TRAIN_SEED_BASE + self.seed * 2**32
 
     def world_params(self, **changes: Any) -> WorldParams:
-        """The training world (SPEC defaults for everything but M, N, comm and obs)."""
+        """The training world (design defaults for everything but M, N, comm and obs)."""
         base = dict(num_uavs=self.num_uavs, num_nodes=self.num_nodes, comm=self.comm, obs=self.obs,
                     message_dim=self.d_model)
         base.update(changes)

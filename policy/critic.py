@@ -31,7 +31,7 @@ class SetCritic(nn.Module):
     def __init__(self, hidden: int = 64, pos_scale: float = 50.0 / 12.0,
                  generator: Optional[torch.Generator] = None, per_agent: bool = False) -> None:
         """``pos_scale`` turns a difference of scaled positions into units of r_cov
-        (half the area / r_cov with the SPEC defaults)."""
+        (half the area / r_cov with the design defaults)."""
         super().__init__()
         h = hidden
         self.pos_scale = float(pos_scale)

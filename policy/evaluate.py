@@ -1,4 +1,4 @@
-"""Evaluation on fixed seeds, and the MILP bound on the same episodes (SPEC section 5).
+"""Evaluation on fixed seeds, and the MILP bound on the same episodes (design.md#milp-reference).
 
 ``evaluate(checkpoint, ...)`` runs ``episodes`` episodes (default 50) in one
 batched DroneConnectVectorEnv reset with ``seed=EVAL_SEED_BASE`` (so episode
@@ -283,7 +283,7 @@ def _fly_planner(p: WorldParams, seeds: list[int], cfg: Any, progress: bool) -> 
         return rollout_planner(p, seeds, cfg, progress=lambda _t, _total: bar.update(1))
 
 
-#: The reference controllers that `uavlink eval --reference` scores like a policy (SPEC 5).
+#: The reference controllers that `uavlink eval --reference` scores like a policy (design.md#milp-reference).
 REFERENCES = ("greedy", "replanner")
 
 

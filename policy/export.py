@@ -42,7 +42,7 @@ INTERFACE = {
                  "positions (env metres); J may be 0",
     "head": "head(h0 [A,d], h_K [A,d]) -> force_n float32 [A,2], clipped to [-max_force_n, max_force_n]",
     "loop": "h = encode(...); for k in range(num_rounds): h = aggregate(k, h, neigh_h, neigh_mask); force = head(h0, h)",
-    "features": "uavlink.world.observation.encode_self / encode_nodes / encode_uav_pairs (SPEC section 3)",
+    "features": "uavlink.world.observation.encode_self / encode_nodes / encode_uav_pairs (design.md#observation-and-messages)",
 }
 
 

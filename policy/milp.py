@@ -1,4 +1,4 @@
-"""Static maximum-coverage reference (paper section IV.A, SPEC section 5).
+"""Static maximum-coverage reference (paper section IV.A, design.md#milp-reference).
 
 The paper's "optimization-based static view" places M UAVs so that as much
 node weight as possible lies within ``r_cov`` of some UAV, optionally minus a
@@ -36,7 +36,7 @@ chosen classes; ``policy.milp_models`` holds the two HiGHS models. This module
 is the entry point: the solvers and the bound over snapshots.
 
 Conventions: area ``[0, area_m]^2``, x east, y north, origin at the
-south-west corner (SPEC section 1). A node is covered iff its Euclidean
+south-west corner (design.md#world). A node is covered iff its Euclidean
 distance to a UAV is ``<= r_cov_m`` (a 1e-9 m^2 slack absorbs float noise for
 nodes exactly on the circle).
 """
@@ -91,7 +91,7 @@ class SnapshotBound:
     """Mean optimal coverage over many node snapshots.
 
     Attributes:
-        mean_coverage: mean of ``per_snapshot`` (the SPEC's bound number).
+        mean_coverage: mean of ``per_snapshot`` (the design doc's bound number).
         per_snapshot: optimal coverage per snapshot, shape [T] or [E, T]
             matching the leading dims of the input.
         all_optimal: False if any solve hit the time limit (then that
@@ -153,9 +153,9 @@ def solve(
 
     ``placement`` (alpha == 0 with ``uav_xy0``): "nearest" puts each UAV on the
     chosen class's grid site nearest to it; "centroid" on the centroid of the
-    class's grid sites (the re-planner's rule, SPEC section 5).
+    class's grid sites (the re-planner's rule, design.md#milp-reference).
 
-    alpha == 0 is the pure teleport bound of SPEC section 5: binary x_k per
+    alpha == 0 is the pure teleport bound of design.md#milp-reference: binary x_k per
     reduced column, ``sum x_k <= M``. alpha > 0 is the paper's eq.
     ``mclp_obj``: binary y_ik (UAV i at candidate k, including its own start),
     objective ``sum_j w_j z_j - alpha * sum_i ||p_i - p_i^0||``, with the
@@ -338,7 +338,7 @@ def coverage_bound_over_snapshots(
     time_limit_s: float = 30.0,
     progress: Callable[[int, int], None] | None = None,
 ) -> SnapshotBound:
-    """Mean optimal coverage over node snapshots (SPEC section 5's bound).
+    """Mean optimal coverage over node snapshots (the bound of design.md#milp-reference).
 
     Args:
         node_snapshots: [T, N, 2] or [E, T, N, 2] node positions.

@@ -27,7 +27,7 @@ class ReducedColumns:
             class was dropped (empty or dominated).
         num_before: K, the number of grid sites.
         centroid_xy: float [U, 2], the centroid of each class's grid sites (the
-            re-planner's site: SPEC section 5's centroid rule).
+            re-planner's site: the centroid rule of design.md#milp-reference).
     """
 
     cover: NDArray[np.bool_]
@@ -155,7 +155,7 @@ def place_classes(
     ``placement="centroid"`` each chosen class is placed at the centroid of
     its grid sites instead (assigned by distance to the centroids): many
     cells share a column, and the middle of their region keeps the covered
-    set covered longest while the nodes move (SPEC section 5).
+    set covered longest while the nodes move (design.md#milp-reference).
     """
     if placement == "centroid" and uav_xy0 is not None:
         out = uav_xy0.copy()

@@ -1,7 +1,7 @@
 """The static max-coverage instance, validated once, and its geometry (the candidate grid and the
 site-by-node coverage matrix). Pure: numpy in, frozen dataclasses out.
 
-Conventions: area ``[0, area_m]^2``, x east, y north, origin at the south-west corner (SPEC section 1).
+Conventions: area ``[0, area_m]^2``, x east, y north, origin at the south-west corner (design.md#world).
 A node is covered iff its Euclidean distance to a UAV is ``<= r_cov_m`` (a 1e-9 m^2 slack absorbs float
 noise for nodes exactly on the circle).
 """
@@ -35,7 +35,7 @@ class MilpResult:
         covered: bool [N], node j covered by the returned placement.
         num_covered: number of covered nodes (unweighted count).
         coverage: covered weight / total weight (= num_covered / N when
-            unweighted). This is the quantity the SPEC's tables report.
+            unweighted). This is the quantity the design doc's tables report.
         objective: ``sum_j w_j z_j - alpha * sum_i ||p_i - p_i^0||`` of the
             returned placement (the penalty term is 0 when alpha == 0).
         sites_xy: float [M, 2], position per UAV. With alpha == 0 the

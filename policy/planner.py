@@ -1,4 +1,4 @@
-"""The full-information MILP re-planner of SPEC section 5.
+"""The full-information MILP re-planner of design.md#milp-reference.
 
 A centralized oracle, not a learned policy: every ``replan_every`` steps it
 solves the static max-coverage MILP on the true node positions, places each
@@ -24,7 +24,7 @@ from .milp import solve_max_coverage
 @dataclass(frozen=True)
 class PlannerConfig:
     replan_every: int = 1
-    """Steps between MILP solves (1 = every step, as in SPEC section 5)."""
+    """Steps between MILP solves (1 = every step, as in design.md#milp-reference)."""
     spacing_m: float = 2.0
     """Candidate grid spacing of the MILP."""
     brake_margin: float = 1.0
@@ -34,7 +34,7 @@ class PlannerConfig:
     value keeps the plan from jumping between equally good site sets."""
     placement: str = "centroid"
     """Where a chosen coverage column puts its UAV: "centroid" of the grid cells that share the column
-    (SPEC section 5), or "nearest" of those cells to the UAV (the first version)."""
+    (design.md#milp-reference), or "nearest" of those cells to the UAV (the first version)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.replan_every, int) or self.replan_every < 1:

@@ -1,4 +1,4 @@
-"""A non-editable install ships what the default launch needs (issue 12): the wheel holds the bundled
+"""A non-editable install ships what the default launch needs: the wheel holds the bundled
 missions and the committed actor inside the uavlink package, no top-level ``missions`` package, and
 the mission's relative checkpoint path resolves inside the installed package."""
 import shutil

@@ -1,4 +1,4 @@
-"""``uavlink bench env``: DroneConnect throughput, with VMAS alongside (SPEC section 8).
+"""``uavlink bench env``: DroneConnect throughput, with VMAS alongside (design.md#targets).
 
 Measures agent-steps/s (envs x UAVs x steps per second) of one world step
 plus the observation encoding, for M=5 N=10 RC+PO and random actions:
@@ -34,7 +34,7 @@ from uavlink.world import WorldParams, initial_state, observe, step
 DEFAULT_BATCHES = (1, 64, 1024, 4096)
 NUM_UAVS, NUM_NODES = 5, 10
 VMAS_AGENTS = 4
-TARGET_BATCHED = 6.0e6   # agent-steps/s at 4096 envs (SPEC section 8)
+TARGET_BATCHED = 6.0e6   # agent-steps/s at 4096 envs (design.md#targets)
 TARGET_SINGLE = 2.0e4    # agent-steps/s for one env
 
 
@@ -47,8 +47,8 @@ def bench_subparsers(sub: Any) -> Any:
     """The sub-commands of ``uavlink bench`` (made on first use), so other modules add theirs."""
     bench = sub.choices.get("bench")
     if bench is None:
-        bench = sub.add_parser("bench", help="benchmarks (SPEC section 8): env, train, flight",
-                               description="Benchmarks (SPEC section 8), never timed tests: bench env (env "
+        bench = sub.add_parser("bench", help="benchmarks (design.md#targets): env, train, flight",
+                               description="Benchmarks (design.md#targets), never timed tests: bench env (env "
                                            "throughput), bench train (training env-steps/s by torch threads), "
                                            "bench flight (vehicles + agents in real time). Each prints a table, "
                                            "or one JSON object with --json.")
@@ -274,6 +274,6 @@ def _table(result: dict[str, Any]) -> str:
     if not result["vmas_available"]:
         lines.append("(vmas not installed: pip install 'uavlink[bench]' for the VMAS rows)")
     t = result["targets"]
-    lines.append(f"targets (SPEC 8): >= {t['batched_4096_agent_steps_per_s']:,.0f} agent-steps/s at 4096 envs, "
+    lines.append(f"targets (design.md#targets): >= {t['batched_4096_agent_steps_per_s']:,.0f} agent-steps/s at 4096 envs, "
                  f">= {t['single_agent_steps_per_s']:,.0f} for one env")
     return "\n".join(lines)

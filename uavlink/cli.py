@@ -1,4 +1,4 @@
-"""The ``uavlink`` command line (SPEC section 6).
+"""The ``uavlink`` command line (design.md#command-line).
 
 Each subcommand lives in the module that owns the work and registers
 itself through a ``register(subparsers)`` function; this file only wires
@@ -36,7 +36,7 @@ SUBCOMMAND_MODULES = (
 # command -> (the modules whose register() adds it or its sub-commands, its help line), in help order.
 COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
     "bench": (("uavlink.bench", "policy.bench", "uavlink.clibench", "uavlink.flight.cli"),
-              "benchmarks (SPEC section 8): env, train, flight"),
+              "benchmarks (design.md#targets): env, train, flight"),
     "animate": (("uavlink.animate",),
                 "a GIF of a trained checkpoint in the env, of a flown run (RUN_DIR), or of a built-in policy"),
     "train": (("policy.cli",), "train a policy with CTDE PPO"),

@@ -1,4 +1,4 @@
-"""Issue 10: the signing lockout (a frame changes signing state only after its signature verifies),
+"""The signing lockout (a frame changes signing state only after its signature verifies),
 replays, and the reply address (only a peer that sent a valid frame gets telemetry)."""
 
 import socket
@@ -15,7 +15,7 @@ CLIENT = (245, 190)   # apsim_helpers.Link's sysid / compid; its link id is 0
 
 
 def poison_heartbeat(sysid=CLIENT[0], compid=CLIENT[1], link_id=0, timestamp=2 ** 48 - 2):
-    """The frame of issue 10: a HEARTBEAT that claims the client's signing stream (link id, system,
+    """The lockout frame: a HEARTBEAT that claims the client's signing stream (link id, system,
     component) with timestamp 2^48 - 2, carrying no valid signature (here: zeros)."""
     enc = M.MAVLink(None, sysid, compid)
     enc.signing.secret_key = bytes(32)          # any key: the signature is overwritten below

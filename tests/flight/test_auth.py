@@ -1,4 +1,4 @@
-"""Authentication of everything an agent or the radio receives (issue 10): forged control messages,
+"""Authentication of everything an agent or the radio receives: forged control messages,
 relayed (SNR-bypassing) mesh datagrams, spoofed radio input, uncounted garbage, and missing keys."""
 import json
 import os

@@ -1,4 +1,4 @@
-"""Batched actor calls (issue 11): the decision an agent gets from a shared call is, bit for bit, the one
+"""Batched actor calls: the decision an agent gets from a shared call is, bit for bit, the one
 it makes alone, whoever else shares the call; and the async batcher hands each agent its own row."""
 import asyncio
 

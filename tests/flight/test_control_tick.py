@@ -1,4 +1,4 @@
-"""The binary tick of the control channel (issue 11): the agent gets exactly the inputs a JSON tick
+"""The binary tick of the control channel: the agent gets exactly the inputs a JSON tick
 gave it, and a malformed binary tick is a counted decode error, never a crash."""
 import json
 

@@ -1,4 +1,4 @@
-"""`uavlink fuzz` (issue 10): a tiny version of the hostile-input run in the default tests (the full
+"""`uavlink fuzz`: a tiny version of the hostile-input run in the default tests (the full
 100,000-frame run is `uavlink fuzz`, or `pytest -m fuzz`), and its inputs checked alone."""
 import os
 import random

@@ -1,4 +1,4 @@
-"""Issue 12 on the flight side: one-line errors with rc 2 (no traceback), missions by name, --force,
+"""The first hour on the flight side: one-line errors with rc 2 (no traceback), missions by name, --force,
 the port clash, replay of a missing or half-written run, help text, the progress line."""
 import os
 import socket

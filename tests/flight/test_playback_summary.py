@@ -1,4 +1,4 @@
-"""Seeing a run (issue 12): `uavlink animate RUN_DIR` and `animate CHECKPOINT` write GIFs, and the
+"""Seeing a run: `uavlink animate RUN_DIR` and `animate CHECKPOINT` write GIFs, and the
 summary figure has the map plus coverage over time (flight against env, failsafes and events marked).
 The run directory here is written by hand (the real flights are in test_flight_traces.py)."""
 import json

@@ -1,4 +1,4 @@
-"""The CI swarm (issue 11): missions/swarm_20.toml in lockstep with the committed actor, agents several
+"""The CI swarm: missions/swarm_20.toml in lockstep with the committed actor, agents several
 to a process with their actor calls batched. Checked from the traces: coverage against the env
 reference, offboard on every vehicle, and every batched decision equal to its per-agent replay."""
 import json

@@ -1,5 +1,5 @@
 """The flight-stack world's sensing feed: each agent's tick holds the nodes and the other UAVs it senses
-(SPEC 3: within r_s under PO, all under FO; never itself, never a vehicle that is down), from true states."""
+(design.md#observation-and-messages: within r_s under PO, all under FO; never itself, never a vehicle that is down), from true states."""
 import dataclasses
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Tests for policy.milp, the static max-coverage reference (SPEC section 5)."""
+"""Tests for policy.milp, the static max-coverage reference (design.md#milp-reference)."""
 
 from __future__ import annotations
 
@@ -343,7 +343,7 @@ def test_bad_inputs_other_entry_points() -> None:
 
 
 # --------------------------------------------------------------------------
-# Snapshot bound and SPEC section 5's table
+# Snapshot bound and design.md#milp-reference: table
 # --------------------------------------------------------------------------
 
 
@@ -372,7 +372,7 @@ def test_snapshot_bound_alpha_with_per_snapshot_starts() -> None:
     assert np.all(b.per_snapshot <= b0.per_snapshot + 1e-12)
 
 
-# SPEC section 5: uniform static nodes, optimal coverage on a 2 m grid.
+# design.md#milp-reference: uniform static nodes, optimal coverage on a 2 m grid.
 _SPEC_TABLE = {
     (3, 6, 10.0): 0.69,
     (3, 6, 12.0): 0.75,

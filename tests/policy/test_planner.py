@@ -73,7 +73,7 @@ def test_milp_cli_reports_the_planner_on_the_eval_episodes(capsys, tmp_path):
 
 
 def test_planner_site_choice_is_the_centroid_rule():
-    """SPEC 5: each chosen coverage column is placed at the centroid of every grid cell that covers exactly
+    """design.md#milp-reference: each chosen coverage column is placed at the centroid of every grid cell that covers exactly
     that node set, computed here independently from the grid and the coverage discs."""
     from policy.milp import solve_max_coverage
 

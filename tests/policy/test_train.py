@@ -197,7 +197,7 @@ def test_every_preset_trains_one_update(preset, tmp_path):
     if preset in ("nocomm", "mappo", "central"):
         assert ev["comm_bytes_per_step"] == 0.0
     else:
-        # h and the position (SPEC 3)
+        # h and the position (design.md#observation-and-messages)
         assert ev["comm_bytes_per_step"] == pytest.approx((4 * 64 + 8) * ev["mean_degree"] * 2)
     assert 0.0 <= ev["coverage_mean"] <= 1.0
 

@@ -1,4 +1,4 @@
-"""Issue 12 on the training side: thread defaults, `bench train`, whole updates, Ctrl-C, checkpoint kinds."""
+"""The first hour on the training side: thread defaults, `bench train`, whole updates, Ctrl-C, checkpoint kinds."""
 import json
 import signal
 import subprocess

@@ -1,4 +1,4 @@
-"""The 60 GHz channel (SPEC section 2) against values worked out by hand."""
+"""The 60 GHz channel (design.md#channel) against values worked out by hand."""
 import math
 
 import numpy as np
@@ -8,7 +8,7 @@ import torch
 from uavlink.world import ChannelParams, WorldParams, comm_graph, initial_state
 from uavlink.world.channel import adjacency, pair_shadowing_db, shadowing_db, snr_db
 
-# The SPEC constants, written out again here so the test does not trust params.py.
+# The design constants, written out again here so the test does not trust params.py.
 F_C_HZ = 60.48e9
 C_M_S = 299_792_458.0
 N_CI = 2.25

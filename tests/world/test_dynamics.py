@@ -1,4 +1,4 @@
-"""UAV point-mass dynamics (walls, speed and force clipping) and node mobility (SPEC section 1)."""
+"""UAV point-mass dynamics (walls, speed and force clipping) and node mobility (design.md#world)."""
 import numpy as np
 import pytest
 

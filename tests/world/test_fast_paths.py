@@ -1,4 +1,4 @@
-"""The batched CPU fast paths (issue 11, env throughput) against the plain paths.
+"""The batched CPU fast paths (env throughput) against the plain paths.
 
 ``test_perf_equivalence.py`` checks the core against a loop reference and
 the matmul gathers against plain broadcasting for the node features; this

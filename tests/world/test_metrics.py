@@ -1,4 +1,4 @@
-"""Coverage, reward and overlap (paper eq. 1 and SPEC section 1) on hand-built states."""
+"""Coverage, reward and overlap (paper eq. 1 and design.md#world) on hand-built states."""
 import math
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Observation encoding (SPEC section 3): the PO mask at exactly r_s, feature values, masks."""
+"""Observation encoding (design.md#observation-and-messages): the PO mask at exactly r_s, feature values, masks."""
 import numpy as np
 import pytest
 

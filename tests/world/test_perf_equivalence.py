@@ -1,7 +1,7 @@
 """The optimised world core equals a straightforward reference.
 
 The reference below recomputes every quantity of a state with plain
-python/numpy loops over envs, UAVs and nodes (SPEC sections 1-3), so a
+python/numpy loops over envs, UAVs and nodes (the world, channel and observation of docs/explanation/design.md), so a
 fast-path trick (uint32 hashing, matmul gathers, float masks, pair-space
 channel) that changed a value shows up here. Also: numpy == torch, the
 fast torch path == the plain broadcast path, and the benchmark's JSON.

@@ -45,7 +45,7 @@ class DroneConnectEnv(gymnasium.Env):
     """DroneConnect: M UAV relays reposition to cover N mobile ground nodes.
 
     The world of the DroneConnect paper (section V) with the values of
-    SPEC sections 1-3: a 100 m x 100 m area (x east, y north, origin at the
+    docs/explanation/design.md (world, channel, observation): a 100 m x 100 m area (x east, y north, origin at the
     south-west corner), point-mass UAVs driven by forces, random-waypoint
     ground nodes, and a 60 GHz UAV-to-UAV channel whose SNR-threshold
     graph is the communication mask under restricted communication (RC).
@@ -76,7 +76,7 @@ class DroneConnectEnv(gymnasium.Env):
     | "uavs"      | (M, M, 5)   | float32 | y_ik = [(p_kx - p_ix)/r_s, (p_ky - p_iy)/r_s, (v_kx - v_ix)/(2 v_max), (v_ky - v_iy)/(2 v_max), abs(p_k - p_i)/r_s] |
     | "uav_mask"  | (M, M)      | int8    | 1 where UAV i senses UAV k != i: every other UAV under FO, abs(p_k - p_i) <= r_s under PO |
     | "comm_mask" | (M, M)      | int8    | 1 where i and j can exchange messages: SNR_ij >= tau under RC, every pair under UC; 0 on the diagonal |
-    | "pos"       | (M, 2)      | float32 | p_i in m (x east, y north): what UAV i puts in its messages (SPEC 3) |
+    | "pos"       | (M, 2)      | float32 | p_i in m (x east, y north): what UAV i puts in its messages (design.md#observation-and-messages) |
 
     Positions p, u are in m, velocities in m/s; A = area (100 m), v_max =
     10 m/s, v_node_max = 2 m/s, r_s = sensing radius (30 m). Under PO the
@@ -112,7 +112,7 @@ class DroneConnectEnv(gymnasium.Env):
     (covered nodes within r_cov of more than one UAV / covered nodes),
     ``mean_distance_m`` (mean_j d_j), ``covered`` (bool [N]),
     ``num_links`` (undirected edges of the comm graph), ``bytes_per_step``
-    (4 * message_dim * directed edges, SPEC section 3), ``step``, ``seed``,
+    (4 * message_dim * directed edges, design.md#observation-and-messages), ``step``, ``seed``,
     ``episode`` and ``scenario_key``.
 
     ## Arguments
@@ -130,7 +130,7 @@ class DroneConnectEnv(gymnasium.Env):
 
     ## Version History
 
-    * v0: initial version (SPEC sections 1-3).
+    * v0: initial version.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}

@@ -1,7 +1,7 @@
 """Observation and action spaces of DroneConnect, built once from a WorldParams.
 
 The observation features are the ones ``uavlink.world.observation`` encodes
-(SPEC section 3). The Box bounds are the exact bounds of those features
+(design.md#observation-and-messages). The Box bounds are the exact bounds of those features
 widened by a relative margin of ``BOUND_MARGIN`` so that float32 rounding
 (for example a velocity clipped to exactly v_max) can never leave the box.
 """

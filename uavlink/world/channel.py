@@ -1,4 +1,4 @@
-"""The 60 GHz UAV-to-UAV channel (paper eqs. snr_polese .. shadow_polese, SPEC section 2).
+"""The 60 GHz UAV-to-UAV channel (paper eqs. snr_polese .. shadow_polese, design.md#channel).
 
 Pure functions over arrays with leading batch dimensions. The shadowing
 draw of a pair (i, j) at a step is a counter-based function of

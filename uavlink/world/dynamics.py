@@ -1,4 +1,4 @@
-"""UAV point-mass dynamics and ground-node random-waypoint mobility (SPEC section 1).
+"""UAV point-mass dynamics and ground-node random-waypoint mobility (design.md#world).
 
 ``velocity_setpoint`` is the one function that turns a force into the next
 velocity; the env integrates it and the flight stack sends it as a MAVLink

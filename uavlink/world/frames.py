@@ -1,4 +1,4 @@
-"""Env coordinates <-> local NED, written once (SPEC section 4, "Frames").
+"""Env coordinates <-> local NED, written once (design.md#links-and-frames).
 
 Env: x east, y north, origin at the south-west corner of the area, UAVs at
 an altitude above ground. NED: origin at the centre of the area,

@@ -1,4 +1,4 @@
-"""Observation encoding (SPEC section 3), written once for the env and the flight stack.
+"""Observation encoding (design.md#observation-and-messages), written once for the env and the flight stack.
 
 Per UAV i:
   self features  S_i  = [p_x, p_y, v_x, v_y], scaled to about [-1, 1]
@@ -8,7 +8,7 @@ Per UAV i:
                  one slot per UAV k (the own slot i is always masked)
   UAV mask       1 where UAV k != i is sensed (every other UAV under FO, within r_s under PO)
   comm mask      the channel adjacency (no self-loop; the policy adds it)
-  position       the UAV's own position in env metres (what it puts in its messages, SPEC 3)
+  position       the UAV's own position in env metres (what it puts in its messages, design.md#observation-and-messages)
 Masked node and UAV slots are zeroed, so padding never leaks information.
 """
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Typed, validated parameters of the DroneConnect world.
 
-Every number of SPEC sections 1-3 is a field here with the SPEC default, so
-the env, the trainer and the flight stack read one object and cannot drift.
+Every number of the world, channel and observation sections of docs/explanation/design.md is a field
+here with its design default, so the env, the trainer and the flight stack read one object and cannot
+drift.
 A bad value raises ``ValueError`` naming the field, at construction time.
 """
 from __future__ import annotations
@@ -32,7 +33,7 @@ def _finite(obj: Any, *names: str) -> None:
 
 @dataclass(frozen=True)
 class ChannelParams:
-    """The 60 GHz UAV-to-UAV channel of the paper (Polese et al.), SPEC section 2."""
+    """The 60 GHz UAV-to-UAV channel of the paper (Polese et al.), design.md#channel."""
 
     carrier_hz: float = 60.48e9
     """f_c, carrier frequency."""
@@ -65,12 +66,12 @@ class ChannelParams:
 
     @property
     def noise_dbm(self) -> float:
-        """P_n = -174 dBm/Hz + 10 log10(B) + NF (SPEC: -70.66 dBm)."""
+        """P_n = -174 dBm/Hz + 10 log10(B) + NF (design.md: -70.66 dBm)."""
         return -174.0 + 10.0 * math.log10(self.bandwidth_hz) + self.noise_figure_db
 
     @property
     def fspl_ref_db(self) -> float:
-        """PL_FS,d0(f_c) = 20 log10(4 pi f_c d0 / c) (SPEC: 68.08 dB)."""
+        """PL_FS,d0(f_c) = 20 log10(4 pi f_c d0 / c) (design.md: 68.08 dB)."""
         return 20.0 * math.log10(4.0 * math.pi * self.carrier_hz * self.ref_distance_m / self.speed_of_light_m_s)
 
     @property
@@ -86,7 +87,7 @@ class ChannelParams:
 
 @dataclass(frozen=True)
 class WorldParams:
-    """DroneConnect world, SPEC section 1 and 3. Units are in the names."""
+    """DroneConnect world, design.md#world and #observation-and-messages. Units are in the names."""
 
     num_uavs: int = 5
     num_nodes: int = 10
@@ -135,7 +136,7 @@ class WorldParams:
     # Derived quantities live here, in one place.
     @property
     def bytes_per_message(self) -> int:
-        """A float32 embedding of message_dim values (SPEC: 64 * 4 bytes)."""
+        """A float32 embedding of message_dim values (design.md: 64 * 4 bytes)."""
         return 4 * self.message_dim
 
     def replace(self, **changes: Any) -> WorldParams:

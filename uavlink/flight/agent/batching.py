@@ -1,4 +1,4 @@
-"""One actor call for the co-hosted agents whose inputs are ready (issue 11: computation sharing).
+"""One actor call for the co-hosted agents whose inputs are ready (computation sharing).
 
 An agent process runs several agents on one asyncio loop. Each agent still decides from what it
 received alone: it hands its own rows to :class:`ActorBatcher` and awaits its own result. The batcher

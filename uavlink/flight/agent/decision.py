@@ -14,7 +14,7 @@ The exported TorchScript actor is used exactly as::
     force = m.head(h0, h)
 
 A message's payload is float32: the sender's h (d values) followed, for an actor with ``message_pos``,
-by the sender's own position (x, y in env metres, from its own telemetry; SPEC 3). Actor files of the
+by the sender's own position (x, y in env metres, from its own telemetry; design.md#observation-and-messages). Actor files of the
 first version (no ``actor_api`` attribute) take the node-only encode and the position-free aggregate.
 """
 from __future__ import annotations

@@ -2,7 +2,7 @@
 traces), with the vehicle side through MAVSDK-Python 4.x instead of our pymavlink link.
 
 Real time only: MAVSDK's timers (command retries, its own setpoint resend, the 3 s offboard check)
-run on the wall clock, so the sim must run at speed-up 1 (SPEC section 4). Each agent has its own
+run on the wall clock, so the sim must run at speed-up 1 (design.md#mavlink-and-processes). Each agent has its own
 ``Mavsdk`` instance and connection (``udpin://HOST:PORT``, the same port as the pymavlink link).
 
 What differs from the pymavlink backend:

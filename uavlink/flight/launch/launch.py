@@ -5,7 +5,7 @@ Three steps, one module each:
 1. **plan** (:mod:`~uavlink.flight.launch.plan`): check the options, the mission and the actor, write the
    run's mission.toml (from the mission's dataclass) and run.json with the run plan the children read;
 2. **supervise** (:mod:`~uavlink.flight.launch.supervise`): start each process as a
-   :class:`~uavlink.flight.launch.runner.Runner` (its command, its log file in DIR/logs/, its own session,
+   :class:`~uavlink.flight.launch.runner.Runner` (its command, its log file in DIR/logs/, its own process group,
    so a terminal Ctrl-C reaches only the launcher, which then lands the vehicles in order), follow them;
 3. **finish** (:mod:`~uavlink.flight.launch.finish`): check what they left, summarise, set the exit code.
 

@@ -1,6 +1,6 @@
 """Each child process of a launch as an object (PX4 mavsdk_tests process_helper style).
 
-A :class:`Runner` owns its command and its log file in RUN_DIR/logs/, starts in its own session (so a
+A :class:`Runner` owns its command and its log file in RUN_DIR/logs/, starts in its own process group (so a
 terminal Ctrl-C reaches only the launcher, which then lands the vehicles in order), gets its keys on
 an inherited pipe (``--key-fd``), and is terminated, waited for and killed at exit.
 """

@@ -1,4 +1,4 @@
-"""Build a run's summary.json and summary.png from its trace files (SPEC section 7)."""
+"""Build a run's summary.json and summary.png from its trace files (design.md#run-output)."""
 from __future__ import annotations
 
 import json
@@ -67,7 +67,7 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
     deg = [edges.get(str(k), 0) / p.num_uavs for k in range(steps)] if steps else []
     delivered = radio.get("delivered", 0)
     mission_steps = max(world.get("steps", 0), 1)
-    # SPEC 3: the payload size (h, plus 8 bytes of position for an actor that sends it) per delivered message
+    # design.md#observation-and-messages: the payload size (h, plus 8 bytes of position for an actor that sends it) per delivered message
     msg_bytes = 4 * actor.payload_dim if actor is not None else p.bytes_per_message
     s: dict[str, Any] = {
         "mission": mission.name, "seed": mission.seed, "num_uavs": p.num_uavs, "num_nodes": p.num_nodes,

@@ -1,4 +1,4 @@
-"""``uavlink bench flight``: the flight stack's benchmarks (SPEC section 8; never a timed test).
+"""``uavlink bench flight``: the flight stack's benchmarks (design.md#targets; never a timed test).
 
 (a) **Real time.** For each count M in ``--counts``: one host process (M autopilot_sim vehicles at
     speed-up 1, the world and the radio) and M agents, ``--agents-per-process`` of them per process
