@@ -50,9 +50,17 @@ FAKE_TREE = {
     "uavlink/env/gym_env.py": "import uavlink.world.core\n",
     "policy/__init__.py": "",
     "policy/evaluate.py": "import uavlink.env.gym_env\n",
+    "policy/actor_file.py": "import uavlink.env.gym_env\n",
     "uavlink/flight/__init__.py": "",
-    "uavlink/flight/agent.py": "import policy.evaluate\nimport autopilot_sim.vehicle\n",
-    "uavlink/animate.py": "import policy.evaluate\nimport uavlink.flight.agent\n",
+    "uavlink/flight/mission/__init__.py": "",
+    "uavlink/flight/protocol/__init__.py": "import uavlink.flight.mission\n",
+    "uavlink/flight/host/__init__.py": "import uavlink.flight.protocol\nimport autopilot_sim.vehicle\n",
+    "uavlink/flight/agent/__init__.py": "",
+    "uavlink/flight/agent/decision.py": "import policy.actor_file\nimport uavlink.flight.protocol\n",
+    "uavlink/flight/runs/__init__.py": "import uavlink.flight.agent.decision\n",
+    "uavlink/flight/launch/__init__.py": "import uavlink.flight.runs\n",
+    "uavlink/flight/tools/__init__.py": "import uavlink.flight.launch\nimport uavlink.flight.host\n",
+    "uavlink/animate.py": "import policy.evaluate\nimport uavlink.flight.runs\n",
     "uavlink/cli.py": "",
     "uavlink/clibench.py": "",
     "autopilot_sim/__init__.py": "",
@@ -84,10 +92,15 @@ def test_the_contracts_keep_a_tree_that_imports_downwards(tmp_path: Path) -> Non
     ("policy/ppo.py", "import uavlink.cli\n", "floors"),
     ("policy/ppo.py", "import autopilot_sim.vehicle\n", "the world, the envs and the policy code"),
     ("uavlink/world/params.py", "import gymnasium\n", "the world core is pure maths"),
+    # inside the flight stack: the host and the agents are siblings; the protocol sits below both
+    ("uavlink/flight/host/radio.py", "import uavlink.flight.agent.decision\n", "flight floors"),
+    ("uavlink/flight/protocol/ports.py", "import uavlink.flight.launch\n", "flight floors"),
+    # the flight stack rebuilds the exported actor and uses nothing else of the policy code
+    ("uavlink/flight/tools/bench.py", "import policy.evaluate\n", "flight takes of policy only"),
 ])
 def test_the_contracts_break_on_an_upward_import(tmp_path: Path, rel: str, text: str, contract: str) -> None:
     extra = {rel: text, "uavlink/helper.py": "import policy.evaluate\n"}
     proc = lint(tmp_path, _write_tree(tmp_path, extra))
     assert proc.returncode != 0, proc.stdout
-    broken = [line for line in proc.stdout.splitlines() if line.rstrip().endswith("BROKEN")]
+    broken = [line for line in proc.stdout.splitlines() if line.rstrip().endswith("BROKEN") or " BROKEN (" in line]
     assert any(line.startswith(contract) for line in broken), proc.stdout

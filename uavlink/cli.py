@@ -44,7 +44,7 @@ COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
     "milp": (("policy.cli",), "MILP / greedy coverage bound on the evaluation episodes"),
     "plot-curves": (("policy.cli",), "learning curves (PNG) from progress CSVs"),
     "table": (("policy.cli",), "results table (mean +- std over training seeds) from eval JSONs"),
-    "export": (("policy.cli",), "TorchScript export of the decentralized actor"),
+    "export": (("policy.cli",), "write the decentralized actor as a weights-only file (data, no code) for the flight stack"),
     "sweep": (("policy.sweep",), "a grid of train + eval trials (Ray when installed, else in-process)"),
     "launch": (("uavlink.flight.cli",), "fly a mission: autopilot_sim vehicles, world, radio and N agents"),
     "missions": (("uavlink.flight.cli",), "list the bundled missions, a line each (launch takes a name or a path)"),
