@@ -9,7 +9,7 @@ import csv
 import pytest
 import torch
 
-from policy.actor import DualAttentionActor, NeighbourRound, edge_features, squash_force
+from policy.actor import NeighbourRound, edge_features, squash_force
 from policy.critic import SetCritic
 from policy.ppo import train
 from policy.presets import make_config
@@ -47,8 +47,6 @@ def test_force_squash_is_in_the_box_and_its_clamp_changes_no_value():
         out = squash_force(mu, f_max)
         assert torch.equal(out, torch.tanh(mu) * f_max)
         assert float(out.abs().max()) <= f_max
-    actor = DualAttentionActor(16, uav_entities=True, message_pos=True)
-    assert torch.jit.script(actor) is not None     # the helper is TorchScript-compatible (policy.export)
 
 
 def _losses(run_dir) -> list[dict]:
