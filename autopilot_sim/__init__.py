@@ -21,5 +21,15 @@ from .server import AutopilotSim
 from .tlog import TlogWriter
 from .vehicle import Counters, Vehicle, VehicleTruth, geodetic_to_ned, ned_to_geodetic
 
-__all__ = ["AutopilotSim", "SimConfig", "VehicleConfig", "PARAM_SPECS", "Vehicle", "VehicleTruth", "Counters",
-           "TlogWriter", "ned_to_geodetic", "geodetic_to_ned"]
+__all__ = [
+    "AutopilotSim",
+    "SimConfig",
+    "VehicleConfig",
+    "PARAM_SPECS",
+    "Vehicle",
+    "VehicleTruth",
+    "Counters",
+    "TlogWriter",
+    "ned_to_geodetic",
+    "geodetic_to_ned",
+]

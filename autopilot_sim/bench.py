@@ -73,8 +73,10 @@ def _open(sim: AutopilotSim, port_base: int) -> None:
     try:
         sim.open()
     except OSError as e:
-        raise BenchPortError(f"{e.strerror or e}; pass --port-base P to move every benchmark port "
-                             f"(it uses P..P+{3000 + MAX_COUNT - 1}; now P = {port_base})") from None
+        raise BenchPortError(
+            f"{e.strerror or e}; pass --port-base P to move every benchmark port "
+            f"(it uses P..P+{3000 + MAX_COUNT - 1}; now P = {port_base})"
+        ) from None
 
 
 def _take_off_all(sim: AutopilotSim) -> None:
@@ -82,21 +84,21 @@ def _take_off_all(sim: AutopilotSim) -> None:
     enc = mavlink.MAVLink(None, 245, 190)
     nan = float("nan")
     for v in sim.vehicles:
-        v.handle(enc.command_long_encode(v.sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
-                 0.0)
-        v.handle(enc.command_long_encode(v.sysid, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, nan, 0, 0, nan, nan, nan, nan),
-                 0.0)
+        v.handle(enc.command_long_encode(v.sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0), 0.0)
+        v.handle(
+            enc.command_long_encode(v.sysid, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, nan, 0, 0, nan, nan, nan, nan), 0.0
+        )
         if not v.armed:
             raise RuntimeError(f"bench: vehicle {v.index} did not arm")
         v.take_output()
 
 
-def bench_realtime(count: int, seconds: float = 5.0, port_base: int = DEFAULT_PORT_BASE,
-                   flying: bool = True, first_index: int = 0) -> dict:
+def bench_realtime(
+    count: int, seconds: float = 5.0, port_base: int = DEFAULT_PORT_BASE, flying: bool = True, first_index: int = 0
+) -> dict:
     """One real-time run of ``count`` vehicles in this process (see the module docstring); ``first_index``:
     this process holds vehicles first_index .. first_index + count - 1 of a larger swarm."""
-    cfg = SimConfig(count=count, first_index=first_index, listen_base_port=port_base + 1000,
-                    remote_base_port=port_base)
+    cfg = SimConfig(count=count, first_index=first_index, listen_base_port=port_base + 1000, remote_base_port=port_base)
     load0 = _load_1m()
     rss0 = _rss_bytes()
     sim = AutopilotSim(cfg)
@@ -115,29 +117,42 @@ def bench_realtime(count: int, seconds: float = 5.0, port_base: int = DEFAULT_PO
     tx = sum(v.counters.tx_messages for v in sim.vehicles)
     airborne = sum(1 for v in sim.vehicles if v.armed and not v.state.on_ground)
     return {
-        "vehicles": count, "flying": airborne, "wall_s": round(w1 - w0, 3), "sim_s": round(sim.sim_time_s, 3),
-        "ticks": st.ticks, "overruns": st.overruns, "overrun_pct": round(100.0 * st.overruns / max(1, st.ticks), 2),
+        "vehicles": count,
+        "flying": airborne,
+        "wall_s": round(w1 - w0, 3),
+        "sim_s": round(sim.sim_time_s, 3),
+        "ticks": st.ticks,
+        "overruns": st.overruns,
+        "overrun_pct": round(100.0 * st.overruns / max(1, st.ticks), 2),
         "p99_lateness_ms": round(st.percentile_lateness_s(0.99) * 1e3, 2),
         "max_lateness_ms": round(st.max_lateness_s * 1e3, 2),
         "cpu_s_per_wall_s": round((cpu1 - cpu0) / (w1 - w0), 3),
         "cpu_ms_per_vehicle_per_s": round((cpu1 - cpu0) / (w1 - w0) / count * 1e3, 3),
         "rss_kib_per_vehicle": round((rss1 - rss0) / 1024 / count, 1),
         "msgs_per_s": round(tx / (w1 - w0)),
-        "load_1m_before": load0, "load_1m_after": _load_1m(),
+        "load_1m_before": load0,
+        "load_1m_after": _load_1m(),
         "real_time": st.overruns < 0.01 * max(1, st.ticks),
     }
 
 
 def bench_lockstep(count: int = 5, sim_seconds: float = 30.0, port_base: int = DEFAULT_PORT_BASE) -> dict:
-    cfg = SimConfig(count=count, lockstep=True, listen_base_port=port_base + 3000, remote_base_port=port_base + 2000,
-                    lockstep_guard_s=2.0, epoch_unix_s=1.7e9)
+    cfg = SimConfig(
+        count=count,
+        lockstep=True,
+        listen_base_port=port_base + 3000,
+        remote_base_port=port_base + 2000,
+        lockstep_guard_s=2.0,
+        epoch_unix_s=1.7e9,
+    )
     sim = AutopilotSim(cfg)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     encs = [mavlink.MAVLink(None, 245, 190) for _ in range(count)]
     frames: list[bytes] = []
     for i, e in enumerate(encs):
-        frames.append(e.set_position_target_local_ned_encode(0, i + 1, 1, 1, 0x9C7, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0,
-                                                             0).pack(e))
+        frames.append(
+            e.set_position_target_local_ned_encode(0, i + 1, 1, 1, 0x9C7, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0).pack(e)
+        )
 
     def send_setpoints() -> None:
         for i in range(count):
@@ -158,14 +173,29 @@ def bench_lockstep(count: int = 5, sim_seconds: float = 30.0, port_base: int = D
     w1 = time.monotonic()
     sim.stop()
     tx.close()
-    return {"vehicles": count, "sim_s": round(sim.sim_time_s, 3), "wall_s": round(w1 - w0, 3),
-            "sim_s_per_wall_s": round(sim.sim_time_s / (w1 - w0), 2),
-            "guard_expiries": sim.stats.lockstep_guard_expiries}
+    return {
+        "vehicles": count,
+        "sim_s": round(sim.sim_time_s, 3),
+        "wall_s": round(w1 - w0, 3),
+        "sim_s_per_wall_s": round(sim.sim_time_s / (w1 - w0), 2),
+        "guard_expiries": sim.stats.lockstep_guard_expiries,
+    }
 
 
 def _child_cmd(count: int, seconds: float, port_base: int, flying: bool, first: int = 0) -> list[str]:
-    return ([sys.executable, "-m", "autopilot_sim.bench", "--one", str(count), "--first", str(first),
-             "--seconds", str(seconds), "--port-base", str(port_base)] + ([] if flying else ["--on-ground"]))
+    return [
+        sys.executable,
+        "-m",
+        "autopilot_sim.bench",
+        "--one",
+        str(count),
+        "--first",
+        str(first),
+        "--seconds",
+        str(seconds),
+        "--port-base",
+        str(port_base),
+    ] + ([] if flying else ["--on-ground"])
 
 
 def _child_result(count: int, returncode: int, stdout: str, stderr: str) -> dict:
@@ -177,8 +207,9 @@ def _child_result(count: int, returncode: int, stdout: str, stderr: str) -> dict
 
 
 def _run_child(count: int, seconds: float, port_base: int, flying: bool) -> dict:
-    r = subprocess.run(_child_cmd(count, seconds, port_base, flying), capture_output=True, text=True,
-                       timeout=120 + 4 * seconds)
+    r = subprocess.run(
+        _child_cmd(count, seconds, port_base, flying), capture_output=True, text=True, timeout=120 + 4 * seconds
+    )
     return _child_result(count, r.returncode, r.stdout, r.stderr)
 
 
@@ -187,8 +218,12 @@ def _run_sharded(count: int, processes: int, seconds: float, port_base: int, fly
     --sim-processes`` splits them; the figures are the whole swarm's (overruns over every process' ticks,
     the worst p99, the summed CPU)."""
     ranges = [(a, end - a) for a, end in shard_ranges(count, processes)]
-    procs = [subprocess.Popen(_child_cmd(n, seconds, port_base, flying, a), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for a, n in ranges]
+    procs = [
+        subprocess.Popen(
+            _child_cmd(n, seconds, port_base, flying, a), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for a, n in ranges
+    ]
     parts = []
     for (_, n), pr in zip(ranges, procs):
         out, err = pr.communicate(timeout=120 + 4 * seconds)
@@ -196,28 +231,41 @@ def _run_sharded(count: int, processes: int, seconds: float, port_base: int, fly
     ticks, over = sum(r["ticks"] for r in parts), sum(r["overruns"] for r in parts)
     cpu = sum(r["cpu_s_per_wall_s"] for r in parts)
     return {
-        "vehicles": count, "processes": len(parts), "flying": sum(r["flying"] for r in parts),
-        "wall_s": max(r["wall_s"] for r in parts), "sim_s": min(r["sim_s"] for r in parts),
-        "ticks": ticks, "overruns": over, "overrun_pct": round(100.0 * over / max(1, ticks), 2),
+        "vehicles": count,
+        "processes": len(parts),
+        "flying": sum(r["flying"] for r in parts),
+        "wall_s": max(r["wall_s"] for r in parts),
+        "sim_s": min(r["sim_s"] for r in parts),
+        "ticks": ticks,
+        "overruns": over,
+        "overrun_pct": round(100.0 * over / max(1, ticks), 2),
         "p99_lateness_ms": max(r["p99_lateness_ms"] for r in parts),
         "max_lateness_ms": max(r["max_lateness_ms"] for r in parts),
-        "cpu_s_per_wall_s": round(cpu, 3), "cpu_ms_per_vehicle_per_s": round(cpu / count * 1e3, 3),
+        "cpu_s_per_wall_s": round(cpu, 3),
+        "cpu_ms_per_vehicle_per_s": round(cpu / count * 1e3, 3),
         "rss_kib_per_vehicle": round(sum(r["rss_kib_per_vehicle"] * r["vehicles"] for r in parts) / count, 1),
         "msgs_per_s": sum(r["msgs_per_s"] for r in parts),
-        "load_1m_before": parts[0]["load_1m_before"], "load_1m_after": _load_1m(),
-        "real_time": over < 0.01 * max(1, ticks), "per_process": parts,
+        "load_1m_before": parts[0]["load_1m_before"],
+        "load_1m_after": _load_1m(),
+        "real_time": over < 0.01 * max(1, ticks),
+        "per_process": parts,
     }
 
 
 def _table(rt: list[dict]) -> str:
-    rows = ["| vehicles | physics ticks overrun | p99 tick lateness | CPU per vehicle | memory per vehicle "
-            "| load (1 min) | real time? |", "|---|---|---|---|---|---|---|"]
+    rows = [
+        "| vehicles | physics ticks overrun | p99 tick lateness | CPU per vehicle | memory per vehicle "
+        "| load (1 min) | real time? |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rt:
         procs = r.get("processes", 1)
         what = f"{r['vehicles']}" + (f" in {procs} processes" if procs > 1 else "")
-        rows.append(f"| {what} | {r['overrun_pct']:g} % | {r['p99_lateness_ms']:g} ms "
-                    f"| {r['cpu_ms_per_vehicle_per_s']:.2f} ms/s | {r['rss_kib_per_vehicle']:g} KiB "
-                    f"| {r['load_1m_before']} -> {r['load_1m_after']} | {'yes' if r['real_time'] else 'no'} |")
+        rows.append(
+            f"| {what} | {r['overrun_pct']:g} % | {r['p99_lateness_ms']:g} ms "
+            f"| {r['cpu_ms_per_vehicle_per_s']:.2f} ms/s | {r['rss_kib_per_vehicle']:g} KiB "
+            f"| {r['load_1m_before']} -> {r['load_1m_after']} | {'yes' if r['real_time'] else 'no'} |"
+        )
     return "\n".join(rows)
 
 
@@ -226,13 +274,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--counts", default="50,100,200,254", help="vehicle counts to try (comma separated)")
     p.add_argument("--seconds", type=float, default=5.0, help="wall seconds per real-time run")
     p.add_argument("--lockstep-sim-seconds", type=float, default=30.0)
-    p.add_argument("--on-ground", action="store_true",
-                   help="leave the vehicles disarmed on the ground (default: all armed and hovering)")
-    p.add_argument("--port-base", type=int, default=DEFAULT_PORT_BASE,
-                   help=f"benchmark ports P..P+{3000 + MAX_COUNT - 1} (default {DEFAULT_PORT_BASE})")
+    p.add_argument(
+        "--on-ground",
+        action="store_true",
+        help="leave the vehicles disarmed on the ground (default: all armed and hovering)",
+    )
+    p.add_argument(
+        "--port-base",
+        type=int,
+        default=DEFAULT_PORT_BASE,
+        help=f"benchmark ports P..P+{3000 + MAX_COUNT - 1} (default {DEFAULT_PORT_BASE})",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--processes", type=int, default=1,
-                   help="split each count over this many processes (as `uavlink launch --sim-processes` does)")
+    p.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        help="split each count over this many processes (as `uavlink launch --sim-processes` does)",
+    )
     p.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # child: one count, JSON out
     p.add_argument("--first", type=int, default=0, help=argparse.SUPPRESS)  # child: its first vehicle index
     a = p.parse_args(argv)
@@ -244,8 +303,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--processes must be in 1..64, got {a.processes}")
     try:
         if a.one is not None:
-            print(json.dumps(bench_realtime(a.one, a.seconds, a.port_base, flying=not a.on_ground,
-                                            first_index=a.first)))
+            print(
+                json.dumps(bench_realtime(a.one, a.seconds, a.port_base, flying=not a.on_ground, first_index=a.first))
+            )
             return 0
         try:
             counts = [int(x) for x in a.counts.split(",") if x.strip()]
@@ -253,12 +313,20 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--counts must be comma-separated integers, got {a.counts!r}")
         if not counts or min(counts) < 1 or max(counts) > MAX_COUNT:
             p.error(f"--counts needs integers in 1..{MAX_COUNT}")
-        out = {"cpu_count": os.cpu_count(), "load_1m_start": _load_1m(), "flying": not a.on_ground,
-               "seconds": a.seconds, "processes": a.processes}
+        out = {
+            "cpu_count": os.cpu_count(),
+            "load_1m_start": _load_1m(),
+            "flying": not a.on_ground,
+            "seconds": a.seconds,
+            "processes": a.processes,
+        }
         rt = []
         for n in counts:
-            r = (_run_child(n, a.seconds, a.port_base, not a.on_ground) if a.processes == 1 else
-                 _run_sharded(n, a.processes, a.seconds, a.port_base, not a.on_ground))
+            r = (
+                _run_child(n, a.seconds, a.port_base, not a.on_ground)
+                if a.processes == 1
+                else _run_sharded(n, a.processes, a.seconds, a.port_base, not a.on_ground)
+            )
             rt.append(r)
             if not a.json:
                 print(json.dumps(r), file=sys.stderr)
@@ -267,15 +335,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"autopilot-sim bench: {e}", file=sys.stderr)
         return 2
     ok = [r["vehicles"] for r in rt if r["real_time"]]
-    out.update({"realtime": rt, "max_real_time_vehicles_tried": max(ok) if ok else 0, "lockstep": ls,
-                "load_1m_end": _load_1m()})
+    out.update(
+        {
+            "realtime": rt,
+            "max_real_time_vehicles_tried": max(ok) if ok else 0,
+            "lockstep": ls,
+            "load_1m_end": _load_1m(),
+        }
+    )
     if a.json:
         print(json.dumps(out))
     else:
         print(_table(rt))
-        print(f"largest real-time count tried: {out['max_real_time_vehicles_tried']}; "
-              f"lockstep 5 vehicles: {ls['sim_s_per_wall_s']} sim s per wall s; "
-              f"load average {out['load_1m_start']} -> {out['load_1m_end']} on {out['cpu_count']} cores")
+        print(
+            f"largest real-time count tried: {out['max_real_time_vehicles_tried']}; "
+            f"lockstep 5 vehicles: {ls['sim_s_per_wall_s']} sim s per wall s; "
+            f"load average {out['load_1m_start']} -> {out['load_1m_end']} on {out['cpu_count']} cores"
+        )
     return 0
 
 

@@ -42,8 +42,9 @@ def read_signing_key(path: str) -> bytes:
             pass
     if len(data) == 32:
         return data
-    raise ValueError(f"--signing-key-file: {path!r} must hold 32 raw bytes or 64 hex characters "
-                     f"(got {len(data)} bytes)")
+    raise ValueError(
+        f"--signing-key-file: {path!r} must hold 32 raw bytes or 64 hex characters (got {len(data)} bytes)"
+    )
 
 
 def parse_stream_rate(text: str) -> tuple[str, float]:
@@ -83,37 +84,65 @@ def _positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="autopilot-sim",
-                                usage=("autopilot-sim [-h] --count N [options]\n"
-                                       "       autopilot-sim bench [--counts ...] [--json]"),
-                                description="Simulate N MAVLink autopilots (PX4 SITL ports: vehicle i listens "
-                                            "on 14580+i and sends to 14540+i).",
-                                epilog="autopilot-sim bench: how many vehicles run in real time, and the lockstep "
-                                       "speed-up (autopilot-sim bench --help for its options).")
+    p = argparse.ArgumentParser(
+        prog="autopilot-sim",
+        usage=("autopilot-sim [-h] --count N [options]\n       autopilot-sim bench [--counts ...] [--json]"),
+        description="Simulate N MAVLink autopilots (PX4 SITL ports: vehicle i listens "
+        "on 14580+i and sends to 14540+i).",
+        epilog="autopilot-sim bench: how many vehicles run in real time, and the lockstep "
+        "speed-up (autopilot-sim bench --help for its options).",
+    )
     p.add_argument("--count", type=_positive_int, required=True, help="number of vehicles (sysid 1..N)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speedup", type=_positive_float, default=None, help="sim clock speed-up (default 1)")
     clock.add_argument("--lockstep", action="store_true", help="advance a control period per setpoint round")
-    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4",
-                   help="autopilot the vehicles act as: PX4 or ArduCopter (default px4)")
-    p.add_argument("--home", type=parse_home, default=None, metavar="LAT,LON,ALT",
-                   help="home position (deg, deg, m AMSL); default PX4 SITL Zurich")
-    p.add_argument("--signing-key-file", default=None, metavar="F",
-                   help="MAVLink 2 signing key: 32 raw bytes or 64 hex characters")
+    p.add_argument(
+        "--flavour",
+        choices=("px4", "ardupilot"),
+        default="px4",
+        help="autopilot the vehicles act as: PX4 or ArduCopter (default px4)",
+    )
+    p.add_argument(
+        "--home",
+        type=parse_home,
+        default=None,
+        metavar="LAT,LON,ALT",
+        help="home position (deg, deg, m AMSL); default PX4 SITL Zurich",
+    )
+    p.add_argument(
+        "--signing-key-file", default=None, metavar="F", help="MAVLink 2 signing key: 32 raw bytes or 64 hex characters"
+    )
     p.add_argument("--tlog-dir", default=None, metavar="D", help="write D/vehicle-<i>.tlog")
-    p.add_argument("--listen-base-port", type=int, default=14580,
-                   help="vehicle i listens on this port + i (default 14580, PX4 SITL's)")
-    p.add_argument("--remote-base-port", type=int, default=14540,
-                   help="vehicle i sends to this port + i (default 14540, PX4 SITL's)")
+    p.add_argument(
+        "--listen-base-port",
+        type=int,
+        default=14580,
+        help="vehicle i listens on this port + i (default 14580, PX4 SITL's)",
+    )
+    p.add_argument(
+        "--remote-base-port",
+        type=int,
+        default=14540,
+        help="vehicle i sends to this port + i (default 14540, PX4 SITL's)",
+    )
     p.add_argument("--bind-host", default="127.0.0.1", help="address the vehicles listen on (default 127.0.0.1)")
-    p.add_argument("--remote-host", default="127.0.0.1",
-                   help="address the vehicles send to (default 127.0.0.1). With more than 40 vehicles the "
-                        "ports 14580+i collide with the client ports 14540+(i+40) on one address: give "
-                        "127.0.0.2 and let client i listen on udpin://127.0.0.2:(14540+i)")
-    p.add_argument("--stream-rate", type=parse_stream_rate, action="append", default=[], metavar="NAME=HZ",
-                   help="boot rate of a telemetry stream, e.g. LOCAL_POSITION_NED=10 (0: off; repeatable); "
-                        "the others keep PX4's onboard-link rates, and a client's SET_MESSAGE_INTERVAL "
-                        "still changes any of them at run time")
+    p.add_argument(
+        "--remote-host",
+        default="127.0.0.1",
+        help="address the vehicles send to (default 127.0.0.1). With more than 40 vehicles the "
+        "ports 14580+i collide with the client ports 14540+(i+40) on one address: give "
+        "127.0.0.2 and let client i listen on udpin://127.0.0.2:(14540+i)",
+    )
+    p.add_argument(
+        "--stream-rate",
+        type=parse_stream_rate,
+        action="append",
+        default=[],
+        metavar="NAME=HZ",
+        help="boot rate of a telemetry stream, e.g. LOCAL_POSITION_NED=10 (0: off; repeatable); "
+        "the others keep PX4's onboard-link rates, and a client's SET_MESSAGE_INTERVAL "
+        "still changes any of them at run time",
+    )
     p.add_argument("--duration", type=_positive_float, default=None, help="stop after this many sim seconds")
     return p
 
@@ -123,17 +152,25 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     if args.home is not None:
         vkw.update(home_lat_deg=args.home[0], home_lon_deg=args.home[1], home_alt_m=args.home[2])
     key = read_signing_key(args.signing_key_file) if args.signing_key_file else None
-    return SimConfig(count=args.count, vehicle=VehicleConfig(**vkw),
-                     speedup=args.speedup if args.speedup is not None else 1.0, lockstep=args.lockstep,
-                     tlog_dir=args.tlog_dir, signing_key=key, listen_base_port=args.listen_base_port,
-                     remote_base_port=args.remote_base_port, bind_host=args.bind_host,
-                     remote_host=args.remote_host)
+    return SimConfig(
+        count=args.count,
+        vehicle=VehicleConfig(**vkw),
+        speedup=args.speedup if args.speedup is not None else 1.0,
+        lockstep=args.lockstep,
+        tlog_dir=args.tlog_dir,
+        signing_key=key,
+        listen_base_port=args.listen_base_port,
+        remote_base_port=args.remote_base_port,
+        bind_host=args.bind_host,
+        remote_host=args.remote_host,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "bench":
         from .bench import main as bench_main
+
         return bench_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -142,12 +179,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         parser.error(str(e))
     from .server import AutopilotSim
+
     sim = AutopilotSim(cfg)
     try:
         sim.open()
     except OSError as e:
-        print(f"autopilot-sim: {e.strerror or e} (another autopilot-sim or PX4 SITL on these ports?); "
-              f"--listen-base-port P moves the vehicles' ports to P..P+{cfg.count - 1}", file=sys.stderr)
+        print(
+            f"autopilot-sim: {e.strerror or e} (another autopilot-sim or PX4 SITL on these ports?); "
+            f"--listen-base-port P moves the vehicles' ports to P..P+{cfg.count - 1}",
+            file=sys.stderr,
+        )
         return 2
 
     def _on_signal(signum, _frame):
@@ -156,14 +197,19 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
     if args.duration is not None:
+
         def _stop_at(t, _vehicles, limit=args.duration):
             if t >= limit:
                 sim.request_stop()
+
         sim.add_period_listener(_stop_at)
     mode = "lockstep" if cfg.lockstep else f"speed-up {cfg.speedup:g}"
-    print(f"autopilot-sim: {cfg.count} {cfg.vehicle.flavour} vehicle(s), {mode}, listening on "
-          f"{cfg.bind_host}:{cfg.listen_base_port}..{cfg.listen_base_port + cfg.count - 1}, sending to "
-          f"{cfg.remote_host}:{cfg.remote_base_port}..{cfg.remote_base_port + cfg.count - 1}", file=sys.stderr)
+    print(
+        f"autopilot-sim: {cfg.count} {cfg.vehicle.flavour} vehicle(s), {mode}, listening on "
+        f"{cfg.bind_host}:{cfg.listen_base_port}..{cfg.listen_base_port + cfg.count - 1}, sending to "
+        f"{cfg.remote_host}:{cfg.remote_base_port}..{cfg.remote_base_port + cfg.count - 1}",
+        file=sys.stderr,
+    )
     try:
         sim.run()
     finally:

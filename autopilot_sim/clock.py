@@ -55,8 +55,13 @@ class TickStats:
         return s[min(len(s) - 1, int(q * len(s)))]
 
     def as_dict(self) -> dict:
-        return {"ticks": self.ticks, "periods": self.periods, "overruns": self.overruns,
-                "max_lateness_s": self.max_lateness_s, "p99_lateness_s": self.percentile_lateness_s(0.99),
-                "lockstep_guard_expiries": self.lockstep_guard_expiries,
-                "lockstep_startup_timeouts": self.lockstep_startup_timeouts,
-                "lockstep_dropped": self.lockstep_dropped}
+        return {
+            "ticks": self.ticks,
+            "periods": self.periods,
+            "overruns": self.overruns,
+            "max_lateness_s": self.max_lateness_s,
+            "p99_lateness_s": self.percentile_lateness_s(0.99),
+            "lockstep_guard_expiries": self.lockstep_guard_expiries,
+            "lockstep_startup_timeouts": self.lockstep_startup_timeouts,
+            "lockstep_dropped": self.lockstep_dropped,
+        }

@@ -56,8 +56,16 @@ class Counters:
     @property
     def rejected_input(self) -> int:
         """All received input that was dropped as malformed, unauthenticated or not for us."""
-        return (self.bad_prefix + self.bad_crc + self.bad_length + self.truncated + self.bad_other
-                + self.unknown_msgid + self.unsigned_rejected + self.bad_signature + self.signature_replays
-                + self.foreign_target
-                + self.own_sysid_echo)
-
+        return (
+            self.bad_prefix
+            + self.bad_crc
+            + self.bad_length
+            + self.truncated
+            + self.bad_other
+            + self.unknown_msgid
+            + self.unsigned_rejected
+            + self.bad_signature
+            + self.signature_replays
+            + self.foreign_target
+            + self.own_sysid_echo
+        )

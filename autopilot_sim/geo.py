@@ -20,4 +20,3 @@ def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: floa
     n = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
     e = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
     return n, e, alt0_m - alt_m
-

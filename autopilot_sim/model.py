@@ -28,8 +28,20 @@ __all__ = ["PointMassState", "ModelLimits", "step", "position_velocity_cmd", "wr
 class PointMassState:
     """Mutable state of one vehicle, stepped in place by :func:`step`."""
 
-    __slots__ = ("n_m", "e_m", "d_m", "vn_m_s", "ve_m_s", "vd_m_s", "an_m_s2", "ae_m_s2", "ad_m_s2",
-                 "yaw_rad", "yaw_rate_rad_s", "on_ground")
+    __slots__ = (
+        "n_m",
+        "e_m",
+        "d_m",
+        "vn_m_s",
+        "ve_m_s",
+        "vd_m_s",
+        "an_m_s2",
+        "ae_m_s2",
+        "ad_m_s2",
+        "yaw_rad",
+        "yaw_rate_rad_s",
+        "on_ground",
+    )
 
     def __init__(self) -> None:
         self.n_m = 0.0
@@ -68,8 +80,16 @@ def wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def step(s: PointMassState, vn_cmd: float, ve_cmd: float, vd_cmd: float, yaw_cmd_rad: float,
-         lim: ModelLimits, dt: float, motors_on: bool = True) -> PointMassState:
+def step(
+    s: PointMassState,
+    vn_cmd: float,
+    ve_cmd: float,
+    vd_cmd: float,
+    yaw_cmd_rad: float,
+    lim: ModelLimits,
+    dt: float,
+    motors_on: bool = True,
+) -> PointMassState:
     """Advance ``s`` by ``dt`` seconds towards the commanded NED velocity; returns ``s``.
 
     ``yaw_cmd_rad`` may be NaN (keep yaw). With ``motors_on`` False the vehicle
@@ -146,9 +166,20 @@ def step(s: PointMassState, vn_cmd: float, ve_cmd: float, vd_cmd: float, yaw_cmd
     return s
 
 
-def position_velocity_cmd(s: PointMassState, n_sp: float, e_sp: float, d_sp: float, gain_1_s: float,
-                          accel_brake_m_s2: float, v_xy_max: float, v_up_max: float, v_down_max: float,
-                          ff_n: float = 0.0, ff_e: float = 0.0, ff_d: float = 0.0):
+def position_velocity_cmd(
+    s: PointMassState,
+    n_sp: float,
+    e_sp: float,
+    d_sp: float,
+    gain_1_s: float,
+    accel_brake_m_s2: float,
+    v_xy_max: float,
+    v_up_max: float,
+    v_down_max: float,
+    ff_n: float = 0.0,
+    ff_e: float = 0.0,
+    ff_d: float = 0.0,
+):
     """Velocity command that drives ``s`` to a position: P control with a braking-distance limit."""
     en = n_sp - s.n_m
     ee = e_sp - s.e_m

@@ -21,8 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ModeInfo", "PX4_MODES", "AP_MODES", "px4_custom_mode", "px4_mode_from_custom",
-           "HOLD_MODE", "INITIAL_MODE"]
+__all__ = ["ModeInfo", "PX4_MODES", "AP_MODES", "px4_custom_mode", "px4_mode_from_custom", "HOLD_MODE", "INITIAL_MODE"]
 
 
 @dataclass(frozen=True)
@@ -58,8 +57,7 @@ _px4 = [
 ]
 
 PX4_MODES: dict[str, ModeInfo] = {
-    name: ModeInfo(name, px4_custom_mode(main, sub), beh, armable, deny)
-    for name, main, sub, beh, armable, deny in _px4
+    name: ModeInfo(name, px4_custom_mode(main, sub), beh, armable, deny) for name, main, sub, beh, armable, deny in _px4
 }
 
 _ap = [
@@ -76,9 +74,7 @@ _ap = [
     ("BRAKE", 17, "hold", True, None),
 ]
 
-AP_MODES: dict[str, ModeInfo] = {
-    name: ModeInfo(name, num, beh, armable, deny) for name, num, beh, armable, deny in _ap
-}
+AP_MODES: dict[str, ModeInfo] = {name: ModeInfo(name, num, beh, armable, deny) for name, num, beh, armable, deny in _ap}
 
 #: the mode a failsafe or geofence breach switches to, per flavour
 HOLD_MODE = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}

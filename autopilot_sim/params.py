@@ -55,9 +55,17 @@ __all__ = [
 ]
 
 PX4_STREAM_RATES_HZ: dict[str, float] = {
-    "HEARTBEAT": 1.0, "SYS_STATUS": 5.0, "SYSTEM_TIME": 1.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 100.0,
-    "LOCAL_POSITION_NED": 30.0, "GLOBAL_POSITION_INT": 50.0, "VFR_HUD": 4.0, "BATTERY_STATUS": 0.5,
-    "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0,
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 5.0,
+    "SYSTEM_TIME": 1.0,
+    "GPS_RAW_INT": 5.0,
+    "ATTITUDE": 100.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "VFR_HUD": 4.0,
+    "BATTERY_STATUS": 0.5,
+    "HOME_POSITION": 0.5,
+    "EXTENDED_SYS_STATE": 5.0,
 }
 """The periodic streams and their rates on PX4's onboard (offboard API) link [Hz]."""
 STREAM_NAMES: tuple[str, ...] = tuple(n for n in PX4_STREAM_RATES_HZ if n != "HEARTBEAT")
@@ -107,8 +115,7 @@ def _check(cond: bool, name: str, msg: str) -> None:
 
 
 def _finite(name: str, value: float) -> None:
-    _check(isinstance(value, (int, float)) and not isinstance(value, bool), name,
-           f"must be a number, got {value!r}")
+    _check(isinstance(value, (int, float)) and not isinstance(value, bool), name, f"must be a number, got {value!r}")
     _check(math.isfinite(value), name, f"must be finite, got {value!r}")
 
 
@@ -120,17 +127,27 @@ def check_stream_rates(rates, name: str = "stream_rates_hz") -> tuple[tuple[str,
     items = list(rates.items()) if hasattr(rates, "items") else list(rates)
     out: dict[str, float] = {}
     for item in items:
-        _check(isinstance(item, (tuple, list)) and len(item) == 2, name,
-               f"must be (MESSAGE_NAME, hz) pairs, got {item!r}")
+        _check(
+            isinstance(item, (tuple, list)) and len(item) == 2, name, f"must be (MESSAGE_NAME, hz) pairs, got {item!r}"
+        )
         msg, hz = item
         if msg == "HEARTBEAT":
             raise ValueError(f"{name}: HEARTBEAT is fixed at 1 Hz (clients drop the link after 3 s without it)")
-        _check(isinstance(msg, str) and msg in STREAM_NAMES, name,
-               f"unknown stream {msg!r} (known: {', '.join(STREAM_NAMES)})")
-        _check(isinstance(hz, (int, float)) and not isinstance(hz, bool) and math.isfinite(hz), f"{name}.{msg}",
-               f"must be a number of Hz, got {hz!r}")
-        _check(0 <= hz <= MAX_STREAM_RATE_HZ, f"{name}.{msg}",
-               f"must be in 0 < hz <= {MAX_STREAM_RATE_HZ:g}, or 0 to turn the stream off; got {hz!r}")
+        _check(
+            isinstance(msg, str) and msg in STREAM_NAMES,
+            name,
+            f"unknown stream {msg!r} (known: {', '.join(STREAM_NAMES)})",
+        )
+        _check(
+            isinstance(hz, (int, float)) and not isinstance(hz, bool) and math.isfinite(hz),
+            f"{name}.{msg}",
+            f"must be a number of Hz, got {hz!r}",
+        )
+        _check(
+            0 <= hz <= MAX_STREAM_RATE_HZ,
+            f"{name}.{msg}",
+            f"must be in 0 < hz <= {MAX_STREAM_RATE_HZ:g}, or 0 to turn the stream off; got {hz!r}",
+        )
         _check(msg not in out, name, f"{msg} given twice")
         out[msg] = float(hz)
     return tuple(sorted(out.items()))
@@ -217,8 +234,7 @@ class VehicleConfig:
     A client's SET_MESSAGE_INTERVAL still changes a rate at run time (0 restores this one)."""
 
     def __post_init__(self) -> None:
-        _check(self.flavour in ("px4", "ardupilot"), "flavour",
-               f"must be 'px4' or 'ardupilot', got {self.flavour!r}")
+        _check(self.flavour in ("px4", "ardupilot"), "flavour", f"must be 'px4' or 'ardupilot', got {self.flavour!r}")
         object.__setattr__(self, "stream_rates_hz", check_stream_rates(self.stream_rates_hz))
         for f in fields(self):
             v = getattr(self, f.name)
@@ -231,22 +247,43 @@ class VehicleConfig:
                 _check(v[0] < v[1], f.name, f"min must be < max, got {v!r}")
             else:
                 _finite(f.name, v)
-        positive = ("physics_rate_hz", "tau_v_s", "accel_max_m_s2", "v_max_m_s", "v_max_up_m_s",
-                    "v_max_down_m_s", "takeoff_speed_m_s", "land_speed_m_s", "position_gain_1_s",
-                    "yaw_rate_max_rad_s", "battery_capacity_mah", "battery_cell_full_v",
-                    "battery_cell_empty_v", "offboard_min_rate_hz", "guided_velocity_timeout_s",
-                    "setpoint_speed_absurd_m_s", "setpoint_range_absurd_m", "command_resend_window_s",
-                    "geofence_alt_max_m")
+        positive = (
+            "physics_rate_hz",
+            "tau_v_s",
+            "accel_max_m_s2",
+            "v_max_m_s",
+            "v_max_up_m_s",
+            "v_max_down_m_s",
+            "takeoff_speed_m_s",
+            "land_speed_m_s",
+            "position_gain_1_s",
+            "yaw_rate_max_rad_s",
+            "battery_capacity_mah",
+            "battery_cell_full_v",
+            "battery_cell_empty_v",
+            "offboard_min_rate_hz",
+            "guided_velocity_timeout_s",
+            "setpoint_speed_absurd_m_s",
+            "setpoint_range_absurd_m",
+            "command_resend_window_s",
+            "geofence_alt_max_m",
+        )
         for name in positive:
             _check(getattr(self, name) > 0, name, f"must be > 0, got {getattr(self, name)!r}")
         _check(self.physics_rate_hz <= 1000, "physics_rate_hz", "must be <= 1000 Hz")
         _check(-90 <= self.home_lat_deg <= 90, "home_lat_deg", f"must be in [-90, 90], got {self.home_lat_deg}")
         _check(-180 <= self.home_lon_deg <= 180, "home_lon_deg", f"must be in [-180, 180], got {self.home_lon_deg}")
         _check(-500 <= self.home_alt_m <= 9000, "home_alt_m", f"must be in [-500, 9000] m, got {self.home_alt_m}")
-        _check(self.battery_cells >= 1 and int(self.battery_cells) == self.battery_cells, "battery_cells",
-               "must be a positive integer")
-        _check(self.battery_cell_full_v > self.battery_cell_empty_v, "battery_cell_full_v",
-               "must exceed battery_cell_empty_v")
+        _check(
+            self.battery_cells >= 1 and int(self.battery_cells) == self.battery_cells,
+            "battery_cells",
+            "must be a positive integer",
+        )
+        _check(
+            self.battery_cell_full_v > self.battery_cell_empty_v,
+            "battery_cell_full_v",
+            "must exceed battery_cell_empty_v",
+        )
         _check(self.offboard_min_duration_s >= 0, "offboard_min_duration_s", "must be >= 0")
         _check(self.command_flood_per_s >= 1, "command_flood_per_s", "must be >= 1")
         _check(self.statustext_min_interval_s >= 0, "statustext_min_interval_s", "must be >= 0")
@@ -256,8 +293,11 @@ class VehicleConfig:
             if spec.config_field is None:
                 continue
             v = getattr(self, spec.config_field)
-            _check(spec.min_value <= v <= spec.max_value, spec.config_field,
-                   f"must be in [{spec.min_value}, {spec.max_value}] (param {spec.name}), got {v!r}")
+            _check(
+                spec.min_value <= v <= spec.max_value,
+                spec.config_field,
+                f"must be in [{spec.min_value}, {spec.max_value}] (param {spec.name}), got {v!r}",
+            )
             if spec.param_type == PARAM_TYPE_INT32:
                 _check(int(v) == v, spec.config_field, f"must be an integer (param {spec.name}), got {v!r}")
         for name in ("geofence_north_m", "geofence_east_m"):
@@ -320,44 +360,70 @@ class SimConfig:
     origin and the geodetic home, is shared). None: every vehicle starts at the origin."""
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.count, int) and not isinstance(self.count, bool) and 1 <= self.count <= 1000,
-               "count", f"must be an integer in [1, 1000], got {self.count!r}")
-        _check(isinstance(self.first_index, int) and not isinstance(self.first_index, bool)
-               and 0 <= self.first_index and self.first_index + self.count <= 1000,
-               "first_index", f"must be an integer >= 0 with first_index + count <= 1000, got {self.first_index!r}")
+        _check(
+            isinstance(self.count, int) and not isinstance(self.count, bool) and 1 <= self.count <= 1000,
+            "count",
+            f"must be an integer in [1, 1000], got {self.count!r}",
+        )
+        _check(
+            isinstance(self.first_index, int)
+            and not isinstance(self.first_index, bool)
+            and 0 <= self.first_index
+            and self.first_index + self.count <= 1000,
+            "first_index",
+            f"must be an integer >= 0 with first_index + count <= 1000, got {self.first_index!r}",
+        )
         _check(isinstance(self.vehicle, VehicleConfig), "vehicle", "must be a VehicleConfig")
         _finite("speedup", self.speedup)
         _check(0 < self.speedup <= 1000, "speedup", f"must be in (0, 1000], got {self.speedup!r}")
         _finite("control_period_s", self.control_period_s)
         ticks = self.control_period_s * self.vehicle.physics_rate_hz
-        _check(self.control_period_s > 0 and abs(ticks - round(ticks)) < 1e-6 and round(ticks) >= 1,
-               "control_period_s",
-               f"must be a positive whole number of physics ticks (1/{self.vehicle.physics_rate_hz} s), "
-               f"got {self.control_period_s!r}")
-        _check(isinstance(self.lockstep_drop_after, int) and not isinstance(self.lockstep_drop_after, bool)
-               and self.lockstep_drop_after >= 0, "lockstep_drop_after",
-               f"must be an integer >= 0, got {self.lockstep_drop_after!r}")
+        _check(
+            self.control_period_s > 0 and abs(ticks - round(ticks)) < 1e-6 and round(ticks) >= 1,
+            "control_period_s",
+            f"must be a positive whole number of physics ticks (1/{self.vehicle.physics_rate_hz} s), "
+            f"got {self.control_period_s!r}",
+        )
+        _check(
+            isinstance(self.lockstep_drop_after, int)
+            and not isinstance(self.lockstep_drop_after, bool)
+            and self.lockstep_drop_after >= 0,
+            "lockstep_drop_after",
+            f"must be an integer >= 0, got {self.lockstep_drop_after!r}",
+        )
         for name in ("lockstep_guard_s", "lockstep_startup_timeout_s"):
             _finite(name, getattr(self, name))
             _check(getattr(self, name) > 0, name, "must be > 0")
         for name in ("listen_base_port", "remote_base_port"):
             p = getattr(self, name)
-            _check(isinstance(p, int) and 1 <= p and p + self.count - 1 <= 65535, name,
-                   f"must leave room for {self.count} ports in [1, 65535], got {p!r}")
+            _check(
+                isinstance(p, int) and 1 <= p and p + self.count - 1 <= 65535,
+                name,
+                f"must leave room for {self.count} ports in [1, 65535], got {p!r}",
+            )
         self._check_port_overlap()
         if self.signing_key is not None:
-            _check(isinstance(self.signing_key, (bytes, bytearray)) and len(self.signing_key) == 32,
-                   "signing_key", "must be exactly 32 bytes")
+            _check(
+                isinstance(self.signing_key, (bytes, bytearray)) and len(self.signing_key) == 32,
+                "signing_key",
+                "must be exactly 32 bytes",
+            )
         if self.epoch_unix_s is not None:
             _finite("epoch_unix_s", self.epoch_unix_s)
         if self.initial_ned_m is not None:
             pos = self.initial_ned_m
-            _check(isinstance(pos, (tuple, list)) and len(pos) == self.count, "initial_ned_m",
-                   f"must hold one position per vehicle ({self.count}), got {pos!r}")
+            _check(
+                isinstance(pos, (tuple, list)) and len(pos) == self.count,
+                "initial_ned_m",
+                f"must hold one position per vehicle ({self.count}), got {pos!r}",
+            )
             for i, p in enumerate(pos):
                 name = f"initial_ned_m[{i}]"
-                _check(isinstance(p, (tuple, list)) and len(p) in (2, 3), name,
-                       f"must be (north_m, east_m) or (north_m, east_m, 0.0), got {p!r}")
+                _check(
+                    isinstance(p, (tuple, list)) and len(p) in (2, 3),
+                    name,
+                    f"must be (north_m, east_m) or (north_m, east_m, 0.0), got {p!r}",
+                )
                 for x in p:
                     _finite(name, x)
                 if len(p) == 3:
@@ -368,8 +434,11 @@ class SimConfig:
         vehicle i + 40 would talk to vehicle i's socket, and client i + 40 could not bind its port."""
         n, lb, rb = self.count, self.listen_base_port, self.remote_base_port
         loop = {"127.0.0.1", "localhost"}
-        same_host = (self.bind_host == self.remote_host or self.bind_host in ("0.0.0.0", "")
-                     or {self.bind_host, self.remote_host} <= loop)
+        same_host = (
+            self.bind_host == self.remote_host
+            or self.bind_host in ("0.0.0.0", "")
+            or {self.bind_host, self.remote_host} <= loop
+        )
         if not same_host or not (lb < rb + n and rb < lb + n):
             return
         j, k = (lb - rb, 0) if lb >= rb else (0, rb - lb)  # vehicle j sends to vehicle k's listen port
@@ -379,7 +448,8 @@ class SimConfig:
             f"no client could bind that port. With more than {abs(lb - rb)} vehicles at PX4's ports, send to "
             f"another loopback address: remote_host '127.0.0.2' (autopilot-sim --remote-host 127.0.0.2; "
             f"client i listens on udpin://127.0.0.2:({rb} + i)), or move a base port so the two ranges "
-            f"do not overlap")
+            f"do not overlap"
+        )
 
     @property
     def ticks_per_period(self) -> int:

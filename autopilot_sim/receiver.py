@@ -39,9 +39,19 @@ RES_FAILED = MAV.MAV_RESULT_FAILED
 
 
 class Receiver:
-    def __init__(self, sysid: int, compid: int, config: VehicleConfig, params: dict[str, float], counters: Counters,
-                 commander: Commander, streams: Streams, outbox: Outbox, signing: Signing | None,
-                 record_received: bool = False) -> None:
+    def __init__(
+        self,
+        sysid: int,
+        compid: int,
+        config: VehicleConfig,
+        params: dict[str, float],
+        counters: Counters,
+        commander: Commander,
+        streams: Streams,
+        outbox: Outbox,
+        signing: Signing | None,
+        record_received: bool = False,
+    ) -> None:
         self.sysid, self.compid = sysid, compid
         self.config = config
         self.flavour = config.flavour
@@ -231,9 +241,14 @@ class Receiver:
         ckey = (src[0], src[1], cmd)
         prev = self._cmd_cache.get(ckey)
         # Only an accepted command can be acted on twice; a denied one is simply evaluated again.
-        if prev is not None and prev[0] == pkey and prev[2] == RES_ACCEPTED and (
-                now_s - prev[1] <= self.config.command_resend_window_s
-                or (confirmation > 0 and now_s - prev[1] <= 5.0)):
+        if (
+            prev is not None
+            and prev[0] == pkey
+            and prev[2] == RES_ACCEPTED
+            and (
+                now_s - prev[1] <= self.config.command_resend_window_s or (confirmation > 0 and now_s - prev[1] <= 5.0)
+            )
+        ):
             c.command_resends += 1
             self._cmd_cache[ckey] = (pkey, now_s, prev[2])
             self.out.ack(cmd, prev[2], src)
@@ -392,8 +407,9 @@ class Receiver:
     def _send_param(self, index: int) -> None:
         name = self._param_names[index]
         value, ptype = self._param_float(name)
-        self.out.send(self.out.mav.param_value_encode(name.encode("ascii"), value, ptype, len(self._param_names),
-                                                      index))
+        self.out.send(
+            self.out.mav.param_value_encode(name.encode("ascii"), value, ptype, len(self._param_names), index)
+        )
 
     def _on_param_read(self, m, now_s: float) -> None:
         idx = m.param_index
@@ -420,8 +436,12 @@ class Receiver:
         if spec.param_type == PARAM_TYPE_INT32:
             if m.param_type == PARAM_TYPE_INT32 and self.flavour == "px4":  # bytewise encoding
                 value = float(struct.unpack("<i", struct.pack("<f", value))[0])
-        ok = (not spec.read_only and math.isfinite(value) and spec.min_value <= value <= spec.max_value
-              and (spec.param_type != PARAM_TYPE_INT32 or value == int(value)))
+        ok = (
+            not spec.read_only
+            and math.isfinite(value)
+            and spec.min_value <= value <= spec.max_value
+            and (spec.param_type != PARAM_TYPE_INT32 or value == int(value))
+        )
         if ok:
             self.params[name] = float(value)
             self.counters.params_set += 1

@@ -92,23 +92,36 @@ class AutopilotSim:
             self.epoch_unix_s = wall_unix_s()
         record = cfg.tlog_dir is not None
         first = cfg.first_index
-        self.vehicles = [Vehicle(first + i, cfg.vehicle, cfg.signing_key, self.epoch_unix_s, record_received=record,
-                                 spread_stream_phases=not cfg.lockstep)  # see streams.py, "Phases"
-                         for i in range(cfg.count)]
+        self.vehicles = [
+            Vehicle(
+                first + i,
+                cfg.vehicle,
+                cfg.signing_key,
+                self.epoch_unix_s,
+                record_received=record,
+                spread_stream_phases=not cfg.lockstep,
+            )  # see streams.py, "Phases"
+            for i in range(cfg.count)
+        ]
         if cfg.initial_ned_m is not None:
             for v, pos in zip(self.vehicles, cfg.initial_ned_m):
                 v.state.n_m, v.state.e_m = float(pos[0]), float(pos[1])
         self._sel = selectors.DefaultSelector()
         try:
             for i in range(cfg.count):
-                ep = UdpEndpoint((cfg.bind_host, cfg.listen_base_port + first + i),
-                                 (cfg.remote_host, cfg.remote_base_port + first + i), cfg.reply_to_sender)
+                ep = UdpEndpoint(
+                    (cfg.bind_host, cfg.listen_base_port + first + i),
+                    (cfg.remote_host, cfg.remote_base_port + first + i),
+                    cfg.reply_to_sender,
+                )
                 self._endpoints.append(ep)
                 self._sel.register(ep.sock, selectors.EVENT_READ, i)
             if record:
                 os.makedirs(cfg.tlog_dir, exist_ok=True)
-                self._tlogs = [TlogWriter(os.path.join(cfg.tlog_dir, f"vehicle-{first + i}.tlog"), self.epoch_unix_s)
-                               for i in range(cfg.count)]
+                self._tlogs = [
+                    TlogWriter(os.path.join(cfg.tlog_dir, f"vehicle-{first + i}.tlog"), self.epoch_unix_s)
+                    for i in range(cfg.count)
+                ]
             else:
                 self._tlogs = [None] * cfg.count
         except BaseException:
@@ -299,7 +312,7 @@ class AutopilotSim:
                     continue
                 for data, addr in ep.recv_all():
                     if v.receive_bytes(data, now):
-                        ep.note_valid_sender(addr)   # answer only a peer that sent us a valid frame
+                        ep.note_valid_sender(addr)  # answer only a peer that sent us a valid frame
                     n += 1
                 self._flush_vehicle(i, now)
         return n

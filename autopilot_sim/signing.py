@@ -31,7 +31,7 @@ __all__ = ["Signing", "OK", "UNSIGNED", "BAD", "REPLAYED", "SIGNING_EPOCH_UNIX_S
 
 MAV = mavlink
 SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z, MAVLink signing timestamp origin
-SIGNATURE_BLOCK = 13                 # link id (1) + timestamp (6) + signature (6)
+SIGNATURE_BLOCK = 13  # link id (1) + timestamp (6) + signature (6)
 NEW_STREAM_MAX_BEHIND = 6000 * 1000  # 60 s in 10 us units (the MAVLink spec's rule for a new stream)
 OK, UNSIGNED, BAD, REPLAYED = "ok", "unsigned", "bad_signature", "replayed"
 
@@ -67,14 +67,17 @@ class Signing:
             self._enc.signing.timestamp = ts
 
     def check(self, frame: bytes) -> str:
-        if len(frame) < 10 + 2 + SIGNATURE_BLOCK or frame[0] != MAV.PROTOCOL_MARKER_V2 \
-                or not (frame[2] & MAV.MAVLINK_IFLAG_SIGNED):
+        if (
+            len(frame) < 10 + 2 + SIGNATURE_BLOCK
+            or frame[0] != MAV.PROTOCOL_MARKER_V2
+            or not (frame[2] & MAV.MAVLINK_IFLAG_SIGNED)
+        ):
             return UNSIGNED
         if not hmac.compare_digest(frame_signature(self.key, frame[:-6]), frame[-6:]):
-            return BAD        # nothing about this frame is trusted, its timestamp least of all
+            return BAD  # nothing about this frame is trusted, its timestamp least of all
         link_id = frame[-13]
         ts = int.from_bytes(frame[-12:-6], "little")
-        stream = (link_id, frame[5], frame[6])   # link id, source system, source component
+        stream = (link_id, frame[5], frame[6])  # link id, source system, source component
         last = self.streams.get(stream)
         if last is not None:
             if ts <= last:

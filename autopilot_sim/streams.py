@@ -86,8 +86,15 @@ P_HOME_POSITION, P_EXTENDED_SYS_STATE = _P["HOME_POSITION"], _P["EXTENDED_SYS_ST
 
 
 class Streams:
-    def __init__(self, sysid: int, config: VehicleConfig, commander: Commander, outbox: Outbox,
-                 epoch_unix_s: float, spread_phases: bool = True) -> None:
+    def __init__(
+        self,
+        sysid: int,
+        config: VehicleConfig,
+        commander: Commander,
+        outbox: Outbox,
+        epoch_unix_s: float,
+        spread_phases: bool = True,
+    ) -> None:
         self.sysid = sysid
         self.config = config
         self.flavour = config.flavour
@@ -112,8 +119,9 @@ class Streams:
         rates = dict(DEFAULT_RATES_HZ)
         rates.update(config.stream_rates_hz)
         # the configured interval of each stream (None: off); SET_MESSAGE_INTERVAL 0 restores it
-        self._default_interval: dict[int, float | None] = {ID[k]: (1.0 / hz if hz > 0 else None)
-                                                              for k, hz in rates.items()}
+        self._default_interval: dict[int, float | None] = {
+            ID[k]: (1.0 / hz if hz > 0 else None) for k, hz in rates.items()
+        }
         self._phase = ((sysid - 1) * _GOLDEN) % 1.0 if spread_phases else 0.0
         self._first = True
         # stream table: msgid -> [next_due_s, interval_s or None (off)]
@@ -200,8 +208,7 @@ class Streams:
             status = MAV.MAV_STATE_ACTIVE
         else:
             status = MAV.MAV_STATE_STANDBY
-        self._sendp(P_HEARTBEAT, MAV.MAV_TYPE_QUADROTOR, ap, self._base_mode(),
-                    c.mode.custom_mode, status, 3)
+        self._sendp(P_HEARTBEAT, MAV.MAV_TYPE_QUADROTOR, ap, self._base_mode(), c.mode.custom_mode, status, 3)
 
     def _health(self) -> int:
         c = self.c
@@ -221,16 +228,30 @@ class Streams:
     def _volts(self) -> float:
         c = self.c
         cfg = self.config
-        return cfg.battery_cells * (cfg.battery_cell_empty_v
-                                    + (cfg.battery_cell_full_v - cfg.battery_cell_empty_v) * c.battery_fraction)
+        return cfg.battery_cells * (
+            cfg.battery_cell_empty_v + (cfg.battery_cell_full_v - cfg.battery_cell_empty_v) * c.battery_fraction
+        )
 
     def _emit_sys_status(self, now_s: float) -> None:
         c = self.c
         amps = c.amps if c.armed else 0.0
         present = SENSORS_PRESENT | (S_GEOFENCE if c.params["GF_ACTION"] != 0 else 0)
-        self._sendp(P_SYS_STATUS, present, present, self._health(), 250,
-                    int(self._volts() * 1000), int(amps * 100),
-                    int(c.battery_fraction * 100), 0, 0, 0, 0, 0, 0)
+        self._sendp(
+            P_SYS_STATUS,
+            present,
+            present,
+            self._health(),
+            250,
+            int(self._volts() * 1000),
+            int(amps * 100),
+            int(c.battery_fraction * 100),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def _emit_system_time(self, now_s: float) -> None:
         self._sendp(P_SYSTEM_TIME, int((self.epoch_unix_s + now_s) * 1e6), int(now_s * 1000) & 0xFFFFFFFF)
@@ -247,8 +268,19 @@ class Streams:
         gs = math.hypot(s.vn_m_s, s.ve_m_s)
         cog = int(math.degrees(math.atan2(s.ve_m_s, s.vn_m_s)) % 360 * 100) if gs > 0.1 else 65535
         fix = 0 if "gps" in c.faults else 3
-        self._sendp(P_GPS_RAW_INT, int(now_s * 1e6), fix, int(lat * 1e7), int(lon * 1e7),
-                    int(alt * 1000), 80, 120, int(gs * 100), cog, 12)
+        self._sendp(
+            P_GPS_RAW_INT,
+            int(now_s * 1e6),
+            fix,
+            int(lat * 1e7),
+            int(lon * 1e7),
+            int(alt * 1000),
+            80,
+            120,
+            int(gs * 100),
+            cog,
+            12,
+        )
 
     def _emit_attitude(self, now_s: float) -> None:
         c = self.c
@@ -258,67 +290,109 @@ class Streams:
         a_right = -s.an_m_s2 * sy + s.ae_m_s2 * cy
         pitch = -math.atan2(a_fwd, GRAVITY_M_S2) if c.armed and not s.on_ground else 0.0
         roll = math.atan2(a_right, GRAVITY_M_S2) if c.armed and not s.on_ground else 0.0
-        self._sendp(P_ATTITUDE, int(now_s * 1000) & 0xFFFFFFFF, roll, pitch, s.yaw_rad, 0.0, 0.0,
-                    s.yaw_rate_rad_s)
+        self._sendp(P_ATTITUDE, int(now_s * 1000) & 0xFFFFFFFF, roll, pitch, s.yaw_rad, 0.0, 0.0, s.yaw_rate_rad_s)
 
     def _emit_local_position_ned(self, now_s: float) -> None:
         c = self.c
         s = c.state
-        self._sendp(P_LOCAL_POSITION_NED, int(now_s * 1000) & 0xFFFFFFFF, s.n_m, s.e_m, s.d_m,
-                    s.vn_m_s, s.ve_m_s, s.vd_m_s)
+        self._sendp(
+            P_LOCAL_POSITION_NED, int(now_s * 1000) & 0xFFFFFFFF, s.n_m, s.e_m, s.d_m, s.vn_m_s, s.ve_m_s, s.vd_m_s
+        )
 
     def _emit_global_position_int(self, now_s: float) -> None:
         c = self.c
         lat, lon, alt = self._geo()
         s = c.state
         hdg = int(math.degrees(s.yaw_rad) % 360 * 100)
-        self._sendp(P_GLOBAL_POSITION_INT, int(now_s * 1000) & 0xFFFFFFFF, int(lat * 1e7), int(lon * 1e7),
-                    int(alt * 1000), int(-s.d_m * 1000), int(s.vn_m_s * 100), int(s.ve_m_s * 100),
-                    int(s.vd_m_s * 100), hdg)
-
+        self._sendp(
+            P_GLOBAL_POSITION_INT,
+            int(now_s * 1000) & 0xFFFFFFFF,
+            int(lat * 1e7),
+            int(lon * 1e7),
+            int(alt * 1000),
+            int(-s.d_m * 1000),
+            int(s.vn_m_s * 100),
+            int(s.ve_m_s * 100),
+            int(s.vd_m_s * 100),
+            hdg,
+        )
 
     def _emit_vfr_hud(self, now_s: float) -> None:
         c = self.c
         s = c.state
         gs = math.hypot(s.vn_m_s, s.ve_m_s)
         thr = 50 if c.armed and not s.on_ground else 0
-        self._sendp(P_VFR_HUD, gs, gs, int(math.degrees(s.yaw_rad) % 360), thr,
-                    self.config.home_alt_m - s.d_m, -s.vd_m_s)
+        self._sendp(
+            P_VFR_HUD, gs, gs, int(math.degrees(s.yaw_rad) % 360), thr, self.config.home_alt_m - s.d_m, -s.vd_m_s
+        )
 
     def _emit_battery_status(self, now_s: float) -> None:
         c = self.c
         amps = c.amps if c.armed else 0.0
         volts = [int(self._volts() * 1000)] + [65535] * 9
         frac = c.battery_fraction
-        charge = (MAV.MAV_BATTERY_CHARGE_STATE_OK, MAV.MAV_BATTERY_CHARGE_STATE_LOW,
-                  MAV.MAV_BATTERY_CHARGE_STATE_CRITICAL, MAV.MAV_BATTERY_CHARGE_STATE_EMERGENCY)[c.battery_level]
+        charge = (
+            MAV.MAV_BATTERY_CHARGE_STATE_OK,
+            MAV.MAV_BATTERY_CHARGE_STATE_LOW,
+            MAV.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+            MAV.MAV_BATTERY_CHARGE_STATE_EMERGENCY,
+        )[c.battery_level]
         remaining_s = int(frac * self.config.battery_capacity_mah * 3.6 / amps) if amps > 0.1 else 0
-        self._sendp(P_BATTERY_STATUS, 0, MAV.MAV_BATTERY_FUNCTION_ALL, MAV.MAV_BATTERY_TYPE_LIPO,
-                    32767, volts, int(amps * 100), int(c.battery_consumed_mah),
-                    -1, int(frac * 100), remaining_s, charge)
+        self._sendp(
+            P_BATTERY_STATUS,
+            0,
+            MAV.MAV_BATTERY_FUNCTION_ALL,
+            MAV.MAV_BATTERY_TYPE_LIPO,
+            32767,
+            volts,
+            int(amps * 100),
+            int(c.battery_consumed_mah),
+            -1,
+            int(frac * 100),
+            remaining_s,
+            charge,
+        )
 
     def _emit_home_position(self, now_s: float) -> None:
         cfg = self.config
-        self._sendp(P_HOME_POSITION, int(cfg.home_lat_deg * 1e7), int(cfg.home_lon_deg * 1e7),
-                    int(cfg.home_alt_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                    0.0, 0.0, 0.0, int((self.epoch_unix_s + now_s) * 1e6))
+        self._sendp(
+            P_HOME_POSITION,
+            int(cfg.home_lat_deg * 1e7),
+            int(cfg.home_lon_deg * 1e7),
+            int(cfg.home_alt_m * 1000),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int((self.epoch_unix_s + now_s) * 1e6),
+        )
 
     def _emit_extended_sys_state(self, now_s: float) -> None:
         c = self.c
         self._sendp(P_EXTENDED_SYS_STATE, MAV.MAV_VTOL_STATE_UNDEFINED, c.landed_state)
 
     def emit_autopilot_version(self) -> None:
-        caps = (MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+        caps = (
+            MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )
         if self.flavour == "px4":
             caps |= MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
             version = (1 << 24) | (14 << 16) | (0 << 8) | 255  # v1.14.0 official
         else:
             caps |= MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
             version = (4 << 24) | (5 << 16) | (0 << 8) | 255
-        self._send(self._mav.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-                                                      0x5A170000 + self.sysid))
+        self._send(
+            self._mav.autopilot_version_encode(
+                caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5A170000 + self.sysid
+            )
+        )
 
 
 def _is_int(x: float) -> bool:

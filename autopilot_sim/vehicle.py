@@ -70,8 +70,15 @@ class Vehicle:
     spread_stream_phases: give this vehicle's slow streams a phase of their own (see :mod:`.streams`).
     """
 
-    def __init__(self, index: int, config: VehicleConfig | None = None, signing_key: bytes | None = None,
-                 epoch_unix_s: float = 0.0, record_received: bool = False, spread_stream_phases: bool = True) -> None:
+    def __init__(
+        self,
+        index: int,
+        config: VehicleConfig | None = None,
+        signing_key: bytes | None = None,
+        epoch_unix_s: float = 0.0,
+        record_received: bool = False,
+        spread_stream_phases: bool = True,
+    ) -> None:
         self.config = config = config or VehicleConfig()
         self.index = index
         self.sysid = 1 + index
@@ -83,13 +90,23 @@ class Vehicle:
         self.params = config.initial_params(self.sysid)
         self.outbox = Outbox(self.sysid, self.compid, self.counters, config.statustext_min_interval_s)
         self.signing_key = bytes(signing_key) if signing_key is not None else None
-        self.signing = Signing(self.signing_key, self.epoch_unix_s, self.outbox.mav) \
-            if self.signing_key is not None else None
+        self.signing = (
+            Signing(self.signing_key, self.epoch_unix_s, self.outbox.mav) if self.signing_key is not None else None
+        )
         self.commander = Commander(config, self.params, self.counters, self.outbox.statustext)
-        self.streams = Streams(self.sysid, config, self.commander, self.outbox, self.epoch_unix_s,
-                               spread_stream_phases)
-        self.receiver = Receiver(self.sysid, self.compid, config, self.params, self.counters, self.commander,
-                                 self.streams, self.outbox, self.signing, record_received)
+        self.streams = Streams(self.sysid, config, self.commander, self.outbox, self.epoch_unix_s, spread_stream_phases)
+        self.receiver = Receiver(
+            self.sysid,
+            self.compid,
+            config,
+            self.params,
+            self.counters,
+            self.commander,
+            self.streams,
+            self.outbox,
+            self.signing,
+            record_received,
+        )
 
     # ------------------------------------------------------------------ public truth
     @property
@@ -168,8 +185,18 @@ class Vehicle:
 
     def truth(self) -> VehicleTruth:
         c = self.commander
-        return VehicleTruth(self.sysid, c.time_s, c.state.pos_ned_m, c.state.vel_ned_m_s, c.state.yaw_rad,
-                            c.mode.name, c.armed, LANDED_NAMES[c.landed_state], c.battery_fraction, self.alive)
+        return VehicleTruth(
+            self.sysid,
+            c.time_s,
+            c.state.pos_ned_m,
+            c.state.vel_ned_m_s,
+            c.state.yaw_rad,
+            c.mode.name,
+            c.armed,
+            LANDED_NAMES[c.landed_state],
+            c.battery_fraction,
+            self.alive,
+        )
 
     def inject_fault(self, name: str) -> None:
         """Mark a sensor unhealthy ("gyro", "accel", "mag", "gps", "baro"); pre-arm then fails."""

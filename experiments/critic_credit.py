@@ -13,6 +13,7 @@ short-horizon terms carry no credit for it.
 
 Takes about 2 min on one shared core. A diagnostic: it changes nothing in training.
 """
+
 import argparse
 
 import torch
@@ -37,8 +38,10 @@ def main() -> None:
     data = load_checkpoint(a.checkpoint)
     cfg = TrainConfig.from_dict(data["config"]).replace(num_envs=a.envs, num_steps=1, progress=False)
     if cfg.reward_mode != "team":
-        raise SystemExit(f"{a.checkpoint}: its critic values each UAV's {cfg.reward_mode} reward; this script "
-                         "measures a team-reward critic (results/ours_team_5x10_rc_po.pt)")
+        raise SystemExit(
+            f"{a.checkpoint}: its critic values each UAV's {cfg.reward_mode} reward; this script "
+            "measures a team-reward critic (results/ours_team_5x10_rc_po.pt)"
+        )
     gen = torch.Generator().manual_seed(a.seed)
     p, actor, critic, vn, _, _ = build_run(cfg, gen)
     actor.load_state_dict(data["actor"])
@@ -65,23 +68,25 @@ def main() -> None:
                     eps[:, a.agent] = -eps[:, a.agent]
                 mu = actor.forward_pre(core.observe(st, p).as_dict())
                 st, stats, _ = core.step(st, torch.tanh(mu + std * eps) * p.max_force_n, p)
-                ret = ret + cfg.gamma ** t * stats.reward
+                ret = ret + cfg.gamma**t * stats.reward
                 if t + 1 in ks:
                     out.append(ret + cfg.gamma ** (t + 1) * value(st))
         return torch.stack(out)
 
-    z0 = torch.randn(B, M, 2, generator=gen)          # the step-0 noise, the same in every draw
+    z0 = torch.randn(B, M, 2, generator=gen)  # the step-0 noise, the same in every draw
     diffs = []
     for _ in range(a.draws):
         noise = torch.randn(H, B, M, 2, generator=gen)
         noise[0] = z0
         diffs.append((branch(noise, False) - branch(noise, True)) / 2)
-    D = torch.stack(diffs)                            # [draws, len(ks), B]
+    D = torch.stack(diffs)  # [draws, len(ks), B]
     half = a.draws // 2
-    truth = D[half:, -1].mean(0)                      # held-out draws, longest horizon: the expected effect
+    truth = D[half:, -1].mean(0)  # held-out draws, longest horizon: the expected effect
     rel = torch.corrcoef(torch.stack([D[:half, -1].mean(0), truth]))[0, 1].item()
-    print(f"{a.checkpoint}, UAV {a.agent}, {B} states: expected effect of one action on the return, "
-          f"std {truth.std():.3f} (split-half reliability {rel:.2f})")
+    print(
+        f"{a.checkpoint}, UAV {a.agent}, {B} states: expected effect of one action on the return, "
+        f"std {truth.std():.3f} (split-half reliability {rel:.2f})"
+    )
     print("| critic estimate | std | corr with the held-out expected effect |")
     print("|---|---|---|")
     for j, k in enumerate(ks):

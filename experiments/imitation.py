@@ -15,6 +15,7 @@ With --iters 1 it is plain behaviour cloning on the expert's own states, and pri
 held-out errors every 500 steps (the capacity test):
     python experiments/imitation.py --iters 1 --envs 256 --grad-steps 4000 [--out runs/diag/imitation_actor.pt]
 """
+
 import argparse
 import sys
 import time
@@ -62,11 +63,17 @@ def main() -> None:
     ap.add_argument("--grad-steps", type=int, default=400, help="minibatch steps (512 samples) per iteration")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default="runs/diag/imitation_actor.pt")
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="a TrainConfig override of the actor, e.g. entity_layers=1 or actor=mlp")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a TrainConfig override of the actor, e.g. entity_layers=1 or actor=mlp",
+    )
     a = ap.parse_args()
     p = WorldParams(num_uavs=5, num_nodes=10, comm="rc", obs="po")
     from policy.cli import parse_sets
+
     cfg = make_config("ours", seed=a.seed, **parse_sets(a.set))
     print(f"actor {cfg.actor}, entity_layers {cfg.entity_layers}, uav_entities {cfg.uav_entities}", flush=True)
     gen = torch.Generator().manual_seed(a.seed)
@@ -74,7 +81,7 @@ def main() -> None:
     opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
     env = DroneConnectVectorEnv(a.envs, params=p)
     data: dict[str, list] = {k: [] for k in KEYS + ("label",)}
-    held = collect_expert(p, 16, seed=3_000_000)                 # held-out states, visited by the expert
+    held = collect_expert(p, 16, seed=3_000_000)  # held-out states, visited by the expert
 
     def mse(batch) -> float:
         with torch.no_grad():
@@ -82,7 +89,7 @@ def main() -> None:
 
     t0 = time.time()
     for it in range(a.iters):
-        beta = max(0.0, 1.0 - it / max(1, a.iters // 2))      # expert-led for the first half, then the student
+        beta = max(0.0, 1.0 - it / max(1, a.iters // 2))  # expert-led for the first half, then the student
         obs, _ = env.reset(seed=2_000_000 + it * a.envs)
         with torch.no_grad():
             for _ in range(p.episode_steps):
@@ -100,18 +107,28 @@ def main() -> None:
             idx = torch.randint(0, n, (512,), generator=gen)
             pred = actor({k: ds[k][idx] for k in KEYS})
             loss = ((pred - ds["label"][idx]) / p.max_force_n).pow(2).mean()
-            opt.zero_grad(); loss.backward(); opt.step(); losses.append(loss.item())
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
             if a.iters == 1 and len(losses) % 500 == 0:
-                print(f"  step {len(losses)} train mse {np.mean(losses[-50:]):.4f} held-out {mse(held):.4f}", flush=True)
+                print(
+                    f"  step {len(losses)} train mse {np.mean(losses[-50:]):.4f} held-out {mse(held):.4f}", flush=True
+                )
         r = rollout(lambda o: actor(o), p, 50)
-        print(f"iter {it + 1}/{a.iters} beta {beta:.2f} samples {n} mse {np.mean(losses[-50:]):.4f} held-out {mse(held):.4f} "
-              f"eval coverage {r['coverage'].mean():.3f} overlap {r['overlap'].mean():.3f} "
-              f"({time.time() - t0:.0f} s)", flush=True)
+        print(
+            f"iter {it + 1}/{a.iters} beta {beta:.2f} samples {n} mse {np.mean(losses[-50:]):.4f} held-out {mse(held):.4f} "
+            f"eval coverage {r['coverage'].mean():.3f} overlap {r['overlap'].mean():.3f} "
+            f"({time.time() - t0:.0f} s)",
+            flush=True,
+        )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     torch.save(actor.state_dict(), a.out)
     ref = rollout(None, p, 50, state_policy=lambda st: disk_sensed_only(st, p, lead_s=1.0))
-    print(f"expert (disk, sensed only, lead 1 s): coverage {ref['coverage'].mean():.3f} "
-          f"overlap {ref['overlap'].mean():.3f}")
+    print(
+        f"expert (disk, sensed only, lead 1 s): coverage {ref['coverage'].mean():.3f} "
+        f"overlap {ref['overlap'].mean():.3f}"
+    )
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ Gaussian that training sampled? The committed checkpoint on the 50 evaluation ep
 action and with sampled actions at 0.5x and 1x the trained std. Run from the repository root:
     python experiments/sampled_actions.py [CHECKPOINT]
 """
+
 import sys
 
 import torch
@@ -22,6 +23,7 @@ def main() -> None:
             mu = actor.forward_pre(obs)
             u = mu + scale * actor.action_log_std().exp() * torch.randn(mu.shape, generator=g)
             return p.max_force_n * torch.tanh(u)
+
         return policy
 
     for name, policy in (("mean action", pol), ("sampled, std x0.5", sampled(0.5)), ("sampled, std x1", sampled(1.0))):

@@ -11,6 +11,7 @@ trainer. Run from the repository root:
 
 The run's name, folder and every hyperparameter come from this checkpoint's config.
 """
+
 import argparse
 
 import torch
@@ -32,13 +33,13 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     a = ap.parse_args()
     name = a.run_name or a.out.rsplit("/", 1)[-1].removesuffix(".pt")
-    cfg = make_config("ours", seed=a.seed, total_steps=a.steps, out_dir=a.out_dir, run_name=name,
-                      **parse_sets(a.set))
+    cfg = make_config("ours", seed=a.seed, total_steps=a.steps, out_dir=a.out_dir, run_name=name, **parse_sets(a.set))
     gen = torch.Generator().manual_seed(cfg.seed)
     world, actor, critic, value_norm, opt_a, opt_c = build_run(cfg, gen)
-    actor.load_state_dict(torch.load(a.actor_state, weights_only=True))   # raises if it does not fit cfg
-    save_checkpoint(a.out, checkpoint_payload(cfg, world, actor, critic, value_norm, opt_a, opt_c, gen,
-                                              global_step=0, update=0))
+    actor.load_state_dict(torch.load(a.actor_state, weights_only=True))  # raises if it does not fit cfg
+    save_checkpoint(
+        a.out, checkpoint_payload(cfg, world, actor, critic, value_norm, opt_a, opt_c, gen, global_step=0, update=0)
+    )
     print(f"wrote {a.out}: run {cfg.run_name} in {cfg.out_dir}, {cfg.total_steps} steps, lr {cfg.lr}")
 
 

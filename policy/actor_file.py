@@ -19,6 +19,7 @@ they still load, through ``torch.jit.load``, with one ``TorchScriptActorWarning`
 loading TorchScript runs code stored in the file. Any other file raises ``ActorFileError`` with a
 one-line message that says what the file is.
 """
+
 from __future__ import annotations
 
 import json
@@ -84,9 +85,12 @@ def load_actor_file(path: str | os.PathLike, extra_files: dict[str, str] | None 
     if kind == TRAINING:
         raise ActorFileError(f"{p}: {wrong_kind_hint(p, EXPORTED)}")
     if kind not in (EXPORTED,):
-        raise ActorFileError(f"{p}: no such file" if not p.is_file() else
-                             f"{p} is not an exported actor (not a torch archive uavlink wrote); "
-                             f"write one with `uavlink export CHECKPOINT --out {p}`")
+        raise ActorFileError(
+            f"{p}: no such file"
+            if not p.is_file()
+            else f"{p} is not an exported actor (not a torch archive uavlink wrote); "
+            f"write one with `uavlink export CHECKPOINT --out {p}`"
+        )
     if is_torchscript(p):
         return _load_torchscript(p, extra_files)
     data = _read(p)
@@ -121,8 +125,10 @@ def _read(p: Path) -> dict[str, Any]:
         got = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise ActorFileError(f"{p}: format is {got!r}, expected {FORMAT!r}")
     if data.get("version") != VERSION:
-        raise ActorFileError(f"{p}: actor file version {data.get('version')!r} is not supported "
-                             f"(expected {VERSION}); export it again with this version")
+        raise ActorFileError(
+            f"{p}: actor file version {data.get('version')!r} is not supported "
+            f"(expected {VERSION}); export it again with this version"
+        )
     missing = [k for k in REQUIRED if k not in data]
     if missing:
         raise ActorFileError(f"{p}: missing key(s) {missing}")
@@ -139,7 +145,12 @@ def _load_torchscript(p: Path, extra_files: dict[str, str] | None) -> nn.Module:
     warnings.warn_explicit(
         "a TorchScript actor: loading it runs code stored in the file, so it must be as trusted as the "
         "source tree; export it again from its training checkpoint (uavlink export CHECKPOINT --out FILE) "
-        "for a weights-only file", TorchScriptActorWarning, str(p), 0, module="policy.actor_file")
+        "for a weights-only file",
+        TorchScriptActorWarning,
+        str(p),
+        0,
+        module="policy.actor_file",
+    )
     extra = {"config.json": ""} if extra_files is None else extra_files
     with warnings.catch_warnings():
         # torch deprecates torch.jit.load; the warning above is the one this path needs

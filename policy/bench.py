@@ -27,6 +27,7 @@ thread, also with both cores busy. Every case carries the 1-minute load
 average before and after it. Output: a table on stdout, or one JSON object
 with --json (progress on stderr).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -69,21 +70,41 @@ def _child_env(tree: Path | None) -> dict[str, str] | None:
     return env
 
 
-def run_case(label: str, threads: int | None, steps: int, scratch: Path, timeout_s: float,
-             extra: list[str], tree: Path | None = None) -> dict[str, Any]:
+def run_case(
+    label: str,
+    threads: int | None,
+    steps: int,
+    scratch: Path,
+    timeout_s: float,
+    extra: list[str],
+    tree: Path | None = None,
+) -> dict[str, Any]:
     """One ``uavlink train`` process; its env-steps/s from the run folder's progress.csv.
 
     With ``tree`` (a checkout of another revision) the process runs there, importing that tree's packages."""
     run = "bench-" + "".join(ch if ch.isalnum() or ch in "-_=." else "_" for ch in label)
     scratch.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "uavlink", "train", "--steps", str(steps), "--no-progress", "--out", str(scratch),
-           "--run-name", run, *extra] + ([] if threads is None else ["--threads", str(threads)])
+    cmd = [
+        sys.executable,
+        "-m",
+        "uavlink",
+        "train",
+        "--steps",
+        str(steps),
+        "--no-progress",
+        "--out",
+        str(scratch),
+        "--run-name",
+        run,
+        *extra,
+    ] + ([] if threads is None else ["--threads", str(threads)])
     load0 = _loadavg()
     t0 = time.perf_counter()
     timed_out = False
     with open(scratch / f"{run}.log", "w") as log:
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, cwd=None if tree is None else str(tree),
-                                env=_child_env(tree))
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=log, cwd=None if tree is None else str(tree), env=_child_env(tree)
+        )
         try:
             proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
@@ -95,20 +116,27 @@ def run_case(label: str, threads: int | None, steps: int, scratch: Path, timeout
     cfg_path = scratch / run / "config.json"
     used = json.loads(cfg_path.read_text()).get("torch_threads") if cfg_path.is_file() else threads
     out: dict[str, Any] = {
-        "case": label, "threads_arg": threads, "torch_threads": used, "steps_asked": steps,
+        "case": label,
+        "threads_arg": threads,
+        "torch_threads": used,
+        "steps_asked": steps,
         "steps_done": int(row["global_step"]) if row else 0,
         "env_steps_per_s": float(row["charts/sps"]) if row else None,
         "process_cpu_s": float(row["time/process_cpu_s"]) if row else None,
-        "wall_s": round(wall, 2), "timed_out": timed_out, "rc": proc.returncode,
-        "loadavg_before": load0, "loadavg_after": _loadavg(),
+        "wall_s": round(wall, 2),
+        "timed_out": timed_out,
+        "rc": proc.returncode,
+        "loadavg_before": load0,
+        "loadavg_after": _loadavg(),
     }
     if proc.returncode != 0 and not timed_out:
         out["error"] = (scratch / f"{run}.log").read_text()[-500:]
     return out
 
 
-def bench_train(steps: int, threads: list[int], timeout_s: float, extra: list[str] | None = None,
-                repeats: int = 1, note: Any = None) -> dict[str, Any]:
+def bench_train(
+    steps: int, threads: list[int], timeout_s: float, extra: list[str] | None = None, repeats: int = 1, note: Any = None
+) -> dict[str, Any]:
     """Every case ``repeats`` times, the cases interleaved (so a change of load hits all of them);
     each case reports its fastest run."""
     best: dict[str, dict[str, Any]] = {}
@@ -132,10 +160,17 @@ def bench_train(steps: int, threads: list[int], timeout_s: float, extra: list[st
 
     r_default = ratio("default")
     return {
-        "bench": "train", "steps": steps, "timeout_s": timeout_s, "repeats": repeats, "cases": cases,
-        "ratio_default_vs_1": r_default, "ratio_2_vs_1": ratio("threads=2"),
-        "target_ratio": TARGET_RATIO, "met": None if r_default is None else r_default >= TARGET_RATIO,
-        "cpu_count": os.cpu_count(), "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
+        "bench": "train",
+        "steps": steps,
+        "timeout_s": timeout_s,
+        "repeats": repeats,
+        "cases": cases,
+        "ratio_default_vs_1": r_default,
+        "ratio_2_vs_1": ratio("threads=2"),
+        "target_ratio": TARGET_RATIO,
+        "met": None if r_default is None else r_default >= TARGET_RATIO,
+        "cpu_count": os.cpu_count(),
+        "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
     }
 
 
@@ -176,8 +211,9 @@ def resolve_revision(root: Path, rev: str) -> str:
 def imported_roots(tree: Path) -> dict[str, str]:
     """Where a process started as the cases are (cwd and PYTHONPATH at ``tree``) imports uavlink and policy from."""
     code = "import json, uavlink, policy; print(json.dumps([uavlink.__file__, policy.__file__]))"
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(tree),
-                         env=_child_env(tree), timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=str(tree), env=_child_env(tree), timeout=120
+    )
     if res.returncode != 0:
         tail = (res.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise CompareError(f"the revision's packages do not import: {tail}")
@@ -210,8 +246,15 @@ class ScratchWorktree:
             pass
 
 
-def bench_compare(rev: str, steps: int, threads: list[int], timeout_s: float, extra: list[str] | None = None,
-                  repeats: int = 1, note: Any = None) -> dict[str, Any]:
+def bench_compare(
+    rev: str,
+    steps: int,
+    threads: list[int],
+    timeout_s: float,
+    extra: list[str] | None = None,
+    repeats: int = 1,
+    note: Any = None,
+) -> dict[str, Any]:
     """This checkout against revision ``rev``, for each thread count, interleaved; the fastest run of each case."""
     root = checkout_root()
     commit = resolve_revision(root, rev)
@@ -237,46 +280,64 @@ def bench_compare(rev: str, steps: int, threads: list[int], timeout_s: float, ex
         b = best[f"{rev} threads={t}"]["env_steps_per_s"]
         ratios[str(t)] = None if a is None or not b else a / b
     return {
-        "bench": "train-compare", "steps": steps, "timeout_s": timeout_s, "repeats": repeats, "cases": cases,
-        "ref": rev, "ref_commit": commit, "ref_imports": roots, "this_root": str(root),
-        "ratio_this_vs_ref": ratios, "cpu_count": os.cpu_count(),
+        "bench": "train-compare",
+        "steps": steps,
+        "timeout_s": timeout_s,
+        "repeats": repeats,
+        "cases": cases,
+        "ref": rev,
+        "ref_commit": commit,
+        "ref_imports": roots,
+        "this_root": str(root),
+        "ratio_this_vs_ref": ratios,
+        "cpu_count": os.cpu_count(),
         "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
     }
 
 
 def compare_table(res: dict[str, Any]) -> str:
-    lines = [f"uavlink bench train --compare {res['ref']} ({res['ref_commit'][:10]}): preset ours 5x10 RC+PO, "
-             f"{res['steps']:,} env steps per case (each a `uavlink train` process, best of {res['repeats']}), "
-             f"{res['cpu_count']} CPUs",
-             f"{'case':<28} {'env-steps/s':>12} {'steps done':>10} {'wall s':>7} {'load avg before/after':>22}"]
-    la = lambda v: "-" if not v else f"{v[0]:.2f}"  # noqa: E731
+    lines = [
+        f"uavlink bench train --compare {res['ref']} ({res['ref_commit'][:10]}): preset ours 5x10 RC+PO, "
+        f"{res['steps']:,} env steps per case (each a `uavlink train` process, best of {res['repeats']}), "
+        f"{res['cpu_count']} CPUs",
+        f"{'case':<28} {'env-steps/s':>12} {'steps done':>10} {'wall s':>7} {'load avg before/after':>22}",
+    ]
+    la = lambda v: "-" if not v else f"{v[0]:.2f}"
     for c in res["cases"]:
         sps = c["env_steps_per_s"]
         flag = " (timed out)" if c["timed_out"] else (" (failed)" if c["rc"] else "")
-        lines.append(f"{c['case']:<28} {'-' if sps is None else f'{sps:,.0f}':>12} {c['steps_done']:>10,} "
-                     f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>22}{flag}")
+        lines.append(
+            f"{c['case']:<28} {'-' if sps is None else f'{sps:,.0f}':>12} {c['steps_done']:>10,} "
+            f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>22}{flag}"
+        )
     for t, r in res["ratio_this_vs_ref"].items():
         lines.append(f"this / {res['ref']} at {t} thread(s): {'-' if r is None else f'{r:.2f}x'}")
     return "\n".join(lines)
 
 
 def table(res: dict[str, Any]) -> str:
-    lines = [f"uavlink bench train: preset ours 5x10 RC+PO, {res['steps']:,} env steps per case "
-             f"(each a `uavlink train` process, best of {res['repeats']}), {res['cpu_count']} CPUs",
-             f"{'case':<12} {'threads':>7} {'env-steps/s':>12} {'vs 1 thread':>11} {'steps done':>10} "
-             f"{'wall s':>7} {'load avg before/after (1 min)':>30}"]
+    lines = [
+        f"uavlink bench train: preset ours 5x10 RC+PO, {res['steps']:,} env steps per case "
+        f"(each a `uavlink train` process, best of {res['repeats']}), {res['cpu_count']} CPUs",
+        f"{'case':<12} {'threads':>7} {'env-steps/s':>12} {'vs 1 thread':>11} {'steps done':>10} "
+        f"{'wall s':>7} {'load avg before/after (1 min)':>30}",
+    ]
     one = next((c["env_steps_per_s"] for c in res["cases"] if c["case"] == "threads=1"), None)
     for c in res["cases"]:
         sps = c["env_steps_per_s"]
         rel = f"{sps / one:.2f}x" if sps is not None and one else "-"
-        la = lambda v: "-" if not v else f"{v[0]:.2f}"  # noqa: E731
+        la = lambda v: "-" if not v else f"{v[0]:.2f}"
         flag = " (timed out)" if c["timed_out"] else (" (failed)" if c["rc"] else "")
-        lines.append(f"{c['case']:<12} {c['torch_threads'] if c['torch_threads'] is not None else '-':>7} "
-                     f"{'-' if sps is None else f'{sps:,.0f}':>12} {rel:>11} {c['steps_done']:>10,} "
-                     f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>30}{flag}")
+        lines.append(
+            f"{c['case']:<12} {c['torch_threads'] if c['torch_threads'] is not None else '-':>7} "
+            f"{'-' if sps is None else f'{sps:,.0f}':>12} {rel:>11} {c['steps_done']:>10,} "
+            f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>30}{flag}"
+        )
     r = res["ratio_default_vs_1"]
-    lines.append(f"default / 1 thread: {'-' if r is None else f'{r:.2f}'} (target >= {res['target_ratio']}: "
-                 f"{'met' if res['met'] else 'not met' if res['met'] is False else 'not measured'})")
+    lines.append(
+        f"default / 1 thread: {'-' if r is None else f'{r:.2f}'} (target >= {res['target_ratio']}: "
+        f"{'met' if res['met'] else 'not met' if res['met'] is False else 'not measured'})"
+    )
     return "\n".join(lines)
 
 
@@ -299,16 +360,18 @@ def _positive(kind: type):
         if not v > 0:
             raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
         return v
+
     return parse
 
 
 def run(args: argparse.Namespace) -> int:
     extra = ["--num-envs", str(args.num_envs)] if args.num_envs else []
-    note = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    note = lambda m: print(m, file=sys.stderr, flush=True)
     if args.compare is not None:
         try:
-            res = bench_compare(args.compare, args.steps, args.threads or [1], args.timeout_s, extra,
-                                repeats=args.repeats, note=note)
+            res = bench_compare(
+                args.compare, args.steps, args.threads or [1], args.timeout_s, extra, repeats=args.repeats, note=note
+            )
         except CompareError as exc:
             print(f"uavlink bench train: --compare {args.compare}: {exc}", file=sys.stderr)
             return 2
@@ -322,8 +385,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(render(res))
     for c in failed:
-        print(f"uavlink bench train: case {c['case']} failed (rc {c['rc']}): {c.get('error', '').strip()}",
-              file=sys.stderr)
+        print(
+            f"uavlink bench train: case {c['case']} failed (rc {c['rc']}): {c.get('error', '').strip()}",
+            file=sys.stderr,
+        )
     return 1 if failed else 0
 
 
@@ -331,18 +396,42 @@ def register(sub: Any) -> None:
     from uavlink.bench import bench_subparsers, plain_help
 
     p = bench_subparsers(sub).add_parser(
-        "train", help="training env-steps/s: the default torch threads against 1 and 2 threads",
-        description=plain_help(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", type=_positive(int), default=50_000,
-                   help="env steps per case (rounded up to whole updates; default 50000)")
-    p.add_argument("--threads", type=_threads_list, default=None, metavar="T,T",
-                   help="thread counts to run besides the default (default 1,2; with --compare: 1)")
-    p.add_argument("--timeout-s", type=_positive(float), default=180.0,
-                   help="stop a case after this many seconds and report the steps/s it reached (default 180)")
-    p.add_argument("--repeats", type=_positive(int), default=1,
-                   help="runs of each case, interleaved; the fastest is reported (default 1)")
+        "train",
+        help="training env-steps/s: the default torch threads against 1 and 2 threads",
+        description=plain_help(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--steps",
+        type=_positive(int),
+        default=50_000,
+        help="env steps per case (rounded up to whole updates; default 50000)",
+    )
+    p.add_argument(
+        "--threads",
+        type=_threads_list,
+        default=None,
+        metavar="T,T",
+        help="thread counts to run besides the default (default 1,2; with --compare: 1)",
+    )
+    p.add_argument(
+        "--timeout-s",
+        type=_positive(float),
+        default=180.0,
+        help="stop a case after this many seconds and report the steps/s it reached (default 180)",
+    )
+    p.add_argument(
+        "--repeats",
+        type=_positive(int),
+        default=1,
+        help="runs of each case, interleaved; the fastest is reported (default 1)",
+    )
     p.add_argument("--num-envs", type=_positive(int), default=None, help="parallel envs (default: the preset's)")
-    p.add_argument("--compare", default=None, metavar="REV",
-                   help="run this checkout against git revision REV (a scratch worktree), case by case")
+    p.add_argument(
+        "--compare",
+        default=None,
+        metavar="REV",
+        help="run this checkout against git revision REV (a scratch worktree), case by case",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     p.set_defaults(func=run)

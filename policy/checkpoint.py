@@ -18,6 +18,7 @@ Any problem (not a file, not a torch file, unsafe pickle, a missing key, a
 wrong format, a state dict that does not fit the config) raises
 ``CheckpointError`` naming it.
 """
+
 from __future__ import annotations
 
 import os

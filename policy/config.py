@@ -8,13 +8,15 @@ is stored, as plain JSON-able data, in every checkpoint (``to_dict`` /
 
 Presets (``policy.presets``) are just different field values on this class.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 from uavlink.world import WorldParams
 
@@ -28,8 +30,12 @@ REWARD_MODES = ("team", "difference")
 
 #: Fields added after the first checkpoints were written, with the value that reproduces those
 #: checkpoints when a stored config lacks them (a missing field otherwise takes today's default).
-LEGACY_DEFAULTS: dict[str, Any] = {"uav_entities": False, "message_pos": False, "bounded_std": False,
-                                   "reward_mode": "team"}
+LEGACY_DEFAULTS: dict[str, Any] = {
+    "uav_entities": False,
+    "message_pos": False,
+    "bounded_std": False,
+    "reward_mode": "team",
+}
 
 #: Seeds of the training envs: env i of a run with seed K resets with
 #: ``TRAIN_SEED_BASE + K * 2**32 + i`` (plus num_envs * update on resume), far
@@ -197,13 +203,33 @@ class TrainConfig:
 
         if self.preset not in PRESETS:
             raise bad("preset", f"must be one of {PRESETS}")
-        for name, choices in (("actor", ACTOR_KINDS), ("entity_agg", ENTITY_AGGS), ("update_fn", UPDATE_FNS),
-                              ("value_loss", VALUE_LOSSES), ("action_dist", ACTION_DISTS), ("reward_mode", REWARD_MODES), ("comm", ("uc", "rc")), ("obs", ("fo", "po"))):
+        for name, choices in (
+            ("actor", ACTOR_KINDS),
+            ("entity_agg", ENTITY_AGGS),
+            ("update_fn", UPDATE_FNS),
+            ("value_loss", VALUE_LOSSES),
+            ("action_dist", ACTION_DISTS),
+            ("reward_mode", REWARD_MODES),
+            ("comm", ("uc", "rc")),
+            ("obs", ("fo", "po")),
+        ):
             if getattr(self, name) not in choices:
                 raise bad(name, f"must be one of {choices}")
-        for name in ("num_uavs", "num_nodes", "total_steps", "num_envs", "num_steps", "update_epochs",
-                     "num_minibatches", "d_model", "mlp_hidden", "mlp_layers", "critic_hidden", "torch_threads",
-                     "checkpoint_every"):
+        for name in (
+            "num_uavs",
+            "num_nodes",
+            "total_steps",
+            "num_envs",
+            "num_steps",
+            "update_epochs",
+            "num_minibatches",
+            "d_model",
+            "mlp_hidden",
+            "mlp_layers",
+            "critic_hidden",
+            "torch_threads",
+            "checkpoint_every",
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise bad(name, "must be an integer >= 1")
@@ -214,17 +240,21 @@ class TrainConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise bad(name, "must be an integer >= 0")
         if self.entity_layers and self.actor != "attention":
-            raise bad("entity_layers", f"needs actor = 'attention' (the {self.actor!r} actor has no entity set to relate)")
+            raise bad(
+                "entity_layers", f"needs actor = 'attention' (the {self.actor!r} actor has no entity set to relate)"
+            )
         if self.reward_mode == "difference" and self.joint_ratio:
             raise bad("reward_mode", "'difference' needs joint_ratio off (one ratio and one advantage per UAV)")
         if self.d_model % 2:
             raise bad("d_model", "must be even (h^a and E^agg take d/2 each)")
         if self.bounded_std and not self.log_std_min < self.log_std_max:
-            raise ConfigError("TrainConfig.log_std_min must be < log_std_max, got "
-                              f"{self.log_std_min!r} and {self.log_std_max!r}")
+            raise ConfigError(
+                f"TrainConfig.log_std_min must be < log_std_max, got {self.log_std_min!r} and {self.log_std_max!r}"
+            )
         if self.bounded_std and not self.log_std_min < self.init_log_std < self.log_std_max:
-            raise bad("init_log_std", f"must lie inside (log_std_min, log_std_max) = "
-                      f"({self.log_std_min}, {self.log_std_max})")
+            raise bad(
+                "init_log_std", f"must lie inside (log_std_min, log_std_max) = ({self.log_std_min}, {self.log_std_max})"
+            )
         for name in ("lr", "critic_lr", "adam_eps", "clip_coef", "max_grad_norm", "huber_delta"):
             if not float(getattr(self, name)) > 0:
                 raise bad(name, "must be > 0")
@@ -240,8 +270,10 @@ class TrainConfig:
         object.__setattr__(self, "minibatch_size", batch // self.num_minibatches)
         object.__setattr__(self, "num_updates", max(1, self.total_steps // batch))
         if not self.run_name:
-            name = (f"{self.preset}_M{self.num_uavs}_N{self.num_nodes}_{self.comm}_{self.obs}"
-                    f"_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}")   # local date and time, readable
+            name = (
+                f"{self.preset}_M{self.num_uavs}_N{self.num_nodes}_{self.comm}_{self.obs}"
+                f"_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+            )  # local date and time, readable
             object.__setattr__(self, "run_name", name)
 
     # ---------------------------------------------------------------------------------
@@ -257,12 +289,13 @@ class TrainConfig:
 
     def world_params(self, **changes: Any) -> WorldParams:
         """The training world (design defaults for everything but M, N, comm and obs)."""
-        base = dict(num_uavs=self.num_uavs, num_nodes=self.num_nodes, comm=self.comm, obs=self.obs,
-                    message_dim=self.d_model)
+        base = dict(
+            num_uavs=self.num_uavs, num_nodes=self.num_nodes, comm=self.comm, obs=self.obs, message_dim=self.d_model
+        )
         base.update(changes)
         return WorldParams(**base)
 
-    def replace(self, **changes: Any) -> "TrainConfig":
+    def replace(self, **changes: Any) -> TrainConfig:
         kept = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init}
         kept.update(changes)
         return TrainConfig(**kept)
@@ -275,7 +308,7 @@ class TrainConfig:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "TrainConfig":
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
         """Rebuild from ``to_dict`` output. Unknown fields are an error; derived fields are recomputed
         and must agree with the stored ones."""
         if not isinstance(data, Mapping):
@@ -290,5 +323,7 @@ class TrainConfig:
         cfg = cls(**values)
         for k in derived & set(data):
             if data[k] != getattr(cfg, k):
-                raise ConfigError(f"TrainConfig: stored derived field {k}={data[k]!r} disagrees with {getattr(cfg, k)!r}")
+                raise ConfigError(
+                    f"TrainConfig: stored derived field {k}={data[k]!r} disagrees with {getattr(cfg, k)!r}"
+                )
         return cfg

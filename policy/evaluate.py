@@ -21,6 +21,7 @@ Reported (one JSON-able dict):
   depend on the UAVs, so the snapshots are the same for every policy on the
   same seeds; the solves are cached under ``runs/cache``.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -28,14 +29,14 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 import torch
 
 from uavlink.env.vector_env import DroneConnectVectorEnv
-from uavlink.world.channel import pairwise_distance_m
 from uavlink.world import WorldParams
+from uavlink.world.channel import pairwise_distance_m
 from uavlink.world.observation import decode_global_positions_m
 
 from .checkpoint import load_actor, load_checkpoint
@@ -89,8 +90,15 @@ def checkpoint_policy(checkpoint: Any, *, no_messages: bool = False) -> tuple[Ch
     return CheckpointPolicy(actor, cfg, data, no_messages), world
 
 
-def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BASE,
-            snapshot_every: int = SNAPSHOT_EVERY, state_policy=None, progress: bool = False) -> dict[str, Any]:
+def rollout(
+    policy,
+    p: WorldParams,
+    episodes: int,
+    seed_base: int = EVAL_SEED_BASE,
+    snapshot_every: int = SNAPSHOT_EVERY,
+    state_policy=None,
+    progress: bool = False,
+) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy(obs) -> force [E,M,2]`` (None = zero force), or of
     ``state_policy(numpy WorldState) -> force`` (a reference controller that reads the true state).
     ``progress`` shows a tqdm bar (one tick per step of all episodes) on stderr.
@@ -106,12 +114,22 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
     obs, _ = env.reset(seed=seed_base)
     uav0 = uav_xy_m(env.global_state()[0], p)
     T = p.episode_steps
-    cov = np.zeros((episodes, T)); ovl = np.zeros((episodes, T)); rew = np.zeros((episodes, T))
-    edges = np.zeros((episodes, T)); link_m = np.zeros((episodes, T))
+    cov = np.zeros((episodes, T))
+    ovl = np.zeros((episodes, T))
+    rew = np.zeros((episodes, T))
+    edges = np.zeros((episodes, T))
+    link_m = np.zeros((episodes, T))
     snaps, snap_uav = [], []
-    with torch.inference_mode():   # no autograd bookkeeping at all (the env state never needs it)
-        for t in tqdm(range(T), desc=f"rollout ({episodes} episodes)", unit="step", file=sys.stderr,
-                      disable=not progress, dynamic_ncols=True, leave=False):
+    with torch.inference_mode():  # no autograd bookkeeping at all (the env state never needs it)
+        for t in tqdm(
+            range(T),
+            desc=f"rollout ({episodes} episodes)",
+            unit="step",
+            file=sys.stderr,
+            disable=not progress,
+            dynamic_ncols=True,
+            leave=False,
+        ):
             edges[:, t] = obs["comm_mask"].sum(dim=(1, 2)).numpy()
             pos = obs["pos"]
             link_m[:, t] = (obs["comm_mask"].to(pos.dtype) * pairwise_distance_m(pos)).sum(dim=(1, 2)).numpy()
@@ -120,35 +138,67 @@ def rollout(policy, p: WorldParams, episodes: int, seed_base: int = EVAL_SEED_BA
             else:
                 force = torch.zeros(episodes, p.num_uavs, 2) if policy is None else policy(obs)
             obs, reward, _, truncated, info = env.step(force)
-            cov[:, t] = info["coverage"].numpy(); ovl[:, t] = info["overlap_rate"].numpy()
+            cov[:, t] = info["coverage"].numpy()
+            ovl[:, t] = info["overlap_rate"].numpy()
             rew[:, t] = reward.numpy()
             if (t + 1) % snapshot_every == 0:
                 g = info["final_global_state"] if t == T - 1 else env.global_state()
-                snaps.append(nodes_xy_m(g[1], p)); snap_uav.append(uav_xy_m(g[0], p))
+                snaps.append(nodes_xy_m(g[1], p))
+                snap_uav.append(uav_xy_m(g[0], p))
     env.close()
-    return {"coverage": cov, "overlap": ovl, "reward": rew, "edges": edges, "link_m": link_m,
-            "snapshots": np.stack(snaps, 1), "snapshot_uav": np.stack(snap_uav, 1), "uav0": uav0}
+    return {
+        "coverage": cov,
+        "overlap": ovl,
+        "reward": rew,
+        "edges": edges,
+        "link_m": link_m,
+        "snapshots": np.stack(snaps, 1),
+        "snapshot_uav": np.stack(snap_uav, 1),
+        "uav0": uav0,
+    }
 
 
 def numpy_state(state):
     """The world state with its torch arrays as numpy ones: what the numpy controllers (heuristics,
     planner) take."""
-    return state.replace(**{k: getattr(state, k).numpy() for k in
-                            ("uav_pos_m", "uav_vel_m_s", "node_pos_m", "node_wp_m", "node_speed_m_s", "key", "step")})
+    return state.replace(
+        **{
+            k: getattr(state, k).numpy()
+            for k in ("uav_pos_m", "uav_vel_m_s", "node_pos_m", "node_wp_m", "node_speed_m_s", "key", "step")
+        }
+    )
 
 
 def _cache_key(p: WorldParams, episodes: int, seed_base: int, snapshot_every: int, kind: str, alpha: float) -> str:
     world = p.to_dict()
     for k in ("comm", "obs", "channel", "sensing_radius_m", "message_dim", "lambda_cov", "lambda_dist"):
         world.pop(k, None)  # these do not change the node snapshots or the bound
-    blob = json.dumps({"world": world, "episodes": episodes, "seed_base": seed_base, "every": snapshot_every,
-                       "kind": kind, "alpha": alpha, "v": 1}, sort_keys=True)
+    blob = json.dumps(
+        {
+            "world": world,
+            "episodes": episodes,
+            "seed_base": seed_base,
+            "every": snapshot_every,
+            "kind": kind,
+            "alpha": alpha,
+            "v": 1,
+        },
+        sort_keys=True,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def snapshot_bound(snapshots: np.ndarray, p: WorldParams, *, kind: str = "milp", alpha: float = 0.0,
-                   uav_xy0: Optional[np.ndarray] = None, cache_dir: Optional[Path] = DEFAULT_CACHE,
-                   cache_tag: Optional[tuple] = None, progress: bool = False) -> dict[str, Any]:
+def snapshot_bound(
+    snapshots: np.ndarray,
+    p: WorldParams,
+    *,
+    kind: str = "milp",
+    alpha: float = 0.0,
+    uav_xy0: np.ndarray | None = None,
+    cache_dir: Path | None = DEFAULT_CACHE,
+    cache_tag: tuple | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
     """Mean optimal (kind='milp') or greedy coverage over node snapshots [E, S, N, 2], optionally cached.
 
     ``cache_tag`` = (episodes, seed_base, snapshot_every) names the snapshots for the cache key.
@@ -171,22 +221,42 @@ def snapshot_bound(snapshots: np.ndarray, p: WorldParams, *, kind: str = "milp",
     if kind == "milp":
         from tqdm import tqdm
 
-        with tqdm(total=int(np.prod(snapshots.shape[:2])), desc=f"MILP bound (alpha={alpha:g})", unit="solve",
-                  file=sys.stderr, disable=not progress, dynamic_ncols=True, leave=False) as bar:
-            res = milp_mod.coverage_bound_over_snapshots(snapshots, p.num_uavs, p.coverage_radius_m,
-                                                         area_m=p.area_m, alpha=alpha, uav_xy0=uav_xy0,
-                                                         progress=lambda done, _total: bar.update(done - bar.n))
+        with tqdm(
+            total=int(np.prod(snapshots.shape[:2])),
+            desc=f"MILP bound (alpha={alpha:g})",
+            unit="solve",
+            file=sys.stderr,
+            disable=not progress,
+            dynamic_ncols=True,
+            leave=False,
+        ) as bar:
+            res = milp_mod.coverage_bound_over_snapshots(
+                snapshots,
+                p.num_uavs,
+                p.coverage_radius_m,
+                area_m=p.area_m,
+                alpha=alpha,
+                uav_xy0=uav_xy0,
+                progress=lambda done, _total: bar.update(done - bar.n),
+            )
         per, all_opt = np.asarray(res.per_snapshot), bool(res.all_optimal)
     elif kind == "greedy":
         flat = snapshots.reshape(-1, *snapshots.shape[2:])
-        per = np.array([milp_mod.greedy_max_coverage(s, p.num_uavs, p.coverage_radius_m, area_m=p.area_m).coverage
-                        for s in flat]).reshape(snapshots.shape[:2])
+        per = np.array(
+            [milp_mod.greedy_max_coverage(s, p.num_uavs, p.coverage_radius_m, area_m=p.area_m).coverage for s in flat]
+        ).reshape(snapshots.shape[:2])
         all_opt = False
     else:
         raise ValueError(f"kind must be 'milp' or 'greedy', got {kind!r}")
     elapsed = time.perf_counter() - t0
-    out = {"mean_coverage": float(per.mean()), "per_snapshot": per, "all_optimal": all_opt,
-           "num_solves": int(per.size), "ms_per_solve": 1000.0 * elapsed / max(per.size, 1), "cached": False}
+    out = {
+        "mean_coverage": float(per.mean()),
+        "per_snapshot": per,
+        "all_optimal": all_opt,
+        "num_solves": int(per.size),
+        "ms_per_solve": 1000.0 * elapsed / max(per.size, 1),
+        "cached": False,
+    }
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({**out, "per_snapshot": per.tolist()}))
@@ -195,18 +265,32 @@ def snapshot_bound(snapshots: np.ndarray, p: WorldParams, *, kind: str = "milp",
 
 def _check_transfer(cfg, train_world: WorldParams, world: WorldParams) -> None:
     if cfg.actor == "mlp" and world.num_nodes != train_world.num_nodes:
-        raise EvalError(f"the MLP (mappo) actor reads a padded observation of N={train_world.num_nodes} nodes; "
-                        f"it cannot run with N={world.num_nodes}")
+        raise EvalError(
+            f"the MLP (mappo) actor reads a padded observation of N={train_world.num_nodes} nodes; "
+            f"it cannot run with N={world.num_nodes}"
+        )
     if cfg.actor == "joint" and (world.num_uavs, world.num_nodes) != (train_world.num_uavs, train_world.num_nodes):
-        raise EvalError(f"the central (joint) actor is fixed to M={train_world.num_uavs}, N={train_world.num_nodes}; "
-                        f"got M={world.num_uavs}, N={world.num_nodes}")
+        raise EvalError(
+            f"the central (joint) actor is fixed to M={train_world.num_uavs}, N={train_world.num_nodes}; "
+            f"got M={world.num_uavs}, N={world.num_nodes}"
+        )
 
 
-def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Optional[int] = None,
-             num_nodes: Optional[int] = None, comm: Optional[str] = None, obs: Optional[str] = None,
-             seed_base: int = EVAL_SEED_BASE, milp: bool = True, snapshot_every: int = SNAPSHOT_EVERY,
-             cache_dir: Optional[Path] = DEFAULT_CACHE, no_messages: bool = False,
-             progress: bool = False) -> dict[str, Any]:
+def evaluate(
+    checkpoint: Any,
+    *,
+    episodes: int = DEFAULT_EPISODES,
+    num_uavs: int | None = None,
+    num_nodes: int | None = None,
+    comm: str | None = None,
+    obs: str | None = None,
+    seed_base: int = EVAL_SEED_BASE,
+    milp: bool = True,
+    snapshot_every: int = SNAPSHOT_EVERY,
+    cache_dir: Path | None = DEFAULT_CACHE,
+    no_messages: bool = False,
+    progress: bool = False,
+) -> dict[str, Any]:
     """Evaluate a checkpoint (path or loaded dict); see the module docstring for the fields.
 
     ``no_messages`` runs the trained actor with every link down (each UAV attends to its own
@@ -216,8 +300,9 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
         raise EvalError(f"episodes must be >= 1, got {episodes}")
     policy, train_world = checkpoint_policy(checkpoint, no_messages=no_messages)
     actor, cfg, data = policy.actor, policy.config, policy.data
-    changes = {k: v for k, v in dict(num_uavs=num_uavs, num_nodes=num_nodes, comm=comm, obs=obs).items()
-               if v is not None}
+    changes = {
+        k: v for k, v in dict(num_uavs=num_uavs, num_nodes=num_nodes, comm=comm, obs=obs).items() if v is not None
+    }
     try:
         world = train_world.replace(**changes)
     except ValueError as exc:
@@ -228,11 +313,28 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
 
     t0 = time.perf_counter()
     r = rollout(policy, world, episodes, seed_base, snapshot_every, progress=progress)
-    trained = {"num_uavs": train_world.num_uavs, "num_nodes": train_world.num_nodes, "comm": train_world.comm,
-               "obs": train_world.obs, "seed": cfg.seed, "global_step": int(data.get("global_step", 0)),
-               "config": cfg.to_dict()}
-    out = _report(cfg.preset, trained, r, world, episodes, seed_base, snapshot_every, time.perf_counter() - t0,
-                  milp, cache_dir, progress)
+    trained = {
+        "num_uavs": train_world.num_uavs,
+        "num_nodes": train_world.num_nodes,
+        "comm": train_world.comm,
+        "obs": train_world.obs,
+        "seed": cfg.seed,
+        "global_step": int(data.get("global_step", 0)),
+        "config": cfg.to_dict(),
+    }
+    out = _report(
+        cfg.preset,
+        trained,
+        r,
+        world,
+        episodes,
+        seed_base,
+        snapshot_every,
+        time.perf_counter() - t0,
+        milp,
+        cache_dir,
+        progress,
+    )
     out["no_messages"] = no_messages
     out["comm_bytes_per_step"] = 0.0 if no_messages else float(4 * msg_dim * rounds * r["edges"].mean())
     if not isinstance(checkpoint, dict):
@@ -240,35 +342,63 @@ def evaluate(checkpoint: Any, *, episodes: int = DEFAULT_EPISODES, num_uavs: Opt
     return out
 
 
-def _report(preset: str, trained: dict[str, Any], r: dict[str, Any], world: WorldParams, episodes: int,
-            seed_base: int, snapshot_every: int, rollout_s: float, milp: bool,
-            cache_dir: Optional[Path], progress: bool = False) -> dict[str, Any]:
+def _report(
+    preset: str,
+    trained: dict[str, Any],
+    r: dict[str, Any],
+    world: WorldParams,
+    episodes: int,
+    seed_base: int,
+    snapshot_every: int,
+    rollout_s: float,
+    milp: bool,
+    cache_dir: Path | None,
+    progress: bool = False,
+) -> dict[str, Any]:
     """The eval JSON of a rollout (``rollout``'s arrays; ``snapshots`` are needed for the bound)."""
     ep_cov = r["coverage"].mean(1)
     out: dict[str, Any] = {
-        "preset": preset, "trained": trained,
-        "num_uavs": world.num_uavs, "num_nodes": world.num_nodes, "comm": world.comm, "obs": world.obs,
-        "episodes": episodes, "seeds": [seed_base, seed_base + episodes - 1],
-        "coverage_mean": float(ep_cov.mean()), "coverage_std": float(ep_cov.std()),
-        "coverage_last_5s_mean": float(r["coverage"][:, -int(round(5.0 / world.dt_s)):].mean()),
+        "preset": preset,
+        "trained": trained,
+        "num_uavs": world.num_uavs,
+        "num_nodes": world.num_nodes,
+        "comm": world.comm,
+        "obs": world.obs,
+        "episodes": episodes,
+        "seeds": [seed_base, seed_base + episodes - 1],
+        "coverage_mean": float(ep_cov.mean()),
+        "coverage_std": float(ep_cov.std()),
+        "coverage_last_5s_mean": float(r["coverage"][:, -int(round(5.0 / world.dt_s)) :].mean()),
         "overlap_rate": float(r["overlap"].mean()),
-        "reward_per_step": float(r["reward"].mean()), "episode_return": float(r["reward"].sum(1).mean()),
-        "no_messages": False, "comm_bytes_per_step": 0.0,
+        "reward_per_step": float(r["reward"].mean()),
+        "episode_return": float(r["reward"].sum(1).mean()),
+        "no_messages": False,
+        "comm_bytes_per_step": 0.0,
         "mean_degree": float(r["edges"].mean() / world.num_uavs) if "edges" in r else 0.0,
         # how far a message travels: a link much shorter than r_s tells little that sensing does not
         "mean_link_m": float(r["link_m"].sum() / max(r["edges"].sum(), 1.0)) if "link_m" in r else 0.0,
         "rollout_s": round(rollout_s, 3),
     }
     if milp:
-        b = snapshot_bound(r["snapshots"], world, cache_dir=cache_dir,
-                           cache_tag=(episodes, seed_base, snapshot_every), progress=progress)
+        b = snapshot_bound(
+            r["snapshots"],
+            world,
+            cache_dir=cache_dir,
+            cache_tag=(episodes, seed_base, snapshot_every),
+            progress=progress,
+        )
         idx = np.arange(snapshot_every - 1, world.episode_steps, snapshot_every)
-        out.update({
-            "milp_bound": b["mean_coverage"], "milp_ratio": out["coverage_mean"] / max(b["mean_coverage"], 1e-12),
-            "milp_ratio_at_snapshots": float(r["coverage"][:, idx].mean() / max(b["mean_coverage"], 1e-12)),
-            "milp_all_optimal": b["all_optimal"], "milp_snapshots": b["num_solves"],
-            "milp_snapshot_every": snapshot_every, "milp_cached": b["cached"],
-        })
+        out.update(
+            {
+                "milp_bound": b["mean_coverage"],
+                "milp_ratio": out["coverage_mean"] / max(b["mean_coverage"], 1e-12),
+                "milp_ratio_at_snapshots": float(r["coverage"][:, idx].mean() / max(b["mean_coverage"], 1e-12)),
+                "milp_all_optimal": b["all_optimal"],
+                "milp_snapshots": b["num_solves"],
+                "milp_snapshot_every": snapshot_every,
+                "milp_cached": b["cached"],
+            }
+        )
     return out
 
 
@@ -278,8 +408,9 @@ def _fly_planner(p: WorldParams, seeds: list[int], cfg: Any, progress: bool) -> 
 
     from .planner import rollout_planner
 
-    with tqdm(total=p.episode_steps, unit="step", desc="re-planner", file=sys.stderr, dynamic_ncols=True,
-              disable=not progress) as bar:
+    with tqdm(
+        total=p.episode_steps, unit="step", desc="re-planner", file=sys.stderr, dynamic_ncols=True, disable=not progress
+    ) as bar:
         return rollout_planner(p, seeds, cfg, progress=lambda _t, _total: bar.update(1))
 
 
@@ -287,9 +418,17 @@ def _fly_planner(p: WorldParams, seeds: list[int], cfg: Any, progress: bool) -> 
 REFERENCES = ("greedy", "replanner")
 
 
-def evaluate_reference(name: str, world: WorldParams, *, episodes: int = DEFAULT_EPISODES,
-                       seed_base: int = EVAL_SEED_BASE, milp: bool = True, snapshot_every: int = SNAPSHOT_EVERY,
-                       cache_dir: Optional[Path] = DEFAULT_CACHE, progress: bool = False) -> dict[str, Any]:
+def evaluate_reference(
+    name: str,
+    world: WorldParams,
+    *,
+    episodes: int = DEFAULT_EPISODES,
+    seed_base: int = EVAL_SEED_BASE,
+    milp: bool = True,
+    snapshot_every: int = SNAPSHOT_EVERY,
+    cache_dir: Path | None = DEFAULT_CACHE,
+    progress: bool = False,
+) -> dict[str, Any]:
     """A reference controller on the evaluation episodes, as an eval JSON (same fields, same bound):
 
     * ``greedy``: ``uavlink.env.heuristics.greedy_forces``, the Lloyd-style heuristic (sensed nodes under
@@ -303,28 +442,68 @@ def evaluate_reference(name: str, world: WorldParams, *, episodes: int = DEFAULT
     t0 = time.perf_counter()
     if name == "greedy":
         from uavlink.env.heuristics import greedy_forces
-        r = rollout(None, world, episodes, seed_base, snapshot_every,
-                    state_policy=lambda st: greedy_forces(st, world), progress=progress)
+
+        r = rollout(
+            None,
+            world,
+            episodes,
+            seed_base,
+            snapshot_every,
+            state_policy=lambda st: greedy_forces(st, world),
+            progress=progress,
+        )
         cfg: dict[str, Any] = {"controller": "uavlink.env.heuristics.greedy_forces"}
     else:
         from .planner import PlannerConfig
+
         pc = PlannerConfig()
         pr = _fly_planner(world, list(range(seed_base, seed_base + episodes)), pc, progress)
         idx = np.arange(snapshot_every - 1, world.episode_steps, snapshot_every)
-        r = {"coverage": pr.coverage_per_step, "overlap": pr.overlap_rate, "reward": pr.reward,
-             "snapshots": pr.node_snapshots[:, idx]}
-        cfg = {"controller": "policy.planner.rollout_planner", **{k: getattr(pc, k) for k in
-                                                                   ("replan_every", "spacing_m", "brake_margin",
-                                                                    "alpha", "placement")}}
-    trained = {"reference": True, "num_uavs": world.num_uavs, "num_nodes": world.num_nodes, "comm": world.comm,
-               "obs": world.obs, "seed": 0, "global_step": 0, "config": cfg}
-    return _report(name, trained, r, world, episodes, seed_base, snapshot_every, time.perf_counter() - t0, milp,
-                   cache_dir, progress)
+        r = {
+            "coverage": pr.coverage_per_step,
+            "overlap": pr.overlap_rate,
+            "reward": pr.reward,
+            "snapshots": pr.node_snapshots[:, idx],
+        }
+        cfg = {
+            "controller": "policy.planner.rollout_planner",
+            **{k: getattr(pc, k) for k in ("replan_every", "spacing_m", "brake_margin", "alpha", "placement")},
+        }
+    trained = {
+        "reference": True,
+        "num_uavs": world.num_uavs,
+        "num_nodes": world.num_nodes,
+        "comm": world.comm,
+        "obs": world.obs,
+        "seed": 0,
+        "global_step": 0,
+        "config": cfg,
+    }
+    return _report(
+        name,
+        trained,
+        r,
+        world,
+        episodes,
+        seed_base,
+        snapshot_every,
+        time.perf_counter() - t0,
+        milp,
+        cache_dir,
+        progress,
+    )
 
 
-def milp_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, alpha: float = 0.01,
-                seed_base: int = EVAL_SEED_BASE, snapshot_every: int = SNAPSHOT_EVERY,
-                cache_dir: Optional[Path] = DEFAULT_CACHE, progress: bool = False) -> dict[str, Any]:
+def milp_report(
+    p: WorldParams,
+    *,
+    episodes: int = DEFAULT_EPISODES,
+    alpha: float = 0.01,
+    seed_base: int = EVAL_SEED_BASE,
+    snapshot_every: int = SNAPSHOT_EVERY,
+    cache_dir: Path | None = DEFAULT_CACHE,
+    progress: bool = False,
+) -> dict[str, Any]:
     """`uavlink milp`: alpha = 0 (teleport bound), alpha > 0 (relocation-penalised, from the UAV start
     positions of each episode) and greedy, on the node snapshots of the evaluation episodes.
     ``progress`` shows tqdm bars of the MILP solves on stderr."""
@@ -334,21 +513,42 @@ def milp_report(p: WorldParams, *, episodes: int = DEFAULT_EPISODES, alpha: floa
     tag = (episodes, seed_base, snapshot_every)
     a0 = snapshot_bound(r["snapshots"], p, cache_dir=cache_dir, cache_tag=tag, progress=progress)
     uav0 = np.broadcast_to(r["uav0"][:, None], r["snapshots"].shape[:2] + r["uav0"].shape[1:])
-    ap = snapshot_bound(r["snapshots"], p, alpha=alpha, uav_xy0=np.ascontiguousarray(uav0),
-                        cache_dir=cache_dir, cache_tag=tag, progress=progress)
+    ap = snapshot_bound(
+        r["snapshots"],
+        p,
+        alpha=alpha,
+        uav_xy0=np.ascontiguousarray(uav0),
+        cache_dir=cache_dir,
+        cache_tag=tag,
+        progress=progress,
+    )
     gr = snapshot_bound(r["snapshots"], p, kind="greedy", cache_dir=cache_dir, cache_tag=tag)
-    strip = lambda d: {k: v for k, v in d.items() if k != "per_snapshot"}  # noqa: E731
+    strip = lambda d: {k: v for k, v in d.items() if k != "per_snapshot"}
     return {
-        "num_uavs": p.num_uavs, "num_nodes": p.num_nodes, "coverage_radius_m": p.coverage_radius_m,
-        "episodes": episodes, "seeds": [seed_base, seed_base + episodes - 1], "snapshot_every": snapshot_every,
-        "alpha0": strip(a0), "alpha": alpha, "alpha_pos": strip(ap), "greedy": strip(gr),
+        "num_uavs": p.num_uavs,
+        "num_nodes": p.num_nodes,
+        "coverage_radius_m": p.coverage_radius_m,
+        "episodes": episodes,
+        "seeds": [seed_base, seed_base + episodes - 1],
+        "snapshot_every": snapshot_every,
+        "alpha0": strip(a0),
+        "alpha": alpha,
+        "alpha_pos": strip(ap),
+        "greedy": strip(gr),
         "greedy_le_milp": bool(np.all(gr["per_snapshot"] <= a0["per_snapshot"] + 1e-9)),
         "static_uav_coverage": float(r["coverage"].mean()),
     }
 
 
-def planner_report(p: WorldParams, bound: float, *, episodes: int = DEFAULT_EPISODES, replan_every: int = 1,
-                   seed_base: int = EVAL_SEED_BASE, progress: bool = False) -> dict[str, Any]:
+def planner_report(
+    p: WorldParams,
+    bound: float,
+    *,
+    episodes: int = DEFAULT_EPISODES,
+    replan_every: int = 1,
+    seed_base: int = EVAL_SEED_BASE,
+    progress: bool = False,
+) -> dict[str, Any]:
     """`uavlink milp --planner`: the full-information MILP re-planner (policy.planner) flown on the
     evaluation episodes, with its ratio to ``bound``, the alpha = 0 bound of the same episodes
     (``milp_report(...)["alpha0"]["mean_coverage"]``, the bound an `uavlink eval` of a policy divides
@@ -366,11 +566,16 @@ def planner_report(p: WorldParams, bound: float, *, episodes: int = DEFAULT_EPIS
     late = int(round(5.0 / p.dt_s))  # "after the first 5 s": the transit from the random start is over
     cov, cov_late = float(per_ep.mean()), float(out.coverage_per_step[:, late:].mean())
     return {
-        "replan_every": replan_every, "episodes": episodes, "seeds": [seed_base, seed_base + episodes - 1],
-        "coverage_mean": cov, "coverage_std": float(per_ep.std()),
-        "coverage_after_5s": cov_late, "overlap_rate": float(out.overlap_rate.mean()),
+        "replan_every": replan_every,
+        "episodes": episodes,
+        "seeds": [seed_base, seed_base + episodes - 1],
+        "coverage_mean": cov,
+        "coverage_std": float(per_ep.std()),
+        "coverage_after_5s": cov_late,
+        "overlap_rate": float(out.overlap_rate.mean()),
         "reward_per_step": float(out.reward.mean()),
-        "milp_bound": bound, "milp_ratio": cov / max(bound, 1e-12),
+        "milp_bound": bound,
+        "milp_ratio": cov / max(bound, 1e-12),
         "milp_ratio_after_5s": cov_late / max(bound, 1e-12),
         "wall_s": round(wall, 2),
     }

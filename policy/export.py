@@ -25,6 +25,7 @@ Features come from ``uavlink.world.observation`` (the same encoding as the env).
 Actor files of earlier versions (1 and 2) are TorchScript archives; they still fly, with a warning,
 because ``torch.jit.load`` runs code stored in the file (``policy.actor_file``).
 """
+
 from __future__ import annotations
 
 import os
@@ -36,10 +37,10 @@ from .checkpoint import CheckpointError, load_actor, load_checkpoint
 
 INTERFACE = {
     "encode": "encode(self_feat float32 [A,4], node_feat float32 [A,N,5], node_mask bool [A,N], "
-              "uav_feat float32 [A,M,5], uav_mask bool [A,M]) -> h0 float32 [A,d]",
+    "uav_feat float32 [A,M,5], uav_mask bool [A,M]) -> h0 float32 [A,d]",
     "aggregate": "aggregate(k int, h_self [A,d], neigh_h [A,J,d], neigh_mask bool [A,J], pos [A,2], "
-                 "neigh_pos [A,J,2]) -> h_k [A,d]; neigh_h are the neighbours' h_{k-1}, neigh_pos their "
-                 "positions (env metres); J may be 0",
+    "neigh_pos [A,J,2]) -> h_k [A,d]; neigh_h are the neighbours' h_{k-1}, neigh_pos their "
+    "positions (env metres); J may be 0",
     "head": "head(h0 [A,d], h_K [A,d]) -> force_n float32 [A,2], clipped to [-max_force_n, max_force_n]",
     "loop": "h = encode(...); for k in range(num_rounds): h = aggregate(k, h, neigh_h, neigh_mask); force = head(h0, h)",
     "features": "uavlink.world.observation.encode_self / encode_nodes / encode_uav_pairs (design.md#observation-and-messages)",
@@ -55,11 +56,20 @@ def export_actor(checkpoint: Any, out: str | os.PathLike) -> Path:
     actor, cfg, world = load_actor(data)
     if not cfg.decentralized:
         raise ExportError(f"preset {cfg.preset!r} has a joint (centralized) actor; only per-UAV actors export")
-    meta = {"format": "uavlink-actor", "version": VERSION, "train_config": cfg.to_dict(), "world": world.to_dict(),
-            "global_step": int(data.get("global_step", 0)), "num_rounds": int(actor.num_rounds),
-            "message_dim": int(actor.message_dim), "max_force_n": float(actor.max_force_n),
-            "uav_entities": bool(actor.uav_entities), "message_pos": bool(actor.message_pos), "actor_api": 2,
-            "interface": INTERFACE}
+    meta = {
+        "format": "uavlink-actor",
+        "version": VERSION,
+        "train_config": cfg.to_dict(),
+        "world": world.to_dict(),
+        "global_step": int(data.get("global_step", 0)),
+        "num_rounds": int(actor.num_rounds),
+        "message_dim": int(actor.message_dim),
+        "max_force_n": float(actor.max_force_n),
+        "uav_entities": bool(actor.uav_entities),
+        "message_pos": bool(actor.message_pos),
+        "actor_api": 2,
+        "interface": INTERFACE,
+    }
     return save_actor_file(out, actor, meta)
 
 

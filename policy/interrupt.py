@@ -6,6 +6,7 @@ interrupts at once, as usual). The trainer checks the flag after each
 update, where its state (weights, optimizers, value norm, generator, step)
 is consistent, so the checkpoint it writes resumes like any other.
 """
+
 from __future__ import annotations
 
 import signal
@@ -20,7 +21,7 @@ class StopRequest:
         self._previous: Any = None
         self._installed = False
 
-    def install(self) -> "StopRequest":
+    def install(self) -> StopRequest:
         # signal handlers can only be set from the main thread; elsewhere Ctrl-C keeps its usual meaning
         if threading.current_thread() is threading.main_thread():
             self._previous = signal.signal(signal.SIGINT, self._on_sigint)
@@ -29,8 +30,11 @@ class StopRequest:
 
     def _on_sigint(self, _signum: int, _frame: Any) -> None:
         self.requested = True
-        print("\ninterrupted: finishing this update, then saving a checkpoint (Ctrl-C again to quit at once)",
-              file=sys.stderr, flush=True)
+        print(
+            "\ninterrupted: finishing this update, then saving a checkpoint (Ctrl-C again to quit at once)",
+            file=sys.stderr,
+            flush=True,
+        )
         self.restore()
 
     def restore(self) -> None:

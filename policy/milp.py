@@ -136,8 +136,9 @@ def solve_max_coverage(
     reduction = check_reduction(reduction)
     if placement not in ("nearest", "centroid"):
         raise ValueError(f"placement must be 'nearest' or 'centroid', got {placement!r}")
-    problem = CoverageProblem.build(nodes_xy, num_uavs, r_cov_m, spacing_m=spacing_m, area_m=area_m, alpha=alpha,
-                                    uav_xy0=uav_xy0, weights=weights)
+    problem = CoverageProblem.build(
+        nodes_xy, num_uavs, r_cov_m, spacing_m=spacing_m, area_m=area_m, alpha=alpha, uav_xy0=uav_xy0, weights=weights
+    )
     return solve(problem, time_limit_s=tl, reduction=reduction, placement=placement, t0=t0)
 
 
@@ -180,8 +181,17 @@ def solve(
         if chosen is None:  # timed out before any incumbent: greedy placement
             chosen = greedy_classes(red.cover, problem.weights, m)
         sites = place_classes(chosen, red, grid, m, xy0, placement)
-        return finish(problem, sites, alpha=0.0, uav_xy0=xy0, status=status, t0=t0, before=grid.shape[0],
-                      after=red.num_after, upper_bound=bound)
+        return finish(
+            problem,
+            sites,
+            alpha=0.0,
+            uav_xy0=xy0,
+            status=status,
+            t0=t0,
+            before=grid.shape[0],
+            after=red.num_after,
+            upper_bound=bound,
+        )
     assert xy0 is not None  # CoverageProblem.build: alpha > 0 needs uav_xy0
     # alpha > 0: subset dominance across *classes* is not exact (a subset
     # column can be closer), so reduce to dedup here and prune per UAV.
@@ -189,8 +199,17 @@ def solve(
     cands = per_uav_candidates(red, grid, problem.nodes, xy0, problem.r_cov_m, prune=(reduction == "dominance"))
     sites_or_none, status, bound, ny = solve_alpha_pos(cands, problem.weights, a, time_limit_s)
     sites = xy0.copy() if sites_or_none is None else sites_or_none  # no incumbent: everyone stays put
-    return finish(problem, sites, alpha=a, uav_xy0=xy0, status=status, t0=t0, before=m * (grid.shape[0] + 1),
-                  after=ny, upper_bound=bound)
+    return finish(
+        problem,
+        sites,
+        alpha=a,
+        uav_xy0=xy0,
+        status=status,
+        t0=t0,
+        before=m * (grid.shape[0] + 1),
+        after=ny,
+        upper_bound=bound,
+    )
 
 
 def greedy_max_coverage(
@@ -224,8 +243,17 @@ def greedy_max_coverage(
         picks.append(k)
         uncovered &= cover[k] == 0
     sites = grid[np.asarray(picks)].astype(np.float64)
-    return finish(problem, sites, alpha=0.0, uav_xy0=None, status="greedy", t0=t0, before=grid.shape[0],
-                  after=grid.shape[0], upper_bound=math.nan)
+    return finish(
+        problem,
+        sites,
+        alpha=0.0,
+        uav_xy0=None,
+        status="greedy",
+        t0=t0,
+        before=grid.shape[0],
+        after=grid.shape[0],
+        upper_bound=math.nan,
+    )
 
 
 def brute_force_max_coverage(
@@ -251,8 +279,9 @@ def brute_force_max_coverage(
     tuples would be enumerated.
     """
     t0 = time.perf_counter()
-    problem = CoverageProblem.build(nodes_xy, num_uavs, r_cov_m, spacing_m=spacing_m, area_m=area_m, alpha=alpha,
-                                    uav_xy0=uav_xy0, weights=weights)
+    problem = CoverageProblem.build(
+        nodes_xy, num_uavs, r_cov_m, spacing_m=spacing_m, area_m=area_m, alpha=alpha, uav_xy0=uav_xy0, weights=weights
+    )
     reduction = check_reduction(reduction)
     if reduction == "dominance" and problem.alpha > 0:
         raise ValueError("brute force with alpha > 0 supports reduction 'none' or 'dedup' only")
@@ -262,8 +291,7 @@ def brute_force_max_coverage(
     return _brute_force_alpha_pos(problem, red, max_combinations, t0)
 
 
-def _brute_force_alpha0(problem: CoverageProblem, red: ReducedColumns, max_combinations: int,
-                        t0: float) -> MilpResult:
+def _brute_force_alpha0(problem: CoverageProblem, red: ReducedColumns, max_combinations: int, t0: float) -> MilpResult:
     """Every combination of min(M, U) distinct column classes."""
     m, w, grid = problem.num_uavs, problem.weights, problem.grid
     best_val = -math.inf
@@ -282,12 +310,22 @@ def _brute_force_alpha0(problem: CoverageProblem, red: ReducedColumns, max_combi
         if vals[j] > best_val + 1e-12:
             best_val, best = float(vals[j]), tuple(int(v) for v in idx[j])
     sites = place_classes(list(best), red, grid, m, problem.uav_xy0)
-    return finish(problem, sites, alpha=0.0, uav_xy0=problem.uav_xy0, status="brute_force", t0=t0,
-                  before=grid.shape[0], after=u, upper_bound=None)
+    return finish(
+        problem,
+        sites,
+        alpha=0.0,
+        uav_xy0=problem.uav_xy0,
+        status="brute_force",
+        t0=t0,
+        before=grid.shape[0],
+        after=u,
+        upper_bound=None,
+    )
 
 
-def _brute_force_alpha_pos(problem: CoverageProblem, red: ReducedColumns, max_combinations: int,
-                           t0: float) -> MilpResult:
+def _brute_force_alpha_pos(
+    problem: CoverageProblem, red: ReducedColumns, max_combinations: int, t0: float
+) -> MilpResult:
     """Every assignment of each UAV to one of its candidates (its start, or a class's nearest site)."""
     m, w, xy0, a = problem.num_uavs, problem.weights, problem.uav_xy0, problem.alpha
     assert xy0 is not None  # CoverageProblem.build: alpha > 0 needs uav_xy0
@@ -310,8 +348,17 @@ def _brute_force_alpha_pos(problem: CoverageProblem, red: ReducedColumns, max_co
         if vals[j] > best_val + 1e-12:
             best_val, best = float(vals[j]), tuple(int(v) for v in idx[j])
     sites = np.vstack([cands[i][2][best[i]] for i in range(m)])
-    return finish(problem, sites, alpha=a, uav_xy0=xy0, status="brute_force", t0=t0,
-                  before=m * (problem.grid.shape[0] + 1), after=int(sum(sizes)), upper_bound=None)
+    return finish(
+        problem,
+        sites,
+        alpha=a,
+        uav_xy0=xy0,
+        status="brute_force",
+        t0=t0,
+        before=m * (problem.grid.shape[0] + 1),
+        after=int(sum(sizes)),
+        upper_bound=None,
+    )
 
 
 def _chunks(it: Iterable[_T], size: int) -> Iterator[list[_T]]:
@@ -373,8 +420,14 @@ def coverage_bound_over_snapshots(
     all_optimal = True
     for s in range(total):
         res = solve_max_coverage(
-            flat[s], m, r_cov_m, spacing_m=spacing_m, area_m=area_m, alpha=alpha,
-            uav_xy0=None if xy0_flat is None else xy0_flat[s], weights=weights,
+            flat[s],
+            m,
+            r_cov_m,
+            spacing_m=spacing_m,
+            area_m=area_m,
+            alpha=alpha,
+            uav_xy0=None if xy0_flat is None else xy0_flat[s],
+            weights=weights,
             time_limit_s=time_limit_s,
         )
         values[s] = res.coverage

@@ -223,5 +223,3 @@ def per_uav_candidates(
             cov, d, xy = cov[keep], d[keep], xy[keep]
         out.append((cov, d, xy))
     return out
-
-

@@ -134,5 +134,3 @@ def solve_alpha_pos(
         sel = np.flatnonzero(y & (owner == i))
         sites[i] = xy_all[sel[0]]
     return sites, status, (None if status == "optimal" else _dual_bound(res)), ny
-
-

@@ -124,8 +124,9 @@ class CoverageProblem:
         xy0 = None if uav_xy0 is None else _check_points("uav_xy0", uav_xy0, area, rows=m)
         if a > 0 and xy0 is None:
             raise ValueError("alpha > 0 needs uav_xy0 (the relocation penalty is measured from it)")
-        return cls(nodes=nodes, num_uavs=m, r_cov_m=r_cov, spacing_m=spacing, area_m=area, alpha=a,
-                   uav_xy0=xy0, weights=w)
+        return cls(
+            nodes=nodes, num_uavs=m, r_cov_m=r_cov, spacing_m=spacing, area_m=area, alpha=a, uav_xy0=xy0, weights=w
+        )
 
     @property
     def grid(self) -> NDArray[np.float64]:
@@ -206,9 +207,7 @@ def _check_points(name: str, xy: ArrayLike, area_m: float, rows: int | None = No
     # Points outside the area usually mean a wrong coordinate convention
     # (e.g. centred origin); fail loudly instead of returning a bogus bound.
     if arr.min() < -_AREA_TOL_M or arr.max() > area_m + _AREA_TOL_M:
-        raise ValueError(
-            f"{name} lies outside the area [0, {area_m}]^2 (origin is the south-west corner)"
-        )
+        raise ValueError(f"{name} lies outside the area [0, {area_m}]^2 (origin is the south-west corner)")
     return arr
 
 
@@ -273,14 +272,10 @@ def candidate_grid(area_m: float = 100.0, spacing_m: float = 2.0) -> NDArray[np.
     return _grid_cached(area, spacing)
 
 
-def coverage_matrix(
-    nodes_xy: NDArray[np.float64], sites_xy: NDArray[np.float64], r_cov_m: float
-) -> NDArray[np.bool_]:
+def coverage_matrix(nodes_xy: NDArray[np.float64], sites_xy: NDArray[np.float64], r_cov_m: float) -> NDArray[np.bool_]:
     """Bool [K, N]: site k covers node j iff ``||s_k - u_j|| <= r_cov_m``."""
     # Per-axis broadcasting avoids a [K, N, 2] temporary and a slow reduction
     # over a length-2 axis; this is a large share of a reduced solve's time.
     dx = sites_xy[:, 0:1] - nodes_xy[None, :, 0]
     dy = sites_xy[:, 1:2] - nodes_xy[None, :, 1]
     return dx * dx + dy * dy <= r_cov_m * r_cov_m + _COVER_EPS_M2
-
-

@@ -9,6 +9,7 @@ site with a brake-limited controller. It shows what the teleport bound
 costs once UAVs must actually fly there, and it is the baseline the
 decentralized RC+PO policy should beat.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
@@ -47,8 +48,9 @@ class PlannerConfig:
             raise ValueError(f"PlannerConfig.spacing_m must be > 0, got {self.spacing_m!r}")
 
 
-def brake_limited_force(pos_m: np.ndarray, vel_m_s: np.ndarray, target_m: np.ndarray, p: WorldParams,
-                        brake_margin: float = 0.8) -> np.ndarray:
+def brake_limited_force(
+    pos_m: np.ndarray, vel_m_s: np.ndarray, target_m: np.ndarray, p: WorldParams, brake_margin: float = 0.8
+) -> np.ndarray:
     """Force that tracks v_des = min(v_max, sqrt(2 a d)) toward the target, so a
     UAV arrives without overshooting; a is the per-axis force limit over the mass."""
     d = target_m - pos_m
@@ -81,8 +83,12 @@ class PlannerRollout:
         return self.coverage_per_step.mean(axis=1)
 
 
-def rollout_planner(p: WorldParams, seeds: Sequence[int], cfg: PlannerConfig = PlannerConfig(),
-                    progress: Callable[[int, int], None] | None = None) -> PlannerRollout:
+def rollout_planner(
+    p: WorldParams,
+    seeds: Sequence[int],
+    cfg: PlannerConfig = PlannerConfig(),
+    progress: Callable[[int, int], None] | None = None,
+) -> PlannerRollout:
     """Fly the planner on the first episode of each seed (key = scenario_key(seed, 0))."""
     keys = np.asarray([rng.scenario_key(int(s), 0) for s in seeds], dtype=np.int64)
     state = core.initial_state(keys, p, dtype=np.float64)
@@ -95,9 +101,16 @@ def rollout_planner(p: WorldParams, seeds: Sequence[int], cfg: PlannerConfig = P
     for t in range(t_max):
         if t % cfg.replan_every == 0:
             for b in range(e):
-                res = solve_max_coverage(state.node_pos_m[b], m, p.coverage_radius_m, spacing_m=cfg.spacing_m,
-                                         area_m=p.area_m, uav_xy0=state.uav_pos_m[b], alpha=cfg.alpha,
-                                         placement=cfg.placement)
+                res = solve_max_coverage(
+                    state.node_pos_m[b],
+                    m,
+                    p.coverage_radius_m,
+                    spacing_m=cfg.spacing_m,
+                    area_m=p.area_m,
+                    uav_xy0=state.uav_pos_m[b],
+                    alpha=cfg.alpha,
+                    placement=cfg.placement,
+                )
                 # Keep the current plan while it is still optimal: the MILP optimum is rarely
                 # unique, and jumping between equally good site sets wastes flight time.
                 if _covered_count(state.node_pos_m[b], sites[b], p) < res.num_covered:

@@ -1,10 +1,11 @@
 """Learning curves from the trainer's progress CSVs (``uavlink plot-curves``)."""
+
 from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Optional, Sequence
 
 
 def read_progress(path: str | Path) -> dict[str, list[float]]:
@@ -42,8 +43,9 @@ def smooth(y: Sequence[float], window: int) -> list[float]:
     return out
 
 
-def group_runs(csvs: Sequence[str | Path], labels: Sequence[str], metric: str,
-               window: int) -> list[tuple[str, list[float], list[list[float]]]]:
+def group_runs(
+    csvs: Sequence[str | Path], labels: Sequence[str], metric: str, window: int
+) -> list[tuple[str, list[float], list[list[float]]]]:
     """(label, x in millions of env steps, smoothed y of each run) per label, in first-seen order.
     CSVs that share a label (seeds of one setting) are cut to the steps they all reached."""
     groups: dict[str, list[tuple[list[float], list[float]]]] = {}
@@ -55,22 +57,29 @@ def group_runs(csvs: Sequence[str | Path], labels: Sequence[str], metric: str,
     out = []
     for label, runs in groups.items():
         steps = runs[0][0]
-        if any(r[0][:len(steps)] != steps[:len(r[0])] for r in runs[1:]):
+        if any(r[0][: len(steps)] != steps[: len(r[0])] for r in runs[1:]):
             raise ValueError(f"the runs labelled {label!r} log at different env steps (different batch sizes?)")
         n = min(len(r[0]) for r in runs)
         out.append((label, [x / 1e6 for x in steps[:n]], [r[1][:n] for r in runs]))
     return out
 
 
-def plot_curves(csvs: Sequence[str | Path], labels: Optional[Sequence[str]], out: str | Path,
-                metric: str = "charts/episode_coverage", window: int = 5,
-                hlines: Sequence[tuple[str, float]] = (), title: str = "") -> Path:
+def plot_curves(
+    csvs: Sequence[str | Path],
+    labels: Sequence[str] | None,
+    out: str | Path,
+    metric: str = "charts/episode_coverage",
+    window: int = 5,
+    hlines: Sequence[tuple[str, float]] = (),
+    title: str = "",
+) -> Path:
     """One line per label of ``metric`` against env steps (smoothed over ``window`` updates), plus
     labelled horizontal reference lines (e.g. the MILP bound), written as a PNG to ``out``.
 
     CSVs given the same label are seeds of one setting: they are drawn as their mean, with a band
     from the lowest to the highest seed, and the label gets "(n seeds)"."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -84,9 +93,10 @@ def plot_curves(csvs: Sequence[str | Path], labels: Optional[Sequence[str]], out
             ax.plot(x, ys[0], label=label, lw=1.8)
             continue
         mean = [sum(col) / len(col) for col in zip(*ys)]
-        line, = ax.plot(x, mean, label=f"{label} ({len(ys)} seeds)", lw=1.8)
-        ax.fill_between(x, [min(c) for c in zip(*ys)], [max(c) for c in zip(*ys)], color=line.get_color(),
-                        alpha=0.2, lw=0)
+        (line,) = ax.plot(x, mean, label=f"{label} ({len(ys)} seeds)", lw=1.8)
+        ax.fill_between(
+            x, [min(c) for c in zip(*ys)], [max(c) for c in zip(*ys)], color=line.get_color(), alpha=0.2, lw=0
+        )
     for i, (label, value) in enumerate(hlines):
         ax.axhline(value, ls="--", lw=1.0, color=f"C{len(groups) + i}", label=label)
     ax.set_xlabel("env steps (millions)")

@@ -358,7 +358,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
             # The critic scores every state of the rollout in a few large batches (not T small ones).
             s_vnorm.copy_(batched_critic(critic, s_guav.reshape(T * B, M, -1), s_gnodes.reshape(T * B, N, -1))
                           .reshape(vshape))
-            denorm = value_norm.denormalize if cfg.value_norm else (lambda x: x)  # noqa: E731
+            denorm = value_norm.denormalize if cfg.value_norm else (lambda x: x)
             s_value.copy_(denorm(s_vnorm))
             next_v = denorm(critic(*gstate))
             # Truncation (not termination) is bootstrapped: r_t += gamma * V(final state of that episode).
@@ -376,7 +376,7 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
             value_norm.update(returns)
 
         # ---- 3. PPO update ------------------------------------------------------------------
-        flat = lambda x: x.reshape(T * B, *x.shape[2:])  # noqa: E731
+        flat = lambda x: x.reshape(T * B, *x.shape[2:])
         b_obs = {k: flat(v) for k, v in s_obs.items()}
         b_guav, b_gnodes, b_action, b_logp = flat(s_guav), flat(s_gnodes), flat(s_action), flat(s_logp)
         b_adv, b_ret = flat(adv), flat(returns)                              # [T*B] or [T*B, M]

@@ -16,6 +16,7 @@
                ``--set actor=joint`` is the first version's joint MLP over the
                concatenated observations (results/README.md: it stayed at 0.31).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -41,10 +42,28 @@ from .config import PRESETS, ConfigError, TrainConfig
 # shared with 'ours'. MAPPO runs recurrent actors; the
 # issue asks for an MLP actor, so there is no RNN here.
 MAPPO_HPARAMS: dict[str, Any] = dict(
-    actor="mlp", lr=7e-4, critic_lr=7e-4, adam_eps=1e-5, update_epochs=5, num_minibatches=1, clip_coef=0.2,
-    ent_coef=0.01, vf_coef=1.0, max_grad_norm=10.0, gamma=0.99, gae_lambda=0.95, value_loss="huber",
-    huber_delta=10.0, clip_vloss=True, value_norm=True, feature_norm=True, mlp_hidden=64, mlp_layers=2,
-    head_gain=0.01, anneal_lr=False, num_rounds=0,
+    actor="mlp",
+    lr=7e-4,
+    critic_lr=7e-4,
+    adam_eps=1e-5,
+    update_epochs=5,
+    num_minibatches=1,
+    clip_coef=0.2,
+    ent_coef=0.01,
+    vf_coef=1.0,
+    max_grad_norm=10.0,
+    gamma=0.99,
+    gae_lambda=0.95,
+    value_loss="huber",
+    huber_delta=10.0,
+    clip_vloss=True,
+    value_norm=True,
+    feature_norm=True,
+    mlp_hidden=64,
+    mlp_layers=2,
+    head_gain=0.01,
+    anneal_lr=False,
+    num_rounds=0,
     # MAPPO's own init is log std 0 in its action units; ours are F_max tanh(u). The committed 2e6-step
     # run used -1.0 (the shared default at the time); MAPPO's entropy bonus 0.01 grows it anyway.
     init_log_std=-1.0,
@@ -55,16 +74,18 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
     # critic keeps 2e-3, which the screen did not vary. Difference rewards (each UAV trains on what it
     # adds to the team reward): 0.652 +- 0.013 at 2e6 steps on 3 seeds against the team reward's 0.620 +-
     # 0.007 (results/sweeps/ours_difference_confirm/); --set reward_mode=team is the paper's shared reward.
-    "ours": dict(actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru", lr=5e-3,
-                 reward_mode="difference"),
+    "ours": dict(
+        actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru", lr=5e-3, reward_mode="difference"
+    ),
     "nocomm": dict(actor="attention", entity_agg="attention", num_rounds=0),
     "meanpool": dict(actor="attention", entity_agg="mean", num_rounds=1, update_fn="gru"),
     "mappo": MAPPO_HPARAMS,
     # The attention network, not a joint MLP: a joint MLP over the 5 concatenated observations reached
     # 0.314 at 2e6 steps (UC+FO, below the greedy heuristic's 0.611), this one 0.587 at 1e6 (seed 1;
     # results/README.md). mlp_* are kept for --set actor=joint.
-    "central": dict(actor="attention", entity_agg="attention", num_rounds=0, joint_ratio=True, mlp_hidden=256,
-                    mlp_layers=2),
+    "central": dict(
+        actor="attention", entity_agg="attention", num_rounds=0, joint_ratio=True, mlp_hidden=256, mlp_layers=2
+    ),
 }
 assert set(PRESET_VALUES) == set(PRESETS)
 

@@ -11,6 +11,7 @@ episodes is not counted. Prints one JSON object of seconds per phase.
 The wrappers patch classes and modules of this process only; nothing is changed on disk except the
 run folder, which goes in a temporary directory.
 """
+
 from __future__ import annotations
 
 import collections
@@ -19,8 +20,9 @@ import json
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
@@ -35,6 +37,7 @@ def _timed(fn: Callable, label: Callable[[], str | None], totals: dict[str, floa
             return fn(*args, **kwargs)
         finally:
             totals[name] += time.perf_counter() - t0
+
     return wrapper
 
 
@@ -52,13 +55,22 @@ def profile_train(steps: int = 9600, preset: str = "ours") -> dict[str, float]:
         return lambda: name if counting[0] else None
 
     def phase(part: str) -> Callable[[], str | None]:
-        return lambda: (f"rollout/{part}" if torch.is_inference_mode_enabled() else f"update/{part}") \
-            if counting[0] else None
+        return lambda: (
+            (f"rollout/{part}" if torch.is_inference_mode_enabled() else f"update/{part}") if counting[0] else None
+        )
 
-    saved = [(ve, "world_step"), (ve, "observe"), (ve.world_metrics, "difference_rewards"), (ve, "global_state"),
-             (actor_mod.DualAttentionActor, "forward_pre"), (critic_mod.SetCritic, "forward"),
-             (torch.Tensor, "backward"), (ppo.nn.utils, "clip_grad_norm_"), (torch.optim.Adam, "step"),
-             (ppo, "stagger_episodes")]
+    saved = [
+        (ve, "world_step"),
+        (ve, "observe"),
+        (ve.world_metrics, "difference_rewards"),
+        (ve, "global_state"),
+        (actor_mod.DualAttentionActor, "forward_pre"),
+        (critic_mod.SetCritic, "forward"),
+        (torch.Tensor, "backward"),
+        (ppo.nn.utils, "clip_grad_norm_"),
+        (torch.optim.Adam, "step"),
+        (ppo, "stagger_episodes"),
+    ]
     originals = [(o, n, getattr(o, n)) for o, n in saved]
     stagger = ppo.stagger_episodes
 
@@ -72,19 +84,22 @@ def profile_train(steps: int = 9600, preset: str = "ours") -> dict[str, float]:
     try:
         ve.world_step = _timed(ve.world_step, fixed("rollout/env: world step"), totals)
         ve.observe = _timed(ve.observe, fixed("rollout/env: observation"), totals)
-        ve.world_metrics.difference_rewards = _timed(ve.world_metrics.difference_rewards,
-                                                     fixed("rollout/env: difference rewards, global state"), totals)
+        ve.world_metrics.difference_rewards = _timed(
+            ve.world_metrics.difference_rewards, fixed("rollout/env: difference rewards, global state"), totals
+        )
         ve.global_state = _timed(ve.global_state, fixed("rollout/env: difference rewards, global state"), totals)
-        actor_mod.DualAttentionActor.forward_pre = _timed(actor_mod.DualAttentionActor.forward_pre,
-                                                          phase("actor forward"), totals)
+        actor_mod.DualAttentionActor.forward_pre = _timed(
+            actor_mod.DualAttentionActor.forward_pre, phase("actor forward"), totals
+        )
         critic_mod.SetCritic.forward = _timed(critic_mod.SetCritic.forward, phase("critic forward"), totals)
         torch.Tensor.backward = _timed(torch.Tensor.backward, fixed("update/backward"), totals)
         ppo.nn.utils.clip_grad_norm_ = _timed(ppo.nn.utils.clip_grad_norm_, fixed("update/grad clip"), totals)
         torch.optim.Adam.step = _timed(torch.optim.Adam.step, fixed("update/optimizer step"), totals)
         ppo.stagger_episodes = quiet_stagger
         with tempfile.TemporaryDirectory(prefix="uavlink-profile-") as tmp:
-            cfg = make_config(preset, total_steps=steps, progress=False, out_dir=tmp, run_name="profile",
-                              torch_threads=1)
+            cfg = make_config(
+                preset, total_steps=steps, progress=False, out_dir=tmp, run_name="profile", torch_threads=1
+            )
             t0 = time.perf_counter()
             res = ppo.train(cfg)
             wall = time.perf_counter() - t0
@@ -95,13 +110,20 @@ def profile_train(steps: int = 9600, preset: str = "ours") -> dict[str, float]:
             setattr(o, n, fn)
     roll = sum(float(r["time/rollout_s"]) for r in rows)
     upd = sum(float(r["time/update_s"]) for r in rows)
-    out = {"steps": float(res.global_step), "env_steps_per_s": res.steps_per_s, "wall_s": wall,
-           "rollout_s": roll, "update_s": upd}
+    out = {
+        "steps": float(res.global_step),
+        "env_steps_per_s": res.steps_per_s,
+        "wall_s": wall,
+        "rollout_s": roll,
+        "update_s": upd,
+    }
     out.update({k: round(v, 3) for k, v in sorted(totals.items())})
-    out["rollout/sampling, storage, Python"] = round(roll - sum(v for k, v in totals.items()
-                                                                if k.startswith("rollout/")), 3)
-    out["update/losses, indexing, Python"] = round(upd - sum(v for k, v in totals.items()
-                                                             if k.startswith("update/")), 3)
+    out["rollout/sampling, storage, Python"] = round(
+        roll - sum(v for k, v in totals.items() if k.startswith("rollout/")), 3
+    )
+    out["update/losses, indexing, Python"] = round(
+        upd - sum(v for k, v in totals.items() if k.startswith("update/")), 3
+    )
     out["setup, warm-up, logging, checkpoints"] = round(wall - roll - upd, 3)
     return out
 

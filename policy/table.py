@@ -7,6 +7,7 @@ std of the per-seed coverage means (the paper's "mean +- std over 3 seeds").
 Nothing is computed here but that aggregation: every number comes from an
 eval JSON that `uavlink eval` wrote, so the table is as reproducible as they are.
 """
+
 from __future__ import annotations
 
 import glob as _glob
@@ -14,9 +15,10 @@ import json
 import math
 import re as _re
 import shlex as _shlex
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 
 class TableError(ValueError):
@@ -63,8 +65,10 @@ def load_evals(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
             raise TableError(f"{path}: not an `uavlink eval` JSON (missing {', '.join(missing)})")
         tr = data["trained"]
         if not isinstance(tr, dict) or any(tr.get(k) is None for k in ("seed", "global_step", "config")):
-            raise TableError(f"{path}: has no training seed and step count (written by an older `uavlink eval`; "
-                             f"re-run it on the checkpoint)")
+            raise TableError(
+                f"{path}: has no training seed and step count (written by an older `uavlink eval`; "
+                f"re-run it on the checkpoint)"
+            )
         data["_path"] = str(path)
         out.append(data)
     return out
@@ -72,14 +76,31 @@ def load_evals(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
 
 #: TrainConfig fields that do not make a different method: the seed (pooled over), where and how the
 #: run was written, and what the other key parts already hold (worlds, step budget, derived sizes).
-NOT_METHOD = frozenset({"seed", "run_name", "out_dir", "progress", "torch_threads", "checkpoint_every",
-                        "total_steps", "num_updates", "batch_size", "minibatch_size",
-                        "num_uavs", "num_nodes", "comm", "obs"})
+NOT_METHOD = frozenset(
+    {
+        "seed",
+        "run_name",
+        "out_dir",
+        "progress",
+        "torch_threads",
+        "checkpoint_every",
+        "total_steps",
+        "num_updates",
+        "batch_size",
+        "minibatch_size",
+        "num_uavs",
+        "num_nodes",
+        "comm",
+        "obs",
+    }
+)
 
 
 #: Row labels of the reference controllers (`uavlink eval --reference`), which are not trained.
-REFERENCE_LABELS = {"greedy": "greedy heuristic (reference)",
-                    "replanner": "full-information MILP re-planner (reference)"}
+REFERENCE_LABELS = {
+    "greedy": "greedy heuristic (reference)",
+    "replanner": "full-information MILP re-planner (reference)",
+}
 
 
 def method_overrides(config: dict[str, Any]) -> dict[str, Any]:
@@ -87,8 +108,13 @@ def method_overrides(config: dict[str, Any]) -> dict[str, Any]:
     from .config import LEGACY_DEFAULTS
     from .presets import make_config
 
-    base = make_config(config["preset"], num_uavs=config["num_uavs"], num_nodes=config["num_nodes"],
-                       comm=config["comm"], obs=config["obs"]).to_dict()
+    base = make_config(
+        config["preset"],
+        num_uavs=config["num_uavs"],
+        num_nodes=config["num_nodes"],
+        comm=config["comm"],
+        obs=config["obs"],
+    ).to_dict()
     # a config stored before a field existed ran with that field's legacy value
     full = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in config}, **config}
     return {k: v for k, v in sorted(full.items()) if k not in NOT_METHOD and base.get(k) != v}
@@ -102,10 +128,22 @@ def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
     for e in evals:
         tr = e["trained"]
         over = {} if tr.get("reference") else method_overrides(tr["config"])
-        key = (e["preset"], e["num_uavs"], e["num_nodes"], e["comm"], e["obs"],
-               tr.get("num_uavs"), tr.get("num_nodes"), tr.get("comm"), tr.get("obs"), tr.get("global_step"),
-               json.dumps(over, sort_keys=True), e["episodes"], tuple(e.get("seeds", ())),
-               bool(e.get("no_messages", False)))
+        key = (
+            e["preset"],
+            e["num_uavs"],
+            e["num_nodes"],
+            e["comm"],
+            e["obs"],
+            tr.get("num_uavs"),
+            tr.get("num_nodes"),
+            tr.get("comm"),
+            tr.get("obs"),
+            tr.get("global_step"),
+            json.dumps(over, sort_keys=True),
+            e["episodes"],
+            tuple(e.get("seeds", ())),
+            bool(e.get("no_messages", False)),
+        )
         groups.setdefault(key, []).append(e)
     rows = []
     for key, es in groups.items():
@@ -123,31 +161,43 @@ def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
             raise TableError(f"the same training seed appears twice in one group: {dup}")
         trained = "" if (tm, tn, tc, to) == (m, n, comm, obs) else f"{tm}x{tn} {str(tc).upper()}+{str(to).upper()}"
         ratios = [e["milp_ratio"] for e in es if "milp_ratio" in e]
-        rows.append(Row(
-            preset=preset, num_uavs=m, num_nodes=n, comm=comm, obs=obs, trained=trained, steps=steps,
-            seeds=tuple(seeds),
-            coverage=_mean_std([e["coverage_mean"] for e in es]),
-            overlap=_mean_std([e.get("overlap_rate", float("nan")) for e in es]),
-            ratio=_mean_std(ratios) if len(ratios) == len(es) else None,
-            bytes_per_step=sum(e.get("comm_bytes_per_step", 0.0) for e in es) / len(es),
-            reference=bool(es[0]["trained"].get("reference", False)),
-        ))
+        rows.append(
+            Row(
+                preset=preset,
+                num_uavs=m,
+                num_nodes=n,
+                comm=comm,
+                obs=obs,
+                trained=trained,
+                steps=steps,
+                seeds=tuple(seeds),
+                coverage=_mean_std([e["coverage_mean"] for e in es]),
+                overlap=_mean_std([e.get("overlap_rate", float("nan")) for e in es]),
+                ratio=_mean_std(ratios) if len(ratios) == len(es) else None,
+                bytes_per_step=sum(e.get("comm_bytes_per_step", 0.0) for e in es) / len(es),
+                reference=bool(es[0]["trained"].get("reference", False)),
+            )
+        )
     return rows
 
 
 def markdown(rows: Sequence[Row]) -> str:
-    lines = ["| method | M | N | comm | obs | trained on | env steps | seeds | coverage | overlap | ratio to MILP | bytes/step |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| method | M | N | comm | obs | trained on | env steps | seeds | coverage | overlap | ratio to MILP | bytes/step |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         steps = f"{r.steps / 1e6:g}M" if r.steps >= 1_000_000 else f"{r.steps / 1e3:g}k"
         seeds = ",".join(map(str, r.seeds))
         if r.reference:
             steps = seeds = "-"
-        pm = lambda ms: f"{ms[0]:.3f} ± {ms[1]:.3f}" if len(r.seeds) > 1 else f"{ms[0]:.3f}"  # noqa: E731
+        pm = lambda ms, r=r: f"{ms[0]:.3f} ± {ms[1]:.3f}" if len(r.seeds) > 1 else f"{ms[0]:.3f}"
         ratio = pm(r.ratio) if r.ratio else "-"
-        lines.append(f"| {r.preset} | {r.num_uavs} | {r.num_nodes} | {r.comm.upper()} | {r.obs.upper()} | "
-                     f"{r.trained or 'same'} | {steps} | {seeds} | {pm(r.coverage)} | {r.overlap[0]:.3f} | "
-                     f"{ratio} | {r.bytes_per_step:.0f} |")
+        lines.append(
+            f"| {r.preset} | {r.num_uavs} | {r.num_nodes} | {r.comm.upper()} | {r.obs.upper()} | "
+            f"{r.trained or 'same'} | {steps} | {seeds} | {pm(r.coverage)} | {r.overlap[0]:.3f} | "
+            f"{ratio} | {r.bytes_per_step:.0f} |"
+        )
     return "\n".join(lines)
 
 
@@ -235,8 +285,7 @@ def json_table(args: str, root: Path) -> str:
                 v = _lookup(row, field)
             except TableError as exc:
                 raise TableError(f"{parts[0]}: row {i}: {exc}") from None
-            cells.append(format(v, fmt) if fmt and isinstance(v, (int, float)) and not isinstance(v, bool)
-                         else str(v))
+            cells.append(format(v, fmt) if fmt and isinstance(v, (int, float)) and not isinstance(v, bool) else str(v))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -246,15 +295,19 @@ KINDS = ((BLOCK_START, BLOCK_END, render_block), (JSON_START, JSON_END, json_tab
 
 
 def _regenerate_kind(text: str, root: Path, where: str, start: str, end: str, render) -> str:
-    pattern = _re.compile("^" + _re.escape(start) + r"(?P<args>.+?) -->\n(?P<body>.*?)^" + _re.escape(end) + "$",
-                          _re.MULTILINE | _re.DOTALL)
+    pattern = _re.compile(
+        "^" + _re.escape(start) + r"(?P<args>.+?) -->\n(?P<body>.*?)^" + _re.escape(end) + "$",
+        _re.MULTILINE | _re.DOTALL,
+    )
     starts = len(_re.findall("^" + _re.escape(start), text, _re.MULTILINE))
     ends = len(_re.findall("^" + _re.escape(end) + "$", text, _re.MULTILINE))
     blocks = list(pattern.finditer(text))
     if not (len(blocks) == starts == ends):
-        raise TableError(f"{where or 'text'}: {starts} table block start(s), {ends} end(s), "
-                         f"{len(blocks)} complete block(s); each '{start}...-->' line needs its own "
-                         f"'{end}' line")
+        raise TableError(
+            f"{where or 'text'}: {starts} table block start(s), {ends} end(s), "
+            f"{len(blocks)} complete block(s); each '{start}...-->' line needs its own "
+            f"'{end}' line"
+        )
     out, last = [], 0
     for b in blocks:
         try:
@@ -262,7 +315,7 @@ def _regenerate_kind(text: str, root: Path, where: str, start: str, end: str, re
         except TableError as exc:
             line = text.count("\n", 0, b.start()) + 1
             raise TableError(f"{where}:{line}: {exc}") from None
-        out += [text[last:b.start("body")], body]
+        out += [text[last : b.start("body")], body]
         last = b.end("body")
     out.append(text[last:])
     return "".join(out)
@@ -286,14 +339,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     import argparse
     import sys
 
-    p = argparse.ArgumentParser(prog="python -m policy.table",
-                                description="Regenerate the `uavlink table` blocks of the Markdown docs from "
-                                            "the committed eval JSON.")
+    p = argparse.ArgumentParser(
+        prog="python -m policy.table",
+        description="Regenerate the `uavlink table` blocks of the Markdown docs from the committed eval JSON.",
+    )
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--write", action="store_true", help="rewrite every block that differs")
     mode.add_argument("--check", action="store_true", help="exit 1 naming each block that differs")
-    p.add_argument("files", nargs="*", type=Path,
-                   help=f"Markdown files (default: every file with a block among {', '.join(DOC_GLOBS)})")
+    p.add_argument(
+        "files",
+        nargs="*",
+        type=Path,
+        help=f"Markdown files (default: every file with a block among {', '.join(DOC_GLOBS)})",
+    )
     p.add_argument("--root", type=Path, default=Path("."), help="repository root the block paths are relative to")
     args = p.parse_args(argv)
     files = args.files or doc_files(args.root)

@@ -7,6 +7,7 @@ first-hour training runs, the MAVSDK flights). Tests may also carry ``@pytest.ma
 a ``fuzz`` test is always slow too, so ``-m "not slow"`` (which replaces the default ``-m 'not fuzz'``)
 never starts the full fuzz run.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,10 +17,10 @@ import pytest
 TESTS = Path(__file__).resolve().parent
 
 SLOW = (
-    "policy/test_train.py",                     # a module fixture trains for ~2 minutes
-    "policy/test_train_first_hour.py",          # `uavlink train` / `bench train` runs
-    "policy/test_sweep.py",                     # grids of train + eval trials, one on a local Ray
-    "autopilot_sim/test_mavsdk.py::test_mavsdk_full_flight",                    # real-time flights
+    "policy/test_train.py",  # a module fixture trains for ~2 minutes
+    "policy/test_train_first_hour.py",  # `uavlink train` / `bench train` runs
+    "policy/test_sweep.py",  # grids of train + eval trials, one on a local Ray
+    "autopilot_sim/test_mavsdk.py::test_mavsdk_full_flight",  # real-time flights
     "autopilot_sim/test_mavsdk_ardupilot.py::test_mavsdk_ardupilot_flight",
 )
 
@@ -27,7 +28,7 @@ SLOW = (
 def _rel_nodeid(item: pytest.Item) -> str:
     path = Path(item.path).resolve()
     rel = path.relative_to(TESTS).as_posix() if TESTS in path.parents else path.as_posix()
-    return rel + item.nodeid[len(item.nodeid.split("::", 1)[0]):]
+    return rel + item.nodeid[len(item.nodeid.split("::", 1)[0]) :]
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

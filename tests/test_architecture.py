@@ -1,4 +1,5 @@
 """The import direction (world <- env <- policy <- apps) holds, and its contracts catch a violation."""
+
 from __future__ import annotations
 
 import os
@@ -12,8 +13,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 LINT_IMPORTS = shutil.which("lint-imports", path=str(Path(sys.executable).parent)) or shutil.which("lint-imports")
 
-pytestmark = pytest.mark.skipif(LINT_IMPORTS is None,
-                                reason="import-linter is not installed (pip install -e '.[test]')")
+pytestmark = pytest.mark.skipif(
+    LINT_IMPORTS is None, reason="import-linter is not installed (pip install -e '.[test]')"
+)
 
 
 def importlinter_config() -> str:
@@ -83,21 +85,24 @@ def test_the_contracts_keep_a_tree_that_imports_downwards(tmp_path: Path) -> Non
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
-@pytest.mark.parametrize(("rel", "text", "contract"), [
-    # the old `uavlink/env/animate.py`: the env floor reaching up to the policy code and the flight stack
-    ("uavlink/env/animate.py", "import policy.evaluate\n", "floors"),
-    ("uavlink/env/animate.py", "import uavlink.flight.agent\n", "floors"),
-    # indirect: world -> a helper outside the floors -> policy
-    ("uavlink/world/core.py", "import uavlink.helper\n", "floors"),
-    ("policy/ppo.py", "import uavlink.cli\n", "floors"),
-    ("policy/ppo.py", "import autopilot_sim.vehicle\n", "the world, the envs and the policy code"),
-    ("uavlink/world/params.py", "import gymnasium\n", "the world core is pure maths"),
-    # inside the flight stack: the host and the agents are siblings; the protocol sits below both
-    ("uavlink/flight/host/radio.py", "import uavlink.flight.agent.decision\n", "flight floors"),
-    ("uavlink/flight/protocol/ports.py", "import uavlink.flight.launch\n", "flight floors"),
-    # the flight stack rebuilds the exported actor and uses nothing else of the policy code
-    ("uavlink/flight/tools/bench.py", "import policy.evaluate\n", "flight takes of policy only"),
-])
+@pytest.mark.parametrize(
+    ("rel", "text", "contract"),
+    [
+        # the old `uavlink/env/animate.py`: the env floor reaching up to the policy code and the flight stack
+        ("uavlink/env/animate.py", "import policy.evaluate\n", "floors"),
+        ("uavlink/env/animate.py", "import uavlink.flight.agent\n", "floors"),
+        # indirect: world -> a helper outside the floors -> policy
+        ("uavlink/world/core.py", "import uavlink.helper\n", "floors"),
+        ("policy/ppo.py", "import uavlink.cli\n", "floors"),
+        ("policy/ppo.py", "import autopilot_sim.vehicle\n", "the world, the envs and the policy code"),
+        ("uavlink/world/params.py", "import gymnasium\n", "the world core is pure maths"),
+        # inside the flight stack: the host and the agents are siblings; the protocol sits below both
+        ("uavlink/flight/host/radio.py", "import uavlink.flight.agent.decision\n", "flight floors"),
+        ("uavlink/flight/protocol/ports.py", "import uavlink.flight.launch\n", "flight floors"),
+        # the flight stack rebuilds the exported actor and uses nothing else of the policy code
+        ("uavlink/flight/tools/bench.py", "import policy.evaluate\n", "flight takes of policy only"),
+    ],
+)
 def test_the_contracts_break_on_an_upward_import(tmp_path: Path, rel: str, text: str, contract: str) -> None:
     extra = {rel: text, "uavlink/helper.py": "import policy.evaluate\n"}
     proc = lint(tmp_path, _write_tree(tmp_path, extra))

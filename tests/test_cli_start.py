@@ -1,4 +1,5 @@
 """The command line starts without the heavy imports, and its command table says what the modules register."""
+
 from __future__ import annotations
 
 import json
@@ -22,13 +23,21 @@ def test_importing_the_cli_imports_no_torch() -> None:
     assert _imported_after("import uavlink.cli") == {m: False for m in HEAVY}
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["eval", "/nonexistent/latest.pt", "--no-progress"],
-                                  ["animate", "/nonexistent/run", "--out", "/nonexistent/a.gif"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--help"],
+        ["eval", "/nonexistent/latest.pt", "--no-progress"],
+        ["animate", "/nonexistent/run", "--out", "/nonexistent/a.gif"],
+    ],
+)
 def test_help_and_one_line_errors_import_nothing_heavy(argv: list[str]) -> None:
-    code = ("import contextlib, io, uavlink.cli\n"
-            "with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
-            f"    try:\n        rc = uavlink.cli.main({argv!r})\n    except SystemExit as e:\n        rc = e.code\n"
-            "assert rc in (0, 2), rc")
+    code = (
+        "import contextlib, io, uavlink.cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
+        f"    try:\n        rc = uavlink.cli.main({argv!r})\n    except SystemExit as e:\n        rc = e.code\n"
+        "assert rc in (0, 2), rc"
+    )
     assert _imported_after(code) == {m: False for m in HEAVY}
 
 

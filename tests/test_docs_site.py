@@ -1,5 +1,6 @@
 """The documentation: the CLI reference is generated from the real parsers, every page the MkDocs nav
 names exists, and every relative link in the README and the Markdown docs points at a file that does."""
+
 import argparse
 import importlib.util
 import re
@@ -40,8 +41,12 @@ def test_every_nav_page_exists():
     assert not missing
 
 
-MARKDOWN = [REPO / "README.md", REPO / "results" / "README.md", REPO / "experiments" / "README.md",
-            *sorted((REPO / "docs").rglob("*.md"))]
+MARKDOWN = [
+    REPO / "README.md",
+    REPO / "results" / "README.md",
+    REPO / "experiments" / "README.md",
+    *sorted((REPO / "docs").rglob("*.md")),
+]
 
 
 @pytest.mark.parametrize("path", MARKDOWN, ids=lambda p: p.relative_to(REPO).as_posix())

@@ -6,6 +6,7 @@ obs-to-actor call), a run is read by ``uavlink.flight.runs.playback``, a built-i
 ``uavlink.env.animate``; all drawing is ``uavlink.env.render``. Heavy modules are imported by the
 handler that needs them, so ``uavlink animate --help`` and its one-line errors answer at once.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,29 +37,45 @@ def register(sub: Any) -> None:
             "world.jsonl, links from the messages delivered in deliveries.jsonl); no SOURCE plays a "
             "built-in policy: 'greedy' (default) steers each UAV to the centroid of the sensed nodes nearest "
             "to it (a Lloyd-style heuristic), 'random' draws uniform forces. An env episode is "
-            "scenario_key(seed, 0), the same as gymnasium's reset(seed=SEED)."),
+            "scenario_key(seed, 0), the same as gymnasium's reset(seed=SEED)."
+        ),
     )
-    parser.add_argument("source", nargs="?", default=None, metavar="CHECKPOINT | RUN_DIR",
-                        help="a training checkpoint or a flight's run directory (default: a built-in policy)")
-    parser.add_argument("--num-uavs", type=int, default=None,
-                        help="M (default 5, or the checkpoint's training M); not for a RUN_DIR")
-    parser.add_argument("--num-nodes", type=int, default=None,
-                        help="N (default 10, or the checkpoint's training N); not for a RUN_DIR")
-    parser.add_argument("--comm", choices=("uc", "rc"), default=None,
-                        help="communication setting (default rc, or the checkpoint's)")
-    parser.add_argument("--obs", choices=("fo", "po"), default=None,
-                        help="observation setting (default po, or the checkpoint's)")
+    parser.add_argument(
+        "source",
+        nargs="?",
+        default=None,
+        metavar="CHECKPOINT | RUN_DIR",
+        help="a training checkpoint or a flight's run directory (default: a built-in policy)",
+    )
+    parser.add_argument(
+        "--num-uavs", type=int, default=None, help="M (default 5, or the checkpoint's training M); not for a RUN_DIR"
+    )
+    parser.add_argument(
+        "--num-nodes", type=int, default=None, help="N (default 10, or the checkpoint's training N); not for a RUN_DIR"
+    )
+    parser.add_argument(
+        "--comm", choices=("uc", "rc"), default=None, help="communication setting (default rc, or the checkpoint's)"
+    )
+    parser.add_argument(
+        "--obs", choices=("fo", "po"), default=None, help="observation setting (default po, or the checkpoint's)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="scenario seed of an env episode (default 0)")
-    parser.add_argument("--steps", type=int, default=None,
-                        help="episode length in steps of 0.1 s (default: the env's 200, or the whole run)")
-    parser.add_argument("--policy", choices=POLICIES, default="greedy",
-                        help="built-in policy when no SOURCE is given (default greedy)")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="episode length in steps of 0.1 s (default: the env's 200, or the whole run)",
+    )
+    parser.add_argument(
+        "--policy", choices=POLICIES, default="greedy", help="built-in policy when no SOURCE is given (default greedy)"
+    )
     parser.add_argument("--stride", type=int, default=2, help="draw every STRIDE-th step (default 2)")
     parser.add_argument("--fps", type=float, default=None, help="GIF frame rate (default: real time)")
     parser.add_argument("--width", type=int, default=480, help="frame width in pixels (default 480)")
     parser.add_argument("--out", type=Path, required=True, help="output GIF path (.gif)")
-    parser.add_argument("--snapshot", type=Path, default=None,
-                        help="also write the last frame, with the full trails, as a PNG")
+    parser.add_argument(
+        "--snapshot", type=Path, default=None, help="also write the last frame, with the full trails, as a PNG"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     parser.set_defaults(func=run_animate)
 
@@ -108,15 +125,20 @@ def animate_checkpoint(args: argparse.Namespace) -> int:
     coverage: list[float] = []
 
     def frame(t: int, cov: float) -> np.ndarray:
-        return render_rgb_array(**snapshot_arrays(env.state, p), params=p, trails=torch.stack(trail),
-                                size_px=_size(args),
-                                title=f"{name}: {p.comm.upper()}+{p.obs.upper()} M={p.num_uavs} N={p.num_nodes} "
-                                      f"seed {args.seed}\nt={t * p.dt_s:.1f} s  coverage {cov:.2f}")
+        return render_rgb_array(
+            **snapshot_arrays(env.state, p),
+            params=p,
+            trails=torch.stack(trail),
+            size_px=_size(args),
+            title=f"{name}: {p.comm.upper()}+{p.obs.upper()} M={p.num_uavs} N={p.num_nodes} "
+            f"seed {args.seed}\nt={t * p.dt_s:.1f} s  coverage {cov:.2f}",
+        )
 
     frames = [frame(0, 0.0)]
     with torch.no_grad():
-        for t in tqdm(range(1, p.episode_steps + 1), desc="animate", unit="step", file=sys.stderr,
-                      disable=args.no_progress):
+        for t in tqdm(
+            range(1, p.episode_steps + 1), desc="animate", unit="step", file=sys.stderr, disable=args.no_progress
+        ):
             obs, _, _, truncated, info = env.step(policy(obs))
             coverage.append(float(info["coverage"][0]))
             trail.append(env.state.uav_pos_m[0].clone())
@@ -125,11 +147,18 @@ def animate_checkpoint(args: argparse.Namespace) -> int:
     _write_gif(args.out, frames, args.fps or 1.0 / (p.dt_s * args.stride))
     if args.snapshot is not None:
         args.snapshot.parent.mkdir(parents=True, exist_ok=True)
-        save_snapshot_png(args.snapshot, **snapshot_arrays(env.state, p), params=p, trails=torch.stack(trail),
-                          title=f"{name}, seed {args.seed}, mean coverage {np.mean(coverage):.3f}")
+        save_snapshot_png(
+            args.snapshot,
+            **snapshot_arrays(env.state, p),
+            params=p,
+            trails=torch.stack(trail),
+            title=f"{name}, seed {args.seed}, mean coverage {np.mean(coverage):.3f}",
+        )
     env.close()
-    print(f"wrote {args.out} ({len(frames)} frames, checkpoint {args.source}): mean coverage "
-          f"{np.mean(coverage):.3f} over {len(coverage)} steps")
+    print(
+        f"wrote {args.out} ({len(frames)} frames, checkpoint {args.source}): mean coverage "
+        f"{np.mean(coverage):.3f} over {len(coverage)} steps"
+    )
     return 0
 
 
@@ -159,7 +188,7 @@ def animate_run(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     p, scenes = run.params, run.scenes
     if args.steps is not None:
-        scenes = scenes[:args.steps + 1]
+        scenes = scenes[: args.steps + 1]
     fails = {(f.get("step"), f.get("uav")): f.get("mode") for f in run.failsafes}
     frames = []
     failed: dict[int, str] = {}
@@ -171,20 +200,38 @@ def animate_run(args: argparse.Namespace) -> int:
         if k % args.stride and k != len(scenes) - 1:
             continue
         note = ("\nfailsafe: " + ", ".join(f"UAV {i} {m}" for i, m in sorted(failed.items()))) if failed else ""
-        frames.append(render_rgb_array(sc.uav_xy, sc.node_xy, sc.covered, sc.snr_db, sc.adjacency, p,
-                                       trails=trails[:k + 1], size_px=_size(args),
-                                       title=f"{run.mission.name} flight\nstep {sc.step}/{scenes[-1].step}, "
-                                             f"coverage {sc.coverage:.2f}{note}"))
+        frames.append(
+            render_rgb_array(
+                sc.uav_xy,
+                sc.node_xy,
+                sc.covered,
+                sc.snr_db,
+                sc.adjacency,
+                p,
+                trails=trails[: k + 1],
+                size_px=_size(args),
+                title=f"{run.mission.name} flight\nstep {sc.step}/{scenes[-1].step}, coverage {sc.coverage:.2f}{note}",
+            )
+        )
     _write_gif(args.out, frames, args.fps or 1.0 / (p.dt_s * args.stride))
     mean = run_coverage(Path(args.source), scenes)
     if args.snapshot is not None:
         last = scenes[-1]
         args.snapshot.parent.mkdir(parents=True, exist_ok=True)
-        save_snapshot_png(args.snapshot, last.uav_xy, last.node_xy, last.covered, last.snr_db, last.adjacency, p,
-                          trails=trails, title=f"{run.mission.name}: last step {last.step}, coverage "
-                                               f"{last.coverage:.2f} (mean over the run {mean:.3f})")
-    print(f"wrote {args.out} ({len(frames)} frames, run {args.source}, {len(scenes)} steps): mean coverage "
-          f"{mean:.3f}, links = messages delivered")
+        save_snapshot_png(
+            args.snapshot,
+            last.uav_xy,
+            last.node_xy,
+            last.covered,
+            last.snr_db,
+            last.adjacency,
+            p,
+            trails=trails,
+            title=f"{run.mission.name}: last step {last.step}, coverage "
+            f"{last.coverage:.2f} (mean over the run {mean:.3f})",
+        )
+    print(
+        f"wrote {args.out} ({len(frames)} frames, run {args.source}, {len(scenes)} steps): mean coverage "
+        f"{mean:.3f}, links = messages delivered"
+    )
     return 0
-
-

@@ -17,6 +17,7 @@ Each case is warmed up first; then ``--repeats`` rounds of ``--steps``
 steps are timed and the best round is reported (the machine is shared).
 With ``--json`` stdout is exactly one JSON object; progress goes to stderr.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,7 +26,8 @@ import platform
 import re
 import sys
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -34,8 +36,8 @@ from uavlink.world import WorldParams, initial_state, observe, step
 DEFAULT_BATCHES = (1, 64, 1024, 4096)
 NUM_UAVS, NUM_NODES = 5, 10
 VMAS_AGENTS = 4
-TARGET_BATCHED = 6.0e6   # agent-steps/s at 4096 envs (design.md#targets)
-TARGET_SINGLE = 2.0e4    # agent-steps/s for one env
+TARGET_BATCHED = 6.0e6  # agent-steps/s at 4096 envs (design.md#targets)
+TARGET_SINGLE = 2.0e4  # agent-steps/s for one env
 
 
 def plain_help(doc: str | None) -> str:
@@ -47,13 +49,16 @@ def bench_subparsers(sub: Any) -> Any:
     """The sub-commands of ``uavlink bench`` (made on first use), so other modules add theirs."""
     bench = sub.choices.get("bench")
     if bench is None:
-        bench = sub.add_parser("bench", help="benchmarks (design.md#targets): env, train, flight",
-                               description="Benchmarks (design.md#targets), never timed tests: bench env (env "
-                                           "throughput), bench train (training env-steps/s by torch threads), "
-                                           "bench flight (vehicles + agents in real time). Each prints a table, "
-                                           "or one JSON object with --json.")
+        bench = sub.add_parser(
+            "bench",
+            help="benchmarks (design.md#targets): env, train, flight",
+            description="Benchmarks (design.md#targets), never timed tests: bench env (env "
+            "throughput), bench train (training env-steps/s by torch threads), "
+            "bench flight (vehicles + agents in real time). Each prints a table, "
+            "or one JSON object with --json.",
+        )
         bench.set_defaults(func=lambda args: (bench.print_help(sys.stderr), 2)[1])
-    for act in bench._actions:   # argparse keeps no public handle on a parser's subparsers
+    for act in bench._actions:  # argparse keeps no public handle on a parser's subparsers
         if isinstance(act, argparse._SubParsersAction):
             return act
     return bench.add_subparsers(dest="bench_command", metavar="BENCH")
@@ -61,15 +66,26 @@ def bench_subparsers(sub: Any) -> Any:
 
 def register(subparsers: Any) -> None:
     sub = bench_subparsers(subparsers)
-    env = sub.add_parser("env", help="env throughput table (agent-steps/s), with VMAS dispersion when installed",
-                         description=plain_help(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
+    env = sub.add_parser(
+        "env",
+        help="env throughput table (agent-steps/s), with VMAS dispersion when installed",
+        description=plain_help(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     env.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     env.add_argument("--device", default="cpu", help="torch device of the batched rows (default: cpu)")
-    env.add_argument("--steps", type=int, default=None,
-                     help="timed steps per round (default: about 0.3 s of work per round, at least 10)")
+    env.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="timed steps per round (default: about 0.3 s of work per round, at least 10)",
+    )
     env.add_argument("--repeats", type=int, default=3, help="timed rounds per case; the best is reported (default 3)")
-    env.add_argument("--batch-sizes", default=",".join(map(str, DEFAULT_BATCHES)),
-                     help="comma-separated batch sizes of the torch and VMAS rows (default 1,64,1024,4096)")
+    env.add_argument(
+        "--batch-sizes",
+        default=",".join(map(str, DEFAULT_BATCHES)),
+        help="comma-separated batch sizes of the torch and VMAS rows (default 1,64,1024,4096)",
+    )
     env.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
     env.add_argument("--no-vmas", action="store_true", help="skip VMAS even when installed")
     env.set_defaults(func=_run_env)
@@ -78,9 +94,15 @@ def register(subparsers: Any) -> None:
 # ---------------------------------------------------------------------------
 # Timing
 
-def _time_loop(step_fn: Callable[[int], None], steps: int | None, repeats: int,
-               sync: Callable[[], None] = lambda: None, warmup: int = 3,
-               budget_s: float = 0.3) -> tuple[float, int]:
+
+def _time_loop(
+    step_fn: Callable[[int], None],
+    steps: int | None,
+    repeats: int,
+    sync: Callable[[], None] = lambda: None,
+    warmup: int = 3,
+    budget_s: float = 0.3,
+) -> tuple[float, int]:
     """Best seconds per step over ``repeats`` rounds, and the steps per round."""
     for i in range(warmup):
         step_fn(i)
@@ -105,6 +127,7 @@ def _time_loop(step_fn: Callable[[int], None], steps: int | None, repeats: int,
 
 def _sync_fn(device: str) -> Callable[[], None]:
     import torch
+
     dev = torch.device(device)
     if dev.type == "cuda":
         return lambda: torch.cuda.synchronize(dev)
@@ -128,6 +151,7 @@ def _ours_numpy(p: WorldParams, steps: int | None, repeats: int) -> tuple[float,
 
 def _ours_torch(p: WorldParams, batch: int, device: str, steps: int | None, repeats: int) -> tuple[float, int]:
     import torch
+
     g = torch.Generator(device=device).manual_seed(0)
     key = torch.arange(batch, dtype=torch.int64, device=device) * 7919 + 12345
     box = p.max_force_n
@@ -175,12 +199,16 @@ def _vmas_available() -> bool:
 def _vmas(batch: int, device: str, steps: int | None, repeats: int) -> tuple[float, int]:
     import torch
     import vmas
-    env = vmas.make_env(scenario="dispersion", num_envs=batch, device=device, continuous_actions=True,
-                        n_agents=VMAS_AGENTS, seed=0)
+
+    env = vmas.make_env(
+        scenario="dispersion", num_envs=batch, device=device, continuous_actions=True, n_agents=VMAS_AGENTS, seed=0
+    )
     env.reset()
     g = torch.Generator(device=device).manual_seed(0)
-    actions = [[(torch.rand((batch, 2), generator=g, device=device) * 2 - 1) * float(a.u_range)
-                for a in env.agents] for _ in range(16)]
+    actions = [
+        [(torch.rand((batch, 2), generator=g, device=device) * 2 - 1) * float(a.u_range) for a in env.agents]
+        for _ in range(16)
+    ]
 
     def one(i: int) -> None:
         env.step(actions[i % 16])
@@ -191,13 +219,21 @@ def _vmas(batch: int, device: str, steps: int | None, repeats: int) -> tuple[flo
 # ---------------------------------------------------------------------------
 # The command
 
+
 def _row(impl: str, batch: int, agents: int, sec: float, steps: int) -> dict[str, Any]:
-    return {"impl": impl, "batch": batch, "agents": agents, "steps_timed": steps,
-            "ms_per_step": sec * 1e3, "agent_steps_per_s": batch * agents / sec}
+    return {
+        "impl": impl,
+        "batch": batch,
+        "agents": agents,
+        "steps_timed": steps,
+        "ms_per_step": sec * 1e3,
+        "agent_steps_per_s": batch * agents / sec,
+    }
 
 
 def _run_env(args: argparse.Namespace) -> int:
     import torch
+
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
@@ -231,6 +267,7 @@ def _run_env(args: argparse.Namespace) -> int:
     vmas_version = None
     if not args.no_vmas and _vmas_available():
         import vmas
+
         vmas_version = getattr(vmas, "__version__", None)
         for b in batches:
             note(f"bench env: vmas dispersion B={b} on {args.device}")
@@ -241,16 +278,30 @@ def _run_env(args: argparse.Namespace) -> int:
         ratio[str(r["batch"])] = ours["agent_steps_per_s"] / r["agent_steps_per_s"]
     result = {
         "bench": "env",
-        "config": {"num_uavs": NUM_UAVS, "num_nodes": NUM_NODES, "comm": "rc", "obs": "po",
-                   "device": args.device, "steps": args.steps, "repeats": args.repeats,
-                   "batch_sizes": batches, "torch_threads": torch.get_num_threads(),
-                   "vmas_scenario": "dispersion", "vmas_agents": VMAS_AGENTS},
+        "config": {
+            "num_uavs": NUM_UAVS,
+            "num_nodes": NUM_NODES,
+            "comm": "rc",
+            "obs": "po",
+            "device": args.device,
+            "steps": args.steps,
+            "repeats": args.repeats,
+            "batch_sizes": batches,
+            "torch_threads": torch.get_num_threads(),
+            "vmas_scenario": "dispersion",
+            "vmas_agents": VMAS_AGENTS,
+        },
         "results": rows + vmas_rows,
         "vmas_available": vmas_version is not None or bool(vmas_rows),
         "ratio_vs_vmas": ratio,
         "targets": {"batched_4096_agent_steps_per_s": TARGET_BATCHED, "single_agent_steps_per_s": TARGET_SINGLE},
-        "environment": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__,
-                        "vmas": vmas_version, "machine": platform.machine()},
+        "environment": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "numpy": np.__version__,
+            "vmas": vmas_version,
+            "machine": platform.machine(),
+        },
         "wall_s": time.perf_counter() - t_start,
     }
     if args.json:
@@ -262,18 +313,24 @@ def _run_env(args: argparse.Namespace) -> int:
 
 def _table(result: dict[str, Any]) -> str:
     cfg = result["config"]
-    lines = [f"DroneConnect env throughput: M={cfg['num_uavs']} N={cfg['num_nodes']} RC+PO, step + observe, "
-             f"random actions, device {cfg['device']}, torch threads {cfg['torch_threads']}",
-             f"{'impl':18s} {'B':>6s} {'agents':>6s} {'ms/step':>10s} {'agent-steps/s':>15s} {'ours/VMAS':>10s}"]
+    lines = [
+        f"DroneConnect env throughput: M={cfg['num_uavs']} N={cfg['num_nodes']} RC+PO, step + observe, "
+        f"random actions, device {cfg['device']}, torch threads {cfg['torch_threads']}",
+        f"{'impl':18s} {'B':>6s} {'agents':>6s} {'ms/step':>10s} {'agent-steps/s':>15s} {'ours/VMAS':>10s}",
+    ]
     for r in result["results"]:
         ratio = ""
         if r["impl"] == "uavlink-torch" and str(r["batch"]) in result["ratio_vs_vmas"]:
             ratio = f"{result['ratio_vs_vmas'][str(r['batch'])]:.2f}x"
-        lines.append(f"{r['impl']:18s} {r['batch']:6d} {r['agents']:6d} {r['ms_per_step']:10.3f} "
-                     f"{r['agent_steps_per_s']:15,.0f} {ratio:>10s}")
+        lines.append(
+            f"{r['impl']:18s} {r['batch']:6d} {r['agents']:6d} {r['ms_per_step']:10.3f} "
+            f"{r['agent_steps_per_s']:15,.0f} {ratio:>10s}"
+        )
     if not result["vmas_available"]:
         lines.append("(vmas not installed: pip install 'uavlink[bench]' for the VMAS rows)")
     t = result["targets"]
-    lines.append(f"targets (design.md#targets): >= {t['batched_4096_agent_steps_per_s']:,.0f} agent-steps/s at 4096 envs, "
-                 f">= {t['single_agent_steps_per_s']:,.0f} for one env")
+    lines.append(
+        f"targets (design.md#targets): >= {t['batched_4096_agent_steps_per_s']:,.0f} agent-steps/s at 4096 envs, "
+        f">= {t['single_agent_steps_per_s']:,.0f} for one env"
+    )
     return "\n".join(lines)

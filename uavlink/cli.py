@@ -13,6 +13,7 @@ modules. ``build_parser()`` with no command imports all of them (the full
 parser, for the docs and the tests); ``tests/test_cli_start.py`` checks that
 the table says what the modules register.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,16 +36,23 @@ SUBCOMMAND_MODULES = (
 
 # command -> (the modules whose register() adds it or its sub-commands, its help line), in help order.
 COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
-    "bench": (("uavlink.bench", "policy.bench", "uavlink.clibench", "uavlink.flight.cli"),
-              "benchmarks (design.md#targets): env, train, flight"),
-    "animate": (("uavlink.animate",),
-                "a GIF of a trained checkpoint in the env, of a flown run (RUN_DIR), or of a built-in policy"),
+    "bench": (
+        ("uavlink.bench", "policy.bench", "uavlink.clibench", "uavlink.flight.cli"),
+        "benchmarks (design.md#targets): env, train, flight",
+    ),
+    "animate": (
+        ("uavlink.animate",),
+        "a GIF of a trained checkpoint in the env, of a flown run (RUN_DIR), or of a built-in policy",
+    ),
     "train": (("policy.cli",), "train a policy with CTDE PPO"),
     "eval": (("policy.cli",), "evaluate a checkpoint (or a reference controller) on fixed seeds, with the MILP ratio"),
     "milp": (("policy.cli",), "MILP / greedy coverage bound on the evaluation episodes"),
     "plot-curves": (("policy.cli",), "learning curves (PNG) from progress CSVs"),
     "table": (("policy.cli",), "results table (mean +- std over training seeds) from eval JSONs"),
-    "export": (("policy.cli",), "write the decentralized actor as a weights-only file (data, no code) for the flight stack"),
+    "export": (
+        ("policy.cli",),
+        "write the decentralized actor as a weights-only file (data, no code) for the flight stack",
+    ),
     "sweep": (("policy.sweep",), "a grid of train + eval trials (Ray when installed, else in-process)"),
     "launch": (("uavlink.flight.cli",), "fly a mission: autopilot_sim vehicles, world, radio and N agents"),
     "missions": (("uavlink.flight.cli",), "list the bundled missions, a line each (launch takes a name or a path)"),
@@ -56,8 +64,8 @@ COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
 
 def _top_parser() -> tuple[argparse.ArgumentParser, Any]:
     parser = argparse.ArgumentParser(
-        prog="uavlink",
-        description="Communication-aware multi-UAV relay deployment: env, training and MAVLink flight.")
+        prog="uavlink", description="Communication-aware multi-UAV relay deployment: env, training and MAVLink flight."
+    )
     parser.add_argument("--version", action="version", version=f"uavlink {__import__('uavlink').__version__}")
     return parser, parser.add_subparsers(dest="command", metavar="COMMAND")
 

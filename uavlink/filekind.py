@@ -17,6 +17,7 @@ Two kinds of ``.pt`` file exist and the commands take different ones:
 The two ``torch.save`` kinds differ only in the dict's ``format`` value, which ``_saved_format``
 reads from the pickle's opcodes (``pickletools``: decoded, never executed).
 """
+
 from __future__ import annotations
 
 import pickletools
@@ -44,8 +45,10 @@ def file_kind(path: str | Path) -> str:
         with zipfile.ZipFile(p) as z:
             names = z.namelist()
             rel = [n.split("/", 1)[1] if "/" in n else n for n in names]
-            if any(r.startswith("code/") or r == "constants.pkl" or r == "archive_format" or r.startswith("models/")
-                   for r in rel):
+            if any(
+                r.startswith("code/") or r == "constants.pkl" or r == "archive_format" or r.startswith("models/")
+                for r in rel
+            ):
                 return EXPORTED
             if "data.pkl" in rel:
                 pkl = z.read(names[rel.index("data.pkl")])
@@ -80,8 +83,12 @@ def wrong_kind_hint(path: str | Path, wanted: str) -> str | None:
     if kind == wanted or kind not in TAKES:
         return None
     if kind == EXPORTED:
-        return (f"it is an exported actor, not a training checkpoint; {TAKES[EXPORTED]}. "
-                f"This command needs the training checkpoint it was exported from "
-                f"(runs/<run>/checkpoints/latest.pt, or results/ours_5x10_rc_po.pt)")
-    return (f"it is a training checkpoint, not an exported actor; {TAKES[TRAINING]}. "
-            f"To fly it, export it first: uavlink export {path} --out actor.pt, then pass --checkpoint actor.pt")
+        return (
+            f"it is an exported actor, not a training checkpoint; {TAKES[EXPORTED]}. "
+            f"This command needs the training checkpoint it was exported from "
+            f"(runs/<run>/checkpoints/latest.pt, or results/ours_5x10_rc_po.pt)"
+        )
+    return (
+        f"it is a training checkpoint, not an exported actor; {TAKES[TRAINING]}. "
+        f"To fly it, export it first: uavlink export {path} --out actor.pt, then pass --checkpoint actor.pt"
+    )

@@ -4,6 +4,7 @@ argparse's ArgumentDefaultsHelpFormatter, except that it adds nothing when the d
 False (a flag, or a value taken from elsewhere: the help text then says where) or when the help
 already names its default.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -6,6 +6,7 @@ run (``uavlink.cli.build_parser``, ``autopilot_sim.cli.build_parser``; ``autopil
 its own inside its ``main``, so its help is captured from there), so the reference cannot drift from
 the code.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -64,12 +64,18 @@ class Link:
         return self.last("COMMAND_ACK")
 
     def setpoint_velocity(self, vn, ve, vd, yaw=0.0, mask=VEL_MASK, frame=1, target=1):
-        self.send(self.enc.set_position_target_local_ned_encode(
-            int(self.t * 1000), target, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, 0))
+        self.send(
+            self.enc.set_position_target_local_ned_encode(
+                int(self.t * 1000), target, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, 0
+            )
+        )
 
     def setpoint_position(self, n, e, d, yaw=0.0):
-        self.send(self.enc.set_position_target_local_ned_encode(
-            int(self.t * 1000), 1, 1, 1, POS_MASK, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0))
+        self.send(
+            self.enc.set_position_target_local_ned_encode(
+                int(self.t * 1000), 1, 1, 1, POS_MASK, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0
+            )
+        )
 
     def of_type(self, name):
         return [m for _, m in self.inbox if m.get_type() == name]

@@ -1,5 +1,6 @@
 """API additions used by the flight stack: per-vehicle start positions (SimConfig.initial_ned_m) and
 exempting a vehicle from the lockstep barrier (AutopilotSim.set_lockstep_exempt)."""
+
 import math
 import socket
 import time
@@ -29,7 +30,7 @@ def test_initial_ned_m_places_each_vehicle_on_the_ground(port_base):
             v = sim.vehicles[i]
             assert sim.truth(i).pos_ned_m == (p[0], p[1], 0.0)
             v.tick(0.0)
-            v.tick(1.0)                                   # a second on the ground, disarmed: it stays put
+            v.tick(1.0)  # a second on the ground, disarmed: it stays put
             assert v.pos_ned_m == (p[0], p[1], 0.0) and v.state.on_ground
             lp = _local_positions(v.take_output())
             assert lp and (lp[-1].x, lp[-1].y, lp[-1].z) == pytest.approx((p[0], p[1], 0.0), abs=1e-4)
@@ -43,14 +44,17 @@ def test_initial_ned_m_places_each_vehicle_on_the_ground(port_base):
         default.stop()
 
 
-@pytest.mark.parametrize("value,named", [
-    (((0.0, 0.0),), "initial_ned_m"),                          # one position for two vehicles
-    (((0.0, 0.0), (1.0,)), "initial_ned_m[1]"),
-    (((0.0, 0.0), (1.0, 2.0, -3.0)), "initial_ned_m[1]"),      # not on the ground
-    (((0.0, math.nan), (1.0, 2.0)), "initial_ned_m[0]"),
-    (((0.0, "x"), (1.0, 2.0)), "initial_ned_m[0]"),
-    ("far away", "initial_ned_m"),
-])
+@pytest.mark.parametrize(
+    "value,named",
+    [
+        (((0.0, 0.0),), "initial_ned_m"),  # one position for two vehicles
+        (((0.0, 0.0), (1.0,)), "initial_ned_m[1]"),
+        (((0.0, 0.0), (1.0, 2.0, -3.0)), "initial_ned_m[1]"),  # not on the ground
+        (((0.0, math.nan), (1.0, 2.0)), "initial_ned_m[0]"),
+        (((0.0, "x"), (1.0, 2.0)), "initial_ned_m[0]"),
+        ("far away", "initial_ned_m"),
+    ],
+)
 def test_initial_ned_m_is_validated(value, named):
     with pytest.raises(ValueError) as ei:
         SimConfig(count=2, initial_ned_m=value)
@@ -63,12 +67,19 @@ def _setpoint_frame(enc, target):
 
 def test_lockstep_exempt_vehicle_does_not_hold_the_others_back(port_base):
     listen, remote = port_base
-    cfg = SimConfig(count=2, lockstep=True, listen_base_port=listen, remote_base_port=remote, lockstep_guard_s=1.0,
-                    lockstep_startup_timeout_s=5.0, epoch_unix_s=1.7e9)
+    cfg = SimConfig(
+        count=2,
+        lockstep=True,
+        listen_base_port=listen,
+        remote_base_port=remote,
+        lockstep_guard_s=1.0,
+        lockstep_startup_timeout_s=5.0,
+        epoch_unix_s=1.7e9,
+    )
     sim = AutopilotSim(cfg)
     with pytest.raises(IndexError):
         sim.set_lockstep_exempt(2)
-    sim.set_lockstep_exempt(1)                       # vehicle 1 has no client at all
+    sim.set_lockstep_exempt(1)  # vehicle 1 has no client at all
     assert sim.lockstep_exempt(1) and not sim.lockstep_exempt(0)
     seen_1 = []
     sim.add_period_listener(lambda t, vs: seen_1.append(vs[1].time_s))
@@ -76,17 +87,17 @@ def test_lockstep_exempt_vehicle_does_not_hold_the_others_back(port_base):
     enc = mavlink.MAVLink(None, 245, 190)
     try:
         with sim:
-            for k in range(20):                      # only vehicle 0 gets setpoints
+            for k in range(20):  # only vehicle 0 gets setpoints
                 tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))
                 assert sim.wait_sim_time(round(0.1 * (k + 1), 6), timeout_s=0.8), k
             assert sim.stats.lockstep_guard_expiries == 0 and sim.stats.lockstep_startup_timeouts == 0
-            assert seen_1[-1] == pytest.approx(sim.sim_time_s)   # the exempt vehicle is still simulated
-            sim.set_lockstep_exempt(1, False)        # wait for it again: no setpoint from it, no advance
+            assert seen_1[-1] == pytest.approx(sim.sim_time_s)  # the exempt vehicle is still simulated
+            sim.set_lockstep_exempt(1, False)  # wait for it again: no setpoint from it, no advance
             tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))
             t0 = sim.sim_time_s
             time.sleep(0.3)
             assert sim.sim_time_s <= t0 + 0.1 + 1e-9  # at most the period already released
-            assert sim.wait_sim_time(t0 + 0.2, timeout_s=3.0)   # only the wall guard moves it on
+            assert sim.wait_sim_time(t0 + 0.2, timeout_s=3.0)  # only the wall guard moves it on
             assert sim.stats.lockstep_guard_expiries >= 1
     finally:
         tx.close()
@@ -94,8 +105,15 @@ def test_lockstep_exempt_vehicle_does_not_hold_the_others_back(port_base):
 
 def test_lockstep_with_every_vehicle_exempt_runs_free_and_still_answers(port_base):
     listen, remote = port_base
-    cfg = SimConfig(count=1, lockstep=True, listen_base_port=listen, remote_base_port=remote, lockstep_guard_s=5.0,
-                    lockstep_startup_timeout_s=5.0, epoch_unix_s=1.7e9)
+    cfg = SimConfig(
+        count=1,
+        lockstep=True,
+        listen_base_port=listen,
+        remote_base_port=remote,
+        lockstep_guard_s=5.0,
+        lockstep_startup_timeout_s=5.0,
+        epoch_unix_s=1.7e9,
+    )
     sim = AutopilotSim(cfg)
     sim.set_lockstep_exempt(0)
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -104,10 +122,11 @@ def test_lockstep_with_every_vehicle_exempt_runs_free_and_still_answers(port_bas
     enc = mavlink.MAVLink(None, 245, 190)
     try:
         with sim:
-            assert sim.wait_sim_time(5.0, timeout_s=4.0)        # no client, no guard expiry: free running
+            assert sim.wait_sim_time(5.0, timeout_s=4.0)  # no client, no guard expiry: free running
             assert sim.stats.lockstep_guard_expiries == 0
-            ping = enc.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                           mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0).pack(enc)
+            ping = enc.command_long_encode(
+                1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+            ).pack(enc)
             dec = mavlink.MAVLink(None)
             dec.robust_parsing = True
             acked = False
@@ -135,24 +154,32 @@ def test_lockstep_with_every_vehicle_exempt_runs_free_and_still_answers(port_bas
 
 def test_lockstep_stops_waiting_for_a_silent_vehicle_and_waits_again_from_its_next_setpoint(port_base):
     listen, remote = port_base
-    cfg = SimConfig(count=2, lockstep=True, listen_base_port=listen, remote_base_port=remote, lockstep_guard_s=0.3,
-                    lockstep_startup_timeout_s=0.5, lockstep_drop_after=2, epoch_unix_s=1.7e9)
+    cfg = SimConfig(
+        count=2,
+        lockstep=True,
+        listen_base_port=listen,
+        remote_base_port=remote,
+        lockstep_guard_s=0.3,
+        lockstep_startup_timeout_s=0.5,
+        lockstep_drop_after=2,
+        epoch_unix_s=1.7e9,
+    )
     sim = AutopilotSim(cfg)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     enc = mavlink.MAVLink(None, 245, 190)
     try:
         with sim:
-            for k in range(12):                      # vehicle 1's client is dead: only vehicle 0 gets setpoints
+            for k in range(12):  # vehicle 1's client is dead: only vehicle 0 gets setpoints
                 tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))
                 assert sim.wait_sim_time(round(0.1 * (k + 1), 6), timeout_s=3.0), k
             # two guards for vehicle 1, then the barrier no longer waits for it
             assert sim.stats.lockstep_guard_expiries == 2 and sim.stats.lockstep_dropped == 1
-            tx.sendto(_setpoint_frame(enc, 2), ("127.0.0.1", listen + 1))    # its client is back
+            tx.sendto(_setpoint_frame(enc, 2), ("127.0.0.1", listen + 1))  # its client is back
             tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))
             t0 = sim.sim_time_s
             assert sim.wait_sim_time(t0 + 0.1, timeout_s=3.0)
-            tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))     # vehicle 1 silent again
+            tx.sendto(_setpoint_frame(enc, 1), ("127.0.0.1", listen))  # vehicle 1 silent again
             assert sim.wait_sim_time(t0 + 0.2, timeout_s=3.0)
-            assert sim.stats.lockstep_guard_expiries == 3              # it was waited for again
+            assert sim.stats.lockstep_guard_expiries == 3  # it was waited for again
     finally:
         tx.close()

@@ -9,27 +9,33 @@ from autopilot_sim import SimConfig, VehicleConfig
 from autopilot_sim.cli import build_parser, config_from_args, main, read_signing_key
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"flavour": "inav"}, "flavour"),
-    ({"v_max_m_s": -1.0}, "v_max_m_s"),
-    ({"tau_v_s": float("nan")}, "tau_v_s"),
-    ({"mis_takeoff_alt_m": 1000.0}, "mis_takeoff_alt_m"),
-    ({"com_obl_rc_act": 9}, "com_obl_rc_act"),
-    ({"geofence_north_m": (10.0, 60.0)}, "geofence_north_m"),
-    ({"home_lat_deg": 91.0}, "home_lat_deg"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"flavour": "inav"}, "flavour"),
+        ({"v_max_m_s": -1.0}, "v_max_m_s"),
+        ({"tau_v_s": float("nan")}, "tau_v_s"),
+        ({"mis_takeoff_alt_m": 1000.0}, "mis_takeoff_alt_m"),
+        ({"com_obl_rc_act": 9}, "com_obl_rc_act"),
+        ({"geofence_north_m": (10.0, 60.0)}, "geofence_north_m"),
+        ({"home_lat_deg": 91.0}, "home_lat_deg"),
+    ],
+)
 def test_vehicle_config_errors_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         VehicleConfig(**kwargs)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"count": 0}, "count"),
-    ({"speedup": 0.0}, "speedup"),
-    ({"control_period_s": 0.015}, "control_period_s"),
-    ({"signing_key": b"short"}, "signing_key"),
-    ({"listen_base_port": 65535, "count": 2}, "listen_base_port"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"count": 0}, "count"),
+        ({"speedup": 0.0}, "speedup"),
+        ({"control_period_s": 0.015}, "control_period_s"),
+        ({"signing_key": b"short"}, "signing_key"),
+        ({"listen_base_port": 65535, "count": 2}, "listen_base_port"),
+    ],
+)
 def test_sim_config_errors_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         SimConfig(**kwargs)
@@ -44,15 +50,18 @@ def test_defaults_match_spec():
     assert s.listen_base_port == 14580 and s.remote_base_port == 14540 and s.ticks_per_period == 10
 
 
-@pytest.mark.parametrize("argv, text", [
-    (["--count", "0"], "--count"),
-    ([], "--count"),
-    (["--count", "2", "--speedup", "2", "--lockstep"], "not allowed"),
-    (["--count", "2", "--flavour", "inav"], "--flavour"),
-    (["--count", "2", "--home", "1,2"], "LAT,LON,ALT"),
-    (["--count", "2", "--home", "95,2,3"], "home_lat_deg"),
-    (["--count", "2", "--speedup", "-3"], "--speedup"),
-])
+@pytest.mark.parametrize(
+    "argv, text",
+    [
+        (["--count", "0"], "--count"),
+        ([], "--count"),
+        (["--count", "2", "--speedup", "2", "--lockstep"], "not allowed"),
+        (["--count", "2", "--flavour", "inav"], "--flavour"),
+        (["--count", "2", "--home", "1,2"], "LAT,LON,ALT"),
+        (["--count", "2", "--home", "95,2,3"], "home_lat_deg"),
+        (["--count", "2", "--speedup", "-3"], "--speedup"),
+    ],
+)
 def test_cli_bad_arguments(argv, text, capsys):
     with pytest.raises(SystemExit) as e:
         main(argv)
@@ -79,9 +88,26 @@ def test_signing_key_file_formats(tmp_path):
 
 def test_cli_runs_and_stops_cleanly(tmp_path, port_base):
     listen, remote = port_base
-    r = subprocess.run([sys.executable, "-m", "autopilot_sim.cli", "--count", "2", "--duration", "0.5",
-                        "--listen-base-port", str(listen), "--remote-base-port", str(remote),
-                        "--tlog-dir", str(tmp_path)], capture_output=True, text=True, timeout=30)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "autopilot_sim.cli",
+            "--count",
+            "2",
+            "--duration",
+            "0.5",
+            "--listen-base-port",
+            str(listen),
+            "--remote-base-port",
+            str(remote),
+            "--tlog-dir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert r.returncode == 0, r.stderr
     assert "stopped at sim time" in r.stderr
     for i in range(2):

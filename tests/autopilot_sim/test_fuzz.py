@@ -22,7 +22,7 @@ GOOD_FRAMES = [
 def _mutate(frame, kind, pos, byte):
     b = bytearray(frame)
     if kind == 0:  # flip a payload/header byte (bad CRC or garbled header)
-        b[1 + pos % (len(b) - 1)] ^= (byte or 1)
+        b[1 + pos % (len(b) - 1)] ^= byte or 1
     elif kind == 1:  # truncate
         b = b[: 1 + pos % (len(b) - 1)]
     elif kind == 2:  # unknown message id with a fine CRC-less body
@@ -35,7 +35,8 @@ def _mutate(frame, kind, pos, byte):
 frames = st.one_of(
     st.binary(min_size=0, max_size=300),
     st.tuples(st.sampled_from(GOOD_FRAMES), st.integers(0, 3), st.integers(0, 400), st.integers(0, 255)).map(
-        lambda a: _mutate(*a)),
+        lambda a: _mutate(*a)
+    ),
     st.lists(st.binary(max_size=40), min_size=1, max_size=5).map(lambda xs: b"\xfd".join(xs)),
 )
 

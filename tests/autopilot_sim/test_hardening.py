@@ -11,14 +11,14 @@ from autopilot_sim import AutopilotSim, SimConfig, Vehicle
 from autopilot_sim.signing import BAD, OK, REPLAYED, UNSIGNED, Signing
 
 KEY = bytes(range(32))
-CLIENT = (245, 190)   # apsim_helpers.Link's sysid / compid; its link id is 0
+CLIENT = (245, 190)  # apsim_helpers.Link's sysid / compid; its link id is 0
 
 
-def poison_heartbeat(sysid=CLIENT[0], compid=CLIENT[1], link_id=0, timestamp=2 ** 48 - 2):
+def poison_heartbeat(sysid=CLIENT[0], compid=CLIENT[1], link_id=0, timestamp=2**48 - 2):
     """The lockout frame: a HEARTBEAT that claims the client's signing stream (link id, system,
     component) with timestamp 2^48 - 2, carrying no valid signature (here: zeros)."""
     enc = M.MAVLink(None, sysid, compid)
-    enc.signing.secret_key = bytes(32)          # any key: the signature is overwritten below
+    enc.signing.secret_key = bytes(32)  # any key: the signature is overwritten below
     enc.signing.sign_outgoing = True
     enc.signing.link_id = link_id
     enc.signing.timestamp = timestamp
@@ -32,11 +32,11 @@ def poison_heartbeat(sysid=CLIENT[0], compid=CLIENT[1], link_id=0, timestamp=2 *
 def test_poison_heartbeat_does_not_lock_out_the_signed_client():
     v = Vehicle(0, signing_key=KEY)
     link = Link(v, key=KEY)
-    assert link.command(400, 1).result == M.MAV_RESULT_ACCEPTED      # the genuine client works
+    assert link.command(400, 1).result == M.MAV_RESULT_ACCEPTED  # the genuine client works
     assert link.command(400, 0).result == M.MAV_RESULT_ACCEPTED
     link.send_raw(poison_heartbeat())
     assert v.counters.bad_signature == 1
-    for _ in range(3):                                                 # genuine signed commands still get ACKs
+    for _ in range(3):  # genuine signed commands still get ACKs
         ack = link.command(400, 1)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, v.counters.as_dict()
         assert link.command(400, 0).result == M.MAV_RESULT_ACCEPTED
@@ -54,13 +54,13 @@ def test_unsigned_and_badly_signed_frames_never_touch_signing_state():
     good.signing.secret_key, good.signing.sign_outgoing, good.signing.timestamp = KEY, True, 1000
     f1 = good.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(good)
     assert s.check(f1) == OK and s.streams == {(0, CLIENT[0], CLIENT[1]): 1000}
-    assert s.check(f1) == REPLAYED                                     # the same timestamp again
+    assert s.check(f1) == REPLAYED  # the same timestamp again
     assert s.check(poison_heartbeat()) == BAD and s.streams == {(0, CLIENT[0], CLIENT[1]): 1000}
 
 
 def test_unsigned_heartbeat_is_rejected_while_signing_is_on():
     v = Vehicle(0, signing_key=KEY)
-    Link(v)   # no key: an unsigned client
+    Link(v)  # no key: an unsigned client
     plain = M.MAVLink(None, *CLIENT)
     v.receive_bytes(plain.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(plain), 0.0)
     assert v.counters.unsigned_rejected == 1 and not v.heard_client
@@ -74,7 +74,7 @@ def test_replayed_signed_command_is_not_acted_on_again():
     assert v.armed
     link.command(400, 0)
     assert not v.armed
-    link.send_raw(frame)                       # a recorded arm command, replayed
+    link.send_raw(frame)  # a recorded arm command, replayed
     assert not v.armed and v.counters.signature_replays == 1
 
 
@@ -104,10 +104,11 @@ def test_garbage_sender_gets_nothing_a_valid_sender_gets_telemetry(port_base):
             garbage.sendto(b"\xfd\x09garbage, not a frame", ("127.0.0.1", listen))
         assert not _heard(garbage, 1.5), "the sim streamed telemetry to a source of garbage"
         enc = M.MAVLink(None, *CLIENT)
-        valid.sendto(enc.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(enc),
-                     ("127.0.0.1", listen))
+        valid.sendto(
+            enc.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(enc), ("127.0.0.1", listen)
+        )
         assert _heard(valid, 2.0)
-        garbage.sendto(b"more garbage", ("127.0.0.1", listen))       # garbage after a valid peer steals nothing
+        garbage.sendto(b"more garbage", ("127.0.0.1", listen))  # garbage after a valid peer steals nothing
         assert not _heard(garbage, 1.0) and _heard(valid, 0.5)
         assert sim.counters(0)["bad_prefix"] + sim.counters(0)["truncated"] >= 6
         garbage.close()
@@ -121,8 +122,10 @@ def test_wrongly_signed_sender_gets_nothing(port_base):
         enc = M.MAVLink(None, *CLIENT)
         enc.signing.secret_key, enc.signing.sign_outgoing, enc.signing.timestamp = b"\x01" * 32, True, 1
         for _ in range(3):
-            bad.sendto(enc.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(enc),
-                       ("127.0.0.1", listen))
+            bad.sendto(
+                enc.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(enc),
+                ("127.0.0.1", listen),
+            )
         bad.sendto(poison_heartbeat(), ("127.0.0.1", listen))
         assert not _heard(bad, 1.5)
         bad.close()

@@ -56,10 +56,21 @@ class MavProxy:
         self.lines = []
         self._q = queue.Queue()
         self.p = subprocess.Popen(
-            [sys.executable, _mavproxy_exe(), f"--master=udpin:127.0.0.1:{remote_port}",
-             f"--state-basedir={self.state_dir}", f"--logfile={logfile}", "--cmd=set param_ftp 0"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-            cwd=self.state_dir)
+            [
+                sys.executable,
+                _mavproxy_exe(),
+                f"--master=udpin:127.0.0.1:{remote_port}",
+                f"--state-basedir={self.state_dir}",
+                f"--logfile={logfile}",
+                "--cmd=set param_ftp 0",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+            cwd=self.state_dir,
+        )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -90,8 +101,9 @@ class MavProxy:
             self.lines.append(line)
             if rx.search(line):
                 return line
-        raise AssertionError(f"no MAVProxy output matching {pattern!r} in {timeout_s} s:\n"
-                             + "\n".join(self.lines[-40:]))
+        raise AssertionError(
+            f"no MAVProxy output matching {pattern!r} in {timeout_s} s:\n" + "\n".join(self.lines[-40:])
+        )
 
     def close(self):
         """EOF on stdin ends MAVProxy; returns all of its console output."""
@@ -167,8 +179,9 @@ def _read_tlog(path):
 @pytest.mark.timeout(90)
 def test_mavproxy_flies_ardupilot_guided_takeoff_and_land(port_base, tmp_path):
     listen, remote = port_base
-    sim = AutopilotSim(SimConfig(count=1, vehicle=VehicleConfig(flavour="ardupilot"), listen_base_port=listen,
-                                 remote_base_port=remote))
+    sim = AutopilotSim(
+        SimConfig(count=1, vehicle=VehicleConfig(flavour="ardupilot"), listen_base_port=listen, remote_base_port=remote)
+    )
     with sim:
         mp = MavProxy(remote, tmp_path)
         try:
@@ -190,8 +203,9 @@ def test_mavproxy_flies_ardupilot_guided_takeoff_and_land(port_base, tmp_path):
             mp.expect(r"NAV_TAKEOFF: ACCEPTED", 5)
             alts = _climb(sim, 4.7, 10)
             assert len(alts) >= 4 and all(b >= a for a, b in zip(alts, alts[1:])), alts
-            _wait_truth(sim, lambda t: abs(t.pos_ned_m[2] + 5.0) < 0.2 and t.landed_state == "IN_AIR", 5,
-                        "hover at 5 m")
+            _wait_truth(
+                sim, lambda t: abs(t.pos_ned_m[2] + 5.0) < 0.2 and t.landed_state == "IN_AIR", 5, "hover at 5 m"
+            )
             assert sim.truth(0).mode == "GUIDED"
 
             mp.send("mode LAND")
@@ -254,8 +268,11 @@ def test_mavproxy_px4_modes_arm_takeoff_land(port_base, tmp_path):
 def _sys_status_fence_bits(link):
     s = link.last("SYS_STATUS")
     g = M.MAV_SYS_STATUS_GEOFENCE
-    return (bool(s.onboard_control_sensors_present & g), bool(s.onboard_control_sensors_enabled & g),
-            bool(s.onboard_control_sensors_health & g))
+    return (
+        bool(s.onboard_control_sensors_present & g),
+        bool(s.onboard_control_sensors_enabled & g),
+        bool(s.onboard_control_sensors_health & g),
+    )
 
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
@@ -288,8 +305,12 @@ def test_sys_status_geofence_bits(flavour):
     assert (True, False) in health and (True, True) not in health, health  # outside: health bit clear
     # DO_REPOSITION back to home (Hold's own target is on the boundary): healthy again once inside
     cfg = link.v.config
-    assert link.command(192, -1, 0, 0, math.nan, cfg.home_lat_deg * 1e7, cfg.home_lon_deg * 1e7,
-                        cfg.home_alt_m + 2.5).result == 0
+    assert (
+        link.command(
+            192, -1, 0, 0, math.nan, cfg.home_lat_deg * 1e7, cfg.home_lon_deg * 1e7, cfg.home_alt_m + 2.5
+        ).result
+        == 0
+    )
     link.run(4.0)
     assert link.v.pos_ned_m[0] < 1.0 and _sys_status_fence_bits(link) == (True, True, True)
     # GF_ACTION 0: no fence, reported absent (and healthy)

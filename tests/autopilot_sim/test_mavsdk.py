@@ -51,21 +51,29 @@ async def _flight(sim, remote):
 
         async def healthy():
             h = await tel.health()
-            return (h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
-                    and h.is_magnetometer_calibration_ok and h.is_local_position_ok
-                    and h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
+            return (
+                h.is_gyrometer_calibration_ok
+                and h.is_accelerometer_calibration_ok
+                and h.is_magnetometer_calibration_ok
+                and h.is_local_position_ok
+                and h.is_global_position_ok
+                and h.is_home_position_ok
+                and h.is_armable
+            )
 
         await _wait_for(healthy, 10, "health all ok")
         await action.arm()
 
         async def armed():
             return await tel.armed()
+
         await _wait_for(armed, 3, "armed")
         await action.takeoff()
 
         async def at_takeoff_alt():
             p = await tel.position()
             return p.relative_altitude_m > 2.3
+
         await _wait_for(at_takeoff_alt, 8, "takeoff altitude (MIS_TAKEOFF_ALT 2.5 m)")
         assert abs(sim.truth(0).pos_ned_m[2] + 2.5) < 0.3
 
@@ -74,6 +82,7 @@ async def _flight(sim, remote):
 
         async def in_offboard():
             return sim.truth(0).mode == "OFFBOARD"
+
         await _wait_for(in_offboard, 3, "OFFBOARD in the heartbeat")
         await offboard.set_velocity_ned(VelocityNedYaw(2.0, 1.0, 0.0, 90.0))
         await asyncio.sleep(2.5)  # > 5 tau plus the accel-limited ramp
@@ -87,11 +96,13 @@ async def _flight(sim, remote):
 
         async def hold():
             return sim.truth(0).mode == "AUTO.LOITER"
+
         await _wait_for(hold, 3, "Hold after offboard.stop()")
         await action.land()
 
         async def disarmed():
             return not await tel.armed()
+
         await _wait_for(disarmed, 12, "auto-disarm after landing")
         assert sim.truth(0).landed_state == "ON_GROUND"
         assert sim.truth(0).pos_ned_m[2] == 0.0

@@ -27,8 +27,12 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 VEL_TOL_M_S = 0.3
 CAPTURE = str(Path(__file__).parent / "captures" / "mavsdk-4.1-ardupilot-flight.commands.txt")
 # commands that ask for data, which MAVSDK sends (and resends) on its own schedule
-QUERY_COMMANDS = {"MAV_CMD_REQUEST_MESSAGE", "MAV_CMD_SET_MESSAGE_INTERVAL", "MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES",
-                  "MAV_CMD_GET_MESSAGE_INTERVAL"}
+QUERY_COMMANDS = {
+    "MAV_CMD_REQUEST_MESSAGE",
+    "MAV_CMD_SET_MESSAGE_INTERVAL",
+    "MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES",
+    "MAV_CMD_GET_MESSAGE_INTERVAL",
+}
 
 
 async def _wait_for(pred, timeout_s, what):
@@ -82,8 +86,15 @@ def _commands_seen(tlog_path, queries=False):
 @pytest.mark.timeout(120)
 def test_mavsdk_ardupilot_flight(port_base, tmp_path):
     listen, remote = port_base
-    sim = AutopilotSim(SimConfig(count=1, vehicle=VehicleConfig(flavour="ardupilot"), listen_base_port=listen,
-                                 remote_base_port=remote, tlog_dir=str(tmp_path)))
+    sim = AutopilotSim(
+        SimConfig(
+            count=1,
+            vehicle=VehicleConfig(flavour="ardupilot"),
+            listen_base_port=listen,
+            remote_base_port=remote,
+            tlog_dir=str(tmp_path),
+        )
+    )
     with sim:
         modes = asyncio.run(_flight(sim, remote))
         assert sim.wait_sim_time(sim.sim_time_s + 0.2)
@@ -123,9 +134,15 @@ async def _flight(sim, remote):
 
         async def healthy():
             h = await tel.health()
-            return (h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
-                    and h.is_magnetometer_calibration_ok and h.is_local_position_ok
-                    and h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
+            return (
+                h.is_gyrometer_calibration_ok
+                and h.is_accelerometer_calibration_ok
+                and h.is_magnetometer_calibration_ok
+                and h.is_local_position_ok
+                and h.is_global_position_ok
+                and h.is_home_position_ok
+                and h.is_armable
+            )
 
         await _wait_for(healthy, 10, "health all ok")
         await note_mode()
@@ -134,6 +151,7 @@ async def _flight(sim, remote):
 
         async def armed():
             return await tel.armed()
+
         await _wait_for(armed, 3, "armed")
         await action.takeoff()  # GUIDED, then NAV_TAKEOFF p7 = 2.0
 
@@ -141,6 +159,7 @@ async def _flight(sim, remote):
             await note_mode()
             p = await tel.position()
             return p.relative_altitude_m > 1.8
+
         await _wait_for(at_takeoff_alt, 8, "takeoff altitude (MAVSDK's ArduPilot default 2.0 m)")
         assert sim.truth(0).mode == "GUIDED"
         await asyncio.sleep(0.5)
@@ -166,12 +185,14 @@ async def _flight(sim, remote):
             await note_mode()
             t = sim.truth(0)
             return t.mode == "BRAKE" and math.hypot(t.vel_ned_m_s[0], t.vel_ned_m_s[1]) < 0.2
+
         await _wait_for(braked, 4, "BRAKE and stopped after offboard.stop()")
         await action.land()
 
         async def disarmed():
             await note_mode()
             return not await tel.armed()
+
         await _wait_for(disarmed, 12, "auto-disarm after landing")
         t = sim.truth(0)
         assert t.landed_state == "ON_GROUND" and t.pos_ned_m[2] == 0.0 and t.mode == "LAND", t

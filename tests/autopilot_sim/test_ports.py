@@ -33,8 +33,12 @@ def test_overlapping_ports_on_one_address_are_refused(port_base):
 
 
 def test_cli_names_the_collision_without_a_traceback():
-    r = subprocess.run([sys.executable, "-m", "autopilot_sim.cli", "--count", "254", "--duration", "0.1"],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "autopilot_sim.cli", "--count", "254", "--duration", "0.1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert "--remote-host 127.0.0.2" in r.stderr and "Traceback" not in r.stderr
 
@@ -44,9 +48,24 @@ def test_cli_names_a_taken_port_without_a_traceback(port_base):
     blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     blocker.bind(("127.0.0.1", listen + 1))
     try:
-        r = subprocess.run([sys.executable, "-m", "autopilot_sim.cli", "--count", "3", "--listen-base-port",
-                            str(listen), "--remote-base-port", str(remote), "--duration", "0.1"],
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "autopilot_sim.cli",
+                "--count",
+                "3",
+                "--listen-base-port",
+                str(listen),
+                "--remote-base-port",
+                str(remote),
+                "--duration",
+                "0.1",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         blocker.close()
     assert r.returncode == 2
@@ -59,8 +78,7 @@ def test_second_loopback_address_separates_clients_from_vehicles(port_base):
     cfg = SimConfig(count=COUNT, listen_base_port=remote + GAP, remote_base_port=remote, remote_host="127.0.0.2")
     last = COUNT - 1  # its client port remote + 7 is vehicle 3's listen port (on 127.0.0.1)
     with AutopilotSim(cfg) as sim:
-        m = mavutil.mavlink_connection(f"udpin:127.0.0.2:{remote + last}", source_system=245,
-                                       source_component=190)
+        m = mavutil.mavlink_connection(f"udpin:127.0.0.2:{remote + last}", source_system=245, source_component=190)
         try:
             hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
             assert hb is not None and hb.get_srcSystem() == last + 1
@@ -68,8 +86,19 @@ def test_second_loopback_address_separates_clients_from_vehicles(port_base):
             ack = None
             deadline = time.monotonic() + 5
             while ack is None and time.monotonic() < deadline:
-                m.mav.command_long_send(last + 1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                        mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+                m.mav.command_long_send(
+                    last + 1,
+                    1,
+                    mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
+                    0,
+                    mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
                 ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=1)
             assert ack is not None and ack.get_srcSystem() == last + 1
             assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED

@@ -53,8 +53,7 @@ def wait_msg(m, type_, cond, timeout):
 @pytest.fixture
 def sim_and_link(port_base, tmp_path):
     listen, remote = port_base
-    sim = AutopilotSim(SimConfig(count=1, listen_base_port=listen, remote_base_port=remote,
-                                 tlog_dir=str(tmp_path)))
+    sim = AutopilotSim(SimConfig(count=1, listen_base_port=listen, remote_base_port=remote, tlog_dir=str(tmp_path)))
     sim.start()
     m = connect(remote)
     yield sim, m, tmp_path
@@ -195,8 +194,14 @@ def test_lockstep_advances_on_setpoints_and_is_deterministic(port_base):
     listen, remote = port_base
     results = []
     for rep in range(2):
-        cfg = SimConfig(count=2, lockstep=True, listen_base_port=listen + 3 * rep, remote_base_port=remote + 3 * rep,
-                        lockstep_guard_s=1.0, epoch_unix_s=1.7e9)
+        cfg = SimConfig(
+            count=2,
+            lockstep=True,
+            listen_base_port=listen + 3 * rep,
+            remote_base_port=remote + 3 * rep,
+            lockstep_guard_s=1.0,
+            epoch_unix_s=1.7e9,
+        )
         sim = AutopilotSim(cfg)
         periods = []
         sim.add_period_listener(lambda t, vs, periods=periods: periods.append((round(t, 6), vs[0].truth().pos_ned_m)))

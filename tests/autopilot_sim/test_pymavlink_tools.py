@@ -71,9 +71,16 @@ def _wait(m, sim, pred, sim_s, what):
 def _fly(flavour, port_base, tlog_dir):
     """Fly takeoff, hover, land and auto-disarm; returns the sim's tlog path."""
     listen, remote = port_base
-    sim = AutopilotSim(SimConfig(count=1, vehicle=VehicleConfig(flavour=flavour, land_speed_m_s=1.5),
-                                 listen_base_port=listen, remote_base_port=remote, speedup=SPEEDUP,
-                                 tlog_dir=str(tlog_dir)))
+    sim = AutopilotSim(
+        SimConfig(
+            count=1,
+            vehicle=VehicleConfig(flavour=flavour, land_speed_m_s=1.5),
+            listen_base_port=listen,
+            remote_base_port=remote,
+            speedup=SPEEDUP,
+            tlog_dir=str(tlog_dir),
+        )
+    )
     with sim:
         m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{remote}", source_system=245, source_component=190)
         try:
@@ -152,11 +159,14 @@ def test_port_blocks_are_exclusive_across_processes():
     """Two pytest processes never get the same block: a block is flock'ed while a test holds it, and
     ports that something else has bound are skipped."""
     import socket
+
     # another "pytest" process holds the blocks it allocates until told to exit
-    code = (f"import sys; sys.path.insert(0, {os.path.dirname(conftest.__file__)!r}); import conftest\n"
-            "blocks = [conftest.allocate_port_block() for _ in range(3)]\n"
-            "print(' '.join(str(r) for r, _, _ in blocks), flush=True)\n"
-            "sys.stdin.read()\n")
+    code = (
+        f"import sys; sys.path.insert(0, {os.path.dirname(conftest.__file__)!r}); import conftest\n"
+        "blocks = [conftest.allocate_port_block() for _ in range(3)]\n"
+        "print(' '.join(str(r) for r, _, _ in blocks), flush=True)\n"
+        "sys.stdin.read()\n"
+    )
     other = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         theirs = {int(x) for x in other.stdout.readline().split()}

@@ -86,15 +86,24 @@ def test_client_interval_wins_and_zero_restores_the_configured_rate():
 
 
 def test_cli_stream_rate_option():
-    cfg = config_from_args(build_parser().parse_args(
-        ["--count", "2", "--stream-rate", "ATTITUDE=5", "--stream-rate", "GPS_RAW_INT=0"]))
+    cfg = config_from_args(
+        build_parser().parse_args(["--count", "2", "--stream-rate", "ATTITUDE=5", "--stream-rate", "GPS_RAW_INT=0"])
+    )
     assert cfg.vehicle.stream_rates_hz == (("ATTITUDE", 5.0), ("GPS_RAW_INT", 0.0))
     assert config_from_args(build_parser().parse_args(["--count", "1"])).vehicle.stream_rates_hz == ()
 
 
-@pytest.mark.parametrize("arg,says", [("ATTITUDE", "NAME=HZ"), ("ATTITUDE=fast", "must be a number"),
-                                      ("NOPE=3", "unknown stream 'NOPE'"), ("HEARTBEAT=2", "fixed at 1 Hz"),
-                                      ("ATTITUDE=1001", "0 < hz <= 1000"), ("ATTITUDE=-1", "0 < hz <= 1000")])
+@pytest.mark.parametrize(
+    "arg,says",
+    [
+        ("ATTITUDE", "NAME=HZ"),
+        ("ATTITUDE=fast", "must be a number"),
+        ("NOPE=3", "unknown stream 'NOPE'"),
+        ("HEARTBEAT=2", "fixed at 1 Hz"),
+        ("ATTITUDE=1001", "0 < hz <= 1000"),
+        ("ATTITUDE=-1", "0 < hz <= 1000"),
+    ],
+)
 def test_cli_stream_rate_errors(arg, says, capsys):
     with pytest.raises(SystemExit) as ei:
         build_parser().parse_args(["--count", "1", "--stream-rate", arg])
@@ -103,10 +112,16 @@ def test_cli_stream_rate_errors(arg, says, capsys):
     assert says in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("rates,named", [({"FOO": 1}, "unknown stream"), ({"HEARTBEAT": 1}, "HEARTBEAT"),
-                                         ({"ATTITUDE": 1e4}, "stream_rates_hz.ATTITUDE"),
-                                         ({"ATTITUDE": float("nan")}, "stream_rates_hz.ATTITUDE"),
-                                         ([("ATTITUDE", 1), ("ATTITUDE", 2)], "given twice")])
+@pytest.mark.parametrize(
+    "rates,named",
+    [
+        ({"FOO": 1}, "unknown stream"),
+        ({"HEARTBEAT": 1}, "HEARTBEAT"),
+        ({"ATTITUDE": 1e4}, "stream_rates_hz.ATTITUDE"),
+        ({"ATTITUDE": float("nan")}, "stream_rates_hz.ATTITUDE"),
+        ([("ATTITUDE", 1), ("ATTITUDE", 2)], "given twice"),
+    ],
+)
 def test_vehicle_config_validates_stream_rates(rates, named):
     with pytest.raises(ValueError, match=named):
         VehicleConfig(stream_rates_hz=rates)

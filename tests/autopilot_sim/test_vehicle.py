@@ -162,12 +162,14 @@ def test_bad_velocity_setpoints_are_rejected_and_never_move(vals):
 
     def stream(lk):
         lk.setpoint_velocity(0.0, 0.0, 0.0)
+
     link.run(1.5, each=stream)
     assert link.v.mode_name == "OFFBOARD"
     p0 = link.v.pos_ned_m
 
     def bad(lk):
         lk.setpoint_velocity(*vals)
+
     link.run(0.5, each=bad)
     assert link.v.counters.bad_setpoints == 50
     assert max(abs(a - b) for a, b in zip(p0, link.v.pos_ned_m)) < 0.01
@@ -222,4 +224,5 @@ def test_same_inputs_give_identical_state():
         link.command(SET_MODE, 129, 6, 0)
         link.run(5.0, each=lambda lk: lk.setpoint_velocity(1.0, 0.5, -0.2))
         return link.v.truth()
+
     assert run() == run()

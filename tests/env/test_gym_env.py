@@ -1,4 +1,5 @@
 """The single gymnasium env: checker, registration, actions, seeding, truncation, info, render."""
+
 import warnings
 
 import gymnasium
@@ -41,6 +42,7 @@ def test_gymnasium_make(env_id):
 
 def test_make_vec_uses_the_native_vector_env():
     from uavlink.env.vector_env import DroneConnectVectorEnv
+
     envs = gymnasium.make_vec("DroneConnect-v0", num_envs=3, vectorization_mode="vector_entry_point", num_uavs=2)
     assert isinstance(envs, DroneConnectVectorEnv) and envs.params.num_uavs == 2
 
@@ -86,6 +88,7 @@ def test_later_resets_run_the_next_episodes_of_the_seed():
 
 def test_unseeded_reset_uses_np_random_not_global_rngs():
     import torch
+
     np_state, torch_state = np.random.get_state()[1].copy(), torch.random.get_rng_state().clone()
     a, b = DroneConnectEnv(), DroneConnectEnv()
     a.reset(), b.reset()
@@ -160,7 +163,7 @@ def test_render_rgb_array_shape():
         env.step(env.action_space.sample())
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and img.shape[0] > 100
-    assert img.std() > 10   # not a blank canvas
+    assert img.std() > 10  # not a blank canvas
     env.close()
     with pytest.warns(UserWarning, match="render_mode"):
         assert DroneConnectEnv().render() is None

@@ -1,4 +1,5 @@
 """The PettingZoo ParallelEnv: API test and per-agent views of the team env."""
+
 import warnings
 
 import numpy as np

@@ -1,4 +1,5 @@
 """Snapshot pictures: plot_snapshot content, PNG file, rgb_array."""
+
 import numpy as np
 import pytest
 import torch
@@ -30,12 +31,12 @@ def test_plot_snapshot_draws_discs_links_and_nodes(obs, circles):
     fig, ax = _axes()
     links = plot_snapshot(ax, UAV, NODE, COVERED, SNR, ADJ, P.replace(obs=obs), trails=np.stack([UAV - 1, UAV]))
     assert isinstance(links, LineCollection)
-    assert len(links.get_segments()) == 1      # only the 0-1 link is at or above tau
+    assert len(links.get_segments()) == 1  # only the 0-1 link is at or above tau
     np.testing.assert_allclose(links.get_array(), [13.3])
-    assert sum(isinstance(p, Circle) for p in ax.patches) == circles    # r_cov discs (+ r_s under PO)
+    assert sum(isinstance(p, Circle) for p in ax.patches) == circles  # r_cov discs (+ r_s under PO)
     radii = sorted({p.get_radius() for p in ax.patches if isinstance(p, Circle)})
     assert radii == ([12.0, 30.0] if obs == "po" else [12.0])
-    assert len(fig.axes) == 2                   # the axes and the SNR colorbar
+    assert len(fig.axes) == 2  # the axes and the SNR colorbar
     assert ax.get_legend() is not None
     fig.canvas.draw()
 
@@ -53,7 +54,7 @@ def test_render_rgb_array_from_a_torch_state():
     assert arrays["uav_xy"].shape == (3, 2) and arrays["adjacency"].dtype == np.bool_
     img = render_rgb_array(**arrays, params=P, size_px=(320, 360), dpi=80)
     assert img.shape == (360, 320, 3) and img.dtype == np.uint8
-    again = render_rgb_array(**arrays, params=P, size_px=(320, 360), dpi=80)   # the cached figure is reused
+    again = render_rgb_array(**arrays, params=P, size_px=(320, 360), dpi=80)  # the cached figure is reused
     assert np.array_equal(img, again)
 
 
@@ -64,7 +65,7 @@ def test_render_title_and_colour_bar_do_not_overlap(size_px):
     title = "ours_5x10_rc_po.pt: RC+PO M=5 N=10 seed 0\nt=20.0 s  coverage 0.55"
     render.close_cached_figures()
     render_rgb_array(UAV, NODE, COVERED, SNR, ADJ, P, title=title, size_px=size_px)
-    (fig, ax, text), = render._FIGURES.values()
+    ((fig, ax, text),) = render._FIGURES.values()
     r = fig.canvas.get_renderer()
     cax = next(a for a in fig.axes if a is not ax)
     t_box, map_box, bar_box = text.get_window_extent(r), ax.get_window_extent(r), cax.get_window_extent(r)

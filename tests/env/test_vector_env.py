@@ -4,6 +4,7 @@ Not bitwise: the single env computes in numpy and the vector env in torch, and
 transcendental functions (log/cos in the shadowing draw, sqrt in distances) may
 round differently by an ulp; features are compared to 1e-5 and masks exactly.
 """
+
 import numpy as np
 import pytest
 import torch
@@ -36,7 +37,7 @@ def test_batched_env_equals_single_envs_through_autoresets(comm, obs):
         assert float(vinfo["coverage"][i]) == pytest.approx(sinfo["coverage"], abs=ATOL)
     rng = np.random.default_rng(0)
     finals = 0
-    for t in range(17):   # truncates at steps 7 and 14
+    for t in range(17):  # truncates at steps 7 and 14
         a = rng.uniform(-6, 6, (b, 3, 2)).astype(np.float32)
         vobs, vr, vterm, vtrunc, vinfo = venv.step(torch.from_numpy(a))
         assert vr.dtype == torch.float32 and vr.shape == (b,)
@@ -73,9 +74,14 @@ def test_metadata_spaces_and_types():
     assert venv.action_space.shape == (5, 2, 2)
     obs, info = venv.reset(seed=0)
     assert {k: (tuple(v.shape), v.dtype) for k, v in obs.items()} == {
-        "self": ((5, 2, 4), torch.float32), "nodes": ((5, 2, 3, 5), torch.float32),
-        "node_mask": ((5, 2, 3), torch.bool), "comm_mask": ((5, 2, 2), torch.bool),
-        "uavs": ((5, 2, 2, 5), torch.float32), "uav_mask": ((5, 2, 2), torch.bool), "pos": ((5, 2, 2), torch.float32)}
+        "self": ((5, 2, 4), torch.float32),
+        "nodes": ((5, 2, 3, 5), torch.float32),
+        "node_mask": ((5, 2, 3), torch.bool),
+        "comm_mask": ((5, 2, 2), torch.bool),
+        "uavs": ((5, 2, 2, 5), torch.float32),
+        "uav_mask": ((5, 2, 2), torch.bool),
+        "pos": ((5, 2, 2), torch.float32),
+    }
     assert info["coverage"].shape == (5,) and info["overlap_rate"].shape == (5,)
     uav, nodes = venv.global_state()
     assert uav.shape == (5, 2, 4) and nodes.shape == (5, 3, 4)
@@ -186,4 +192,4 @@ def test_difference_rewards_ride_in_info_only_when_asked():
     solo = DroneConnectVectorEnv(2, difference_rewards=True, num_uavs=1, num_nodes=3)
     solo.reset(seed=1)
     _, r1, _, _, i1 = solo.step(torch.ones(2, 1, 2))
-    assert torch.equal(i1["difference_reward"][:, 0], r1)      # one UAV: its difference reward is R
+    assert torch.equal(i1["difference_reward"][:, 0], r1)  # one UAV: its difference reward is R

@@ -28,17 +28,17 @@ class StandInActor(torch.nn.Module):
 
     @torch.jit.export
     def encode(self, self_feat: torch.Tensor, node_feat: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
-        m = node_mask.to(node_feat.dtype).unsqueeze(-1)                    # [1,N,1]
-        cnt = m.sum(dim=1).clamp(min=1.0)                                   # [1,1]
-        off = (node_feat[..., 0:2] * m).sum(dim=1) / cnt                    # [1,2] in r_s units
+        m = node_mask.to(node_feat.dtype).unsqueeze(-1)  # [1,N,1]
+        cnt = m.sum(dim=1).clamp(min=1.0)  # [1,1]
+        off = (node_feat[..., 0:2] * m).sum(dim=1) / cnt  # [1,2] in r_s units
         basic = torch.cat([off, self_feat[:, 2:4], self_feat[:, 0:2], cnt / 10.0, torch.ones_like(cnt)], dim=-1)
         return torch.cat([basic, torch.tanh(basic @ self.w.t())], dim=-1)
 
     @torch.jit.export
     def aggregate(self, k: int, h: torch.Tensor, neigh_h: torch.Tensor, neigh_mask: torch.Tensor) -> torch.Tensor:
-        allh = torch.cat([h.unsqueeze(1), neigh_h], dim=1)                  # [1,1+J,d]
+        allh = torch.cat([h.unsqueeze(1), neigh_h], dim=1)  # [1,1+J,d]
         mask = torch.cat([torch.ones_like(neigh_mask[:, :1]), neigh_mask], dim=1)
-        score = (allh @ self.q @ h.unsqueeze(-1)).squeeze(-1) / (1.0 + k)   # [1,1+J]
+        score = (allh @ self.q @ h.unsqueeze(-1)).squeeze(-1) / (1.0 + k)  # [1,1+J]
         score = score.masked_fill(~mask, -1e9)
         w = torch.softmax(score, dim=-1).unsqueeze(-1)
         m = (w * allh).sum(dim=1)

@@ -1,5 +1,6 @@
 """`uavlink launch ...` in a subprocess, its stderr read line by line (shared by the flight tests that
 drive a launcher from outside: Ctrl-C, split launches, killed agents)."""
+
 import queue
 import subprocess
 import sys

@@ -1,13 +1,22 @@
 """Batched actor calls: the decision an agent gets from a shared call is, bit for bit, the one
 it makes alone, whoever else shares the call; and the async batcher hands each agent its own row."""
+
 import asyncio
 
 import numpy as np
 import pytest
 
 from uavlink.flight.agent.batching import ActorBatcher
+from uavlink.flight.agent.decision import (
+    ROWS_MIN,
+    Actor,
+    AgentDecision,
+    StepInputs,
+    decide_all,
+    neighbour_slots,
+    observation,
+)
 from uavlink.flight.mission.model import MISSIONS_DIR, load_mission
-from uavlink.flight.agent.decision import ROWS_MIN, Actor, AgentDecision, StepInputs, decide_all, neighbour_slots, observation
 
 
 @pytest.fixture(scope="module")
@@ -21,17 +30,28 @@ def _inputs(rng, p, i, sensed="random"):
     n = {"none": 0, "all": p.num_nodes}.get(sensed, int(rng.integers(0, p.num_nodes + 1)))
     others = [j for j in range(p.num_uavs) if j != i]
     u = {"none": 0, "all": len(others)}.get(sensed, int(rng.integers(0, len(others) + 1)))
-    f = lambda *s: rng.normal(size=s).astype(np.float32)  # noqa: E731
-    return StepInputs(7, rng.uniform(0, p.area_m, 2).astype(np.float32), f(2), p.altitude_m,
-                      np.sort(rng.choice(p.num_nodes, n, replace=False)).astype(np.int64),
-                      rng.uniform(0, p.area_m, (n, 2)).astype(np.float32), f(n, 2),
-                      np.sort(rng.choice(others, u, replace=False)).astype(np.int64) if u else np.zeros(0, np.int64),
-                      rng.uniform(0, p.area_m, (u, 2)).astype(np.float32), f(u, 2))
+    f = lambda *s: rng.normal(size=s).astype(np.float32)
+    return StepInputs(
+        7,
+        rng.uniform(0, p.area_m, 2).astype(np.float32),
+        f(2),
+        p.altitude_m,
+        np.sort(rng.choice(p.num_nodes, n, replace=False)).astype(np.int64),
+        rng.uniform(0, p.area_m, (n, 2)).astype(np.float32),
+        f(n, 2),
+        np.sort(rng.choice(others, u, replace=False)).astype(np.int64) if u else np.zeros(0, np.int64),
+        rng.uniform(0, p.area_m, (u, 2)).astype(np.float32),
+        f(u, 2),
+    )
 
 
 def _same(a, b):
-    return all(np.array_equal(x.force_n, y.force_n) and np.array_equal(x.v_sp_ned_m_s, y.v_sp_ned_m_s)
-               and all(np.array_equal(u, v) for u, v in zip(x.h_sent, y.h_sent)) for x, y in zip(a, b))
+    return all(
+        np.array_equal(x.force_n, y.force_n)
+        and np.array_equal(x.v_sp_ned_m_s, y.v_sp_ned_m_s)
+        and all(np.array_equal(u, v) for u, v in zip(x.h_sent, y.h_sent))
+        for x, y in zip(a, b)
+    )
 
 
 @pytest.mark.parametrize("m,n", [(1, 2), (5, 10), (20, 40), (64, 128)])
@@ -58,11 +78,11 @@ def test_a_row_does_not_depend_on_its_batch_mates(committed):
     ref = actor.encode(*mine.rows())
     others = [observation(_inputs(rng, p, i % p.num_uavs), p) for i in range(2 * ROWS_MIN + 1)]
     for size in range(1, 2 * ROWS_MIN + 2):
-        rows = others[:size - 1]
+        rows = others[: size - 1]
         pos = int(rng.integers(0, size))
         batch = rows[:pos] + [mine] + rows[pos:]
         out = actor.encode(*(np.concatenate(col) for col in zip(*(o.rows() for o in batch))))
-        assert np.array_equal(out[pos:pos + 1], ref), size
+        assert np.array_equal(out[pos : pos + 1], ref), size
 
 
 def test_the_stand_in_actor_of_the_first_interface_batches_too(standin_actor, committed):
@@ -85,7 +105,7 @@ def test_the_batcher_hands_each_agent_its_own_row_from_one_call(committed):
         batcher.join(i)
 
     async def one(i):
-        await asyncio.sleep(0.001 * (i % 3))     # not all in one turn of the loop: the batch waits for all
+        await asyncio.sleep(0.001 * (i % 3))  # not all in one turn of the loop: the batch waits for all
         o = observation(inputs[i], p)
         d = AgentDecision(actor, p, i, inputs[i], obs=o, h0=await batcher.encode(*o.rows()))
         for _ in range(actor.num_rounds):
@@ -102,7 +122,7 @@ def test_the_batcher_hands_each_agent_its_own_row_from_one_call(committed):
     assert _same(alone, got)
     st = batcher.stats()
     assert st["rows"] == 9 * (2 + actor.num_rounds)
-    assert st["calls"] == 2 + actor.num_rounds, st      # encode, each round, head: one call each
+    assert st["calls"] == 2 + actor.num_rounds, st  # encode, each round, head: one call each
     assert st["rows_per_call"] == {"9": 2 + actor.num_rounds}
     assert st["flushed_full"] == st["calls"] and st["flushed_window"] == 0
 
@@ -111,7 +131,7 @@ def test_a_member_that_does_not_ask_delays_the_others_by_the_window_only(committ
     actor, p = committed
     batcher = ActorBatcher(actor, window_s=0.01)
     for i in range(3):
-        batcher.join(i)              # agent 2 never asks (say its tick was lost)
+        batcher.join(i)  # agent 2 never asks (say its tick was lost)
     o = observation(_inputs(np.random.default_rng(1), p, 0), p)
 
     async def main():
@@ -132,8 +152,8 @@ def test_leaving_releases_a_batch_that_waited_for_the_leaver(committed):
     async def main():
         fut = batcher.encode(*o.rows())
         await asyncio.sleep(0.01)
-        assert not fut.done()        # waiting for agent 1
-        batcher.leave(1)             # agent 1 lands: no more waiting for it
+        assert not fut.done()  # waiting for agent 1
+        batcher.leave(1)  # agent 1 lands: no more waiting for it
         return await asyncio.wait_for(fut, 5.0)
 
     assert np.array_equal(asyncio.run(main()), actor.encode(*o.rows()))
@@ -150,8 +170,16 @@ def test_a_failed_call_reaches_every_waiter_and_a_cancelled_one_is_skipped(commi
         good = batcher.head(np.zeros((1, actor.message_dim), np.float32), np.zeros((1, actor.message_dim), np.float32))
         gone = batcher.head(np.zeros((1, actor.message_dim), np.float32), np.zeros((1, actor.message_dim), np.float32))
         gone.cancel()
-        bad = [batcher.encode(np.zeros((1, 3), np.float32), np.zeros((1, 2, 5), np.float32), np.zeros((1, 2), bool),
-                              np.zeros((1, 1, 5), np.float32), np.zeros((1, 1), bool)) for _ in range(2)]
+        bad = [
+            batcher.encode(
+                np.zeros((1, 3), np.float32),
+                np.zeros((1, 2, 5), np.float32),
+                np.zeros((1, 2), bool),
+                np.zeros((1, 1, 5), np.float32),
+                np.zeros((1, 1), bool),
+            )
+            for _ in range(2)
+        ]
         out = await asyncio.gather(good, *bad, return_exceptions=True)
         return out
 

@@ -2,16 +2,16 @@
 radio stop waiting for it after a few guards (autopilot_sim ``lockstep_drop_after``, mesh
 ``drop_after_guards``), so the rest of the swarm flies on at lockstep pace instead of waiting out a guard
 every period. Checked on the traces: the number of guard expiries, not the wall time."""
+
 import json
 import os
 import signal
 from pathlib import Path
 
 import pytest
+from launchproc import LaunchProcess
 
 from uavlink.flight.mission.model import MISSIONS_DIR
-
-from launchproc import LaunchProcess
 
 pytestmark = pytest.mark.slow
 _BASE = 30000 + (os.getpid() % 20) * 300
@@ -25,22 +25,40 @@ def _agent_pid(uav: int, out: Path) -> int | None:
             argv = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if (b"uavlink.flight.agent" in argv and b"--uav" in argv and argv[argv.index(b"--uav") + 1] ==
-                str(uav).encode() and str(out / "run.json").encode() in argv):
+        if (
+            b"uavlink.flight.agent" in argv
+            and b"--uav" in argv
+            and argv[argv.index(b"--uav") + 1] == str(uav).encode()
+            and str(out / "run.json").encode() in argv
+        ):
             return int(d.name)
     return None
 
 
 def test_the_swarm_flies_on_when_an_agent_process_dies(tmp_path, standin_actor):
     out = tmp_path / "run"
-    launch = LaunchProcess([MISSIONS_DIR / "relay_3x6.toml", "--lockstep", "--duration", "8", "--out", out,
-                            "--checkpoint", standin_actor, "--port-base", _BASE, "--agents-per-process", "1"])
+    launch = LaunchProcess(
+        [
+            MISSIONS_DIR / "relay_3x6.toml",
+            "--lockstep",
+            "--duration",
+            "8",
+            "--out",
+            out,
+            "--checkpoint",
+            standin_actor,
+            "--port-base",
+            _BASE,
+            "--agents-per-process",
+            "1",
+        ]
+    )
     launch.wait_for("stage mission")
     pid = _agent_pid(2, out)
     assert pid is not None, "".join(launch.lines)
-    os.kill(pid, signal.SIGKILL)      # a crash: no landing, no goodbye
+    os.kill(pid, signal.SIGKILL)  # a crash: no landing, no goodbye
     rc, err = launch.finish(300)
-    assert rc == 4, err[-3000:]                                 # the launch says an agent failed
+    assert rc == 4, err[-3000:]  # the launch says an agent failed
     assert "agent 2 exited with -9" in err
     host = json.loads((out / "host.json").read_text())
     assert host["ended"] == "finished"

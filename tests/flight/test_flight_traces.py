@@ -1,5 +1,6 @@
 """Trace-based integration tests: fly missions in lockstep (autopilot_sim vehicles, world, radio,
 agents as separate processes), then check the files they wrote, recomputing from the tlogs."""
+
 import json
 import os
 import subprocess
@@ -8,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from uavlink.flight.mission.model import MISSIONS_DIR, load_mission
 from uavlink.flight.host.radio import iter_deliveries
+from uavlink.flight.mission.model import MISSIONS_DIR, load_mission
 from uavlink.flight.runs.traces import positions_from_tlogs, read_jsonl, read_tlog, step_times_ms
 from uavlink.world.channel import link_snr_db
 from uavlink.world.rng import scenario_key
@@ -20,12 +21,28 @@ _BASE = 31000 + (os.getpid() % 40) * 400
 
 def _fly(tmp_path_factory, actor, mission, duration, slot):
     out = tmp_path_factory.mktemp(mission)
-    cmd = [sys.executable, "-m", "uavlink", "launch", str(MISSIONS_DIR / f"{mission}.toml"), "--lockstep",
-           "--duration", str(duration), "--out", str(out), "--checkpoint", str(actor), "--port-base",
-           str(_BASE + 100 * slot), "--agents-per-process", "5", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "uavlink",
+        "launch",
+        str(MISSIONS_DIR / f"{mission}.toml"),
+        "--lockstep",
+        "--duration",
+        str(duration),
+        "--out",
+        str(out),
+        "--checkpoint",
+        str(actor),
+        "--port-base",
+        str(_BASE + 100 * slot),
+        "--agents-per-process",
+        "5",
+        "--quiet",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "exited with" not in r.stderr, r.stderr[-3000:]    # e.g. no "host ... exited with -15" after a kill
+    assert "exited with" not in r.stderr, r.stderr[-3000:]  # e.g. no "host ... exited with -15" after a kill
     return out
 
 
@@ -44,8 +61,16 @@ def test_outputs_exist(relay):
     for f in ("summary.json", "summary.png", "events.jsonl", "deliveries.jsonl", "world.jsonl"):
         assert (relay / f).stat().st_size > 0, f
     s = json.loads((relay / "summary.json").read_text())
-    for k in ("coverage_mean", "coverage_per_step", "overlap_rate", "mesh", "setpoints_sent", "failsafes",
-              "env_reference", "interrupted"):
+    for k in (
+        "coverage_mean",
+        "coverage_per_step",
+        "overlap_rate",
+        "mesh",
+        "setpoints_sent",
+        "failsafes",
+        "env_reference",
+        "interrupted",
+    ):
         assert k in s
     for k in ("sent", "delivered", "dropped_snr", "mean_degree", "bytes_per_step"):
         assert k in s["mesh"]
@@ -81,7 +106,7 @@ def test_every_delivery_respects_the_channel_recomputed_from_tlogs(relay, tlogs)
         elif d["outcome"] == "dropped_snr":
             n_drop += 1
             assert snr < p.channel.tau_db + 1e-3, d
-    assert n_deliv > 0 and n_drop > 0          # both cases exercised
+    assert n_deliv > 0 and n_drop > 0  # both cases exercised
 
 
 def test_setpoints_within_v_max_and_one_per_step(relay, tlogs):
@@ -107,7 +132,7 @@ def test_setpoints_within_v_max_and_one_per_step(relay, tlogs):
 def test_every_vehicle_reached_offboard(tlogs):
     for tr in tlogs:
         assert any(mode == "OFFBOARD" and armed for _, mode, armed in tr.heartbeats), tr.sysid
-        assert not tr.heartbeats[-1][2]        # landed and disarmed at the end
+        assert not tr.heartbeats[-1][2]  # landed and disarmed at the end
 
 
 def test_closed_loop_coverage_tracks_the_env(relay):
@@ -117,8 +142,9 @@ def test_closed_loop_coverage_tracks_the_env(relay):
 
 
 def test_replay_reproduces_the_actions(relay):
-    r = subprocess.run([sys.executable, "-m", "uavlink", "replay", str(relay), "--json"], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "uavlink", "replay", str(relay), "--json"], capture_output=True, text=True, timeout=120
+    )
     res = json.loads(r.stdout)
     assert r.returncode == 0, res
     assert res["decisions"] == 5 * 80 and res["reproduced"] == res["decisions"]
@@ -138,8 +164,9 @@ def test_replay_detects_a_tampered_trace(relay, tmp_path):
             lines[j] = json.dumps(e)
             break
     (bad / "events.jsonl").write_text("\n".join(lines) + "\n")
-    r = subprocess.run([sys.executable, "-m", "uavlink", "replay", str(bad), "--json"], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "uavlink", "replay", str(bad), "--json"], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 1 and json.loads(r.stdout)["reproduced"] == 5 * 80 - 1
 
 
@@ -149,10 +176,11 @@ def test_replay_refuses_an_actor_the_run_did_not_fly(relay, tmp_path):
     bad = tmp_path / "other_actor"
     shutil.copytree(relay, bad)
     run = json.loads((bad / "run.json").read_text())
-    run["actor_digest"] = "0" * 16          # as if the export had been replaced since the flight
+    run["actor_digest"] = "0" * 16  # as if the export had been replaced since the flight
     (bad / "run.json").write_text(json.dumps(run))
-    r = subprocess.run([sys.executable, "-m", "uavlink", "replay", str(bad), "--json"], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "uavlink", "replay", str(bad), "--json"], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 2 and r.stdout == ""
     assert "is not the actor this run flew" in r.stderr and "--checkpoint" in r.stderr
 
@@ -165,7 +193,7 @@ def test_agent_failure_vehicle_holds(tmp_path_factory, standin_actor):
     kill_t = t0 + 8.0
     tr = read_tlog(out / "vehicle-2.tlog", 3)
     last_sp_ms = max(sp.time_boot_ms for sp in tr.setpoints)
-    assert abs(last_sp_ms / 1000.0 - (kill_t - 0.1)) < 0.051          # the agent died at 8 s
+    assert abs(last_sp_ms / 1000.0 - (kill_t - 0.1)) < 0.051  # the agent died at 8 s
     hold_t = next(r["t"] for r in world if r["t"] > last_sp_ms / 1000.0 and r["modes"][2] != "OFFBOARD")
     loss_t = m.vehicle.com_of_loss_t_s
     assert world[[r["t"] for r in world].index(hold_t)]["modes"][2] == "AUTO.LOITER"
@@ -201,11 +229,18 @@ def test_animate_plays_the_flown_run_and_the_summary_has_coverage_over_time(rela
     from uavlink.flight.runs.summary import summary_figure
 
     gif = tmp_path / "flight.gif"
-    r = subprocess.run([sys.executable, "-m", "uavlink", "animate", str(relay), "--out", str(gif), "--stride", "8",
-                        "--no-progress"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "uavlink", "animate", str(relay), "--out", str(gif), "--stride", "8", "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     with Image.open(gif) as im:
         assert im.n_frames >= 80 // 8
     fig = summary_figure(relay, load_mission(relay / "mission.toml"))
     cov = next(a for a in fig.axes if a.get_title() == "coverage over time")
-    assert [ln.get_label().split(" (")[0] for ln in cov.get_lines()][:2] == ["MAVLink flight", "env reference, same scenario and seed"]
+    assert [ln.get_label().split(" (")[0] for ln in cov.get_lines()][:2] == [
+        "MAVLink flight",
+        "env reference, same scenario and seed",
+    ]

@@ -1,5 +1,6 @@
 """`uavlink fuzz`: a tiny version of the hostile-input run in the default tests (the full
 100,000-frame run is `uavlink fuzz`, or `pytest -m fuzz`), and its inputs checked alone."""
+
 import os
 import random
 
@@ -7,11 +8,11 @@ import numpy as np
 import pytest
 
 from autopilot_sim import Vehicle
+from uavlink.flight.mission.model import MISSIONS_DIR
 from uavlink.flight.protocol.control import CONTROL_MAGIC, ControlAuthError, ControlReceiver
+from uavlink.flight.protocol.mesh import MeshAuthError, MeshReceiver, encode_message
 from uavlink.flight.tools.fuzz import FuzzConfig, format_table, run_fuzz
 from uavlink.flight.tools.fuzz_inputs import REJECT_COUNTERS, corrupt_tag, forged_control, garbage, vehicle_frames
-from uavlink.flight.protocol.mesh import MeshAuthError, MeshReceiver, encode_message
-from uavlink.flight.mission.model import MISSIONS_DIR
 
 _BASE = 47000 + (os.getpid() % 20) * 300
 
@@ -28,8 +29,14 @@ def test_every_vehicle_frame_is_dropped_and_counted_as_predicted():
             want[c] += n
     got = {c: sum(v.counters.as_dict()[c] for v in fresh) for c in REJECT_COUNTERS}
     assert got == want
-    assert all(not v.armed and v.counters.commands == 0 and v.counters.setpoints_accepted == 0
-               and not v.take_output() and not v.heard_client for v in fresh)
+    assert all(
+        not v.armed
+        and v.counters.commands == 0
+        and v.counters.setpoints_accepted == 0
+        and not v.take_output()
+        and not v.heard_client
+        for v in fresh
+    )
 
 
 def test_mesh_inputs_are_what_they_say():
@@ -54,8 +61,14 @@ def test_mesh_inputs_are_what_they_say():
 def test_tiny_fuzz_flight_counts_everything_and_changes_nothing(tmp_path):
     # 12 s of mission: the inputs take about 0.4 s to send, but under load (pytest-xdist's other worker) the
     # capture thread notes the mission phase late; a 6 s lockstep mission then ended after 1,400 of the 3,000.
-    cfg = FuzzConfig(mission=str(MISSIONS_DIR / "relay_3x6.toml"), duration_s=12.0, vehicle_frames=3000,
-                     mesh_datagrams=450, out=str(tmp_path), port_base=_BASE)
+    cfg = FuzzConfig(
+        mission=str(MISSIONS_DIR / "relay_3x6.toml"),
+        duration_s=12.0,
+        vehicle_frames=3000,
+        mesh_datagrams=450,
+        out=str(tmp_path),
+        port_base=_BASE,
+    )
     r = run_fuzz(cfg)
     table = format_table(r)
     assert r["ok"], table

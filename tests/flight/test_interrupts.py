@@ -1,17 +1,17 @@
 """Ctrl-C rules of `uavlink launch` (README "Interrupts and exit codes"): SIGINT to a launched
 lockstep flight at each stage; the exit code is 130 whenever the interrupt lands."""
+
 import json
 import os
 import signal
 import time
 
 import pytest
+from launchproc import LaunchProcess
 
 from uavlink.flight.launch.finish import EXIT_INTERRUPTED
 from uavlink.flight.launch.supervise import LANDING_NOTICE
 from uavlink.flight.mission.model import MISSIONS_DIR
-
-from launchproc import LaunchProcess
 
 pytestmark = pytest.mark.slow
 _BASE = 43000 + (os.getpid() % 20) * 400
@@ -21,8 +21,22 @@ class Launch(LaunchProcess):
     """`uavlink launch --lockstep` of relay_3x6."""
 
     def __init__(self, out, actor, slot, duration=30.0):
-        super().__init__([MISSIONS_DIR / "relay_3x6.toml", "--lockstep", "--duration", duration, "--out", out,
-                          "--checkpoint", actor, "--port-base", _BASE + 100 * slot, "--agents-per-process", "3"])
+        super().__init__(
+            [
+                MISSIONS_DIR / "relay_3x6.toml",
+                "--lockstep",
+                "--duration",
+                duration,
+                "--out",
+                out,
+                "--checkpoint",
+                actor,
+                "--port-base",
+                _BASE + 100 * slot,
+                "--agents-per-process",
+                "3",
+            ]
+        )
 
 
 def _no_noise(out, err):
@@ -39,7 +53,7 @@ def test_ctrl_c_in_the_mission_lands_visibly_and_exits_130(tmp_path, standin_act
     out = tmp_path / "run"
     lc = Launch(out, standin_actor, 0)
     lc.wait_for("stage mission")
-    time.sleep(0.5)                    # a few mission steps
+    time.sleep(0.5)  # a few mission steps
     lc.p.send_signal(signal.SIGINT)
     lc.wait_for(LANDING_NOTICE, 10)
     rc, err = lc.finish()
@@ -88,7 +102,7 @@ def test_ctrl_c_while_the_agents_load_writes_results_without_tracebacks(tmp_path
     out = tmp_path / "run"
     lc = Launch(out, standin_actor, 3)
     lc.wait_for("agent process(es)")
-    lc.p.send_signal(signal.SIGINT)    # the agent process is still importing torch and loading the actor
+    lc.p.send_signal(signal.SIGINT)  # the agent process is still importing torch and loading the actor
     rc, err = lc.finish()
     assert rc == EXIT_INTERRUPTED, err[-2000:]
     _no_noise(out, err)

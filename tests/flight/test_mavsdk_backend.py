@@ -1,5 +1,6 @@
 """The optional MAVSDK backend of the agent: a short real-time flight (2 vehicles, 3 s of mission at 5 m),
 then the same checks on its traces as for the pymavlink backend where they apply."""
+
 import json
 import os
 import subprocess
@@ -30,8 +31,22 @@ checkpoint = "{actor}"
 def test_mavsdk_backend_flies_a_real_time_mission(tmp_path, standin_actor):
     (tmp_path / "m.toml").write_text(MISSION.format(actor=standin_actor))
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "uavlink", "launch", str(tmp_path / "m.toml"), "--speedup", "1", "--backend", "mavsdk",
-           "--out", str(out), "--port-base", str(_BASE), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "uavlink",
+        "launch",
+        str(tmp_path / "m.toml"),
+        "--speedup",
+        "1",
+        "--backend",
+        "mavsdk",
+        "--out",
+        str(out),
+        "--port-base",
+        str(_BASE),
+        "--quiet",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=150)
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
@@ -40,8 +55,8 @@ def test_mavsdk_backend_flies_a_real_time_mission(tmp_path, standin_actor):
     for i in range(2):
         tr = read_tlog(out / f"vehicle-{i}.tlog", 1 + i)
         assert any(mode == "OFFBOARD" and armed for _, mode, armed in tr.heartbeats)
-        assert not tr.heartbeats[-1][2]                       # landed and disarmed
-        assert tr.types.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= 30   # MAVSDK's offboard stream reached it
+        assert not tr.heartbeats[-1][2]  # landed and disarmed
+        assert tr.types.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= 30  # MAVSDK's offboard stream reached it
 
 
 def test_mavsdk_backend_refuses_lockstep(tmp_path, capsys, standin_actor):

@@ -1,12 +1,24 @@
 """The mesh protocol (forged, replayed, truncated, foreign, stale messages) and the radio's decisions."""
+
 import numpy as np
 import pytest
 
-from uavlink.flight.protocol.mesh import (BadLength, BadMagic, MeshAuthError, MeshReceiver, ReplayedMessage, StaleMessage,
-                                 TruncatedMessage, WrongMission, decode_message, encode_message, mission_id_of)
-from uavlink.flight.protocol.keys import LinkKeys
-from uavlink.flight.mission.model import MeshSettings
 from uavlink.flight.host.radio import RadioCore, iter_deliveries
+from uavlink.flight.mission.model import MeshSettings
+from uavlink.flight.protocol.keys import LinkKeys
+from uavlink.flight.protocol.mesh import (
+    BadLength,
+    BadMagic,
+    MeshAuthError,
+    MeshReceiver,
+    ReplayedMessage,
+    StaleMessage,
+    TruncatedMessage,
+    WrongMission,
+    decode_message,
+    encode_message,
+    mission_id_of,
+)
 from uavlink.world.channel import link_snr_db
 from uavlink.world.params import WorldParams
 
@@ -28,15 +40,15 @@ def test_roundtrip_exact():
 
 def test_forged_rejected_and_counted():
     r = rx()
-    other = encode_message(bytes(32), MID, 1, 0, 0, H)           # wrong key
+    other = encode_message(bytes(32), MID, 1, 0, 0, H)  # wrong key
     with pytest.raises(MeshAuthError):
         r.accept(other)
     good = bytearray(encode_message(KEY, MID, 1, 0, 0, H))
-    good[30] ^= 0x01                                              # flipped payload bit
+    good[30] ^= 0x01  # flipped payload bit
     with pytest.raises(MeshAuthError):
         r.accept(bytes(good))
     claimed = bytearray(encode_message(KEY, MID, 1, 0, 0, H))
-    claimed[9:11] = (2).to_bytes(2, "big")                        # claims another sender
+    claimed[9:11] = (2).to_bytes(2, "big")  # claims another sender
     with pytest.raises(MeshAuthError):
         r.accept(bytes(claimed))
     assert r.counters.rejected == 3 and r.counters.rejected_auth == 3 and r.counters.received == 3
@@ -49,7 +61,7 @@ def test_replay_rejected_and_counted():
     with pytest.raises(ReplayedMessage):
         r.accept(d)
     assert r.counters.rejected_replay == 1 and r.counters.rejected == 1
-    r.accept(encode_message(KEY, MID, 1, 4, 1, H))                # another round is a new message
+    r.accept(encode_message(KEY, MID, 1, 4, 1, H))  # another round is a new message
 
 
 def test_stale_rejected():
@@ -88,7 +100,7 @@ def _radio(comm="rc", loss=0.0, lockstep=True):
     return p, RadioCore(p, 1234, MeshSettings(extra_loss=loss), 2, lockstep=lockstep, keys=LK, mission_id=MID)
 
 
-POS = np.asarray([[0.0, 0.0, -20.0], [10.0, 0.0, -20.0], [0.0, 60.0, -20.0]])   # 0-1 close, 2 far
+POS = np.asarray([[0.0, 0.0, -20.0], [10.0, 0.0, -20.0], [0.0, 60.0, -20.0]])  # 0-1 close, 2 far
 
 
 def test_radio_lockstep_delivers_by_snr_and_marks_rounds():
@@ -99,7 +111,7 @@ def test_radio_lockstep_delivers_by_snr_and_marks_rounds():
     for s in range(3):
         out += r.submit(s, encode_message(LK.up[s], MID, s, 7, 0, H), 0.0)
         if s < 2:
-            assert out == []                       # the round waits for every live sender
+            assert out == []  # the round waits for every live sender
     fwd = [(o.receiver, o.data[9:11]) for o in out if o.data is not None]
     markers = [o.receiver for o in out if o.data is None]
     assert markers == [0, 1, 2]
@@ -117,7 +129,7 @@ def test_radio_uc_forwards_all_and_kill_closes_round():
     r.submit(0, encode_message(LK.up[0], MID, 0, 0, 0, H), 0.0)
     out = r.submit(1, encode_message(LK.up[1], MID, 1, 0, 0, H), 0.0)
     assert out == []
-    out = r.kill(2)                                 # agent 2 died: the round closes without it
+    out = r.kill(2)  # agent 2 died: the round closes without it
     assert sorted(o.receiver for o in out if o.data is not None) == [0, 1]
     assert r.counters.delivered == 2
 
@@ -140,9 +152,9 @@ def test_radio_guard_and_late():
     r.set_step_positions(0, POS)
     r.submit(0, encode_message(LK.up[0], MID, 0, 0, 0, H), 0.0)
     assert r.poll(0.5) == []
-    out = r.poll(10.0)                              # wall guard: closes with the one message it has
+    out = r.poll(10.0)  # wall guard: closes with the one message it has
     assert r.guard_expiries == 1 and len([o for o in out if o.data is not None]) == 2
-    r.submit(1, encode_message(LK.up[1], MID, 1, 0, 0, H), 11.0)   # after the close: late
+    r.submit(1, encode_message(LK.up[1], MID, 1, 0, 0, H), 11.0)  # after the close: late
     assert r.counters.late == 2
 
 
@@ -171,18 +183,18 @@ def test_radio_stops_waiting_for_an_agent_that_went_silent_and_waits_again_when_
     _, r = _radio("uc")
     assert r.settings.drop_after_guards == 3
     t = 0.0
-    for k in range(3):                              # agent 2 is dead: three rounds close on the guard
+    for k in range(3):  # agent 2 is dead: three rounds close on the guard
         r.set_step_positions(k, POS)
         for s in (0, 1):
             assert r.submit(s, encode_message(LK.up[s], MID, s, k, 0, H), t) == []
         t += 10.0
         assert r.poll(t)
     assert r.guard_expiries == 3 and r.silent == {2} and r.dropped_silent == 1
-    r.set_step_positions(3, POS)                    # now a round closes on the two live senders alone
+    r.set_step_positions(3, POS)  # now a round closes on the two live senders alone
     r.submit(0, encode_message(LK.up[0], MID, 0, 3, 0, H), t)
     out = r.submit(1, encode_message(LK.up[1], MID, 1, 3, 0, H), t)
     assert sorted(o.receiver for o in out if o.data is None) == [0, 1, 2] and r.guard_expiries == 3
-    r.set_step_positions(4, POS)                    # agent 2 is back: the next round waits for it again
+    r.set_step_positions(4, POS)  # agent 2 is back: the next round waits for it again
     r.submit(2, encode_message(LK.up[2], MID, 2, 4, 0, H), t)
     assert r.silent == set()
     r.set_step_positions(5, POS)
@@ -192,6 +204,7 @@ def test_radio_stops_waiting_for_an_agent_that_went_silent_and_waits_again_when_
 
 def test_radio_drop_after_guards_zero_waits_for_ever():
     import dataclasses
+
     _, r = _radio("uc")
     r.settings = dataclasses.replace(r.settings, drop_after_guards=0)
     t = 0.0

@@ -1,8 +1,9 @@
 """The mission schema: every shipped mission loads; every bad key is named in the error."""
+
 import copy
-import tomllib
 
 import pytest
+import tomllib
 
 from uavlink.flight.launch.launch import launch
 from uavlink.flight.mission.model import MISSIONS_DIR, MissionError, load_mission, mission_from_dict, shipped_missions
@@ -148,7 +149,7 @@ def test_launch_names_a_missing_checkpoint(tmp_path, capsys):
     (tmp_path / "m.toml").write_text(text)
     assert launch(tmp_path / "m.toml", lockstep=True, out=tmp_path / "run") == 2
     err = capsys.readouterr().err
-    assert "checkpoint not found" in err and str((tmp_path.parent / "results" / "no_such_actor.pt")) in err
+    assert "checkpoint not found" in err and str(tmp_path.parent / "results" / "no_such_actor.pt") in err
     assert "mission key 'checkpoint'" in err and not (tmp_path / "run").exists()
 
 
@@ -158,8 +159,10 @@ def test_stream_rates_reach_the_vehicles(tmp_path):
     from uavlink.flight.protocol.ports import port_layout
 
     f = tmp_path / "m.toml"
-    f.write_text('name = "sr"\nnum_uavs = 2\nnum_nodes = 3\ncheckpoint = "a.pt"\n'
-                 "stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0, SYS_STATUS = 2.5 }\n")
+    f.write_text(
+        'name = "sr"\nnum_uavs = 2\nnum_nodes = 3\ncheckpoint = "a.pt"\n'
+        "stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0, SYS_STATUS = 2.5 }\n"
+    )
     m = load_mission(f)
     assert m.stream_rates == {"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 0.0, "SYS_STATUS": 2.5}
     assert m.to_dict()["stream_rates"] == m.stream_rates

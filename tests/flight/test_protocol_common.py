@@ -1,12 +1,22 @@
 """The pieces every flight process shares: the port layout, the replay window, the fate counters, the
 typed control messages and the run plan. Pure logic: no sockets, no processes."""
+
 import random
 
 import numpy as np
 import pytest
 
 from uavlink.flight.protocol import auth
-from uavlink.flight.protocol.control import ControlCounters, ControlReceiver, ControlSender, End, Eor, Kill, Tick, encode_tick
+from uavlink.flight.protocol.control import (
+    ControlCounters,
+    ControlReceiver,
+    ControlSender,
+    End,
+    Eor,
+    Kill,
+    Tick,
+    encode_tick,
+)
 from uavlink.flight.protocol.mesh import MeshCounters
 from uavlink.flight.protocol.plan import AGENT_MODULE, AgentsPlan, HostPlan, PlanError, ProcessPlan, RunPlan, read_plan
 from uavlink.flight.protocol.ports import PORT_BASE_MAX, check_port_base, port_layout
@@ -48,11 +58,11 @@ def test_forgetting_old_identifiers_never_changes_an_answer(follow_newest):
     w, ref_w = auth.ReplayWindow(5, 8, follow_newest=follow_newest), _NeverForgets(5, follow_newest)
     current = 0
     for _ in range(3000):
-        current += rng.random() < 0.2            # the caller's reference (a current step) never falls
+        current += rng.random() < 0.2  # the caller's reference (a current step) never falls
         pos = max(0, current + rng.randint(-9, 2))
         ident = (rng.randrange(3), pos)
         assert w.admit(ident, pos, current) == ref_w.admit(ident, pos, current)
-    assert len(w._seen) < 40                     # and memory stayed bounded
+    assert len(w._seen) < 40  # and memory stayed bounded
 
 
 def test_one_fate_map_counts_the_mesh_and_the_control_plane():
@@ -73,8 +83,19 @@ def test_one_fate_map_counts_the_mesh_and_the_control_plane():
 
 def test_typed_messages_travel_as_themselves():
     tx, rx = ControlSender(KEYS, MID), ControlReceiver(KEYS[1], MID, 1)
-    tick = Tick(5000, 50, "mission", 3, 20.0, node_idx=[4, 9], node_pos=[[1.0, 2.0], [3.0, 4.0]],
-                node_vel=[[0.5, 0.0], [0.0, -0.5]], uav_idx=[0], uav_pos=[[7.0, 8.0]], uav_vel=[[0.1, 0.2]])
+    tick = Tick(
+        5000,
+        50,
+        "mission",
+        3,
+        20.0,
+        node_idx=[4, 9],
+        node_pos=[[1.0, 2.0], [3.0, 4.0]],
+        node_vel=[[0.5, 0.0], [0.0, -0.5]],
+        uav_idx=[0],
+        uav_pos=[[7.0, 8.0]],
+        uav_vel=[[0.1, 0.2]],
+    )
     got = rx.receive(tx.seal(1, tick))
     assert isinstance(got, Tick) and (got.t_ms, got.period, got.phase, got.step) == (5000, 50, "mission", 3)
     for name in ("node_idx", "node_pos", "node_vel", "uav_idx", "uav_pos", "uav_vel"):
@@ -93,12 +114,25 @@ def test_typed_messages_travel_as_themselves():
 
 
 def test_the_run_plan_round_trips_through_run_json(tmp_path):
-    plan = RunPlan(str(tmp_path / "mission.toml"), str(tmp_path), "both", True, 1.0, 31000, host=HostPlan(),
-                   agents=AgentsPlan(batch=False), processes=(ProcessPlan("agent 0,1", AGENT_MODULE, (0, 1), "logs/a.log"),))
+    plan = RunPlan(
+        str(tmp_path / "mission.toml"),
+        str(tmp_path),
+        "both",
+        True,
+        1.0,
+        31000,
+        host=HostPlan(),
+        agents=AgentsPlan(batch=False),
+        processes=(ProcessPlan("agent 0,1", AGENT_MODULE, (0, 1), "logs/a.log"),),
+    )
     (tmp_path / "run.json").write_text(__import__("json").dumps({"mission": {}, "plan": plan.to_dict()}))
     assert read_plan(tmp_path / "run.json") == plan
-    assert plan.argv(plan.processes[0], tmp_path / "run.json")[-4:] == ["--plan", str(tmp_path / "run.json"),
-                                                                        "--uav", "0,1"]
+    assert plan.argv(plan.processes[0], tmp_path / "run.json")[-4:] == [
+        "--plan",
+        str(tmp_path / "run.json"),
+        "--uav",
+        "0,1",
+    ]
     (tmp_path / "old.json").write_text("{}")
     with pytest.raises(PlanError, match="no readable run plan"):
         read_plan(tmp_path / "old.json")

@@ -1,6 +1,7 @@
 """The README's main job with the committed actor: ``uavlink launch`` with no mission argument flies
 missions/relay_5x10.toml (results/ours_5x10_rc_po_actor.pt), in lockstep and for a short duration; the
 MAVLink-in-the-loop coverage must stay within 0.03 of the env rollout of the same actor, scenario and seed."""
+
 import json
 import os
 import subprocess
@@ -18,8 +19,22 @@ _BASE = 33000 + (os.getpid() % 40) * 100
 def test_default_launch_flies_the_committed_actor_and_tracks_the_env(tmp_path):
     assert ACTOR.is_file(), f"the committed actor {ACTOR} is missing"
     out = tmp_path / "main"
-    cmd = [sys.executable, "-m", "uavlink", "launch", "--lockstep", "--duration", "8", "--out", str(out),
-           "--port-base", str(_BASE), "--agents-per-process", "5", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "uavlink",
+        "launch",
+        "--lockstep",
+        "--duration",
+        "8",
+        "--out",
+        str(out),
+        "--port-base",
+        str(_BASE),
+        "--agents-per-process",
+        "5",
+        "--quiet",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
     run = json.loads((out / "run.json").read_text())

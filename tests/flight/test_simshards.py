@@ -2,6 +2,7 @@
 
 Checked with pymavlink against the shards' ports, from the traces of a lockstep launch, and with a host that
 dies without a word (its shards must not outlive it)."""
+
 import json
 import os
 import signal
@@ -56,7 +57,7 @@ def sharded(tmp_path):
 def test_each_vehicle_answers_on_its_own_port_with_its_own_sysid(sharded):
     sim, periods, _ = sharded
     assert sim.ranges == [(0, 3), (3, 5)]
-    for i in (0, 2, 3, 4):        # both shards, both ends of each
+    for i in (0, 2, 3, 4):  # both shards, both ends of each
         c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{_BASE + i}", source_system=255)
         try:
             hb = c.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
@@ -65,8 +66,19 @@ def test_each_vehicle_answers_on_its_own_port_with_its_own_sysid(sharded):
             # and it takes a command on its listen port: PX4 answers COMMAND_LONG with COMMAND_ACK
             c.mav.srcSystem = 255
             out = mavutil.mavlink_connection(f"udpout:127.0.0.1:{_BASE + 40 + i}", source_system=255)
-            out.mav.command_long_send(i + 1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                      mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+            out.mav.command_long_send(
+                i + 1,
+                1,
+                mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
             ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
             assert ack is not None and ack.get_srcSystem() == i + 1, i
             out.close()
@@ -139,7 +151,7 @@ def test_the_shards_do_not_outlive_a_killed_host(tmp_path):
             with open(f"/proc/{pid}/stat") as f:
                 return f.read().split(")")[-1].split()[0] != "Z"
 
-        deadline = time.monotonic() + 30   # liveness, not timing: the shard notices the closed pipe
+        deadline = time.monotonic() + 30  # liveness, not timing: the shard notices the closed pipe
         while any(alive(p) for p in pids) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not any(alive(p) for p in pids)
@@ -151,8 +163,23 @@ def test_the_shards_do_not_outlive_a_killed_host(tmp_path):
 @pytest.mark.slow
 def test_a_lockstep_launch_with_two_vehicle_processes_reads_like_one(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "uavlink", "launch", "relay_5x10", "--lockstep", "--duration", "3",
-           "--sim-processes", "2", "--out", str(out), "--port-base", str(_BASE + 20000), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "uavlink",
+        "launch",
+        "relay_5x10",
+        "--lockstep",
+        "--duration",
+        "3",
+        "--sim-processes",
+        "2",
+        "--out",
+        str(out),
+        "--port-base",
+        str(_BASE + 20000),
+        "--quiet",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     host = json.loads((out / "host.json").read_text())
@@ -165,7 +192,8 @@ def test_a_lockstep_launch_with_two_vehicle_processes_reads_like_one(tmp_path):
     for i in range(5):
         tr = read_tlog(out / f"vehicle-{i}.tlog", 1 + i)
         assert any(mode == "OFFBOARD" and armed for _, mode, armed in tr.heartbeats), i
-    rp = subprocess.run([sys.executable, "-m", "uavlink", "replay", str(out), "--json"], capture_output=True,
-                        text=True, timeout=300)
+    rp = subprocess.run(
+        [sys.executable, "-m", "uavlink", "replay", str(out), "--json"], capture_output=True, text=True, timeout=300
+    )
     res = json.loads(rp.stdout)
     assert rp.returncode == 0 and res["ok"] and res["reproduced"] == res["decisions"] == 150

@@ -2,6 +2,7 @@
 loopback, `uavlink launch --vehicles-only` and `uavlink launch --agents-only --vehicles-at 127.0.0.1`,
 then assertions on both sides' traces, on the merged run, and on what each side says when the other
 is missing, wrong or lost."""
+
 import json
 import os
 import signal
@@ -11,15 +12,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from launchproc import LaunchProcess
 
-from uavlink.flight.protocol.keys import read_key_file, write_key_file
 from uavlink.flight.launch.finish import EXIT_INTERRUPTED
 from uavlink.flight.launch.plan import auto_agents_per_process
 from uavlink.flight.mission.model import MISSIONS_DIR
-from uavlink.flight.runs.traces import read_tlog
+from uavlink.flight.protocol.keys import read_key_file, write_key_file
 from uavlink.flight.protocol.liveness import AgentWatch
-
-from launchproc import LaunchProcess
+from uavlink.flight.runs.traces import read_tlog
 
 _BASE = 56000 + (os.getpid() % 20) * 200
 MISSION = str(MISSIONS_DIR / "relay_3x6.toml")
@@ -29,8 +29,22 @@ class Side(LaunchProcess):
     """One launcher of a split launch."""
 
     def __init__(self, role_args, out, actor, slot, duration, extra=()):
-        super().__init__([MISSION, "--lockstep", "--duration", duration, "--out", out, "--checkpoint", actor,
-                          "--port-base", _BASE + 10 * slot, *role_args, *extra])
+        super().__init__(
+            [
+                MISSION,
+                "--lockstep",
+                "--duration",
+                duration,
+                "--out",
+                out,
+                "--checkpoint",
+                actor,
+                "--port-base",
+                _BASE + 10 * slot,
+                *role_args,
+                *extra,
+            ]
+        )
 
 
 def vehicles(out, actor, slot, duration=5.0, extra=()):
@@ -38,8 +52,9 @@ def vehicles(out, actor, slot, duration=5.0, extra=()):
 
 
 def agents(out, actor, slot, key, duration=5.0, extra=()):
-    return Side(["--agents-only", "--vehicles-at", "127.0.0.1", "--mesh-key-file", str(key)], out, actor, slot,
-                duration, extra)
+    return Side(
+        ["--agents-only", "--vehicles-at", "127.0.0.1", "--mesh-key-file", str(key)], out, actor, slot, duration, extra
+    )
 
 
 def _no_tracebacks(*dirs_and_texts):
@@ -62,8 +77,15 @@ def split_run(tmp_path_factory, standin_actor):
     a = agents(adir, standin_actor, 0, key)
     rc_a, err_a = a.finish()
     rc_v, err_v = v.finish()
-    return {"vehicles": vdir, "agents": adir, "rc": (rc_v, rc_a), "stderr": (err_v, err_a), "key_mode": key_mode,
-            "key_left": key.exists(), "root": root}
+    return {
+        "vehicles": vdir,
+        "agents": adir,
+        "rc": (rc_v, rc_a),
+        "stderr": (err_v, err_a),
+        "key_mode": key_mode,
+        "key_left": key.exists(),
+        "root": root,
+    }
 
 
 @pytest.mark.slow
@@ -104,7 +126,7 @@ def test_split_every_vehicle_reached_offboard(split_run):
     for i in range(3):
         tr = read_tlog(split_run["vehicles"] / f"vehicle-{i}.tlog", 1 + i)
         assert any(mode == "OFFBOARD" and armed for _, mode, armed in tr.heartbeats), i
-        assert not tr.heartbeats[-1][2]          # landed and disarmed at the end
+        assert not tr.heartbeats[-1][2]  # landed and disarmed at the end
         assert len(tr.setpoints) > 50
 
 
@@ -119,39 +141,79 @@ def test_split_coverage_tracks_the_env(split_run):
 @pytest.mark.slow
 def test_merge_joins_the_two_sides_into_one_run_that_replays(split_run):
     merged = split_run["root"] / "merged"
-    r = subprocess.run([sys.executable, "-m", "uavlink", "merge", str(split_run["vehicles"]),
-                        str(split_run["agents"]), "--out", str(merged)], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "uavlink",
+            "merge",
+            str(split_run["vehicles"]),
+            str(split_run["agents"]),
+            "--out",
+            str(merged),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     s = json.loads((merged / "summary.json").read_text())
     v = json.loads((split_run["vehicles"] / "summary.json").read_text())
     assert s["coverage_mean"] == v["coverage_mean"] and s["setpoints_policy"] == 3 * 50
     assert [a["finished"] for a in s["agents"]] == [True] * 3
     assert not (merged / "mesh.key").exists()
-    r = subprocess.run([sys.executable, "-m", "uavlink", "replay", str(merged), "--json"], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "uavlink", "replay", str(merged), "--json"], capture_output=True, text=True, timeout=120
+    )
     res = json.loads(r.stdout)
     assert r.returncode == 0 and res["decisions"] == 150 and res["reproduced"] == 150, res
     # the halves in the wrong order, or two halves of different flights, are refused
-    r = subprocess.run([sys.executable, "-m", "uavlink", "merge", str(split_run["agents"]),
-                        str(split_run["vehicles"]), "--out", str(merged / "x")], capture_output=True, text=True,
-                       timeout=60)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "uavlink",
+            "merge",
+            str(split_run["agents"]),
+            str(split_run["vehicles"]),
+            "--out",
+            str(merged / "x"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "not the vehicles side" in r.stderr
 
 
 def _key(path, lockstep=True, duration_s=5.0, slot=0, mode=0o600):
-    write_key_file(path, os.urandom(32), dict(mission="relay_3x6", seed=1, num_uavs=3, lockstep=lockstep,
-                                              speedup=None, duration_s=duration_s, port_base=_BASE + 10 * slot))
+    write_key_file(
+        path,
+        os.urandom(32),
+        dict(
+            mission="relay_3x6",
+            seed=1,
+            num_uavs=3,
+            lockstep=lockstep,
+            speedup=None,
+            duration_s=duration_s,
+            port_base=_BASE + 10 * slot,
+        ),
+    )
     os.chmod(path, mode)
     return path
 
 
-@pytest.mark.parametrize("case, needle", [
-    ("missing", "No such file or directory"),
-    ("world_readable", "readable by other users (mode 0644)"),
-    ("garbage", "not a uavlink mesh key file"),
-    ("other_mode", "has lockstep = False, this side True"),
-    ("no_key_option", "--agents-only needs --mesh-key-file"),
-])
+@pytest.mark.parametrize(
+    "case, needle",
+    [
+        ("missing", "No such file or directory"),
+        ("world_readable", "readable by other users (mode 0644)"),
+        ("garbage", "not a uavlink mesh key file"),
+        ("other_mode", "has lockstep = False, this side True"),
+        ("no_key_option", "--agents-only needs --mesh-key-file"),
+    ],
+)
 def test_agents_side_refuses_a_bad_or_missing_key_file(tmp_path, standin_actor, case, needle):
     key = tmp_path / "mesh.key"
     if case == "world_readable":
@@ -161,14 +223,30 @@ def test_agents_side_refuses_a_bad_or_missing_key_file(tmp_path, standin_actor, 
         key.chmod(0o600)
     elif case == "other_mode":
         _key(key, lockstep=False)
-    cmd = [sys.executable, "-m", "uavlink", "launch", MISSION, "--lockstep", "--duration", "5", "--agents-only",
-           "--vehicles-at", "127.0.0.1", "--out", str(tmp_path / "a"), "--checkpoint", str(standin_actor),
-           "--port-base", str(_BASE)] + ([] if case == "no_key_option" else ["--mesh-key-file", str(key)])
+    cmd = [
+        sys.executable,
+        "-m",
+        "uavlink",
+        "launch",
+        MISSION,
+        "--lockstep",
+        "--duration",
+        "5",
+        "--agents-only",
+        "--vehicles-at",
+        "127.0.0.1",
+        "--out",
+        str(tmp_path / "a"),
+        "--checkpoint",
+        str(standin_actor),
+        "--port-base",
+        str(_BASE),
+    ] + ([] if case == "no_key_option" else ["--mesh-key-file", str(key)])
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     line = r.stderr.strip()
     assert needle in line and "Traceback" not in line and len(line.splitlines()) == 1, line
-    assert not (tmp_path / "a" / "logs").exists()         # nothing started
+    assert not (tmp_path / "a" / "logs").exists()  # nothing started
 
 
 def test_key_file_round_trip_and_private(tmp_path):
@@ -184,24 +262,24 @@ def test_agent_watch_says_what_is_missing():
     assert w.check(5.0, 0, 0, 0, 0) is None
     assert "no MAVLink from the vehicle at udpout:10.0.0.1:14580 within 10 s" in w.check(11.0, 0, 0, 0, 0)
     w = AgentWatch(0, "u", ("10.0.0.1", 15000), 10, 5, 0.0)
-    assert w.check(1.0, 10, 0, 0, 0) is None                       # MAVLink, no control yet
-    assert "--agents-at" in w.check(11.0, 20, 0, 0, 0)              # MAVLink but never a control message
+    assert w.check(1.0, 10, 0, 0, 0) is None  # MAVLink, no control yet
+    assert "--agents-at" in w.check(11.0, 20, 0, 0, 0)  # MAVLink but never a control message
     w = AgentWatch(0, "u", ("10.0.0.1", 15000), 10, 5, 0.0)
-    assert "fail authentication" in w.check(1.0, 10, 3, 0, 3)       # the key of another run
+    assert "fail authentication" in w.check(1.0, 10, 3, 0, 3)  # the key of another run
     w = AgentWatch(0, "u", ("10.0.0.1", 15000), 10, 5, 0.0)
     for t in range(1, 8):
-        assert w.check(float(t), 10 * t, t, t, 0) is None           # both flowing
-    assert w.check(11.0, 70, 11, 11, 0) is None                    # MAVLink quiet 4 s of 5
+        assert w.check(float(t), 10 * t, t, t, 0) is None  # both flowing
+    assert w.check(11.0, 70, 11, 11, 0) is None  # MAVLink quiet 4 s of 5
     assert "lost the vehicle: no MAVLink from u for 6 s" in w.check(13.0, 70, 12, 12, 0)
 
 
 def test_agents_per_process_auto_rule():
-    assert auto_agents_per_process(5, cpus=2) == 5            # one core left after the host: one process
-    assert auto_agents_per_process(5, cpus=16) == 3           # at least 4 agents a process: 2 processes
+    assert auto_agents_per_process(5, cpus=2) == 5  # one core left after the host: one process
+    assert auto_agents_per_process(5, cpus=16) == 3  # at least 4 agents a process: 2 processes
     assert auto_agents_per_process(3, cpus=16) == 3
-    assert auto_agents_per_process(254, cpus=16) == 17        # 15 processes, one per free core
+    assert auto_agents_per_process(254, cpus=16) == 17  # 15 processes, one per free core
     assert auto_agents_per_process(1, cpus=1) == 1
-    assert auto_agents_per_process(8, cpus=2, host_here=False) == 4    # the agents side has every core
+    assert auto_agents_per_process(8, cpus=2, host_here=False) == 4  # the agents side has every core
 
 
 @pytest.mark.slow
@@ -217,8 +295,7 @@ def test_a_vehicle_side_without_agents_ends_with_a_message(tmp_path, standin_act
 
 @pytest.mark.slow
 def test_an_agents_side_without_vehicles_ends_with_a_message(tmp_path, standin_actor):
-    a = agents(tmp_path / "a", standin_actor, 2, _key(tmp_path / "mesh.key", slot=2),
-               extra=["--connect-timeout", "3"])
+    a = agents(tmp_path / "a", standin_actor, 2, _key(tmp_path / "mesh.key", slot=2), extra=["--connect-timeout", "3"])
     rc, err = a.finish(120)
     assert rc == 4, err
     assert f"no MAVLink from the vehicle at udpout:127.0.0.1:{_BASE + 20 + 1000}" in err
@@ -238,8 +315,9 @@ def test_agents_lose_a_vehicle_side_that_dies_mid_flight(tmp_path, standin_actor
     "lost the vehicle", exit 4; it does not hang."""
     v = vehicles(tmp_path / "v", standin_actor, 3, duration=30.0)
     v.wait_for("vehicle side ready")
-    a = agents(tmp_path / "a", standin_actor, 3, tmp_path / "v" / "mesh.key", duration=30.0,
-               extra=["--peer-timeout", "3"])
+    a = agents(
+        tmp_path / "a", standin_actor, 3, tmp_path / "v" / "mesh.key", duration=30.0, extra=["--peer-timeout", "3"]
+    )
     v.wait_for("stage mission")
     hosts = _children(v.p.pid)
     assert len(hosts) == 1
@@ -247,7 +325,7 @@ def test_agents_lose_a_vehicle_side_that_dies_mid_flight(tmp_path, standin_actor
     rc_a, err_a = a.finish(120)
     rc_v, err_v = v.finish(60)
     assert rc_a == 4 and "lost the vehicle" in err_a, err_a[-3000:]
-    assert rc_v == 5, err_v[-3000:]          # the host failed (the launcher's rule)
+    assert rc_v == 5, err_v[-3000:]  # the host failed (the launcher's rule)
     _no_tracebacks(tmp_path / "a", err_a)
 
 

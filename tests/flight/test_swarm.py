@@ -1,6 +1,7 @@
 """The CI swarm: missions/swarm_20.toml in lockstep with the committed actor, agents several
 to a process with their actor calls batched. Checked from the traces: coverage against the env
 reference, offboard on every vehicle, and every batched decision equal to its per-agent replay."""
+
 import json
 import os
 import subprocess
@@ -19,8 +20,23 @@ DURATION_S = 6.0
 @pytest.fixture(scope="module")
 def swarm(tmp_path_factory):
     out = tmp_path_factory.mktemp("swarm_20")
-    cmd = [sys.executable, "-m", "uavlink", "launch", "swarm_20", "--lockstep", "--duration", str(DURATION_S),
-           "--out", str(out), "--port-base", str(_BASE), "--agents-per-process", "10", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "uavlink",
+        "launch",
+        "swarm_20",
+        "--lockstep",
+        "--duration",
+        str(DURATION_S),
+        "--out",
+        str(out),
+        "--port-base",
+        str(_BASE),
+        "--agents-per-process",
+        "10",
+        "--quiet",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "exited with" not in r.stderr and "Traceback" not in r.stderr, r.stderr[-3000:]
@@ -30,8 +46,10 @@ def swarm(tmp_path_factory):
 def test_swarm_coverage_matches_the_env_reference(swarm):
     s = json.loads((swarm / "summary.json").read_text())
     assert s["steps"] == int(DURATION_S * 10)
-    assert abs(s["coverage_mean"] - s["env_reference"]["coverage_mean"]) <= 0.03, \
-        (s["coverage_mean"], s["env_reference"]["coverage_mean"])
+    assert abs(s["coverage_mean"] - s["env_reference"]["coverage_mean"]) <= 0.03, (
+        s["coverage_mean"],
+        s["env_reference"]["coverage_mean"],
+    )
     assert s["mesh"]["delivered"] > 0
 
 
@@ -41,12 +59,13 @@ def test_every_swarm_vehicle_reached_offboard(swarm):
     for i in range(m.num_uavs):
         tr = read_tlog(swarm / f"vehicle-{i}.tlog", 1 + i)
         assert any(mode == "OFFBOARD" and armed for _, mode, armed in tr.heartbeats), i
-        assert not tr.heartbeats[-1][2], i          # landed and disarmed at the end
+        assert not tr.heartbeats[-1][2], i  # landed and disarmed at the end
 
 
 def test_the_batched_decisions_equal_the_replayed_per_agent_decisions(swarm):
-    r = subprocess.run([sys.executable, "-m", "uavlink", "replay", str(swarm), "--json"], capture_output=True,
-                       text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "uavlink", "replay", str(swarm), "--json"], capture_output=True, text=True, timeout=300
+    )
     res = json.loads(r.stdout)
     assert r.returncode == 0 and res["ok"], {k: res[k] for k in ("decisions", "reproduced", "mismatches")}
     assert res["decisions"] == 20 * int(DURATION_S * 10) and res["reproduced"] == res["decisions"]

@@ -1,12 +1,13 @@
 """The flight-stack world's sensing feed: each agent's tick holds the nodes and the other UAVs it senses
 (design.md#observation-and-messages: within r_s under PO, all under FO; never itself, never a vehicle that is down), from true states."""
+
 import dataclasses
 
 import numpy as np
 import pytest
 
-from uavlink.flight.mission.model import DEFAULT_MISSION, load_mission
 from uavlink.flight.host.world_feed import Truth, WorldCore
+from uavlink.flight.mission.model import DEFAULT_MISSION, load_mission
 from uavlink.world.frames import env_to_ned
 
 
@@ -14,8 +15,15 @@ def _truths(xy, alive=None):
     out = []
     for i, (x, y) in enumerate(xy):
         n, e, d = env_to_ned(np.asarray([x, y], np.float64), 20.0, 100.0)
-        out.append(Truth((float(n), float(e), float(d)), (0.5 * i, -0.25 * i, 0.0), "OFFBOARD", True,
-                         True if alive is None else alive[i]))
+        out.append(
+            Truth(
+                (float(n), float(e), float(d)),
+                (0.5 * i, -0.25 * i, 0.0),
+                "OFFBOARD",
+                True,
+                True if alive is None else alive[i],
+            )
+        )
     return out
 
 
@@ -34,5 +42,5 @@ def test_ticks_carry_the_sensed_uavs(obs):
     else:
         assert t0.uav_idx.tolist() == [1, 2, 4]
     np.testing.assert_allclose(t0.uav_pos[0], xy[1], atol=1e-4)
-    np.testing.assert_allclose(t0.uav_vel[0], [-0.25, 0.5], atol=1e-6)   # NED (0.5, -0.25) -> env (east, north)
+    np.testing.assert_allclose(t0.uav_vel[0], [-0.25, 0.5], atol=1e-6)  # NED (0.5, -0.25) -> env (east, north)
     assert all(i not in out.ticks[i].uav_idx for i in out.ticks)

@@ -1,4 +1,5 @@
 """The dual-attention actor (paper section III): invariances, locality, the per-UAV path, any M, finite gradients."""
+
 import pytest
 import torch
 
@@ -12,14 +13,16 @@ VARIANTS = {
     "k2_mlp": dict(num_rounds=2, update_fn="mlp", entity_agg="attention", uav_entities=True, message_pos=True),
     "nocomm": dict(num_rounds=0, entity_agg="attention", uav_entities=True),
     "meanpool": dict(num_rounds=1, update_fn="gru", entity_agg="mean", uav_entities=True, message_pos=True),
-    "nodeonly": dict(num_rounds=1, update_fn="gru", entity_agg="attention"),   # the paper's first version
+    "nodeonly": dict(num_rounds=1, update_fn="gru", entity_agg="attention"),  # the paper's first version
     # self-attention among the sensed entities before the pooling (entity_layers, not in the paper)
-    "entity_attn": dict(num_rounds=1, update_fn="gru", entity_agg="attention", uav_entities=True, message_pos=True,
-                        entity_layers=1),
+    "entity_attn": dict(
+        num_rounds=1, update_fn="gru", entity_agg="attention", uav_entities=True, message_pos=True, entity_layers=1
+    ),
     # h_k = h_{k-1} + MLP([h; m]) (update_fn 'residual'); its zero output layer is redrawn in make_actor
     "residual": dict(num_rounds=2, update_fn="residual", entity_agg="attention", uav_entities=True, message_pos=True),
-    "residual_ln": dict(num_rounds=1, update_fn="residual_ln", entity_agg="attention", uav_entities=True,
-                        message_pos=True),
+    "residual_ln": dict(
+        num_rounds=1, update_fn="residual_ln", entity_agg="attention", uav_entities=True, message_pos=True
+    ),
 }
 
 
@@ -77,11 +80,14 @@ def decentralized(actor, obs):
     b, m = obs["self"].shape[:2]
     out = torch.zeros(b, m, 2, dtype=obs["self"].dtype)
     for e in range(b):
-        def row(k: str, i: int, e: int = e) -> torch.Tensor:
-            return obs[k][e, i:i + 1]
 
-        h0 = [actor.encode(row("self", i), row("nodes", i), row("node_mask", i), row("uavs", i), row("uav_mask", i))
-              for i in range(m)]
+        def row(k: str, i: int, e: int = e) -> torch.Tensor:
+            return obs[k][e, i : i + 1]
+
+        h0 = [
+            actor.encode(row("self", i), row("nodes", i), row("node_mask", i), row("uavs", i), row("uav_mask", i))
+            for i in range(m)
+        ]
         h = list(h0)
         for k in range(actor.num_rounds):
             new = []
@@ -90,8 +96,9 @@ def decentralized(actor, obs):
                 d = h[i].shape[-1]
                 neigh = torch.stack([h[j][0] for j in nb])[None] if nb else torch.zeros(1, 0, d, dtype=h[i].dtype)
                 npos = obs["pos"][e, nb][None] if nb else torch.zeros(1, 0, 2, dtype=h[i].dtype)
-                new.append(actor.aggregate(k, h[i], neigh, torch.ones(1, len(nb), dtype=torch.bool), row("pos", i),
-                                           npos))
+                new.append(
+                    actor.aggregate(k, h[i], neigh, torch.ones(1, len(nb), dtype=torch.bool), row("pos", i), npos)
+                )
             h = new
         for i in range(m):
             out[e, i] = actor.head(h0[i], h[i])[0]
@@ -129,7 +136,7 @@ def test_padding_slots_in_aggregate_are_ignored():
     b = actor.aggregate(0, h, padded, mask, pos, padded_pos)
     torch.testing.assert_close(a, b)
     moved = actor.aggregate(0, h, real, torch.ones(1, 2, dtype=torch.bool), pos, real_pos + 3.0)
-    assert not torch.allclose(a, moved)   # the senders' positions are read (message_pos)
+    assert not torch.allclose(a, moved)  # the senders' positions are read (message_pos)
 
 
 @pytest.mark.parametrize("name", list(VARIANTS))
@@ -215,8 +222,9 @@ def test_uav_outside_sensing_radius_has_no_effect(name):
     nodes = [[12.0, 14.0], [70.0, 70.0]]
     comm = torch.zeros(1, 3, 3, dtype=torch.bool)
     base = _obs_from_world([[10.0, 10.0], [25.0, 10.0], [80.0, 80.0]], nodes, p, comm)
-    far = _obs_from_world([[10.0, 10.0], [25.0, 10.0], [60.0, 75.0]], nodes, p, comm,
-                          uav_vel=[[0.0, 0.0], [0.0, 0.0], [-4.0, 3.0]])
+    far = _obs_from_world(
+        [[10.0, 10.0], [25.0, 10.0], [60.0, 75.0]], nodes, p, comm, uav_vel=[[0.0, 0.0], [0.0, 0.0], [-4.0, 3.0]]
+    )
     near = _obs_from_world([[10.0, 10.0], [25.0, 10.0], [30.0, 25.0]], nodes, p, comm)
     assert base["uav_mask"][0, 0].tolist() == [False, True, False] and not far["uav_mask"][0, 0, 2]
     assert near["uav_mask"][0, 0, 2]
@@ -248,8 +256,8 @@ def test_empty_sensed_set_gives_zero_summary_and_finite_gradients(name):
     actor = make_actor(name)
     obs = random_obs(2, 3, 5, seed=7)
     nm, um = obs["node_mask"].clone(), obs["uav_mask"].clone()
-    nm[0], um[0] = False, False          # env 0: no UAV senses anything
-    nm[1, 1], um[1, 1] = False, False    # env 1: UAV 1 senses nothing
+    nm[0], um[0] = False, False  # env 0: no UAV senses anything
+    nm[1, 1], um[1, 1] = False, False  # env 1: UAV 1 senses nothing
     obs = dict(obs, node_mask=nm, uav_mask=um, nodes=obs["nodes"] * nm[..., None], uavs=obs["uavs"] * um[..., None])
     h0 = actor.encode(obs["self"], obs["nodes"], nm, obs["uavs"], um)
     assert torch.equal(h0[0, :, 32:], torch.zeros(3, 32, dtype=h0.dtype))
@@ -275,7 +283,7 @@ def test_entity_layers_zero_is_the_paper_actor_and_one_relates_the_entities():
     e = torch.randn(3, 32, dtype=torch.float64)
     owner, slot = torch.zeros(3, dtype=torch.long), torch.arange(3)
     mask = torch.ones(1, 4, dtype=torch.bool)
-    mask[0, 3] = False                                            # one padded slot
+    mask[0, 3] = False  # one padded slot
     out = layer(e, owner, slot, mask)
     moved = layer(torch.cat([e[:1], e[1:2] + 1.0, e[2:]]), owner, slot, mask)
     assert not torch.allclose(out[0], moved[0])
@@ -297,9 +305,19 @@ def test_mlp_and_joint_actor_shapes_and_uav_permutation():
     perm = torch.tensor([2, 0, 3, 1])
     with torch.no_grad():
         base = mlp(obs)
-        torch.testing.assert_close(mlp(dict(obs, self=obs["self"][:, perm], nodes=obs["nodes"][:, perm],
-                                            node_mask=obs["node_mask"][:, perm], uavs=obs["uavs"][:, perm],
-                                            uav_mask=obs["uav_mask"][:, perm])), base[:, perm])
+        torch.testing.assert_close(
+            mlp(
+                dict(
+                    obs,
+                    self=obs["self"][:, perm],
+                    nodes=obs["nodes"][:, perm],
+                    node_mask=obs["node_mask"][:, perm],
+                    uavs=obs["uavs"][:, perm],
+                    uav_mask=obs["uav_mask"][:, perm],
+                )
+            ),
+            base[:, perm],
+        )
         # the padded observation holds the other UAVs: moving one changes the others' actions
         moved = random_obs(2, 4, 5, seed=9)
         moved["uavs"] = moved["uavs"] * 0.5
@@ -312,8 +330,9 @@ def test_mlp_and_joint_actor_shapes_and_uav_permutation():
 
 def test_bounded_log_std_stays_inside_its_bounds():
     g = torch.Generator().manual_seed(0)
-    actor = DualAttentionActor(64, generator=g, bounded_std=True, log_std_min=-3.0, log_std_max=-0.25,
-                               init_log_std=-0.5)
+    actor = DualAttentionActor(
+        64, generator=g, bounded_std=True, log_std_min=-3.0, log_std_max=-0.25, init_log_std=-0.5
+    )
     torch.testing.assert_close(actor.action_log_std(), torch.full((2,), -0.5))
     with torch.no_grad():
         actor.log_std.fill_(1e6)
@@ -324,7 +343,7 @@ def test_bounded_log_std_stays_inside_its_bounds():
     free = DualAttentionActor(64, generator=g, init_log_std=-0.5)
     with torch.no_grad():
         free.log_std.fill_(2.0)
-    assert (free.action_log_std() == 2.0).all()   # the first version: unbounded
+    assert (free.action_log_std() == 2.0).all()  # the first version: unbounded
 
 
 def test_critic_is_permutation_invariant():

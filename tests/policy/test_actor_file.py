@@ -1,6 +1,7 @@
 """The exported actor file is data: torch.load(weights_only=True) reads it, the network is rebuilt from
 policy.actor, and it decides bit for bit as the TorchScript export of the same checkpoint did. TorchScript
 files still load, with one warning; any other file is a one-line ActorFileError."""
+
 import json
 import warnings
 import zipfile
@@ -56,9 +57,10 @@ def test_the_export_is_a_plain_dict_that_weights_only_reads(exported):
 def test_loading_the_export_never_calls_torch_jit(exported, monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("torch.jit.load called for a weights-only actor")
+
     monkeypatch.setattr(torch.jit, "load", refuse)
     with warnings.catch_warnings():
-        warnings.simplefilter("error")          # no TorchScriptActorWarning, no DeprecationWarning
+        warnings.simplefilter("error")  # no TorchScriptActorWarning, no DeprecationWarning
         m = load_actor_file(exported)
         flight = Actor(exported)
     assert not isinstance(m, torch.jit.ScriptModule) and not m.training
@@ -80,12 +82,16 @@ def test_weights_only_and_torchscript_exports_decide_bit_for_bit_alike(exported,
     g = torch.Generator().manual_seed(3)
     n, m, j, d = world.num_nodes, world.num_uavs, world.num_uavs - 1, new.message_dim
     for a in (1, 5, 16, 33):
-        sf, nf, nm = torch.randn(a, 4, generator=g), torch.randn(a, n, 5, generator=g), torch.rand(a, n, generator=g) < .5
-        uf, um = torch.randn(a, m, 5, generator=g), torch.rand(a, m, generator=g) < .5
-        nh, nmask = torch.randn(a, j, d, generator=g), torch.rand(a, j, generator=g) < .5
+        sf, nf, nm = (
+            torch.randn(a, 4, generator=g),
+            torch.randn(a, n, 5, generator=g),
+            torch.rand(a, n, generator=g) < 0.5,
+        )
+        uf, um = torch.randn(a, m, 5, generator=g), torch.rand(a, m, generator=g) < 0.5
+        nh, nmask = torch.randn(a, j, d, generator=g), torch.rand(a, j, generator=g) < 0.5
         pos, npos = torch.rand(a, 2, generator=g) * world.area_m, torch.rand(a, j, 2, generator=g) * world.area_m
         with torch.no_grad():
-            for _ in range(2):       # TorchScript optimises on its first calls: compare after that too
+            for _ in range(2):  # TorchScript optimises on its first calls: compare after that too
                 h0_old, h0_new = old.encode(sf, nf, nm, uf, um), new.encode(sf, nf, nm, uf, um)
                 assert torch.equal(h0_old, h0_new)
                 h_old, h_new = h0_old, h0_new
@@ -110,7 +116,7 @@ def test_a_torchscript_actor_loads_with_one_warning_naming_the_trust_issue():
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         m = load_actor_file(V1_ACTOR, extra)
-    assert [w.category for w in seen] == [TorchScriptActorWarning]     # and no DeprecationWarning from torch.jit
+    assert [w.category for w in seen] == [TorchScriptActorWarning]  # and no DeprecationWarning from torch.jit
     text = str(seen[0].message)
     assert "runs code" in text and "trusted" in text and "uavlink export" in text and "\n" not in text
     assert seen[0].filename == str(V1_ACTOR)
@@ -133,10 +139,18 @@ def _bad_files(tmp_path, exported):
     class Evil:
         def __reduce__(self):
             return (print, ("pwned",))
+
     torch.save({**good, "extra": Evil()}, tmp_path / "evil.pt")
-    return {"text.pt": "not an exported actor", "zip.pt": "not an exported actor", "version.pt": "version 2",
-            "nostate.pt": "missing key(s) ['state_dict']", "cfg.pt": "bad actor config",
-            "weights.pt": "weights do not fit", "evil.pt": "weights_only", "missing.pt": "no such file"}
+    return {
+        "text.pt": "not an exported actor",
+        "zip.pt": "not an exported actor",
+        "version.pt": "version 2",
+        "nostate.pt": "missing key(s) ['state_dict']",
+        "cfg.pt": "bad actor config",
+        "weights.pt": "weights do not fit",
+        "evil.pt": "weights_only",
+        "missing.pt": "no such file",
+    }
 
 
 def test_every_other_file_is_a_one_line_error(exported, tmp_path, capsys):

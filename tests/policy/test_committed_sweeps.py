@@ -1,6 +1,7 @@
 """The sweep files under results/sweeps/ are the commands behind the committed tables: each must
 still parse, and every eval JSON committed beside one must be one of its trials, trained with the
 values the file sets. A sweep file edited after its results were committed fails here."""
+
 import json
 from pathlib import Path
 
@@ -36,5 +37,6 @@ def test_a_committed_sweep_file_parses_and_matches_its_evals(path):
             if key == "total_steps":
                 continue
             assert cfg[key] == pytest.approx(want) if isinstance(want, float) else cfg[key] == want, (
-                f"{ev.name}: trained with {key}={cfg[key]!r}, the sweep file says {want!r}")
+                f"{ev.name}: trained with {key}={cfg[key]!r}, the sweep file says {want!r}"
+            )
         assert data["episodes"] == spec.episodes

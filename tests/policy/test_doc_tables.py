@@ -1,5 +1,6 @@
 """Every table in the README and the docs is the output of the `uavlink table` command its block names,
 run on the committed eval JSON: regenerate each block and compare."""
+
 import json
 import re
 from pathlib import Path
@@ -21,7 +22,8 @@ def test_the_readme_and_the_docs_have_generated_tables():
 def test_each_table_is_what_its_command_prints(path):
     text = path.read_text()
     assert regenerate(text, REPO, where=str(path)) == text, (
-        f"{path}: a table differs from its JSON; run `python -m policy.table --write`")
+        f"{path}: a table differs from its JSON; run `python -m policy.table --write`"
+    )
 
 
 def test_a_number_typed_into_a_table_is_caught(tmp_path):
@@ -30,7 +32,7 @@ def test_a_number_typed_into_a_table_is_caught(tmp_path):
     body_at = text.index("\n|", start)
     m = re.compile(r"0\.\d{3}").search(text, body_at)
     assert m and m.start() < text.index(BLOCK_END, start)
-    typed = text[:m.start()] + "0.999" + text[m.end():]
+    typed = text[: m.start()] + "0.999" + text[m.end() :]
     assert typed != text and regenerate(typed, REPO) == text
     doc = tmp_path / "doc.md"
     doc.write_text(typed)
@@ -55,13 +57,18 @@ def test_broken_blocks_are_named(tmp_path, capsys):
 def test_a_json_table_is_its_rows_and_a_missing_field_is_named(tmp_path):
     from policy.table import JSON_END
 
-    (tmp_path / "bench.json").write_text(json.dumps({"runs": [{"n": 5, "cpu": {"s": 1.234}, "ok": True},
-                                                               {"n": 10, "cpu": {"s": 0.5}, "ok": False}]}))
+    (tmp_path / "bench.json").write_text(
+        json.dumps({"runs": [{"n": 5, "cpu": {"s": 1.234}, "ok": True}, {"n": 10, "cpu": {"s": 0.5}, "ok": False}]})
+    )
     doc = f'<!-- json table bench.json runs n:"vehicles" cpu.s:"CPU (s)":.1f ok -->\n| typed |\n{JSON_END}\n'
     out = regenerate(doc, tmp_path)
-    assert out.splitlines()[1:5] == ["| vehicles | CPU (s) | ok |", "|---|---|---|", "| 5 | 1.2 | True |",
-                                     "| 10 | 0.5 | False |"]
+    assert out.splitlines()[1:5] == [
+        "| vehicles | CPU (s) | ok |",
+        "|---|---|---|",
+        "| 5 | 1.2 | True |",
+        "| 10 | 0.5 | False |",
+    ]
     assert regenerate(out, tmp_path) == out
     with pytest.raises(TableError, match=r"row 1: no field 'cpu.ms'"):
-        (tmp_path / "bench.json").write_text(json.dumps({"runs": [{"cpu": {"ms": 1}} , {"cpu": {}}]}))
+        (tmp_path / "bench.json").write_text(json.dumps({"runs": [{"cpu": {"ms": 1}}, {"cpu": {}}]}))
         regenerate(f"<!-- json table bench.json runs cpu.ms -->\n{JSON_END}\n", tmp_path)

@@ -5,6 +5,7 @@ The same exported actor is run two ways on the same env states: the trainer's ba
 (``uavlink.flight.agent.decision.decide_all`` on the inputs a live agent gets: its telemetry, the sensed
 nodes and UAVs, the messages with h and position along the comm graph). The forces must agree.
 """
+
 import numpy as np
 import pytest
 import torch
@@ -18,15 +19,18 @@ from uavlink.flight.agent.decision import Actor, decide_all
 from uavlink.flight.runs.reference import sensed_inputs
 
 
-@pytest.mark.parametrize("preset,overrides", [
-    ("ours", {}),
-    ("ours", {"num_rounds": 2, "update_fn": "mlp"}),
-    ("ours", {"uav_entities": False, "message_pos": False}),    # the first version's encoding
-    ("ours", {"entity_layers": 1}),
-    ("ours", {"update_fn": "residual"}),       # zero output layer at init: redrawn below, so messages count
-    ("ours", {"update_fn": "residual_ln"}),
-    ("mappo", {}),
-])
+@pytest.mark.parametrize(
+    "preset,overrides",
+    [
+        ("ours", {}),
+        ("ours", {"num_rounds": 2, "update_fn": "mlp"}),
+        ("ours", {"uav_entities": False, "message_pos": False}),  # the first version's encoding
+        ("ours", {"entity_layers": 1}),
+        ("ours", {"update_fn": "residual"}),  # zero output layer at init: redrawn below, so messages count
+        ("ours", {"update_fn": "residual_ln"}),
+        ("mappo", {}),
+    ],
+)
 @pytest.mark.parametrize("obs", ["po", "fo"])
 def test_batched_path_equals_the_flight_stack_path(tmp_path, preset, overrides, obs):
     cfg = make_config(preset, num_uavs=4, num_nodes=6, obs=obs, head_gain=1.0, **overrides)
@@ -35,8 +39,15 @@ def test_batched_path_equals_the_flight_stack_path(tmp_path, preset, overrides, 
         if cfg.update_fn.startswith("residual"):
             fc2 = rnd.upd.mlp.fc2 if cfg.update_fn == "residual" else rnd.upd.fc2
             torch.nn.init.orthogonal_(fc2.weight, gain=1.0, generator=torch.Generator().manual_seed(4))
-    data = {"config": cfg.to_dict(), "world": cfg.world_params().to_dict(), "actor": actor.state_dict(),
-            "critic": critic.state_dict(), "value_norm": vn.state_dict(), "global_step": 0, "update": 0}
+    data = {
+        "config": cfg.to_dict(),
+        "world": cfg.world_params().to_dict(),
+        "actor": actor.state_dict(),
+        "critic": critic.state_dict(),
+        "value_norm": vn.state_dict(),
+        "global_step": 0,
+        "update": 0,
+    }
     path = export_actor(data, tmp_path / "actor.pt")
     batched, _, p = load_actor(data)
     flight = Actor(path)
@@ -50,8 +61,15 @@ def test_batched_path_equals_the_flight_stack_path(tmp_path, preset, overrides, 
         st = env.state
         node_vel = st.node_vel_m_s
         for b in range(3):
-            inputs = sensed_inputs(step, st.uav_pos_m[b].numpy(), st.uav_vel_m_s[b].numpy(), p.altitude_m,
-                                   st.node_pos_m[b].numpy(), node_vel[b].numpy(), p)
+            inputs = sensed_inputs(
+                step,
+                st.uav_pos_m[b].numpy(),
+                st.uav_vel_m_s[b].numpy(),
+                p.altitude_m,
+                st.node_pos_m[b].numpy(),
+                node_vel[b].numpy(),
+                p,
+            )
             adj = obs_d["comm_mask"][b].numpy()
             decisions, _ = decide_all(flight, p, inputs, adj)
             got = np.stack([d.force_n for d in decisions])

@@ -1,4 +1,5 @@
 """One checked CoverageProblem serves every coverage solver."""
+
 from __future__ import annotations
 
 import dataclasses

@@ -1,5 +1,6 @@
 """The full-information re-planner: its controller brakes, and it covers far
 more than standing still (it is an oracle with the true node positions)."""
+
 import numpy as np
 import pytest
 
@@ -56,16 +57,32 @@ def test_milp_cli_reports_the_planner_on_the_eval_episodes(capsys, tmp_path):
     from policy.evaluate import EVAL_SEED_BASE
     from uavlink.cli import main as uavlink_main
 
-    rc = uavlink_main(["milp", "--num-uavs", "2", "--num-nodes", "4", "--episodes", "2", "--planner",
-                       "--replan-every", "10", "--json", "--cache-dir", str(tmp_path / "c")])
+    rc = uavlink_main(
+        [
+            "milp",
+            "--num-uavs",
+            "2",
+            "--num-nodes",
+            "4",
+            "--episodes",
+            "2",
+            "--planner",
+            "--replan-every",
+            "10",
+            "--json",
+            "--cache-dir",
+            str(tmp_path / "c"),
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and out.count("\n") == 1
     data = json.loads(out)
     pl = data["planner"]
     assert pl["milp_bound"] == pytest.approx(data["alpha0"]["mean_coverage"])
     assert pl["milp_ratio"] == pytest.approx(pl["coverage_mean"] / pl["milp_bound"])
-    ref = rollout_planner(WorldParams(num_uavs=2, num_nodes=4), [EVAL_SEED_BASE, EVAL_SEED_BASE + 1],
-                          PlannerConfig(replan_every=10))
+    ref = rollout_planner(
+        WorldParams(num_uavs=2, num_nodes=4), [EVAL_SEED_BASE, EVAL_SEED_BASE + 1], PlannerConfig(replan_every=10)
+    )
     assert pl["coverage_mean"] == pytest.approx(float(ref.coverage_per_episode.mean()))
     assert pl["coverage_after_5s"] == pytest.approx(float(ref.coverage_per_step[:, 50:].mean()))
     with pytest.raises(SystemExit):
@@ -84,7 +101,7 @@ def test_planner_site_choice_is_the_centroid_rule():
         start = g.uniform(0, 100, (3, 2))
         nearest = solve_max_coverage(nodes, 3, p.coverage_radius_m, spacing_m=2.0, uav_xy0=start)
         cent = solve_max_coverage(nodes, 3, p.coverage_radius_m, spacing_m=2.0, uav_xy0=start, placement="centroid")
-        assert cent.num_covered == nearest.num_covered                # same optimum, other sites
+        assert cent.num_covered == nearest.num_covered  # same optimum, other sites
         xs = np.arange(0.0, 100.0 + 1e-9, 2.0)
         grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2)
         cells_cover = np.linalg.norm(grid[:, None] - nodes[None], axis=-1) <= p.coverage_radius_m + 1e-9

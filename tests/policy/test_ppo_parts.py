@@ -41,21 +41,21 @@ def test_gae_matches_brute_force_with_episode_ends_inside_the_rollout():
 def test_gae_truncation_bootstrap_is_the_only_link_across_an_autoreset():
     """With SAME_STEP autoreset values[t+1] belongs to the next episode: it must not leak into step t."""
     T, B = 4, 1
-    rewards = torch.tensor([[1.0], [1.0], [1.0 + 0.9 * 5.0], [1.0]])    # step 2 truncated, V(final) = 5
+    rewards = torch.tensor([[1.0], [1.0], [1.0 + 0.9 * 5.0], [1.0]])  # step 2 truncated, V(final) = 5
     values = torch.zeros(T, B)
-    values[3] = 100.0                       # the next episode's first state
+    values[3] = 100.0  # the next episode's first state
     dones = torch.tensor([[0.0], [0.0], [1.0], [0.0]])
     adv = compute_gae(rewards, values, dones, torch.zeros(B), 0.9, 1.0)
-    assert adv[2, 0] == pytest.approx(5.5)                              # r + gamma V(final), not V=100
+    assert adv[2, 0] == pytest.approx(5.5)  # r + gamma V(final), not V=100
     assert adv[0, 0] == pytest.approx(1 + 0.9 + 0.81 * 5.5)
     assert adv[3, 0] == pytest.approx(1.0 - 100.0)
 
 
 def test_value_targets_put_old_predictions_on_the_new_scale():
     vn = ValueNorm(0.9)
-    vn.update(torch.randn(1000) * 2 + 1)                 # previous scale
-    old_values = torch.linspace(-3, 8, 50)               # denormalized V(s_t) from the rollout
-    returns = old_values + 20.0                          # returns shifted far away
+    vn.update(torch.randn(1000) * 2 + 1)  # previous scale
+    old_values = torch.linspace(-3, 8, 50)  # denormalized V(s_t) from the rollout
+    returns = old_values + 20.0  # returns shifted far away
     vn.update(returns)
     tgt, vold = value_targets(vn, returns, old_values)
     assert torch.allclose(vn.denormalize(vold), old_values, atol=1e-4)
@@ -78,7 +78,7 @@ def test_action_distributions(squash):
         ref = torch.distributions.Normal(mu, log_std.exp()).log_prob(sample).sum(-1)
         ent = torch.distributions.Normal(0.0, log_std.exp()).entropy().sum()
     else:
-        assert torch.equal(force, sample)            # the env clips
+        assert torch.equal(force, sample)  # the env clips
         mean_n = f_max * torch.tanh(mu)
         ref = torch.distributions.Normal(mean_n, f_max * log_std.exp()).log_prob(sample).sum(-1)
         ent = torch.distributions.Normal(0.0, f_max * log_std.exp()).entropy().sum()
@@ -107,7 +107,7 @@ def test_per_agent_critic_values_permute_with_the_uavs():
     assert torch.allclose(c(u[:, perm], x), v[:, perm], atol=1e-10)
     assert torch.allclose(c(u, x[:, torch.randperm(9, generator=g)]), v, atol=1e-10)
     assert torch.allclose(c.forward_reference(u, x), v, atol=1e-10)
-    assert not torch.allclose(v[:, 0], v[:, 1])       # each UAV gets its own value
+    assert not torch.allclose(v[:, 0], v[:, 1])  # each UAV gets its own value
 
 
 def test_stagger_episodes_spreads_the_phases():
@@ -120,8 +120,8 @@ def test_stagger_episodes_spreads_the_phases():
     obs = stagger_episodes(env, env.params.episode_steps, g)
     phase = torch.randint(0, env.params.episode_steps, (32,), generator=torch.Generator().manual_seed(0))
     steps = torch.as_tensor(env._steps_host)
-    assert torch.equal(steps, phase)                       # env i is phase_i steps into an episode
-    assert len(set(steps.tolist())) > 16                   # spread, not synchronized
+    assert torch.equal(steps, phase)  # env i is phase_i steps into an episode
+    assert len(set(steps.tolist())) > 16  # spread, not synchronized
     assert obs["self"].shape == (32, 2, 4)
     # every phase, 0 and L - 1 included, once per L on average (phase 0 once landed on L - 1)
     env = DroneConnectVectorEnv(400, num_uavs=2, num_nodes=3, episode_steps=4)

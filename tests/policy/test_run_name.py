@@ -1,4 +1,5 @@
 """A run folder's default name ends in the local date and time, not a raw Unix time."""
+
 import re
 import time
 

@@ -1,4 +1,5 @@
 """`uavlink table`: seeds of one setting are pooled into mean +- std; anything else stays apart."""
+
 import json
 
 import pytest
@@ -8,33 +9,69 @@ from policy.table import TableError, aggregate, load_evals, markdown
 from uavlink.cli import main as uavlink_main
 
 
-def _eval(tmp_path, name, *, preset="ours", seed=1, cov=0.5, ratio=0.6, m=5, n=10, comm="rc", obs="po",
-          trained=None, steps=2_000_000, overrides=None):
+def _eval(
+    tmp_path,
+    name,
+    *,
+    preset="ours",
+    seed=1,
+    cov=0.5,
+    ratio=0.6,
+    m=5,
+    n=10,
+    comm="rc",
+    obs="po",
+    trained=None,
+    steps=2_000_000,
+    overrides=None,
+):
     tr = dict(num_uavs=m, num_nodes=n, comm=comm, obs=obs) if trained is None else dict(trained)
-    cfg = make_config(preset, num_uavs=tr["num_uavs"], num_nodes=tr["num_nodes"], comm=tr["comm"], obs=tr["obs"],
-                      seed=seed, run_name=name, **(overrides or {}))
+    cfg = make_config(
+        preset,
+        num_uavs=tr["num_uavs"],
+        num_nodes=tr["num_nodes"],
+        comm=tr["comm"],
+        obs=tr["obs"],
+        seed=seed,
+        run_name=name,
+        **(overrides or {}),
+    )
     tr.update(seed=seed, global_step=steps, config=cfg.to_dict())
-    data = dict(preset=preset, trained=tr, num_uavs=m, num_nodes=n, comm=comm, obs=obs, episodes=50,
-                seeds=[10000, 10049], coverage_mean=cov, overlap_rate=0.2, milp_ratio=ratio,
-                comm_bytes_per_step=100.0)
+    data = dict(
+        preset=preset,
+        trained=tr,
+        num_uavs=m,
+        num_nodes=n,
+        comm=comm,
+        obs=obs,
+        episodes=50,
+        seeds=[10000, 10049],
+        coverage_mean=cov,
+        overlap_rate=0.2,
+        milp_ratio=ratio,
+        comm_bytes_per_step=100.0,
+    )
     path = tmp_path / f"{name}.json"
     path.write_text(json.dumps(data))
     return path
 
 
 def test_seeds_pool_and_settings_stay_apart(tmp_path):
-    paths = [_eval(tmp_path, "a1", seed=1, cov=0.4, ratio=0.5), _eval(tmp_path, "a2", seed=2, cov=0.6, ratio=0.7),
-             _eval(tmp_path, "m1", preset="mappo", cov=0.3),
-             _eval(tmp_path, "fo", obs="fo", cov=0.55),
-             _eval(tmp_path, "short", seed=1, steps=1_024_000, cov=0.45),
-             _eval(tmp_path, "xfer", m=3, n=6, trained=dict(num_uavs=5, num_nodes=10, comm="rc", obs="po")),
-             _eval(tmp_path, "tuned", seed=1, overrides=dict(ent_coef=0.5, lr=1e-4), cov=0.1)]
+    paths = [
+        _eval(tmp_path, "a1", seed=1, cov=0.4, ratio=0.5),
+        _eval(tmp_path, "a2", seed=2, cov=0.6, ratio=0.7),
+        _eval(tmp_path, "m1", preset="mappo", cov=0.3),
+        _eval(tmp_path, "fo", obs="fo", cov=0.55),
+        _eval(tmp_path, "short", seed=1, steps=1_024_000, cov=0.45),
+        _eval(tmp_path, "xfer", m=3, n=6, trained=dict(num_uavs=5, num_nodes=10, comm="rc", obs="po")),
+        _eval(tmp_path, "tuned", seed=1, overrides=dict(ent_coef=0.5, lr=1e-4), cov=0.1),
+    ]
     rows = aggregate(load_evals(paths))
     assert len(rows) == 6
     assert rows[-1].preset == "ours (ent_coef=0.5, lr=0.0001)" and rows[-1].seeds == (1,)
     ours = rows[0]
     assert ours.seeds == (1, 2)
-    assert ours.coverage == pytest.approx((0.5, 0.1))       # population std over the two seeds
+    assert ours.coverage == pytest.approx((0.5, 0.1))  # population std over the two seeds
     assert ours.ratio == pytest.approx((0.6, 0.1))
     assert rows[-2].trained == "5x10 RC+PO" and rows[0].trained == ""
     text = markdown(rows)
@@ -48,8 +85,20 @@ def test_bad_inputs_are_named(tmp_path, capsys):
     with pytest.raises(TableError, match="bad.json"):
         load_evals([bad])
     old = tmp_path / "old.json"
-    old.write_text(json.dumps(dict(preset="ours", trained={"num_uavs": 5}, num_uavs=5, num_nodes=10, comm="rc",
-                                   obs="po", episodes=50, coverage_mean=0.5)))
+    old.write_text(
+        json.dumps(
+            dict(
+                preset="ours",
+                trained={"num_uavs": 5},
+                num_uavs=5,
+                num_nodes=10,
+                comm="rc",
+                obs="po",
+                episodes=50,
+                coverage_mean=0.5,
+            )
+        )
+    )
     with pytest.raises(TableError, match="re-run"):
         load_evals([old])
     dup = [_eval(tmp_path, "d1", seed=3), _eval(tmp_path, "d2", seed=3)]
@@ -90,9 +139,12 @@ def test_first_version_configs_and_reference_rows_are_labelled(tmp_path):
         path.write_text(json.dumps(ev))
         refs.append(path)
     rows = aggregate(load_evals([new, old, *refs]))
-    assert [r.preset for r in rows] == ["ours", "ours (bounded_std=False, message_pos=False, uav_entities=False)",
-                                        "greedy heuristic (reference)",
-                                        "full-information MILP re-planner (reference)"]
+    assert [r.preset for r in rows] == [
+        "ours",
+        "ours (bounded_std=False, message_pos=False, uav_entities=False)",
+        "greedy heuristic (reference)",
+        "full-information MILP re-planner (reference)",
+    ]
     assert rows[2].reference and not rows[0].reference
     assert "| - | - |" in markdown(rows)
 
@@ -100,8 +152,22 @@ def test_first_version_configs_and_reference_rows_are_labelled(tmp_path):
 def test_eval_reference_cli(capsys):
     assert uavlink_main(["eval"]) == 2
     assert "--reference" in capsys.readouterr().err
-    rc = uavlink_main(["eval", "--reference", "greedy", "--num-uavs", "2", "--num-nodes", "3", "--episodes", "1",
-                       "--no-milp", "--json", "--no-progress"])
+    rc = uavlink_main(
+        [
+            "eval",
+            "--reference",
+            "greedy",
+            "--num-uavs",
+            "2",
+            "--num-nodes",
+            "3",
+            "--episodes",
+            "1",
+            "--no-milp",
+            "--json",
+            "--no-progress",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and out.count("\n") == 1
     data = json.loads(out)

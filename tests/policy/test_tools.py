@@ -1,4 +1,5 @@
 """uavlink plot-curves and train --set."""
+
 import pytest
 
 from policy.cli import parse_sets
@@ -27,7 +28,7 @@ def test_seeds_sharing_a_label_are_one_band(tmp_path):
     groups = group_runs([a, b, c], ["ours", "ours", "mappo"], "charts/episode_coverage", 1)
     assert [g[0] for g in groups] == ["ours", "mappo"]
     label, x, ys = groups[0]
-    assert x == [1e-4, 2e-4] and ys == [[0.2, 0.4], [0.4, 0.6]]   # cut to the steps both seeds reached
+    assert x == [1e-4, 2e-4] and ys == [[0.2, 0.4], [0.4, 0.6]]  # cut to the steps both seeds reached
     assert plot_curves([a, b, c], ["ours", "ours", "mappo"], tmp_path / "p.png").stat().st_size > 0
     d = tmp_path / "d.csv"
     d.write_text("global_step,charts/episode_coverage\n150,0.2\n")
@@ -48,8 +49,12 @@ def test_a_resumed_runs_repeated_steps_keep_the_later_rows(tmp_path):
 
 
 def test_train_set_overrides_are_typed():
-    assert parse_sets(["lr=3e-4", "update_epochs=3", "clip_vloss=false", "action_dist=clip"]) == \
-        {"lr": 3e-4, "update_epochs": 3, "clip_vloss": False, "action_dist": "clip"}
+    assert parse_sets(["lr=3e-4", "update_epochs=3", "clip_vloss=false", "action_dist=clip"]) == {
+        "lr": 3e-4,
+        "update_epochs": 3,
+        "clip_vloss": False,
+        "action_dist": "clip",
+    }
     for bad in (["nope=1"], ["lr"], ["update_epochs=two"], ["clip_vloss=maybe"]):
         with pytest.raises(ConfigError):
             parse_sets(bad)

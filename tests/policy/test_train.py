@@ -1,4 +1,5 @@
 """Trainer, checkpoints, export, eval and CLI, on one tiny training run (module fixture)."""
+
 import json
 import subprocess
 import sys
@@ -19,9 +20,22 @@ from uavlink.cli import main as uavlink_main
 # Tiny-budget learning check (3x3 UC FO, fixed seed): 16 envs x 50-step rollouts,
 # 80 updates = 64k env steps (about 20 s on one busy core). The trainer's defaults
 # otherwise, but a wider initial std (exploration matters most at this budget).
-TINY = dict(num_uavs=3, num_nodes=3, comm="uc", obs="fo", total_steps=64_000, num_envs=16, num_steps=50,
-            num_minibatches=4, update_epochs=2, init_log_std=-0.5, torch_threads=1, progress=False, seed=0,
-            checkpoint_every=10)
+TINY = dict(
+    num_uavs=3,
+    num_nodes=3,
+    comm="uc",
+    obs="fo",
+    total_steps=64_000,
+    num_envs=16,
+    num_steps=50,
+    num_minibatches=4,
+    update_epochs=2,
+    init_log_std=-0.5,
+    torch_threads=1,
+    progress=False,
+    seed=0,
+    checkpoint_every=10,
+)
 #: The trained mean policy must beat uniformly random forces by this much coverage (absolute).
 MARGIN = 0.04
 
@@ -72,6 +86,7 @@ def test_checkpoint_round_trip(trained, tmp_path):
 
 def rollout_obs(cfg, b=4):
     from uavlink.env.vector_env import DroneConnectVectorEnv
+
     env = DroneConnectVectorEnv(b, params=cfg.world_params())
     obs, _ = env.reset(seed=123)
     for _ in range(5):
@@ -108,6 +123,7 @@ def test_malformed_checkpoints_raise_clear_errors(trained, tmp_path):
     class Evil:
         def __reduce__(self):
             return (print, ("pwned",))
+
     torch.save({**good, "extra": Evil()}, tmp_path / "evil.pt")
     with pytest.raises(CheckpointError, match="weights_only"):
         load_checkpoint(tmp_path / "evil.pt")
@@ -117,7 +133,7 @@ def test_resume_continues_the_run(trained, tmp_path, capsys):
     result, cfg = trained
     more = cfg.replace(total_steps=cfg.total_steps + cfg.batch_size, out_dir=str(tmp_path))
     r2 = train(more, resume=str(result.checkpoint))
-    assert cfg.anneal_lr   # a longer budget re-stretches the lr schedule: said, not silent
+    assert cfg.anneal_lr  # a longer budget re-stretches the lr schedule: said, not silent
     assert "the annealed lr goes on from" in capsys.readouterr().err
     assert r2.global_step == cfg.total_steps + cfg.batch_size
     rows = (r2.run_dir / "progress.csv").read_text().splitlines()
@@ -170,8 +186,13 @@ def test_exported_actor_is_plain_data_and_matches_checkpoint(trained, tmp_path):
     torch.save(obs, tmp_path / "obs.pt")
     script = tmp_path / "check.py"
     script.write_text(EXPORT_CHECK)
-    proc = subprocess.run([sys.executable, str(script), str(path), str(tmp_path / "obs.pt"), str(tmp_path / "out.pt")],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, str(script), str(path), str(tmp_path / "obs.pt"), str(tmp_path / "out.pt")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     with torch.no_grad():
         expected = actor(obs)
@@ -179,8 +200,20 @@ def test_exported_actor_is_plain_data_and_matches_checkpoint(trained, tmp_path):
 
 
 def test_a_joint_actor_cannot_export(tmp_path):
-    cfg = make_config("central", actor="joint", num_uavs=2, num_nodes=2, total_steps=64, num_envs=2, num_steps=32,
-                      num_minibatches=1, update_epochs=1, progress=False, out_dir=str(tmp_path), torch_threads=1)
+    cfg = make_config(
+        "central",
+        actor="joint",
+        num_uavs=2,
+        num_nodes=2,
+        total_steps=64,
+        num_envs=2,
+        num_steps=32,
+        num_minibatches=1,
+        update_epochs=1,
+        progress=False,
+        out_dir=str(tmp_path),
+        torch_threads=1,
+    )
     r = train(cfg)
     with pytest.raises(ExportError, match="joint"):
         export_actor(r.checkpoint, tmp_path / "a.pt")
@@ -190,8 +223,19 @@ def test_a_joint_actor_cannot_export(tmp_path):
 
 @pytest.mark.parametrize("preset", ["nocomm", "meanpool", "mappo", "central"])
 def test_every_preset_trains_one_update(preset, tmp_path):
-    cfg = make_config(preset, num_uavs=2, num_nodes=3, total_steps=64, num_envs=2, num_steps=32,
-                      num_minibatches=1, update_epochs=1, progress=False, out_dir=str(tmp_path), torch_threads=1)
+    cfg = make_config(
+        preset,
+        num_uavs=2,
+        num_nodes=3,
+        total_steps=64,
+        num_envs=2,
+        num_steps=32,
+        num_minibatches=1,
+        update_epochs=1,
+        progress=False,
+        out_dir=str(tmp_path),
+        torch_threads=1,
+    )
     r = train(cfg)
     ev = evaluate(r.checkpoint, episodes=2, milp=False)
     if preset in ("nocomm", "mappo", "central"):
@@ -204,19 +248,31 @@ def test_every_preset_trains_one_update(preset, tmp_path):
 
 def test_difference_rewards_train_on_each_uavs_own_reward(tmp_path):
     """reward_mode='difference': per-UAV values and advantages, and the run resumes and evaluates."""
-    cfg = make_config("ours", num_uavs=3, num_nodes=4, total_steps=128, num_envs=2, num_steps=32,
-                      num_minibatches=2, update_epochs=1, progress=False, out_dir=str(tmp_path), torch_threads=1,
-                      reward_mode="difference", run_name="dr")
+    cfg = make_config(
+        "ours",
+        num_uavs=3,
+        num_nodes=4,
+        total_steps=128,
+        num_envs=2,
+        num_steps=32,
+        num_minibatches=2,
+        update_epochs=1,
+        progress=False,
+        out_dir=str(tmp_path),
+        torch_threads=1,
+        reward_mode="difference",
+        run_name="dr",
+    )
     r = train(cfg)
     ck = load_checkpoint(r.checkpoint)
-    assert ck["critic"]["out.fc1.weight"].shape[1] == 8 * cfg.critic_hidden     # the per-UAV head
+    assert ck["critic"]["out.fc1.weight"].shape[1] == 8 * cfg.critic_hidden  # the per-UAV head
     r2 = train(cfg.replace(total_steps=192), resume=str(r.checkpoint))
     assert r2.global_step == 192
     ev = evaluate(r2.checkpoint, episodes=2, milp=False)
     assert 0.0 <= ev["coverage_mean"] <= 1.0
     with pytest.raises(ConfigError, match="reward_mode"):
         make_config("central", reward_mode="difference")
-    assert make_config("ours").reward_mode == "difference"       # the preset; 'team' is the paper's reward
+    assert make_config("ours").reward_mode == "difference"  # the preset; 'team' is the paper's reward
     assert make_config("nocomm").reward_mode == "team"
 
 
@@ -243,13 +299,30 @@ def test_config_validation_and_round_trip():
         make_config("bogus")
     with pytest.raises(ConfigError, match="entity_layers needs actor = 'attention'"):
         make_config("mappo", entity_layers=1)
-    assert make_config("central", entity_layers=1).entity_layers == 1   # central's network is the attention actor
+    assert make_config("central", entity_layers=1).entity_layers == 1  # central's network is the attention actor
 
 
 def test_eval_transfer_and_json_cli(trained, capsys, tmp_path):
     result, _ = trained
-    rc = uavlink_main(["eval", str(result.checkpoint), "--episodes", "2", "--num-uavs", "5", "--num-nodes", "7",
-                       "--comm", "rc", "--obs", "po", "--json", "--cache-dir", str(tmp_path / "cache")])
+    rc = uavlink_main(
+        [
+            "eval",
+            str(result.checkpoint),
+            "--episodes",
+            "2",
+            "--num-uavs",
+            "5",
+            "--num-nodes",
+            "7",
+            "--comm",
+            "rc",
+            "--obs",
+            "po",
+            "--json",
+            "--cache-dir",
+            str(tmp_path / "cache"),
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0
     data = json.loads(out)  # exactly one JSON object and nothing else
@@ -259,7 +332,7 @@ def test_eval_transfer_and_json_cli(trained, capsys, tmp_path):
     assert data["trained"]["seed"] == result_cfg_seed(result)
     assert data["trained"]["global_step"] == load_checkpoint(result.checkpoint)["global_step"]
     assert (data["trained"]["num_uavs"], data["trained"]["num_nodes"]) != (5, 7)
-    assert data["trained"]["config"]["seed"] == data["trained"]["seed"]   # the whole TrainConfig rides along
+    assert data["trained"]["config"]["seed"] == data["trained"]["seed"]  # the whole TrainConfig rides along
     assert 0 < data["milp_bound"] <= 1
     assert data["milp_ratio"] == pytest.approx(data["coverage_mean"] / data["milp_bound"])
     assert data["comm_bytes_per_step"] == pytest.approx((4 * 64 + 8) * data["mean_degree"] * 5)
@@ -275,8 +348,9 @@ def test_cli_errors_and_milp_json(capsys, tmp_path):
     assert "no such file" in capsys.readouterr().err
     assert uavlink_main(["export", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "a.pt")]) == 2
     capsys.readouterr()
-    rc = uavlink_main(["milp", "--num-uavs", "2", "--num-nodes", "3", "--episodes", "1", "--json",
-                       "--cache-dir", str(tmp_path / "c")])
+    rc = uavlink_main(
+        ["milp", "--num-uavs", "2", "--num-nodes", "3", "--episodes", "1", "--json", "--cache-dir", str(tmp_path / "c")]
+    )
     data = json.loads(capsys.readouterr().out)
     assert rc == 0 and data["greedy_le_milp"]
     assert data["greedy"]["mean_coverage"] <= data["alpha0"]["mean_coverage"] + 1e-9
@@ -302,11 +376,12 @@ def test_eval_link_length_is_the_mean_distance_of_the_linked_pairs():
     """Under UC every pair is linked, so the mean link length is the mean UAV-UAV distance of the
     positions each step's observation was made at (the start, then the state after each step)."""
     from uavlink.world import WorldParams
+
     p = WorldParams(num_uavs=3, num_nodes=4, comm="uc", obs="fo")
     g = torch.Generator().manual_seed(0)
     r = rollout(lambda o: (torch.rand(2, 3, 2, generator=g) * 2 - 1) * p.max_force_n, p, 2, snapshot_every=1)
-    pos = np.concatenate([r["uav0"][:, None], r["snapshot_uav"][:, :-1]], axis=1)       # [E, T, M, 2]
+    pos = np.concatenate([r["uav0"][:, None], r["snapshot_uav"][:, :-1]], axis=1)  # [E, T, M, 2]
     d = np.linalg.norm(pos[:, :, :, None] - pos[:, :, None, :], axis=-1)
-    want = d.sum() / (d.shape[0] * d.shape[1] * 3 * 2)                                   # 6 directed pairs
+    want = d.sum() / (d.shape[0] * d.shape[1] * 3 * 2)  # 6 directed pairs
     assert r["edges"].mean() == pytest.approx(6.0)
     assert r["link_m"].sum() / r["edges"].sum() == pytest.approx(want, rel=1e-5)

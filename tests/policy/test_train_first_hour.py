@@ -1,4 +1,5 @@
 """The first hour on the training side: thread defaults, `bench train`, whole updates, Ctrl-C, checkpoint kinds."""
+
 import json
 import signal
 import subprocess
@@ -15,8 +16,9 @@ TINY = ["--num-uavs", "2", "--num-nodes", "2", "--num-envs", "8", "--num-steps",
 
 
 def _uavlink(*args, timeout=120, **kw):
-    return subprocess.run([sys.executable, "-m", "uavlink", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "uavlink", *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw
+    )
 
 
 def test_train_eval_and_milp_default_to_one_torch_thread():
@@ -36,8 +38,9 @@ def test_bench_train_reports_default_against_one_thread():
     assert cases["threads=1"]["torch_threads"] == 1
     for c in cases.values():
         assert c["steps_done"] == 3200 and c["env_steps_per_s"] > 0 and c["loadavg_before"] is not None
-    assert res["ratio_default_vs_1"] == pytest.approx(cases["default"]["env_steps_per_s"]
-                                                      / cases["threads=1"]["env_steps_per_s"])
+    assert res["ratio_default_vs_1"] == pytest.approx(
+        cases["default"]["env_steps_per_s"] / cases["threads=1"]["env_steps_per_s"]
+    )
     assert res["target_ratio"] == 0.8 and isinstance(res["met"], bool)
 
 
@@ -49,9 +52,24 @@ def test_train_steps_round_up_to_whole_updates_and_say_so(tmp_path):
 
 
 def test_ctrl_c_in_train_saves_a_checkpoint_and_says_where(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "uavlink", "train", *TINY, "--steps", "10000000", "--out",
-                             str(tmp_path), "--run-name", "r"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "uavlink",
+            "train",
+            *TINY,
+            "--steps",
+            "10000000",
+            "--out",
+            str(tmp_path),
+            "--run-name",
+            "r",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     csv = tmp_path / "r" / "progress.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and (not csv.is_file() or len(csv.read_text().splitlines()) < 3):
@@ -70,12 +88,21 @@ def test_eval_and_milp_show_progress_on_stderr_only(tmp_path, capsys):
     from policy.presets import make_config
     from uavlink.cli import main
 
-    cfg = make_config("ours", num_uavs=2, num_nodes=3, total_steps=160, num_envs=8, num_steps=20, progress=False,
-                      out_dir=str(tmp_path), run_name="tiny")
+    cfg = make_config(
+        "ours",
+        num_uavs=2,
+        num_nodes=3,
+        total_steps=160,
+        num_envs=8,
+        num_steps=20,
+        progress=False,
+        out_dir=str(tmp_path),
+        run_name="tiny",
+    )
     ckpt = str(train(cfg).checkpoint)
     assert main(["eval", ckpt, "--episodes", "2", "--no-cache", "--json"]) == 0
     out, err = capsys.readouterr()
-    assert json.loads(out)["episodes"] == 2                       # stdout: the JSON object only
+    assert json.loads(out)["episodes"] == 2  # stdout: the JSON object only
     assert "rollout (2 episodes)" in err and "MILP bound (alpha=0)" in err
     assert main(["eval", ckpt, "--episodes", "2", "--no-cache", "--no-milp", "--no-progress"]) == 0
     assert "rollout" not in capsys.readouterr().err

@@ -1,4 +1,5 @@
 """The 60 GHz channel (design.md#channel) against values worked out by hand."""
+
 import math
 
 import numpy as np
@@ -28,7 +29,7 @@ NO_SHADOW = ChannelParams(shadow_sigma_db=0.0)
 
 # SNR(1 m) = 40 - 68.080 + 70.655 = 42.575 dB; each decade costs 22.5 dB; a doubling 22.5*0.30103 = 6.773 dB.
 HAND_VALUES = [
-    (0.5, 42.575),    # clamped to d_0 = 1 m
+    (0.5, 42.575),  # clamped to d_0 = 1 m
     (1.0, 42.575),
     (2.0, 35.802),
     (10.0, 20.075),
@@ -95,10 +96,12 @@ def test_pair_matrix_equals_pair_draws_and_is_symmetric():
             for j in range(m):
                 if i != j:
                     # An independent computation of the same pair, in either order, gives the same value.
-                    x_ij = float(shadowing_db(np.int64(keys[b]), np.int64(steps[b]), np.int64(i), np.int64(j), ch,
-                                              np.float64))
-                    x_ji = float(shadowing_db(np.int64(keys[b]), np.int64(steps[b]), np.int64(j), np.int64(i), ch,
-                                              np.float64))
+                    x_ij = float(
+                        shadowing_db(np.int64(keys[b]), np.int64(steps[b]), np.int64(i), np.int64(j), ch, np.float64)
+                    )
+                    x_ji = float(
+                        shadowing_db(np.int64(keys[b]), np.int64(steps[b]), np.int64(j), np.int64(i), ch, np.float64)
+                    )
                     assert mat[b, i, j] == pytest.approx(x_ij, abs=1e-12)
                     assert x_ij == x_ji
     assert np.array_equal(mat, np.swapaxes(mat, -1, -2))

@@ -1,4 +1,5 @@
 """The inverse of the global-state position encoding lives beside the encoding."""
+
 import numpy as np
 import torch
 
@@ -14,8 +15,13 @@ def test_decode_inverts_encode_global_numpy_and_torch():
     u, n = encode_global(uav, np.zeros_like(uav), nodes, np.ones_like(nodes), p)
     np.testing.assert_allclose(decode_global_positions_m(u, p), uav, atol=1e-9)
     np.testing.assert_allclose(decode_global_positions_m(n, p), nodes, atol=1e-9)
-    ut, _ = encode_global(torch.tensor(uav), torch.zeros(4, 5, 2, dtype=torch.float64),
-                          torch.tensor(nodes), torch.zeros(4, 7, 2, dtype=torch.float64), p)
+    ut, _ = encode_global(
+        torch.tensor(uav),
+        torch.zeros(4, 5, 2, dtype=torch.float64),
+        torch.tensor(nodes),
+        torch.zeros(4, 7, 2, dtype=torch.float64),
+        p,
+    )
     np.testing.assert_allclose(decode_global_positions_m(ut, p).numpy(), uav, atol=1e-9)
 
 

@@ -1,4 +1,5 @@
 """Determinism of the core, and numpy/torch agreement on a rollout."""
+
 import numpy as np
 import pytest
 import torch
@@ -14,7 +15,7 @@ def _rollout(keys, backend, dtype, steps=60):
     else:
         k = np.asarray(keys, dtype=np.int64)
     s = initial_state(k, P, dtype)
-    rng = np.random.default_rng(1)   # the same action sequence for every rollout
+    rng = np.random.default_rng(1)  # the same action sequence for every rollout
     out = []
     for _ in range(steps):
         a = rng.uniform(-6, 6, (len(keys), P.num_uavs, 2))
@@ -23,9 +24,17 @@ def _rollout(keys, backend, dtype, steps=60):
         o = observe(s, P, geom)
         snr, _ = comm_graph(s, P)
         to_np = (lambda x: x.numpy()) if backend == "torch" else np.asarray
-        out.append({"uav": to_np(s.uav_pos_m), "node": to_np(s.node_pos_m), "reward": to_np(stats.reward),
-                    "nodes": to_np(o.node_feat), "node_mask": to_np(o.node_mask), "comm_mask": to_np(o.comm_mask),
-                    "snr": to_np(snr)})
+        out.append(
+            {
+                "uav": to_np(s.uav_pos_m),
+                "node": to_np(s.node_pos_m),
+                "reward": to_np(stats.reward),
+                "nodes": to_np(o.node_feat),
+                "node_mask": to_np(o.node_mask),
+                "comm_mask": to_np(o.comm_mask),
+                "snr": to_np(snr),
+            }
+        )
     return out
 
 
@@ -56,7 +65,8 @@ def test_numpy_and_torch_agree_on_a_rollout(dtype, atol):
     b = _rollout(KEYS, "torch", getattr(torch, dtype))
     for t, (x, y) in enumerate(zip(a, b)):
         for name in ("uav", "node", "reward", "nodes", "snr"):
-            np.testing.assert_allclose(x[name], y[name], rtol=0, atol=atol * (100 if name == "snr" else 1),
-                                       err_msg=f"{name} at step {t}")
+            np.testing.assert_allclose(
+                x[name], y[name], rtol=0, atol=atol * (100 if name == "snr" else 1), err_msg=f"{name} at step {t}"
+            )
         for name in ("node_mask", "comm_mask"):
             assert np.array_equal(x[name], y[name]), f"{name} at step {t}"

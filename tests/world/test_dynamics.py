@@ -1,11 +1,12 @@
 """UAV point-mass dynamics (walls, speed and force clipping) and node mobility (design.md#world)."""
+
 import numpy as np
 import pytest
 
 from uavlink.world import WorldParams, initial_state, step
 from uavlink.world.dynamics import uav_step
 
-P = WorldParams()   # dt = 0.1 s, m = 1 kg, F_max = 5 N, v_max = 10 m/s, area 100 m
+P = WorldParams()  # dt = 0.1 s, m = 1 kg, F_max = 5 N, v_max = 10 m/s, area 100 m
 
 
 def _uav(pos, vel, force, p=P):
@@ -43,16 +44,19 @@ def test_speed_never_exceeds_v_max():
     assert np.all((new_pos >= 0.0) & (new_pos <= 100.0))
 
 
-@pytest.mark.parametrize("pos, vel, want_pos, want_vel", [
-    # Flying west into x = 0: p = 0.2 - 5 * 0.1 = -0.3 -> clamped to 0, v_x zeroed, v_y kept.
-    ([0.2, 50.0], [-5.0, 3.0], [0.0, 50.3], [0.0, 3.0]),
-    # Flying north into y = 100.
-    ([40.0, 99.9], [2.0, 5.0], [40.2, 100.0], [2.0, 0.0]),
-    # Into the south-east corner: both components zeroed.
-    ([99.95, 0.05], [4.0, -4.0], [100.0, 0.0], [0.0, 0.0]),
-    # Moving away from a wall it touches: nothing zeroed.
-    ([0.0, 50.0], [5.0, 0.0], [0.5, 50.0], [5.0, 0.0]),
-])
+@pytest.mark.parametrize(
+    "pos, vel, want_pos, want_vel",
+    [
+        # Flying west into x = 0: p = 0.2 - 5 * 0.1 = -0.3 -> clamped to 0, v_x zeroed, v_y kept.
+        ([0.2, 50.0], [-5.0, 3.0], [0.0, 50.3], [0.0, 3.0]),
+        # Flying north into y = 100.
+        ([40.0, 99.9], [2.0, 5.0], [40.2, 100.0], [2.0, 0.0]),
+        # Into the south-east corner: both components zeroed.
+        ([99.95, 0.05], [4.0, -4.0], [100.0, 0.0], [0.0, 0.0]),
+        # Moving away from a wall it touches: nothing zeroed.
+        ([0.0, 50.0], [5.0, 0.0], [0.5, 50.0], [5.0, 0.0]),
+    ],
+)
 def test_walls_clamp_position_and_zero_velocity_into_the_wall(pos, vel, want_pos, want_vel):
     new_pos, new_vel = _uav([pos], [vel], [[0.0, 0.0]])
     np.testing.assert_allclose(new_pos, [want_pos], atol=1e-12)

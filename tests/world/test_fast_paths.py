@@ -6,6 +6,7 @@ file covers what the later fast paths added: the UAV entities in pair space
 (sharing the channel's pair distances), the pooled result buffers, and the
 numpy spellings of the small per-UAV and per-node updates.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -36,8 +37,13 @@ def _equal(a, b) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and bool(torch.equal(a, b))
 
 
-CONFIGS = [WorldParams(), WorldParams(obs="fo"), WorldParams(comm="uc"), WorldParams(num_uavs=3, num_nodes=6),
-           WorldParams(num_uavs=4, num_nodes=7, area_m=25.0, sensing_radius_m=9.0, coverage_radius_m=6.0)]
+CONFIGS = [
+    WorldParams(),
+    WorldParams(obs="fo"),
+    WorldParams(comm="uc"),
+    WorldParams(num_uavs=3, num_nodes=6),
+    WorldParams(num_uavs=4, num_nodes=7, area_m=25.0, sensing_radius_m=9.0, coverage_radius_m=6.0),
+]
 
 
 @pytest.mark.parametrize("p", CONFIGS, ids=lambda p: f"M{p.num_uavs}N{p.num_nodes}-{p.comm}-{p.obs}-A{p.area_m:g}")
@@ -76,6 +82,7 @@ def test_uav_entities_share_the_channel_distances() -> None:
     off = ~torch.eye(m, dtype=torch.bool)
     # SNR is monotone in distance under the same shadowing: recompute it from the feature's distance
     from uavlink.world.channel import pair_shadowing_db, snr_db
+
     shadow = pair_shadowing_db(s.key, s.step, m, p.channel, dtype=torch.float32)
     again = snr_db(dist, p.channel, shadow)
     assert torch.allclose(again[:, off], snr[:, off], atol=1e-3)
@@ -92,7 +99,7 @@ def test_held_results_are_never_overwritten() -> None:
     want = {f: getattr(kept, f).clone() for f in FIELDS}
     kept_geo, geo_want = geo, (geo.dx.clone(), geo.dy.clone(), geo.dist.clone())
     view = kept.uav_feat[3]
-    arr = observe(s, p, geo).node_feat.numpy()      # only a numpy array of this one survives
+    arr = observe(s, p, geo).node_feat.numpy()  # only a numpy array of this one survives
     arr_want = arr.copy()
     ptrs = set()
     g = torch.Generator().manual_seed(0)
@@ -139,8 +146,9 @@ def test_interleave_is_the_scaled_stack_bit_for_bit() -> None:
     import torch
 
     from uavlink.world import gather
+
     planes = torch.randn(5, 64, 5, 10, generator=torch.Generator().manual_seed(0))
-    planes[:, 0] = -0.0                      # masked slots of negative offsets: the broadcast form keeps -0.0
+    planes[:, 0] = -0.0  # masked slots of negative offsets: the broadcast form keeps -0.0
     scale = (1 / 30, 1 / 30, 0.25, 0.25, 1 / 30)
     want = torch.stack([planes[c] * scale[c] for c in range(5)], -1)
     for name in (None, "test_interleave"):

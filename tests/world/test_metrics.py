@@ -1,4 +1,5 @@
 """Coverage, reward and overlap (paper eq. 1 and design.md#world) on hand-built states."""
+
 import math
 
 import numpy as np
@@ -7,20 +8,27 @@ import torch
 
 from uavlink.world import WorldParams, coverage_stats, initial_state, step
 
-P = WorldParams(num_uavs=2, num_nodes=4)   # r_cov = 12 m, lambda_cov = 1, lambda_dist = 0.1
+P = WorldParams(num_uavs=2, num_nodes=4)  # r_cov = 12 m, lambda_cov = 1, lambda_dist = 0.1
 
 UAVS = [[10.0, 10.0], [30.0, 10.0]]
 NODES = [
-    [10.0, 15.0],   # 5 m from UAV 0, 20.6 m from UAV 1: covered by one
-    [20.0, 10.0],   # 10 m from both: covered by two (overlap)
-    [60.0, 60.0],   # nearest is UAV 1 at sqrt(30^2 + 50^2) = 58.3095 m: uncovered
-    [30.0, 22.0],   # exactly 12 m = r_cov from UAV 1: covered (d <= r_cov), 23.3 m from UAV 0
+    [10.0, 15.0],  # 5 m from UAV 0, 20.6 m from UAV 1: covered by one
+    [20.0, 10.0],  # 10 m from both: covered by two (overlap)
+    [60.0, 60.0],  # nearest is UAV 1 at sqrt(30^2 + 50^2) = 58.3095 m: uncovered
+    [30.0, 22.0],  # exactly 12 m = r_cov from UAV 1: covered (d <= r_cov), 23.3 m from UAV 0
 ]
 # coverage = 3/4 = 0.75; overlap = 1 overlapped / 3 covered = 0.3333
 # mean d_j = (5 + 10 + 58.3095 + 12) / 4 = 21.32738 m
 # reward = 1.0 * 0.75 - 0.1 * 21.32738 / 12 = 0.75 - 0.177728 = 0.572272
-EXPECTED = dict(coverage=0.75, overlap_rate=1 / 3, mean_d=21.32738, reward=0.572272,
-                nearest=[5.0, 10.0, 58.30952, 12.0], covered=[True, True, False, True], count=[1, 2, 0, 1])
+EXPECTED = dict(
+    coverage=0.75,
+    overlap_rate=1 / 3,
+    mean_d=21.32738,
+    reward=0.572272,
+    nearest=[5.0, 10.0, 58.30952, 12.0],
+    covered=[True, True, False, True],
+    count=[1, 2, 0, 1],
+)
 
 
 @pytest.mark.parametrize("backend", ["numpy", "torch"])
@@ -86,10 +94,10 @@ def test_difference_reward_is_the_team_reward_lost_without_each_uav(backend):
     rng = np.random.default_rng(5)
     uav = rng.uniform(0, 100, (64, 4, 2))
     node = rng.uniform(0, 100, (64, 7, 2))
-    uav[0, 1] = uav[0, 0]                          # two UAVs on one spot: a tie for every node
-    node[1, 0] = uav[1, 2] + [12.0, 0.0]           # a node at exactly r_cov
+    uav[0, 1] = uav[0, 0]  # two UAVs on one spot: a tie for every node
+    node[1, 0] = uav[1, 2] + [12.0, 0.0]  # a node at exactly r_cov
     uav[2, :2] = [[50.0, 50.0], [53.0, 50.0]]
-    node[2, :] = [[51.5, 50.0]] * 7                # equidistant from two UAVs: each is not needed
+    node[2, :] = [[51.5, 50.0]] * 7  # equidistant from two UAVs: each is not needed
     if backend == "torch":
         uav, node = torch.tensor(uav), torch.tensor(node)
     d = difference_rewards(uav_node_distance_m(uav, node), p)
@@ -98,13 +106,13 @@ def test_difference_reward_is_the_team_reward_lost_without_each_uav(backend):
         keep = [k for k in range(4) if k != i]
         without = np.asarray(coverage_stats(uav[:, keep], node, p).reward)
         assert np.allclose(np.asarray(d)[:, i], full - without, atol=1e-9)
-    assert np.allclose(np.asarray(d)[2, :2], 0.0)   # neither of two equal UAVs is needed
-    assert np.asarray(d).min() >= -1e-12            # removing a UAV never raises the reward
+    assert np.allclose(np.asarray(d)[2, :2], 0.0)  # neither of two equal UAVs is needed
+    assert np.asarray(d).min() >= -1e-12  # removing a UAV never raises the reward
 
     # hand-built: UAV 0 alone covers node 0 (5 m; next 20.6 m), UAV 1 alone node 3 and is nearest to node 2
     h = P
     dh = np.asarray(difference_rewards(uav_node_distance_m(np.array([UAVS]), np.array([NODES])), h))[0]
-    d0 = 0.25 + 0.1 * ((math.hypot(20, 5) - 5) / 4 + 0.0) / 12        # node 1 is a tie (10 m from both)
+    d0 = 0.25 + 0.1 * ((math.hypot(20, 5) - 5) / 4 + 0.0) / 12  # node 1 is a tie (10 m from both)
     d1 = 0.25 + 0.1 * ((math.hypot(20, 12) - 12) + (math.hypot(50, 50) - math.hypot(30, 50))) / 4 / 12
     assert dh.tolist() == pytest.approx([d0, d1], abs=1e-6)
     one = WorldParams(num_uavs=1, num_nodes=3)

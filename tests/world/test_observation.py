@@ -1,4 +1,5 @@
 """Observation encoding (design.md#observation-and-messages): the PO mask at exactly r_s, feature values, masks."""
+
 import numpy as np
 import pytest
 
@@ -10,15 +11,24 @@ def _state(uav_xy, uav_vel, node_xy, node_wp, node_speed, dtype=np.float64, key=
     def a(x):
         return np.asarray(x, dtype=dtype)[None]
 
-    return WorldState(a(uav_xy), a(uav_vel), a(node_xy), a(node_wp), a(node_speed),
-                      np.array([key], dtype=np.int64), np.array([step], dtype=np.int64))
+    return WorldState(
+        a(uav_xy),
+        a(uav_vel),
+        a(node_xy),
+        a(node_wp),
+        a(node_speed),
+        np.array([key], dtype=np.int64),
+        np.array([step], dtype=np.int64),
+    )
 
 
 # UAV 0 at (50, 50); r_s = 30 m.
-NODES = [[80.0, 50.0],        # exactly r_s: sensed (d <= r_s)
-         [50.0, 79.99],       # inside
-         [80.01, 50.0],       # just outside
-         [50.0, 20.0]]        # exactly r_s below: sensed
+NODES = [
+    [80.0, 50.0],  # exactly r_s: sensed (d <= r_s)
+    [50.0, 79.99],  # inside
+    [80.01, 50.0],  # just outside
+    [50.0, 20.0],
+]  # exactly r_s below: sensed
 WAYPOINTS = [[90.0, 50.0], [50.0, 99.0], [80.01, 10.0], [50.0, 10.0]]
 SPEEDS = [1.0, 2.0, 0.5, 1.5]
 
@@ -51,8 +61,13 @@ def test_fo_senses_everything_and_keeps_features():
 
 def test_comm_mask_has_no_self_loop_and_global_state_values():
     p = WorldParams(num_uavs=3, num_nodes=1, comm="uc")
-    s = _state([[0.0, 0.0], [100.0, 100.0], [25.0, 75.0]], [[10.0, 0.0], [0.0, -10.0], [0.0, 0.0]],
-               [[50.0, 50.0]], [[50.0, 60.0]], [2.0])
+    s = _state(
+        [[0.0, 0.0], [100.0, 100.0], [25.0, 75.0]],
+        [[10.0, 0.0], [0.0, -10.0], [0.0, 0.0]],
+        [[50.0, 50.0]],
+        [[50.0, 60.0]],
+        [2.0],
+    )
     o = observe(s, p)
     assert o.comm_mask[0].tolist() == [[False, True, True], [True, False, True], [True, True, False]]
     uav, nodes = global_state(s, p)
@@ -85,9 +100,9 @@ def test_uav_entities_fast_path_equals_the_plain_encoding(obs):
     feat_t, mask_t = encode_uavs(torch.tensor(pos, dtype=torch.float32), torch.tensor(vel, dtype=torch.float32), p)
     raw, dist = encode_uav_pairs(pos, vel, pos, vel, p)
     mask = uav_sensing_mask(dist, p)
-    assert (mask_t.numpy() == mask).mean() > 0.9999      # a pair exactly at r_s may round either way
+    assert (mask_t.numpy() == mask).mean() > 0.9999  # a pair exactly at r_s may round either way
     both = mask_t.numpy() & mask
     np.testing.assert_allclose(feat_t.numpy()[both], raw[both], atol=2e-6)
     assert (feat_t.numpy()[~mask_t.numpy()] == 0).all() and not mask_t.numpy()[:, range(5), range(5)].any()
     if obs == "po":
-        assert 0.05 < mask.mean() < 0.5                    # some pairs within r_s, some not
+        assert 0.05 < mask.mean() < 0.5  # some pairs within r_s, some not

@@ -6,6 +6,7 @@ fast-path trick (uint32 hashing, matmul gathers, float masks, pair-space
 channel) that changed a value shows up here. Also: numpy == torch, the
 fast torch path == the plain broadcast path, and the benchmark's JSON.
 """
+
 from __future__ import annotations
 
 import io
@@ -23,6 +24,7 @@ from uavlink.world.channel import link_snr_db, pair_shadowing_db
 
 # ---------------------------------------------------------------------------
 # Reference: python loops, float64.
+
 
 def _ref_hash(*keys: int) -> int:
     m32 = 0xFFFFFFFF
@@ -83,10 +85,22 @@ def _reference(state, p: WorldParams) -> dict[str, np.ndarray]:
     speed = _np(state.node_speed_m_s).astype(np.float64)
     keys, steps = _np(state.key), _np(state.step)
     b_, m_, n_ = uav.shape[0], uav.shape[1], node.shape[1]
-    out = {k: np.zeros(s) for k, s in [
-        ("self", (b_, m_, 4)), ("feat", (b_, m_, n_, 5)), ("mask", (b_, m_, n_)), ("dist", (b_, m_, n_)),
-        ("nearest", (b_, n_)), ("count", (b_, n_)), ("coverage", (b_,)), ("overlap", (b_,)),
-        ("reward", (b_,)), ("snr", (b_, m_, m_)), ("node_vel", (b_, n_, 2))]}
+    out = {
+        k: np.zeros(s)
+        for k, s in [
+            ("self", (b_, m_, 4)),
+            ("feat", (b_, m_, n_, 5)),
+            ("mask", (b_, m_, n_)),
+            ("dist", (b_, m_, n_)),
+            ("nearest", (b_, n_)),
+            ("count", (b_, n_)),
+            ("coverage", (b_,)),
+            ("overlap", (b_,)),
+            ("reward", (b_,)),
+            ("snr", (b_, m_, m_)),
+            ("node_vel", (b_, n_, 2)),
+        ]
+    }
     half = p.area_m / 2
     for b in range(b_):
         for j in range(n_):
@@ -94,8 +108,12 @@ def _reference(state, p: WorldParams) -> dict[str, np.ndarray]:
             norm = math.hypot(*d)
             out["node_vel"][b, j] = d / norm * speed[b, j] if norm > 1e-9 else 0.0
         for i in range(m_):
-            out["self"][b, i] = [(uav[b, i, 0] - half) / half, (uav[b, i, 1] - half) / half,
-                                 vel[b, i, 0] / p.max_speed_m_s, vel[b, i, 1] / p.max_speed_m_s]
+            out["self"][b, i] = [
+                (uav[b, i, 0] - half) / half,
+                (uav[b, i, 1] - half) / half,
+                vel[b, i, 0] / p.max_speed_m_s,
+                vel[b, i, 1] / p.max_speed_m_s,
+            ]
             for j in range(n_):
                 off = node[b, j] - uav[b, i]
                 dist = math.hypot(*off)
@@ -104,9 +122,13 @@ def _reference(state, p: WorldParams) -> dict[str, np.ndarray]:
                 out["mask"][b, i, j] = sensed
                 if sensed:
                     v = out["node_vel"][b, j]
-                    out["feat"][b, i, j] = [off[0] / p.sensing_radius_m, off[1] / p.sensing_radius_m,
-                                            v[0] / p.node_speed_max_m_s, v[1] / p.node_speed_max_m_s,
-                                            dist / p.sensing_radius_m]
+                    out["feat"][b, i, j] = [
+                        off[0] / p.sensing_radius_m,
+                        off[1] / p.sensing_radius_m,
+                        v[0] / p.node_speed_max_m_s,
+                        v[1] / p.node_speed_max_m_s,
+                        dist / p.sensing_radius_m,
+                    ]
             for j in range(m_):
                 if i == j:
                     out["snr"][b, i, j] = _ref_snr_db(0.0, 0.0, p)
@@ -123,8 +145,7 @@ def _reference(state, p: WorldParams) -> dict[str, np.ndarray]:
             overlap += out["count"][b, j] > 1
         out["coverage"][b] = covered / n_
         out["overlap"][b] = overlap / covered if covered else 0.0
-        out["reward"][b] = (p.lambda_cov * covered / n_
-                            - p.lambda_dist * out["nearest"][b].mean() / p.coverage_radius_m)
+        out["reward"][b] = p.lambda_cov * covered / n_ - p.lambda_dist * out["nearest"][b].mean() / p.coverage_radius_m
     return out
 
 
@@ -177,7 +198,7 @@ def test_core_matches_loop_reference(p: WorldParams, backend: str) -> None:
         m = p.num_uavs
         want = (ref["snr"] >= p.channel.tau_db) if p.comm == "rc" else np.ones_like(ref["snr"], bool)
         want &= ~np.eye(m, dtype=bool)
-        clear = np.abs(ref["snr"] - p.channel.tau_db) > 1e-3     # away from the threshold
+        clear = np.abs(ref["snr"] - p.channel.tau_db) > 1e-3  # away from the threshold
         np.testing.assert_array_equal(_np(adj)[clear], want[clear])
         np.testing.assert_array_equal(_np(o.comm_mask), _np(adj))
 
@@ -215,12 +236,14 @@ def test_uint32_hash_equals_int64_hash() -> None:
     ref = rng.hash_keys(k, rng.STREAM_SHADOW, t, 3)
     np.testing.assert_array_equal(rng.hash_keys_u32(k, rng.STREAM_SHADOW, t, 3).astype(np.int64), ref)
     np.testing.assert_array_equal(
-        rng.hash_keys_u32(torch.from_numpy(k), rng.STREAM_SHADOW, torch.from_numpy(t), 3).astype(np.int64), ref)
+        rng.hash_keys_u32(torch.from_numpy(k), rng.STREAM_SHADOW, torch.from_numpy(t), 3).astype(np.int64), ref
+    )
     assert int(rng.hash_keys_u32(7, 1, 2)) == int(rng.hash_keys(7, 1, 2)) == _ref_hash(7, 1, 2)
     assert [_ref_hash(int(a), rng.STREAM_SHADOW, int(b), 3) for a, b in zip(k[:20], t[:20])] == ref[:20].tolist()
     # the int64 path on torch gives the same bits too (it is what accelerators use)
-    np.testing.assert_array_equal(rng.hash_keys(torch.from_numpy(k), rng.STREAM_SHADOW, torch.from_numpy(t), 3).numpy(),
-                                  ref)
+    np.testing.assert_array_equal(
+        rng.hash_keys(torch.from_numpy(k), rng.STREAM_SHADOW, torch.from_numpy(t), 3).numpy(), ref
+    )
 
 
 def test_pair_shadowing_matches_scalar_draws() -> None:
@@ -249,7 +272,7 @@ def test_link_snr_3d_positions_use_3d_distance() -> None:
 def test_fast_torch_path_equals_plain_path(obs: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The matmul gathers (CPU torch, many pairs) give the same values as plain broadcasting."""
     p = WorldParams(obs=obs)
-    batch = 1024   # above the matmul thresholds for every gather
+    batch = 1024  # above the matmul thresholds for every gather
     assert batch * p.num_uavs * 2 >= gather.MIN_ELEMENTS
     calls = []
     real_mm = gather._mm
@@ -290,11 +313,12 @@ def test_observe_accepts_plain_geometry_pair() -> None:
 
 def test_bench_env_json() -> None:
     from uavlink.cli import main
+
     buf = io.StringIO()
     with redirect_stdout(buf):
         rc = main(["bench", "env", "--json", "--steps", "3", "--repeats", "1"])
     assert rc == 0
-    out = json.loads(buf.getvalue())   # exactly one JSON object on stdout
+    out = json.loads(buf.getvalue())  # exactly one JSON object on stdout
     assert {"bench", "config", "results", "ratio_vs_vmas", "targets", "vmas_available"} <= set(out)
     rows = out["results"]
     ours = {r["batch"] for r in rows if r["impl"] == "uavlink-torch"}

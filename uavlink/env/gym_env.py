@@ -1,4 +1,5 @@
 """The single DroneConnect env: a thin gymnasium adapter over ``uavlink.world.core``."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -6,8 +7,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from uavlink.world import WorldParams, comm_graph, coverage_stats, global_state, initial_state, observe
-from uavlink.world import scenario_key, step as world_step
+from uavlink.world import WorldParams, comm_graph, coverage_stats, global_state, initial_state, observe, scenario_key
+from uavlink.world import step as world_step
 from uavlink.world.core import WorldState
 
 from . import spaces as dc_spaces
@@ -135,12 +136,10 @@ class DroneConnectEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, params: WorldParams | None = None, render_mode: str | None = None,
-                 **world_kwargs: Any) -> None:
+    def __init__(self, params: WorldParams | None = None, render_mode: str | None = None, **world_kwargs: Any) -> None:
         self.params = params_from_kwargs(params, **world_kwargs)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                             f"got {render_mode!r}")
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
         self.metadata = dict(self.metadata, render_fps=round(1.0 / self.params.dt_s))
         self.observation_space = dc_spaces.observation_space(self.params)
@@ -199,12 +198,18 @@ class DroneConnectEnv(gymnasium.Env):
         if self._state is None:
             raise RuntimeError("call reset() before render()")
         from .render import render_rgb_array, snapshot_arrays
+
         arrays = snapshot_arrays(self._state, self.params)
-        return render_rgb_array(**arrays, params=self.params, trails=np.stack(self._trail),
-                                title=f"seed {self._seed} episode {self._episode} step {int(self._state.step[0])}")
+        return render_rgb_array(
+            **arrays,
+            params=self.params,
+            trails=np.stack(self._trail),
+            title=f"seed {self._seed} episode {self._episode} step {int(self._state.step[0])}",
+        )
 
     def close(self) -> None:
         from . import render
+
         render.close_cached_figures()
 
     # -- extras ----------------------------------------------------------------

@@ -8,6 +8,7 @@ proportional force; a UAV with no such node heads for the area centre.
 policy's observation does not hold, so this is a demo baseline, not a
 policy under the paper's information constraints.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -28,12 +29,12 @@ def greedy_forces(state: Any, p: WorldParams) -> np.ndarray:
     uav = np.asarray(state.uav_pos_m, dtype=np.float64)
     vel = np.asarray(state.uav_vel_m_s, dtype=np.float64)
     node = np.asarray(state.node_pos_m, dtype=np.float64)
-    dist = uav_node_distance_m(uav, node)                       # [B, M, N]
+    dist = uav_node_distance_m(uav, node)  # [B, M, N]
     sensed = sensing_mask(dist, p)
-    nearest = dist == dist.min(axis=-2, keepdims=True)           # node l is "mine" if I am its nearest UAV
+    nearest = dist == dist.min(axis=-2, keepdims=True)  # node l is "mine" if I am its nearest UAV
     mine = (sensed & nearest).astype(np.float64)
-    count = mine.sum(axis=-1, keepdims=True)                     # [B, M, 1]
-    centroid = (mine @ node) / np.maximum(count, 1.0)            # [B, M, 2]
+    count = mine.sum(axis=-1, keepdims=True)  # [B, M, 1]
+    centroid = (mine @ node) / np.maximum(count, 1.0)  # [B, M, 2]
     return steer(centroid, count, uav, vel, p)
 
 

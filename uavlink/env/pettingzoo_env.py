@@ -1,4 +1,5 @@
 """DroneConnect as a PettingZoo ``ParallelEnv``: one agent per UAV, ``uav_0`` .. ``uav_{M-1}``."""
+
 from __future__ import annotations
 
 import functools
@@ -39,11 +40,9 @@ class DroneConnectParallelEnv(ParallelEnv):
     ``WorldParams`` fields, as for the gymnasium env.
     """
 
-    metadata = {"name": "droneconnect_v0", "render_modes": ["rgb_array"], "is_parallelizable": True,
-                "render_fps": 10}
+    metadata = {"name": "droneconnect_v0", "render_modes": ["rgb_array"], "is_parallelizable": True, "render_fps": 10}
 
-    def __init__(self, params: WorldParams | None = None, render_mode: str | None = None,
-                 **world_kwargs: Any) -> None:
+    def __init__(self, params: WorldParams | None = None, render_mode: str | None = None, **world_kwargs: Any) -> None:
         self._env = DroneConnectEnv(params, render_mode=render_mode, **world_kwargs)
         self.params = self._env.params
         self.render_mode = render_mode
@@ -56,12 +55,12 @@ class DroneConnectParallelEnv(ParallelEnv):
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._force = np.zeros((self.params.num_uavs, 2), dtype=np.float32)
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache
     def observation_space(self, agent: str) -> spaces.Space:
         self._check_agent(agent)
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache
     def action_space(self, agent: str) -> spaces.Space:
         self._check_agent(agent)
         return self._act_space
@@ -87,8 +86,13 @@ class DroneConnectParallelEnv(ParallelEnv):
             self._force[i] = f
         obs, reward, terminated, truncated, info = self._env.step(self._force)
         agents = self.agents
-        out = (self._split(obs), {a: reward for a in agents}, {a: terminated for a in agents},
-               {a: truncated for a in agents}, {a: dict(info) for a in agents})
+        out = (
+            self._split(obs),
+            {a: reward for a in agents},
+            {a: terminated for a in agents},
+            {a: truncated for a in agents},
+            {a: dict(info) for a in agents},
+        )
         if terminated or truncated:
             self.agents = []
         return out
@@ -113,5 +117,4 @@ class DroneConnectParallelEnv(ParallelEnv):
             raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
 
     def _split(self, obs: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-        return {a: {k: v[i] for k, v in obs.items()}
-                for a, i in ((a, self._index[a]) for a in self.possible_agents)}
+        return {a: {k: v[i] for k, v in obs.items()} for a, i in ((a, self._index[a]) for a in self.possible_agents)}

@@ -6,6 +6,7 @@ Both have a native vector entry point, so
 ``gymnasium.make_vec("DroneConnect-v0", num_envs=B, vectorization_mode="vector_entry_point")``
 builds a :class:`~uavlink.env.vector_env.DroneConnectVectorEnv`.
 """
+
 from __future__ import annotations
 
 ENV_IDS = ("DroneConnect-v0", "uavlink/DroneConnect-v0")

@@ -10,6 +10,7 @@ draws on the axes it is given), so the env's ``rgb_array`` render, the
 Only the object-oriented matplotlib API with the Agg canvas is used: no
 pyplot, no global figure state, no display needed.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -28,8 +29,18 @@ SNR_SPAN_DB = 25.0
 """The link colour scale runs from tau to tau + SNR_SPAN_DB."""
 
 _LINK_CMAP = "viridis"
-_UAV_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan",
-                "tab:gray", "tab:red", "tab:green")
+_UAV_COLOURS = (
+    "tab:blue",
+    "tab:orange",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+    "tab:gray",
+    "tab:red",
+    "tab:green",
+)
 
 
 def _np(x: Any) -> np.ndarray:
@@ -42,9 +53,20 @@ def uav_colour(i: int) -> str:
     return _UAV_COLOURS[i % len(_UAV_COLOURS)]
 
 
-def plot_snapshot(ax: Any, uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any, adjacency: Any,
-                  params: WorldParams, trails: Any = None, *, title: str | None = None,
-                  colorbar: bool = True, legend: bool = True) -> Any:
+def plot_snapshot(
+    ax: Any,
+    uav_xy: Any,
+    node_xy: Any,
+    covered: Any,
+    snr_db: Any,
+    adjacency: Any,
+    params: WorldParams,
+    trails: Any = None,
+    *,
+    title: str | None = None,
+    colorbar: bool = True,
+    legend: bool = True,
+) -> Any:
     """Draw one DroneConnect scene on ``ax``; returns the link ``LineCollection``.
 
     Args:
@@ -70,11 +92,30 @@ def plot_snapshot(ax: Any, uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any,
     ax.add_patch(Rectangle((0.0, 0.0), area, area, fill=False, edgecolor="black", linewidth=1.2, zorder=1))
     for i in range(m):
         c = uav_colour(i)
-        ax.add_patch(Circle(tuple(uav_xy[i]), params.coverage_radius_m, facecolor=c, alpha=0.15,
-                            edgecolor=c, linewidth=0.8, zorder=2))
+        ax.add_patch(
+            Circle(
+                tuple(uav_xy[i]),
+                params.coverage_radius_m,
+                facecolor=c,
+                alpha=0.15,
+                edgecolor=c,
+                linewidth=0.8,
+                zorder=2,
+            )
+        )
         if params.obs == "po":
-            ax.add_patch(Circle(tuple(uav_xy[i]), params.sensing_radius_m, fill=False, edgecolor=c,
-                                linestyle="--", linewidth=0.7, alpha=0.6, zorder=2))
+            ax.add_patch(
+                Circle(
+                    tuple(uav_xy[i]),
+                    params.sensing_radius_m,
+                    fill=False,
+                    edgecolor=c,
+                    linestyle="--",
+                    linewidth=0.7,
+                    alpha=0.6,
+                    zorder=2,
+                )
+            )
 
     if trails is not None:
         trails = _np(trails).reshape(-1, m, 2)
@@ -94,14 +135,29 @@ def plot_snapshot(ax: Any, uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any,
         cb.set_label("link SNR (dB)" + (" (UC: all pairs linked)" if params.comm == "uc" else ""))
 
     if covered.any():
-        ax.scatter(node_xy[covered, 0], node_xy[covered, 1], s=28, c="tab:green", marker="o",
-                   edgecolors="black", linewidths=0.5, zorder=5)
+        ax.scatter(
+            node_xy[covered, 0],
+            node_xy[covered, 1],
+            s=28,
+            c="tab:green",
+            marker="o",
+            edgecolors="black",
+            linewidths=0.5,
+            zorder=5,
+        )
     if (~covered).any():
-        ax.scatter(node_xy[~covered, 0], node_xy[~covered, 1], s=32, c="tab:red", marker="x",
-                   linewidths=1.5, zorder=5)
+        ax.scatter(node_xy[~covered, 0], node_xy[~covered, 1], s=32, c="tab:red", marker="x", linewidths=1.5, zorder=5)
     for i in range(m):
-        ax.scatter([uav_xy[i, 0]], [uav_xy[i, 1]], s=90, c=uav_colour(i), marker="^", edgecolors="black",
-                   linewidths=0.8, zorder=6)
+        ax.scatter(
+            [uav_xy[i, 0]],
+            [uav_xy[i, 1]],
+            s=90,
+            c=uav_colour(i),
+            marker="^",
+            edgecolors="black",
+            linewidths=0.8,
+            zorder=6,
+        )
         ax.annotate(str(i), tuple(uav_xy[i]), xytext=(5, 5), textcoords="offset points", fontsize=8, zorder=7)
 
     ax.set_xlim(-pad, area + pad)
@@ -119,26 +175,51 @@ def plot_snapshot(ax: Any, uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any,
 def _legend(ax: Any, params: WorldParams, *, with_trails: bool) -> None:
     """The legend below the axes: UAV, coverage disc, nodes, link (and sensing radius, trajectory)."""
     handles = [
-        Line2D([], [], marker="^", color="w", markerfacecolor="tab:blue", markeredgecolor="black",
-               markersize=9, label="UAV"),
-        Line2D([], [], marker="o", color="w", markerfacecolor="tab:blue", alpha=0.3, markersize=12,
-               label=f"coverage r_cov = {params.coverage_radius_m:g} m"),
-        Line2D([], [], marker="o", color="w", markerfacecolor="tab:green", markeredgecolor="black",
-               markersize=6, label="node, covered"),
+        Line2D(
+            [],
+            [],
+            marker="^",
+            color="w",
+            markerfacecolor="tab:blue",
+            markeredgecolor="black",
+            markersize=9,
+            label="UAV",
+        ),
+        Line2D(
+            [],
+            [],
+            marker="o",
+            color="w",
+            markerfacecolor="tab:blue",
+            alpha=0.3,
+            markersize=12,
+            label=f"coverage r_cov = {params.coverage_radius_m:g} m",
+        ),
+        Line2D(
+            [],
+            [],
+            marker="o",
+            color="w",
+            markerfacecolor="tab:green",
+            markeredgecolor="black",
+            markersize=6,
+            label="node, covered",
+        ),
         Line2D([], [], marker="x", color="tab:red", linestyle="", markersize=6, label="node, uncovered"),
         Line2D([], [], color=_link_colour(), linewidth=2, label=f"{params.comm.upper()} link"),
     ]
     if params.obs == "po":
-        handles.append(Line2D([], [], color="gray", linestyle="--",
-                              label=f"sensing r_s = {params.sensing_radius_m:g} m"))
+        handles.append(
+            Line2D([], [], color="gray", linestyle="--", label=f"sensing r_s = {params.sensing_radius_m:g} m")
+        )
     if with_trails:
         handles.append(Line2D([], [], color="gray", linewidth=1.0, label="trajectory"))
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=7,
-              frameon=False)
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=7, frameon=False)
 
 
 def _link_colour() -> Any:
     from matplotlib import colormaps
+
     return colormaps[_LINK_CMAP](0.6)
 
 
@@ -161,9 +242,20 @@ def _new_figure(size_px: tuple[int, int], dpi: int) -> Figure:
     return fig
 
 
-def save_snapshot_png(path: Any, uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any, adjacency: Any,
-                      params: WorldParams, trails: Any = None, *, title: str | None = None,
-                      size_px: tuple[int, int] = (800, 860), dpi: int = 100) -> None:
+def save_snapshot_png(
+    path: Any,
+    uav_xy: Any,
+    node_xy: Any,
+    covered: Any,
+    snr_db: Any,
+    adjacency: Any,
+    params: WorldParams,
+    trails: Any = None,
+    *,
+    title: str | None = None,
+    size_px: tuple[int, int] = (800, 860),
+    dpi: int = 100,
+) -> None:
     """Write a ``plot_snapshot`` figure to ``path`` as PNG."""
     fig = _new_figure(size_px, dpi)
     ax = fig.add_subplot(1, 1, 1)
@@ -194,9 +286,19 @@ def _frame_layout(fig: Figure, size_px: tuple[int, int]) -> tuple[Any, Any, Any]
     return ax, cax, title
 
 
-def render_rgb_array(uav_xy: Any, node_xy: Any, covered: Any, snr_db: Any, adjacency: Any,
-                     params: WorldParams, trails: Any = None, *, title: str | None = None,
-                     size_px: tuple[int, int] = (480, 520), dpi: int = 80) -> np.ndarray:
+def render_rgb_array(
+    uav_xy: Any,
+    node_xy: Any,
+    covered: Any,
+    snr_db: Any,
+    adjacency: Any,
+    params: WorldParams,
+    trails: Any = None,
+    *,
+    title: str | None = None,
+    size_px: tuple[int, int] = (480, 520),
+    dpi: int = 80,
+) -> np.ndarray:
     """``plot_snapshot`` rendered to a uint8 [H, W, 3] image (H = size_px[1], W = size_px[0]).
 
     The figure, its axes and the SNR colorbar are cached per (size, dpi, params);

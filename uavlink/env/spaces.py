@@ -5,6 +5,7 @@ The observation features are the ones ``uavlink.world.observation`` encodes
 widened by a relative margin of ``BOUND_MARGIN`` so that float32 rounding
 (for example a velocity clipped to exactly v_max) can never leave the box.
 """
+
 from __future__ import annotations
 
 import math
@@ -31,7 +32,7 @@ def node_bounds(p: WorldParams) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of x_il = [dx/r_s, dy/r_s, v_x/v_node_max, v_y/v_node_max, |d|/r_s]."""
     reach = p.area_m if p.obs == "fo" else min(p.area_m, p.sensing_radius_m)
     rel = reach / p.sensing_radius_m
-    dist = (p.area_m * math.sqrt(2.0) if p.obs == "fo" else min(p.area_m * math.sqrt(2.0), p.sensing_radius_m))
+    dist = p.area_m * math.sqrt(2.0) if p.obs == "fo" else min(p.area_m * math.sqrt(2.0), p.sensing_radius_m)
     dist /= p.sensing_radius_m
     high = np.array([rel, rel, 1.0, 1.0, dist], dtype=np.float64)
     low = np.array([-rel, -rel, -1.0, -1.0, 0.0], dtype=np.float64)
@@ -54,18 +55,21 @@ def observation_space(p: WorldParams) -> spaces.Dict:
     s = self_bounds()
     lo, hi = node_bounds(p)
     ulo, uhi = uav_bounds(p)
-    return spaces.Dict({
-        "self": spaces.Box(np.broadcast_to(-s, (m, SELF_DIM)), np.broadcast_to(s, (m, SELF_DIM)),
-                           dtype=np.float32),
-        "nodes": spaces.Box(np.broadcast_to(lo, (m, n, NODE_DIM)), np.broadcast_to(hi, (m, n, NODE_DIM)),
-                            dtype=np.float32),
-        "node_mask": spaces.MultiBinary([m, n]),
-        "uavs": spaces.Box(np.broadcast_to(ulo, (m, m, UAV_DIM)), np.broadcast_to(uhi, (m, m, UAV_DIM)),
-                           dtype=np.float32),
-        "uav_mask": spaces.MultiBinary([m, m]),
-        "comm_mask": spaces.MultiBinary([m, m]),
-        "pos": _pos_box((m,), p),
-    })
+    return spaces.Dict(
+        {
+            "self": spaces.Box(np.broadcast_to(-s, (m, SELF_DIM)), np.broadcast_to(s, (m, SELF_DIM)), dtype=np.float32),
+            "nodes": spaces.Box(
+                np.broadcast_to(lo, (m, n, NODE_DIM)), np.broadcast_to(hi, (m, n, NODE_DIM)), dtype=np.float32
+            ),
+            "node_mask": spaces.MultiBinary([m, n]),
+            "uavs": spaces.Box(
+                np.broadcast_to(ulo, (m, m, UAV_DIM)), np.broadcast_to(uhi, (m, m, UAV_DIM)), dtype=np.float32
+            ),
+            "uav_mask": spaces.MultiBinary([m, m]),
+            "comm_mask": spaces.MultiBinary([m, m]),
+            "pos": _pos_box((m,), p),
+        }
+    )
 
 
 def agent_observation_space(p: WorldParams) -> spaces.Dict:
@@ -74,16 +78,21 @@ def agent_observation_space(p: WorldParams) -> spaces.Dict:
     s = self_bounds()
     lo, hi = node_bounds(p)
     ulo, uhi = uav_bounds(p)
-    return spaces.Dict({
-        "self": spaces.Box(-s, s, dtype=np.float32),
-        "nodes": spaces.Box(np.broadcast_to(lo, (n, NODE_DIM)), np.broadcast_to(hi, (n, NODE_DIM)),
-                            dtype=np.float32),
-        "node_mask": spaces.MultiBinary(n),
-        "uavs": spaces.Box(np.broadcast_to(ulo, (m, UAV_DIM)), np.broadcast_to(uhi, (m, UAV_DIM)), dtype=np.float32),
-        "uav_mask": spaces.MultiBinary(m),
-        "comm_mask": spaces.MultiBinary(m),
-        "pos": _pos_box((), p),
-    })
+    return spaces.Dict(
+        {
+            "self": spaces.Box(-s, s, dtype=np.float32),
+            "nodes": spaces.Box(
+                np.broadcast_to(lo, (n, NODE_DIM)), np.broadcast_to(hi, (n, NODE_DIM)), dtype=np.float32
+            ),
+            "node_mask": spaces.MultiBinary(n),
+            "uavs": spaces.Box(
+                np.broadcast_to(ulo, (m, UAV_DIM)), np.broadcast_to(uhi, (m, UAV_DIM)), dtype=np.float32
+            ),
+            "uav_mask": spaces.MultiBinary(m),
+            "comm_mask": spaces.MultiBinary(m),
+            "pos": _pos_box((), p),
+        }
+    )
 
 
 def action_space(p: WorldParams) -> spaces.Box:

@@ -1,7 +1,9 @@
 """The native batched DroneConnect env: B worlds stepped as one torch computation."""
+
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -9,10 +11,10 @@ import torch
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from uavlink.world import WorldParams, comm_graph, coverage_stats, global_state, initial_state, observe
-from uavlink.world import rng, step as world_step
-from uavlink.world.core import WorldState
+from uavlink.world import WorldParams, comm_graph, coverage_stats, global_state, initial_state, observe, rng
 from uavlink.world import metrics as world_metrics
+from uavlink.world import step as world_step
+from uavlink.world.core import WorldState
 
 from . import spaces as dc_spaces
 from .gym_env import params_from_kwargs
@@ -87,8 +89,14 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int, params: WorldParams | None = None, device: Any = "cpu",
-                 difference_rewards: bool = False, **world_kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        params: WorldParams | None = None,
+        device: Any = "cpu",
+        difference_rewards: bool = False,
+        **world_kwargs: Any,
+    ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.params = params_from_kwargs(params, **world_kwargs)
@@ -161,8 +169,9 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"actions must have shape {(self.num_envs, self._m, 2)}, got {tuple(force.shape)}")
         if not bool(torch.isfinite(force).all()):
             bad = torch.nonzero(~torch.isfinite(force).all(dim=-1))[0].tolist()
-            raise ValueError(f"non-finite action for env {bad[0]}, agent {bad[1]} (uav_{bad[1]}): "
-                             f"{force[bad[0], bad[1]].tolist()}")
+            raise ValueError(
+                f"non-finite action for env {bad[0]}, agent {bad[1]} (uav_{bad[1]}): {force[bad[0], bad[1]].tolist()}"
+            )
         p = self.params
         state, stats, geometry = world_step(self._state, force, p)
         obs = self._obs(observe(state, p, geometry))
@@ -170,8 +179,7 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
         done_host = self._steps_host >= p.episode_steps
         truncated = torch.as_tensor(done_host, device=self.device)
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        info: dict[str, Any] = {"coverage": stats.coverage, "overlap_rate": stats.overlap_rate,
-                                "_final": truncated}
+        info: dict[str, Any] = {"coverage": stats.coverage, "overlap_rate": stats.overlap_rate, "_final": truncated}
         if self._difference_rewards:
             info["difference_reward"] = world_metrics.difference_rewards(geometry.dist, p)
         if done_host.any():

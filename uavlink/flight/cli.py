@@ -1,5 +1,6 @@
 """Subcommands of the flight stack: ``uavlink launch``, ``uavlink missions``, ``uavlink replay``,
 ``uavlink merge``, ``uavlink bench flight`` and ``uavlink fuzz``."""
+
 from __future__ import annotations
 
 from typing import Any

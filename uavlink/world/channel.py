@@ -9,6 +9,7 @@ The link quantities are computed once per unordered pair ("pair space",
 a trailing axis of M(M-1)/2 pairs (i < j) in row-major order) and spread
 to the symmetric [..., M, M] matrices by one gather.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -90,13 +91,16 @@ def _cached_index(kind: str, m: int, like: Any) -> Any:
     out = _INDEX_CACHE.get(ck)
     if out is None:
         iu, ju, slot = _pairs(m)
-        if kind == "u32":   # (lo + GOLDEN, hi + GOLDEN) as uint32, for combine_u32
-            out = (np.array([rng.key_u32(i) for i in iu], dtype=np.uint32),
-                   np.array([rng.key_u32(j) for j in ju], dtype=np.uint32))
+        if kind == "u32":  # (lo + GOLDEN, hi + GOLDEN) as uint32, for combine_u32
+            out = (
+                np.array([rng.key_u32(i) for i in iu], dtype=np.uint32),
+                np.array([rng.key_u32(j) for j in ju], dtype=np.uint32),
+            )
         else:
             vals = {"iu": iu, "ju": ju, "slot": slot}[kind]
             if is_torch(like):
                 import torch
+
                 out = torch.as_tensor(vals, dtype=torch.int64, device=dev)
             else:
                 out = np.asarray(vals, dtype=np.int64)
@@ -109,8 +113,12 @@ def _np_float(dtype: Any) -> Any:
     if isinstance(dtype, np.dtype) or dtype in (np.float32, np.float64):
         return np.dtype(dtype)
     import torch
-    return {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64),
-            torch.float16: np.dtype(np.float16)}[dtype]
+
+    return {
+        torch.float32: np.dtype(np.float32),
+        torch.float64: np.dtype(np.float64),
+        torch.float16: np.dtype(np.float16),
+    }[dtype]
 
 
 def pair_shadowing_db_pairs(key: Any, step: Any, num_uavs: int, ch: ChannelParams, like: Any) -> Any:
@@ -132,9 +140,10 @@ def pair_shadowing_db_pairs(key: Any, step: Any, num_uavs: int, ch: ChannelParam
     prefix = rng.hash_keys_u32(key, STREAM_SHADOW, step)
     h = rng.combine_u32(prefix[..., None], lo_k)
     h = rng.combine_u32(h, hi_k)
-    u: Any = rng.normal_uniforms_u32(h, _np_float(like.dtype))   # numpy, or torch for a torch ``like``
+    u: Any = rng.normal_uniforms_u32(h, _np_float(like.dtype))  # numpy, or torch for a torch ``like``
     if is_torch(like):
         import torch
+
         u = torch.from_numpy(u)
     return ch.shadow_sigma_db * rng.box_muller(u[0], u[1])
 
@@ -165,6 +174,7 @@ def _take_last(x: Any, idx: Any) -> Any:
     """x[..., idx] (torch: index_select, several times faster than advanced indexing)."""
     if is_torch(x):
         import torch
+
         return torch.index_select(x, x.ndim - 1, idx)
     return x[..., idx]
 
@@ -187,7 +197,7 @@ def pairs_to_matrix(pairs: Any, diagonal: Any, num_uavs: int) -> Any:
         diag = pairs.new_full(lead + (1,), diagonal)
     else:
         diag = np.full(lead + (1,), diagonal, dtype=pairs.dtype)
-    flat = xp.concat([diag, pairs], -1)           # slot 0 is the diagonal
+    flat = xp.concat([diag, pairs], -1)  # slot 0 is the diagonal
     out = _take_last(flat, _cached_index("slot", num_uavs, pairs))
     return out.reshape(lead + (num_uavs, num_uavs))
 
@@ -212,6 +222,7 @@ def pair_shadowing_db(key: Any, step: Any, num_uavs: int, ch: ChannelParams, dty
     like: Any
     if is_torch(key):
         import torch
+
         like = torch.empty((0,), dtype=dtype if dtype is not None else torch.float64, device=key.device)
     else:
         like = np.empty((0,), dtype=dtype if dtype is not None else np.float64)
@@ -254,6 +265,7 @@ def complete_graph(like: Any, num_uavs: int) -> Any:
     m = num_uavs
     if is_torch(like):
         import torch
+
         eye = torch.eye(m, dtype=torch.bool, device=like.device)
         return (~eye).expand(lead + (m, m)).clone()
     return np.broadcast_to(~np.eye(m, dtype=bool), lead + (m, m)).copy()

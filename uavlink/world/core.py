@@ -7,6 +7,7 @@ gymnasium, vector and PettingZoo envs are thin adapters over this module,
 and the flight stack's world uses the same node mobility, channel and
 coverage functions.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -35,13 +36,13 @@ from .xp import backend, device, is_torch, namespace
 
 @dataclass(frozen=True)
 class WorldState:
-    uav_pos_m: Any      # [B, M, 2] env frame (x east, y north)
-    uav_vel_m_s: Any    # [B, M, 2]
-    node_pos_m: Any     # [B, N, 2]
-    node_wp_m: Any      # [B, N, 2] current waypoint
+    uav_pos_m: Any  # [B, M, 2] env frame (x east, y north)
+    uav_vel_m_s: Any  # [B, M, 2]
+    node_pos_m: Any  # [B, N, 2]
+    node_wp_m: Any  # [B, N, 2] current waypoint
     node_speed_m_s: Any  # [B, N] speed of the current leg
-    key: Any            # [B] int64 scenario key (see rng.scenario_key)
-    step: Any           # [B] int64 steps since reset
+    key: Any  # [B] int64 scenario key (see rng.scenario_key)
+    step: Any  # [B] int64 steps since reset
 
     def replace(self, **kw: Any) -> WorldState:
         return dataclasses.replace(self, **kw)
@@ -89,8 +90,9 @@ def _node_speed(u: Any, p: WorldParams) -> Any:
     return p.node_speed_min_m_s + (p.node_speed_max_m_s - p.node_speed_min_m_s) * u
 
 
-def step_nodes(node_pos_m: Any, node_wp_m: Any, node_speed_m_s: Any, key: Any, next_step: Any,
-               p: WorldParams) -> tuple[Any, Any, Any]:
+def step_nodes(
+    node_pos_m: Any, node_wp_m: Any, node_speed_m_s: Any, key: Any, next_step: Any, p: WorldParams
+) -> tuple[Any, Any, Any]:
     """Random-waypoint update of the nodes from ``next_step - 1`` to ``next_step``.
 
     A node that arrives takes the waypoint and speed drawn from keys
@@ -137,8 +139,9 @@ def _host(x: Any) -> np.ndarray:
     return x.numpy() if is_torch(x) else np.asarray(x)
 
 
-def _arrivals_device(pos: Any, arrived: Any, wp: Any, speed: Any, key: Any, next_step: Any,
-                     p: WorldParams) -> tuple[Any, Any, Any]:
+def _arrivals_device(
+    pos: Any, arrived: Any, wp: Any, speed: Any, key: Any, next_step: Any, p: WorldParams
+) -> tuple[Any, Any, Any]:
     """``step_nodes``' arrivals on an accelerator: the int64 hash in torch."""
     b_idx, n_idx = arrived.nonzero(as_tuple=True)
     if b_idx.shape[0] == 0:
@@ -253,8 +256,9 @@ def observe(state: WorldState, p: WorldParams, geometry: Any = None) -> Observat
         pair_off = pair_offset_xy(state.uav_pos_m)
         pair_dist = pair_distance_m(state.uav_pos_m, pair_off)
     uav_feat, uav_mask = encode_uavs(state.uav_pos_m, state.uav_vel_m_s, p, pair_off, pair_dist)
-    return Observation(self_feat, node_feat, node_mask, comm_mask(state, p, pair_dist), uav_feat, uav_mask,
-                       state.uav_pos_m)
+    return Observation(
+        self_feat, node_feat, node_mask, comm_mask(state, p, pair_dist), uav_feat, uav_mask, state.uav_pos_m
+    )
 
 
 def global_state(state: WorldState, p: WorldParams) -> tuple[Any, Any]:

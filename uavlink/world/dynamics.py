@@ -8,6 +8,7 @@ Vectors have a trailing axis of 2 (x east, y north). Norms are taken as
 sqrt(x*x + y*y) on the two components (the same bits as a sum over the
 axis, and much cheaper than a reduction over a size-2 axis in torch).
 """
+
 from __future__ import annotations
 
 from typing import Any

@@ -4,6 +4,7 @@ Env: x east, y north, origin at the south-west corner of the area, UAVs at
 an altitude above ground. NED: origin at the centre of the area,
 north = y - area/2, east = x - area/2, down = -altitude.
 """
+
 from __future__ import annotations
 
 from typing import Any

@@ -15,10 +15,12 @@ matmul precision "highest" (no TF32/bf16), and enough rows. ``enabled``
 says when; the callers keep the plain broadcast form for everything else
 (numpy, GPU, small batches).
 """
+
 from __future__ import annotations
 
 import threading
-from typing import Any, Callable, Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from .xp import exact_cpu_matmul, is_cpu_torch
 
@@ -29,16 +31,21 @@ _CACHE: dict[tuple, Any] = {}
 
 
 def enabled(x: Any, elements: int) -> bool:
-    return (is_cpu_torch(x) and elements >= MIN_ELEMENTS and x.dtype.is_floating_point
-            and exact_cpu_matmul())
+    return is_cpu_torch(x) and elements >= MIN_ELEMENTS and x.dtype.is_floating_point and exact_cpu_matmul()
 
 
-def _matrix(name: str, shape: tuple[int, int], entries: Callable[[], Iterable[tuple[int, int, float]]],
-            like: Any, key: tuple = ()) -> Any:
+def _matrix(
+    name: str,
+    shape: tuple[int, int],
+    entries: Callable[[], Iterable[tuple[int, int, float]]],
+    like: Any,
+    key: tuple = (),
+) -> Any:
     ck = (name, shape, key, like.dtype, str(like.device))
     w = _CACHE.get(ck)
     if w is None:
         import torch
+
         w = torch.zeros(shape, dtype=like.dtype, device=like.device)
         for r, c, v in entries():
             w[r, c] = v
@@ -57,6 +64,7 @@ def scratch(name: str, shape: tuple[int, ...], like: Any) -> Any:
     faults) every step; results handed to the user are always fresh.
     """
     import torch
+
     if not REUSE_SCRATCH:
         return torch.empty(shape, dtype=like.dtype, device=like.device)
     pool = getattr(_SCRATCH, "pool", None)
@@ -71,12 +79,13 @@ def scratch(name: str, shape: tuple[int, ...], like: Any) -> Any:
     return buf
 
 
-RESULT_POOL = 3   # result buffers kept per name and shape (0: always allocate)
+RESULT_POOL = 3  # result buffers kept per name and shape (0: always allocate)
 
 
 def _use_count(t: Any) -> int:
     """How many tensors share ``t``'s storage (torch's own count; a large number where torch lacks it)."""
     import torch
+
     count = getattr(torch._C, "_storage_Use_Count", None)
     return count(t.untyped_storage()._cdata) if count is not None else 1 << 30
 
@@ -92,13 +101,14 @@ def result(name: str, shape: tuple[int, ...], like: Any) -> Any:
     every step.
     """
     import torch
+
     if RESULT_POOL <= 0:
         return torch.empty(shape, dtype=like.dtype, device=like.device)
     pools = getattr(_SCRATCH, "results", None)
     if pools is None:
         pools = _SCRATCH.results = {}
     ck = (name, shape, like.dtype, str(like.device))
-    if ck not in pools and len(pools) >= 16:   # many shapes (tests, changing batch sizes): start afresh
+    if ck not in pools and len(pools) >= 16:  # many shapes (tests, changing batch sizes): start afresh
         pools.clear()
     pool = pools.setdefault(ck, [])
     for buf in pool:
@@ -115,6 +125,7 @@ def result(name: str, shape: tuple[int, ...], like: Any) -> Any:
 
 def _mm(x: Any, w: Any, out: Any = None) -> Any:
     import torch
+
     if out is None:
         return torch.mm(x, w)
     return torch.mm(x, w, out=out)
@@ -139,12 +150,21 @@ def outer_xy(uav_pos_m: Any, node_pos_m: Any, out: Any) -> None:
     """Write u_l - p_i into ``out`` [2, B, M, N]: out[0] the x, out[1] the y components."""
     m, n = uav_pos_m.shape[-2], node_pos_m.shape[-2]
     import torch
-    x = torch.cat([uav_pos_m.reshape(-1, 2 * m), node_pos_m.reshape(-1, 2 * n)], -1)   # [B, 2(M+N)]
+
+    x = torch.cat([uav_pos_m.reshape(-1, 2 * m), node_pos_m.reshape(-1, 2 * n)], -1)  # [B, 2(M+N)]
     for a in (0, 1):
-        w = _matrix("outer", (2 * (m + n), m * n),
-                    lambda a=a: [e for i in range(m) for l in range(n)
-                                 for e in ((2 * i + a, i * n + l, -1.0), (2 * (m + l) + a, i * n + l, 1.0))],
-                    uav_pos_m, key=(a,))
+        w = _matrix(
+            "outer",
+            (2 * (m + n), m * n),
+            lambda a=a: [
+                e
+                for i in range(m)
+                for l in range(n)
+                for e in ((2 * i + a, i * n + l, -1.0), (2 * (m + l) + a, i * n + l, 1.0))
+            ],
+            uav_pos_m,
+            key=(a,),
+        )
         _mm(x, w, out=out[a].view(-1, m * n))
 
 
@@ -154,8 +174,13 @@ def tile_xy(v: Any, num_uavs: int, out: Any) -> None:
     m = num_uavs
     vv = v.reshape(-1, 2 * n)
     for a in (0, 1):
-        w = _matrix("tile", (2 * n, m * n), lambda a=a: [(2 * l + a, i * n + l, 1.0) for i in range(m)
-                                                         for l in range(n)], v, key=(a, m))
+        w = _matrix(
+            "tile",
+            (2 * n, m * n),
+            lambda a=a: [(2 * l + a, i * n + l, 1.0) for i in range(m) for l in range(n)],
+            v,
+            key=(a, m),
+        )
         _mm(vv, w, out=out[a].view(-1, m * n))
 
 
@@ -173,9 +198,15 @@ def pair_diff_xy(pos_m: Any, iu: list[int], ju: list[int]) -> tuple[Any, Any]:
     flat = pos_m.reshape(-1, 2 * m)
     res = []
     for a in (0, 1):
-        w = _matrix("pairs", (2 * m, p), lambda a=a: [e for q, (i, j) in enumerate(zip(iu, ju))
-                                                     for e in ((2 * i + a, q, 1.0), (2 * j + a, q, -1.0))],
-                    pos_m, key=(a, m))
+        w = _matrix(
+            "pairs",
+            (2 * m, p),
+            lambda a=a: [
+                e for q, (i, j) in enumerate(zip(iu, ju)) for e in ((2 * i + a, q, 1.0), (2 * j + a, q, -1.0))
+            ],
+            pos_m,
+            key=(a, m),
+        )
         res.append(_mm(flat, w).reshape(tuple(pos_m.shape[:-2]) + (p,)))
     return res[0], res[1]
 
@@ -217,11 +248,15 @@ def interleave(planes: Any, scale: tuple[float, ...], name: str | None = None) -
 
     With ``name`` the result lives in a ``result`` buffer of that name."""
     import torch
+
     c = planes.shape[0]
     shape = tuple(planes.shape[1:])
     w = _matrix("scale", (c, 1), lambda: [(i, 0, s) for i, s in enumerate(scale)], planes, key=tuple(scale))
-    out = torch.empty(shape + (c,), dtype=planes.dtype, device=planes.device) if name is None \
+    out = (
+        torch.empty(shape + (c,), dtype=planes.dtype, device=planes.device)
+        if name is None
         else result(name, shape + (c,), planes)
+    )
     torch.mul(planes, w.view((c,) + (1,) * len(shape)), out=out.movedim(-1, 0))
     return out
 
@@ -230,9 +265,11 @@ def interleave_pair(a: Any, b: Any) -> Any:
     """[B, M, 2] and [B, M, 2] -> [B, M, 4] = cat([a, b], -1), as two gathers."""
     m = a.shape[-2]
     import torch
+
     wa = _matrix("cat_a", (2 * m, 4 * m), lambda: [(2 * i + k, 4 * i + k, 1.0) for i in range(m) for k in (0, 1)], a)
-    wb = _matrix("cat_b", (2 * m, 4 * m), lambda: [(2 * i + k, 4 * i + 2 + k, 1.0) for i in range(m) for k in (0, 1)],
-                 a)
+    wb = _matrix(
+        "cat_b", (2 * m, 4 * m), lambda: [(2 * i + k, 4 * i + 2 + k, 1.0) for i in range(m) for k in (0, 1)], a
+    )
     out = torch.mm(a.reshape(-1, 2 * m), wa)
     out.addmm_(b.reshape(-1, 2 * m), wb)
     return out.reshape(tuple(a.shape[:-1]) + (4,))

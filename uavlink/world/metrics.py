@@ -1,4 +1,5 @@
 """Coverage, nearest-UAV distance, the reward (paper eq. 1_reward) and the overlap rate."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -153,10 +154,10 @@ def difference_rewards(dist_m: Any, p: WorldParams) -> Any:
     xp = backend(dist_m)
     rc = p.coverage_radius_m
     srt = np.sort(dist_m, axis=-2) if xp is np else xp.sort(dist_m, dim=-2).values
-    nearest, second = srt[..., 0, :], srt[..., 1, :]                      # [..., N]
-    within = le_float(dist_m, rc)                                         # [..., M, N] 0/1
-    alone = le_float(count_over_uavs(within), 1.0)                        # [..., N] at most one UAV covers j
-    is_nearest = astype(dist_m == nearest[..., None, :], dist_m.dtype)    # [..., M, N]
+    nearest, second = srt[..., 0, :], srt[..., 1, :]  # [..., N]
+    within = le_float(dist_m, rc)  # [..., M, N] 0/1
+    alone = le_float(count_over_uavs(within), 1.0)  # [..., N] at most one UAV covers j
+    is_nearest = astype(dist_m == nearest[..., None, :], dist_m.dtype)  # [..., M, N]
     cov = mean_last(within * alone[..., None, :])
     gap = mean_last(is_nearest * (second - nearest)[..., None, :])
     return p.lambda_cov * cov + p.lambda_dist * gap / rc

@@ -11,6 +11,7 @@ Per UAV i:
   position       the UAV's own position in env metres (what it puts in its messages, design.md#observation-and-messages)
 Masked node and UAV slots are zeroed, so padding never leaks information.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ NODE_DIM = 5
 UAV_DIM = 5
 GLOBAL_UAV_DIM = 4
 GLOBAL_NODE_DIM = 4
+
 
 @dataclass(frozen=True)
 class Observation:
@@ -49,9 +51,15 @@ class Observation:
 
     def as_dict(self) -> dict[str, Any]:
         """The env's observation dict (the keys every env adapter and the actor's batched path use)."""
-        return {"self": self.self_feat, "nodes": self.node_feat, "node_mask": self.node_mask,
-                "uavs": self.uav_feat, "uav_mask": self.uav_mask, "comm_mask": self.comm_mask,
-                "pos": self.pos_m}
+        return {
+            "self": self.self_feat,
+            "nodes": self.node_feat,
+            "node_mask": self.node_mask,
+            "uavs": self.uav_feat,
+            "uav_mask": self.uav_mask,
+            "comm_mask": self.comm_mask,
+            "pos": self.pos_m,
+        }
 
 
 def encode_self(uav_pos_m: Any, uav_vel_m_s: Any, p: WorldParams) -> Any:
@@ -74,8 +82,9 @@ def sensing_mask(dist_m: Any, p: WorldParams) -> Any:
     return dist_m <= p.sensing_radius_m
 
 
-def encode_nodes(uav_pos_m: Any, node_pos_m: Any, node_vel_m_s: Any, p: WorldParams,
-                 offset_m: Any = None, dist_m: Any = None) -> tuple[Any, Any]:
+def encode_nodes(
+    uav_pos_m: Any, node_pos_m: Any, node_vel_m_s: Any, p: WorldParams, offset_m: Any = None, dist_m: Any = None
+) -> tuple[Any, Any]:
     """Node features [..., M, N, 5] and sensing mask [..., M, N] for every (UAV, node) pair.
 
     ``offset_m`` (u_l - p_i) and ``dist_m`` may be passed in when the caller
@@ -118,11 +127,12 @@ def encode_nodes_xy(dx: Any, dy: Any, dist_m: Any, node_vel_m_s: Any, p: WorldPa
         # (a strided view): x * (mask / r) is x / r or a signed zero, one rounding,
         # so the values equal the per-feature products (x / r) * mask.
         import torch
+
         out = gather.result("node_feat", shape + (5,), dx)
-        chan = out.movedim(-1, 0)                                       # [5, B, M, N] view
+        chan = out.movedim(-1, 0)  # [5, B, M, N] view
         vel = gather.scratch("node_vel_tiled", (2,) + shape, dx)
         gather.tile_xy(node_vel_m_s, shape[-2], out=vel)
-        s_pos: Any = inv       # a tensor of per-pair scales under PO, the plain scale under FO
+        s_pos: Any = inv  # a tensor of per-pair scales under PO, the plain scale under FO
         s_vel: Any = inv_v
         if po:
             s_pos = torch.mul(mf, inv, out=gather.scratch("sense_inv", shape, dx))
@@ -133,8 +143,9 @@ def encode_nodes_xy(dx: Any, dy: Any, dist_m: Any, node_vel_m_s: Any, p: WorldPa
         torch.mul(dist_m, s_pos, out=chan[4])
         return out, mask
     node_vx, node_vy = node_vel_m_s[..., 0], node_vel_m_s[..., 1]
-    feat = xp.empty(shape + (5,), dtype=dx.dtype) if xp is np else \
-        xp.empty(shape + (5,), dtype=dx.dtype, device=dx.device)
+    feat = (
+        xp.empty(shape + (5,), dtype=dx.dtype) if xp is np else xp.empty(shape + (5,), dtype=dx.dtype, device=dx.device)
+    )
     if po:
         feat[..., 0] = (dx * inv) * mf
         feat[..., 1] = (dy * inv) * mf
@@ -150,8 +161,7 @@ def encode_nodes_xy(dx: Any, dy: Any, dist_m: Any, node_vel_m_s: Any, p: WorldPa
     return feat, mask
 
 
-def encode_uav_pairs(pos_m: Any, vel_m_s: Any, other_pos_m: Any, other_vel_m_s: Any,
-                     p: WorldParams) -> tuple[Any, Any]:
+def encode_uav_pairs(pos_m: Any, vel_m_s: Any, other_pos_m: Any, other_vel_m_s: Any, p: WorldParams) -> tuple[Any, Any]:
     """Raw (unmasked) UAV entity features of every (observer, other) pair and their distances.
 
     pos_m, vel_m_s [..., A, 2] of the observers; other_* [..., K, 2] -> ([..., A, K, 5], [..., A, K]).
@@ -160,7 +170,7 @@ def encode_uav_pairs(pos_m: Any, vel_m_s: Any, other_pos_m: Any, other_vel_m_s: 
     xp = backend(pos_m)
     dx, dy, dist = uav_node_geometry(pos_m, other_pos_m)
     inv = 1.0 / p.sensing_radius_m
-    inv_v = 1.0 / (2.0 * p.max_speed_m_s)   # relative speeds lie in [-2 v_max, 2 v_max]
+    inv_v = 1.0 / (2.0 * p.max_speed_m_s)  # relative speeds lie in [-2 v_max, 2 v_max]
     dvx = other_vel_m_s[..., None, :, 0] - vel_m_s[..., :, None, 0]
     dvy = other_vel_m_s[..., None, :, 1] - vel_m_s[..., :, None, 1]
     feat = xp.stack([dx * inv, dy * inv, dvx * inv_v, dvy * inv_v, dist * inv], -1)
@@ -175,8 +185,9 @@ def uav_sensing_mask(dist_m: Any, p: WorldParams) -> Any:
     return sensing_mask(dist_m, p) & ~eye
 
 
-def encode_uavs(uav_pos_m: Any, uav_vel_m_s: Any, p: WorldParams, pair_offset_xy: Any = None,
-                pair_dist_m: Any = None) -> tuple[Any, Any]:
+def encode_uavs(
+    uav_pos_m: Any, uav_vel_m_s: Any, p: WorldParams, pair_offset_xy: Any = None, pair_dist_m: Any = None
+) -> tuple[Any, Any]:
     """The team's UAV entity features [..., M, M, 5] (zero where not sensed) and mask [..., M, M].
 
     ``pair_offset_xy`` and ``pair_dist_m`` are ``channel.pair_offset_xy`` /
@@ -204,6 +215,7 @@ def _encode_uavs_pairs(pos_m: Any, vel_m_s: Any, p: WorldParams, offset_xy: Any,
     ``encode_nodes_xy``. The values equal the plain encoding's.
     """
     import torch
+
     b, m = pos_m.shape[0], pos_m.shape[-2]
     npair = m * (m - 1) // 2
     if offset_xy is None:
@@ -211,7 +223,7 @@ def _encode_uavs_pairs(pos_m: Any, vel_m_s: Any, p: WorldParams, offset_xy: Any,
     if dist_m is None:
         dist_m = pair_distance_m(pos_m, offset_xy)
     dvx, dvy = pair_offset_xy(vel_m_s)
-    pp = gather.scratch("uav_pair_planes", (6, b, npair), pos_m)   # dx, dy, dvx, dvy, dist, sensed
+    pp = gather.scratch("uav_pair_planes", (6, b, npair), pos_m)  # dx, dy, dvx, dvy, dist, sensed
     if p.obs == "po":
         mf = le_float(dist_m, p.sensing_radius_m, out=pp[5])
         for c, v in enumerate((offset_xy[0], offset_xy[1], dvx, dvy, dist_m)):
@@ -228,8 +240,9 @@ def _encode_uavs_pairs(pos_m: Any, vel_m_s: Any, p: WorldParams, offset_xy: Any,
     return gather.interleave(planes[0:5], (inv, inv, inv_v, inv_v, inv), name="uav_feat"), float_to_bool(planes[5])
 
 
-def encode_global(uav_pos_m: Any, uav_vel_m_s: Any, node_pos_m: Any, node_vel_m_s: Any,
-                  p: WorldParams) -> tuple[Any, Any]:
+def encode_global(
+    uav_pos_m: Any, uav_vel_m_s: Any, node_pos_m: Any, node_vel_m_s: Any, p: WorldParams
+) -> tuple[Any, Any]:
     """The centralized critic's state s = {S_i} U {u_j}: ([..., M, 4], [..., N, 4])."""
     xp = backend(uav_pos_m)
     half = 0.5 * p.area_m

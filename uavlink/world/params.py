@@ -5,6 +5,7 @@ here with its design default, so the env, the trainer and the flight stack read 
 drift.
 A bad value raises ``ValueError`` naming the field, at construction time.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -121,15 +122,25 @@ class WorldParams:
             raise ValueError(f"WorldParams.comm must be one of {COMM_MODES}, got {self.comm!r}")
         if self.obs not in OBS_MODES:
             raise ValueError(f"WorldParams.obs must be one of {OBS_MODES}, got {self.obs!r}")
-        _positive(self, "area_m", "dt_s", "uav_mass_kg", "max_force_n", "max_speed_m_s",
-                  "node_speed_max_m_s", "coverage_radius_m", "sensing_radius_m")
+        _positive(
+            self,
+            "area_m",
+            "dt_s",
+            "uav_mass_kg",
+            "max_force_n",
+            "max_speed_m_s",
+            "node_speed_max_m_s",
+            "coverage_radius_m",
+            "sensing_radius_m",
+        )
         _finite(self, "altitude_m", "lambda_cov", "lambda_dist", "node_speed_min_m_s")
         if self.altitude_m < 0:
             raise ValueError(f"WorldParams.altitude_m must be >= 0, got {self.altitude_m!r}")
         if not 0 < self.node_speed_min_m_s <= self.node_speed_max_m_s:
             raise ValueError(
                 "WorldParams.node_speed_min_m_s must be > 0 and <= node_speed_max_m_s, "
-                f"got {self.node_speed_min_m_s!r} and {self.node_speed_max_m_s!r}")
+                f"got {self.node_speed_min_m_s!r} and {self.node_speed_max_m_s!r}"
+            )
         if not isinstance(self.channel, ChannelParams):
             raise ValueError(f"WorldParams.channel must be a ChannelParams, got {type(self.channel).__name__}")
 

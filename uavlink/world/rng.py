@@ -14,6 +14,7 @@ arrays (``*_u32``), where 32-bit wrap-around replaces the masks: it gives
 the same bits, and the world uses it for numpy and CPU-torch arrays (torch
 has no uint32 shifts). The int64 one serves GPU tensors and python ints.
 """
+
 from __future__ import annotations
 
 import math

@@ -10,6 +10,7 @@ same. The few spellings that differ are the helpers below. The raw
 modules skip the compat wrappers, which cost more than the maths on the
 small arrays of a single env.
 """
+
 from __future__ import annotations
 
 import sys
@@ -113,6 +114,7 @@ def exact_cpu_matmul() -> bool:
 # slower than float arithmetic, so the hot paths compare into float 0/1
 # masks and reduce short axes by chains of binary operations. Every helper
 # returns the same values as the plain form it replaces.
+
 
 def le_float(x: Any, c: float, out: Any = None) -> Any:
     """(x <= c) as 0.0/1.0 in x's dtype (into ``out`` when given, torch only)."""

@@ -38,26 +38,37 @@ Exceptions::
     +-- CommandFailed     the vehicle refused a command (quotes the MAV_RESULT)
     +-- link.LinkError    transport problems (BadUrl, LinkLost)
 """
+
 from __future__ import annotations
 
 import asyncio
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
-from uavlink.flight.agent.link import MAV, LinkLost, MavLink
-from uavlink.flight.protocol.control import CONTROL_MAGIC, ControlError, ControlMessage, ControlReceiver, End, Eor, Kill, Tick
-from uavlink.flight.protocol.keys import AgentKeys
-from uavlink.flight.protocol.mesh import MeshError, MeshReceiver, mission_id_of
-from uavlink.flight.mission.model import Mission
 from uavlink.flight.agent.batching import ActorBatcher
 from uavlink.flight.agent.decision import Actor
+from uavlink.flight.agent.link import MAV, LinkLost, MavLink
 from uavlink.flight.agent.period import STREAM_RATES_HZ, PeriodLoop, ReceivedTick
+from uavlink.flight.mission.model import Mission
+from uavlink.flight.protocol.control import (
+    CONTROL_MAGIC,
+    ControlError,
+    ControlMessage,
+    ControlReceiver,
+    End,
+    Eor,
+    Kill,
+    Tick,
+)
+from uavlink.flight.protocol.keys import AgentKeys
+from uavlink.flight.protocol.mesh import MeshError, MeshReceiver, mission_id_of
 
 STARTUP_PHASES = ("connect", "configure", "arm", "takeoff", "stream", "offboard")
 
@@ -170,8 +181,14 @@ class Agent(PeriodLoop):
         finally:
             self._parked = None
 
-    async def _wait(self, pred: Callable[[], bool], timeout_s: float, what: str,
-                    measure: Callable[[], Any] = lambda: None, wall_guard_s: float = 60.0) -> None:
+    async def _wait(
+        self,
+        pred: Callable[[], bool],
+        timeout_s: float,
+        what: str,
+        measure: Callable[[], Any] = lambda: None,
+        wall_guard_s: float = 60.0,
+    ) -> None:
         start = self.now_ms
         wall0 = time.monotonic()
         while not pred():
@@ -215,7 +232,7 @@ class Agent(PeriodLoop):
             n0 = acks.get(cmd, (None, 0))[1]
             self.link.command(cmd, *params, confirmation=attempt)
             try:
-                await self._wait(lambda: acks.get(cmd, (None, 0))[1] > n0, timeout_s, f"COMMAND_ACK of {what}")
+                await self._wait(lambda n0=n0: acks.get(cmd, (None, 0))[1] > n0, timeout_s, f"COMMAND_ACK of {what}")
             except AgentTimeout:
                 continue
             result = acks[cmd][0]
@@ -262,7 +279,7 @@ class Agent(PeriodLoop):
             self._resolve("eor", k)
         elif isinstance(msg, Kill):
             self.kill()
-        elif isinstance(msg, End):   # the host is shutting down: the flight is over
+        elif isinstance(msg, End):  # the host is shutting down: the flight is over
             self.finished = self.finished or self.phase in ("land", "landed")
             if self.phase == "land" and msg.armed is False:
                 # down and disarmed in the host's truth: the HEARTBEAT saying so (1 Hz) may not be in yet
@@ -313,13 +330,15 @@ class Agent(PeriodLoop):
         loop = asyncio.get_running_loop()
         await self.link.open()
         self.mesh_tr, _ = await loop.create_datagram_endpoint(
-            lambda: _MeshProto(self._on_mesh), local_addr=(self.cfg.bind_host, self.cfg.mesh_port))
+            lambda: _MeshProto(self._on_mesh), local_addr=(self.cfg.bind_host, self.cfg.mesh_port)
+        )
         ticks = asyncio.create_task(self._tick_loop())
         seq = asyncio.create_task(self._sequence())
         try:
             while not ticks.done():
-                done, _ = await asyncio.wait({ticks, seq} - {t for t in (seq,) if t.done()},
-                                             return_when=asyncio.FIRST_COMPLETED)
+                done, _ = await asyncio.wait(
+                    {ticks, seq} - {t for t in (seq,) if t.done()}, return_when=asyncio.FIRST_COMPLETED
+                )
                 if seq in done and seq.exception() is not None and not self.killed:
                     raise seq.exception()
             if ticks.exception() is not None and not self.killed:
@@ -332,12 +351,21 @@ class Agent(PeriodLoop):
             self.close()
 
     def _write_result(self) -> None:
-        res = {"uav": self.i, "finished": self.finished, "killed": self.killed, "interrupted": self.interrupted,
-               "error": self.error,
-               "setpoints_sent": self.setpoints_sent, "steps": self.steps_done, "overruns": self.overruns,
-               "mesh": self.rx.counters.as_dict(), "control": self.ctl.counters.as_dict(),
-               "latency_ms": _pcts(self.latency_ms), "jitter_ms": _pcts(self.jitter_ms),
-               "phase": self.phase}
+        res = {
+            "uav": self.i,
+            "finished": self.finished,
+            "killed": self.killed,
+            "interrupted": self.interrupted,
+            "error": self.error,
+            "setpoints_sent": self.setpoints_sent,
+            "steps": self.steps_done,
+            "overruns": self.overruns,
+            "mesh": self.rx.counters.as_dict(),
+            "control": self.ctl.counters.as_dict(),
+            "latency_ms": _pcts(self.latency_ms),
+            "jitter_ms": _pcts(self.jitter_ms),
+            "phase": self.phase,
+        }
         try:
             (self.cfg.out_dir / "logs" / f"agent-{self.i}.json").write_text(json.dumps(res))
         except OSError:
@@ -364,7 +392,7 @@ class Agent(PeriodLoop):
         # the second before this agent has seen the first boundary (a wall-clock race).
         hello_sp = False
         while tel.heartbeats == 0 or (self.cfg.lockstep and self._boundaries == 0):
-            if self.link.peer is not None:     # (lockstep: the sim starts once it has heard every client)
+            if self.link.peer is not None:  # (lockstep: the sim starts once it has heard every client)
                 self.link.heartbeat()
                 if not (self.cfg.lockstep and hello_sp):
                     self._setpoint(0.0, 0.0, 0.0)
@@ -378,15 +406,17 @@ class Agent(PeriodLoop):
             self._check_abort()
         self.phase = "configure"
         for msg_id, hz in STREAM_RATES_HZ:
-            await self._command("SET_MESSAGE_INTERVAL", MAV.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id,
-                                -1.0 if hz is None else 1e6 / hz)
+            await self._command(
+                "SET_MESSAGE_INTERVAL", MAV.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1.0 if hz is None else 1e6 / hz
+            )
         alt = self.p.altitude_m
         for _ in range(5):
             tel.params.pop("MIS_TAKEOFF_ALT", None)
             self.link.param_set("MIS_TAKEOFF_ALT", alt)
             try:
-                await self._wait(lambda: abs(tel.params.get("MIS_TAKEOFF_ALT", -1) - alt) < 1e-3, 0.5,
-                                 "PARAM_VALUE MIS_TAKEOFF_ALT")
+                await self._wait(
+                    lambda: abs(tel.params.get("MIS_TAKEOFF_ALT", -1) - alt) < 1e-3, 0.5, "PARAM_VALUE MIS_TAKEOFF_ALT"
+                )
                 break
             except AgentTimeout:
                 continue
@@ -398,10 +428,11 @@ class Agent(PeriodLoop):
         await self._wait(lambda: tel.armed, 2.0, "armed in HEARTBEAT", lambda: tel.armed)
         self.phase = "takeoff"
         nan = math.nan
-        self._took_off = True     # from now on a landing must be a LAND (the climb may have begun), not a disarm
+        self._took_off = True  # from now on a landing must be a LAND (the climb may have begun), not a disarm
         await self._command("takeoff", MAV.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
-        await self._wait(lambda: tel.altitude_m >= alt - 0.3, 120.0, f"altitude {alt} m",
-                         lambda: f"{tel.altitude_m:.2f} m")
+        await self._wait(
+            lambda: tel.altitude_m >= alt - 0.3, 120.0, f"altitude {alt} m", lambda: f"{tel.altitude_m:.2f} m"
+        )
         self.phase = "stream"
         self.offboard_hold = True
         t0 = self.now_ms
@@ -420,26 +451,34 @@ class Agent(PeriodLoop):
         # treat it as armed, disarm, and believe only a HEARTBEAT sent after the command.
         if tel.armed or self._arm_sent:
             try:
-                if not self._took_off:   # stopped before the takeoff: disarm on the ground
+                if not self._took_off:  # stopped before the takeoff: disarm on the ground
                     await self._command("disarm", MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0)
                 else:
-                    await self._command("land", MAV.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
-                                        math.nan)
+                    await self._command("land", MAV.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
             except AgentError as exc:
                 self.error = f"land: {exc}"
             n0 = tel.heartbeats
-            await self._wait(lambda: tel.heartbeats > n0 and not tel.armed, 120.0, "disarm after landing",
-                             lambda: f"{tel.altitude_m:.2f} m")
+            await self._wait(
+                lambda: tel.heartbeats > n0 and not tel.armed,
+                120.0,
+                "disarm after landing",
+                lambda: f"{tel.altitude_m:.2f} m",
+            )
         self.phase = "landed"
         self.finished = True
         self._ticks.put_nowait(None)
+
 
 def _pcts(xs: list[float]) -> dict[str, float]:
     if not xs:
         return {}
     a = np.asarray(xs)
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
-            "n": int(a.size)}
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "n": int(a.size),
+    }
 
 
 class _MeshProto(asyncio.DatagramProtocol):

@@ -11,6 +11,7 @@ No information crosses between agents: the actor is row-independent, and ``Actor
 row-independent bit for bit (see ``uavlink.flight.agent.decision.ROWS_MIN``), so a batched decision equals
 the decision the agent would make alone (``uavlink replay`` recomputes each one alone and compares).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -47,13 +48,13 @@ class ActorBatcher:
         self.cpu_s = 0.0
 
     # Futures, not coroutines: the request is queued when the method is called (in the running loop).
-    def encode(self, *rows: np.ndarray) -> "asyncio.Future[np.ndarray]":
+    def encode(self, *rows: np.ndarray) -> asyncio.Future[np.ndarray]:
         return self._submit(("encode",), rows)
 
-    def aggregate(self, k: int, *rows: np.ndarray) -> "asyncio.Future[np.ndarray]":
+    def aggregate(self, k: int, *rows: np.ndarray) -> asyncio.Future[np.ndarray]:
         return self._submit(("aggregate", int(k)), rows)
 
-    def head(self, *rows: np.ndarray) -> "asyncio.Future[np.ndarray]":
+    def head(self, *rows: np.ndarray) -> asyncio.Future[np.ndarray]:
         return self._submit(("head",), rows)
 
     def _run(self, key: tuple, args: list[np.ndarray]) -> np.ndarray:
@@ -87,7 +88,7 @@ class ActorBatcher:
                 if len(reqs) >= len(self._members):
                     self._due(key, full=True)
 
-    def _submit(self, key: tuple, rows: tuple[np.ndarray, ...]) -> "asyncio.Future[np.ndarray]":
+    def _submit(self, key: tuple, rows: tuple[np.ndarray, ...]) -> asyncio.Future[np.ndarray]:
         loop = asyncio.get_running_loop()
         fut: asyncio.Future = loop.create_future()
         if not self.enabled:
@@ -119,7 +120,7 @@ class ActorBatcher:
         asyncio.get_running_loop().call_soon(self._flush, key, reqs)
 
     def _flush(self, key: tuple, reqs: list) -> None:
-        reqs = [(r, f) for r, f in reqs if not f.done()]      # a cancelled waiter (a killed agent)
+        reqs = [(r, f) for r, f in reqs if not f.done()]  # a cancelled waiter (a killed agent)
         if not reqs:
             return
         try:
@@ -129,15 +130,22 @@ class ActorBatcher:
                 f.set_exception(exc)
             return
         for i, (_, f) in enumerate(reqs):
-            f.set_result(out[i:i + 1])
+            f.set_result(out[i : i + 1])
 
     def stats(self) -> dict[str, Any]:
         """Calls, agent rows, mean rows per call, the rows-per-call histogram and the CPU in actor calls."""
-        return {"enabled": self.enabled, "calls": self.calls, "rows": self.rows,
-                "mean_rows_per_call": self.rows / self.calls if self.calls else 0.0,
-                "rows_per_call": {str(k): v for k, v in sorted(self.sizes.items())},
-                "flushed_full": self.flushed_full, "flushed_window": self.flushed_window,
-                "window_s": self.window_s, "actor_cpu_s": self.cpu_s, "decisions": self.decisions,
-                # the whole process' CPU from the first mission step to the last decision (telemetry,
-                # ticks, mesh, traces and the actor): what one decision really costs, per decision
-                "mission_cpu_s": (self._cpu_last - self._cpu_first) if self._cpu_first is not None else 0.0}
+        return {
+            "enabled": self.enabled,
+            "calls": self.calls,
+            "rows": self.rows,
+            "mean_rows_per_call": self.rows / self.calls if self.calls else 0.0,
+            "rows_per_call": {str(k): v for k, v in sorted(self.sizes.items())},
+            "flushed_full": self.flushed_full,
+            "flushed_window": self.flushed_window,
+            "window_s": self.window_s,
+            "actor_cpu_s": self.cpu_s,
+            "decisions": self.decisions,
+            # the whole process' CPU from the first mission step to the last decision (telemetry,
+            # ticks, mesh, traces and the actor): what one decision really costs, per decision
+            "mission_cpu_s": (self._cpu_last - self._cpu_first) if self._cpu_first is not None else 0.0,
+        }

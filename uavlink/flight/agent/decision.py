@@ -17,15 +17,17 @@ A message's payload is float32: the sender's h (d values) followed, for an actor
 by the sender's own position (x, y in env metres, from its own telemetry; design.md#observation-and-messages). Actor files of the
 first version (no ``actor_api`` attribute) take the node-only encode and the position-free aggregate.
 """
+
 from __future__ import annotations
 
 import base64
 import functools
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -90,8 +92,15 @@ class Actor:
         """Run a few decisions on zeros with the mission's shapes (alone, and batched ``batch_sizes`` at a
         time): TorchScript profiles and optimises a method on its first calls (about 0.2 s here), which
         must not land in the first control period."""
-        inp = StepInputs(0, np.full(2, p.area_m / 2, np.float32), np.zeros(2, np.float32), p.altitude_m,
-                         np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32))
+        inp = StepInputs(
+            0,
+            np.full(2, p.area_m / 2, np.float32),
+            np.zeros(2, np.float32),
+            p.altitude_m,
+            np.zeros(0, np.int64),
+            np.zeros((0, 2), np.float32),
+            np.zeros((0, 2), np.float32),
+        )
         for a in sorted(set(batch_sizes)):
             for _ in range(calls):
                 decide_all(self, p, [inp] * a, np.zeros((a, a), bool), batched=a > 1)
@@ -110,8 +119,14 @@ class Actor:
             full = max(full, -(-ROWS_MIN // k))
         return full, max(ROWS_MIN - a - full, 0)
 
-    def encode(self, self_feat: np.ndarray, node_feat: np.ndarray, node_mask: np.ndarray, uav_feat: np.ndarray,
-               uav_mask: np.ndarray) -> np.ndarray:
+    def encode(
+        self,
+        self_feat: np.ndarray,
+        node_feat: np.ndarray,
+        node_mask: np.ndarray,
+        uav_feat: np.ndarray,
+        uav_mask: np.ndarray,
+    ) -> np.ndarray:
         """h0 [A, d] of A agents' observations ([A, ...] each, as :class:`AgentObservation` rows)."""
         a, n, k = self_feat.shape[0], node_feat.shape[1], uav_feat.shape[1]
         full, empty = self._pad_count(a, n, k)
@@ -132,26 +147,28 @@ class Actor:
                 out = self.m.encode(sf, nf, nm, t(rows(uav_feat)), t(rows(uav_mask, True)))
         return out.numpy()[:a].astype(np.float32)
 
-    def aggregate(self, k: int, h: np.ndarray, neigh_h: np.ndarray, neigh_mask: np.ndarray, pos: np.ndarray,
-                  neigh_pos: np.ndarray) -> np.ndarray:
+    def aggregate(
+        self, k: int, h: np.ndarray, neigh_h: np.ndarray, neigh_mask: np.ndarray, pos: np.ndarray, neigh_pos: np.ndarray
+    ) -> np.ndarray:
         """h_k [A, d] of A agents from their h_{k-1} [A, d] and received slots ([A, J, ...])."""
         a = h.shape[0]
         pad = max(ROWS_MIN - a, 0)
-        rows = lambda x: np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])  # noqa: E731
+        rows = lambda x: np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])
         t = self._t
         with self._torch.no_grad():
             if self.api == 1:
                 out = self.m.aggregate(k, t(rows(h)), t(rows(neigh_h)), t(rows(neigh_mask)))
             else:
-                out = self.m.aggregate(k, t(rows(h)), t(rows(neigh_h)), t(rows(neigh_mask)), t(rows(pos)),
-                                       t(rows(neigh_pos)))
+                out = self.m.aggregate(
+                    k, t(rows(h)), t(rows(neigh_h)), t(rows(neigh_mask)), t(rows(pos)), t(rows(neigh_pos))
+                )
         return out.numpy()[:a].astype(np.float32)
 
     def head(self, h0: np.ndarray, h: np.ndarray) -> np.ndarray:
         """Mean force [A, 2] in newtons."""
         a = h0.shape[0]
         pad = max(ROWS_MIN - a, 0)
-        rows = lambda x: np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])  # noqa: E731
+        rows = lambda x: np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])
         with self._torch.no_grad():
             return self.m.head(self._t(rows(h0)), self._t(rows(h))).numpy()[:a].astype(np.float32)
 
@@ -161,35 +178,46 @@ class StepInputs:
     """Everything one decision depends on, besides the neighbours' messages (all env frame, float32)."""
 
     step: int
-    pos_xy_m: np.ndarray        # [2] measured own position (x east, y north)
-    vel_xy_m_s: np.ndarray      # [2] measured own velocity
-    alt_m: float                # measured altitude above home
-    node_idx: np.ndarray        # [n] int, sensed nodes
-    node_pos_m: np.ndarray      # [n, 2]
-    node_vel_m_s: np.ndarray    # [n, 2]
-    uav_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))   # [u] int, sensed other UAVs
-    uav_pos_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))      # [u, 2]
-    uav_vel_m_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))    # [u, 2]
+    pos_xy_m: np.ndarray  # [2] measured own position (x east, y north)
+    vel_xy_m_s: np.ndarray  # [2] measured own velocity
+    alt_m: float  # measured altitude above home
+    node_idx: np.ndarray  # [n] int, sensed nodes
+    node_pos_m: np.ndarray  # [n, 2]
+    node_vel_m_s: np.ndarray  # [n, 2]
+    uav_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # [u] int, sensed other UAVs
+    uav_pos_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))  # [u, 2]
+    uav_vel_m_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))  # [u, 2]
 
     def to_json(self) -> dict[str, Any]:
-        pairs = lambda a: [[float(x), float(y)] for x, y in a]  # noqa: E731
-        return {"step": self.step, "pos_xy_m": [float(v) for v in self.pos_xy_m],
-                "vel_xy_m_s": [float(v) for v in self.vel_xy_m_s], "alt_m": float(self.alt_m),
-                "node_idx": [int(i) for i in self.node_idx],
-                "node_pos_m": pairs(self.node_pos_m), "node_vel_m_s": pairs(self.node_vel_m_s),
-                "uav_idx": [int(i) for i in self.uav_idx],
-                "uav_pos_m": pairs(self.uav_pos_m), "uav_vel_m_s": pairs(self.uav_vel_m_s)}
+        pairs = lambda a: [[float(x), float(y)] for x, y in a]
+        return {
+            "step": self.step,
+            "pos_xy_m": [float(v) for v in self.pos_xy_m],
+            "vel_xy_m_s": [float(v) for v in self.vel_xy_m_s],
+            "alt_m": float(self.alt_m),
+            "node_idx": [int(i) for i in self.node_idx],
+            "node_pos_m": pairs(self.node_pos_m),
+            "node_vel_m_s": pairs(self.node_vel_m_s),
+            "uav_idx": [int(i) for i in self.uav_idx],
+            "uav_pos_m": pairs(self.uav_pos_m),
+            "uav_vel_m_s": pairs(self.uav_vel_m_s),
+        }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "StepInputs":
+    def from_json(cls, d: dict[str, Any]) -> StepInputs:
         n, u = len(d["node_idx"]), len(d.get("uav_idx", []))
-        return cls(int(d["step"]), np.asarray(d["pos_xy_m"], np.float32), np.asarray(d["vel_xy_m_s"], np.float32),
-                   float(d["alt_m"]), np.asarray(d["node_idx"], np.int64),
-                   np.asarray(d["node_pos_m"], np.float32).reshape(n, 2),
-                   np.asarray(d["node_vel_m_s"], np.float32).reshape(n, 2),
-                   np.asarray(d.get("uav_idx", []), np.int64),
-                   np.asarray(d.get("uav_pos_m", []), np.float32).reshape(u, 2),
-                   np.asarray(d.get("uav_vel_m_s", []), np.float32).reshape(u, 2))
+        return cls(
+            int(d["step"]),
+            np.asarray(d["pos_xy_m"], np.float32),
+            np.asarray(d["vel_xy_m_s"], np.float32),
+            float(d["alt_m"]),
+            np.asarray(d["node_idx"], np.int64),
+            np.asarray(d["node_pos_m"], np.float32).reshape(n, 2),
+            np.asarray(d["node_vel_m_s"], np.float32).reshape(n, 2),
+            np.asarray(d.get("uav_idx", []), np.int64),
+            np.asarray(d.get("uav_pos_m", []), np.float32).reshape(u, 2),
+            np.asarray(d.get("uav_vel_m_s", []), np.float32).reshape(u, 2),
+        )
 
 
 @functools.lru_cache(maxsize=16)
@@ -201,19 +229,20 @@ def _fo(p: WorldParams) -> WorldParams:
 class AgentObservation:
     """One agent's encoded observation, shaped as one row of the env's (A = 1)."""
 
-    self_feat: np.ndarray   # [1, 4]
-    node_feat: np.ndarray   # [1, N, 5]
-    node_mask: np.ndarray   # [1, N] bool
-    uav_feat: np.ndarray    # [1, M, 5]
-    uav_mask: np.ndarray    # [1, M] bool
+    self_feat: np.ndarray  # [1, 4]
+    node_feat: np.ndarray  # [1, N, 5]
+    node_mask: np.ndarray  # [1, N] bool
+    uav_feat: np.ndarray  # [1, M, 5]
+    uav_mask: np.ndarray  # [1, M] bool
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The arguments of ``Actor.encode``, in order."""
         return self.self_feat, self.node_feat, self.node_mask, self.uav_feat, self.uav_mask
 
 
-def _slots(k: int, idx: np.ndarray, pos_m: np.ndarray, vel_m_s: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _slots(
+    k: int, idx: np.ndarray, pos_m: np.ndarray, vel_m_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The sensed entities (indices, positions, velocities) in their slots of K: ([1,K,2], [1,K,2], [1,1,K])."""
     pos = np.zeros((1, k, 2), np.float32)
     vel = np.zeros((1, k, 2), np.float32)
@@ -232,11 +261,11 @@ def observation(inp: StepInputs, p: WorldParams) -> AgentObservation:
     pos = inp.pos_xy_m.reshape(1, 1, 2).astype(np.float32)
     vel = inp.vel_xy_m_s.reshape(1, 1, 2).astype(np.float32)
     node_pos, node_vel, mask = _slots(p.num_nodes, inp.node_idx, inp.node_pos_m, inp.node_vel_m_s)
-    self_feat = encode_self(pos, vel, p)                                  # [1,1,4]
-    feat, _ = encode_nodes(pos, node_pos, node_vel, _fo(p))               # raw features, the world's mask below
+    self_feat = encode_self(pos, vel, p)  # [1,1,4]
+    feat, _ = encode_nodes(pos, node_pos, node_vel, _fo(p))  # raw features, the world's mask below
     feat = feat * mask[..., None].astype(np.float32)
     uav_pos, uav_vel, umask = _slots(p.num_uavs, inp.uav_idx, inp.uav_pos_m, inp.uav_vel_m_s)
-    ufeat, _ = encode_uav_pairs(pos, vel, uav_pos, uav_vel, p)            # [1,1,M,5]
+    ufeat, _ = encode_uav_pairs(pos, vel, uav_pos, uav_vel, p)  # [1,1,M,5]
     ufeat = ufeat * umask[..., None].astype(np.float32)
     return AgentObservation(self_feat[:, 0], feat[:, 0], mask[:, 0], ufeat[:, 0], umask[:, 0])
 
@@ -281,10 +310,10 @@ def altitude_hold_vd(alt_m: float, target_alt_m: float) -> float:
 
 @dataclass
 class Decision:
-    force_n: np.ndarray        # [2] clipped
-    v_sp_xy_m_s: np.ndarray    # [2] env frame
-    v_sp_ned_m_s: np.ndarray   # [3] float32, what is sent
-    h_sent: list               # per round, the embedding this agent sent (h_0 .. h_{K-1})
+    force_n: np.ndarray  # [2] clipped
+    v_sp_xy_m_s: np.ndarray  # [2] env frame
+    v_sp_ned_m_s: np.ndarray  # [3] float32, what is sent
+    h_sent: list  # per round, the embedding this agent sent (h_0 .. h_{K-1})
 
 
 class AgentDecision:
@@ -293,8 +322,15 @@ class AgentDecision:
     Each actor call can be made by the caller instead (``h0=``, ``h=``, ``force=``): the agent process
     batches the calls of its agents (:mod:`uavlink.flight.agent.batching`) and hands each its own row."""
 
-    def __init__(self, actor: Actor, p: WorldParams, index: int, inp: StepInputs,
-                 obs: AgentObservation | None = None, h0: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        actor: Actor,
+        p: WorldParams,
+        index: int,
+        inp: StepInputs,
+        obs: AgentObservation | None = None,
+        h0: np.ndarray | None = None,
+    ) -> None:
         self.actor, self.p, self.index, self.inp = actor, p, index, inp
         self.obs = o = observation(inp, p) if obs is None else obs
         self.digest = obs_digest(o)
@@ -316,8 +352,9 @@ class AgentDecision:
         """The arguments of this round's ``Actor.aggregate`` call."""
         return self.round, self.h, neigh_h, neigh_mask, self.pos, neigh_pos
 
-    def receive(self, neigh_h: np.ndarray, neigh_mask: np.ndarray, neigh_pos: np.ndarray,
-                h: np.ndarray | None = None) -> None:
+    def receive(
+        self, neigh_h: np.ndarray, neigh_mask: np.ndarray, neigh_pos: np.ndarray, h: np.ndarray | None = None
+    ) -> None:
         self.h = self.actor.aggregate(*self.aggregate_args(neigh_h, neigh_mask, neigh_pos)) if h is None else h
         self.round += 1
 
@@ -332,8 +369,9 @@ class AgentDecision:
         return Decision(f[0], v, ned, self.sent)
 
 
-def neighbour_slots(received: dict[int, np.ndarray], index: int, num_uavs: int, actor: Actor
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def neighbour_slots(
+    received: dict[int, np.ndarray], index: int, num_uavs: int, actor: Actor
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """{sender: payload} -> (h [1, J, d], mask [1, J], positions [1, J, 2]) with J = max(M - 1, 1), slots by
     sender index skipping ``index``. Positions stay 0 for an actor without ``message_pos``."""
     j = max(num_uavs - 1, 1)
@@ -347,13 +385,14 @@ def neighbour_slots(received: dict[int, np.ndarray], index: int, num_uavs: int, 
         slot = s if s < index else s - 1
         h[0, slot] = e[:d]
         if actor.message_pos:
-            pos[0, slot] = e[d:d + 2]
+            pos[0, slot] = e[d : d + 2]
         mask[0, slot] = True
     return h, mask, pos
 
 
-def decide_all(actor: Actor, p: WorldParams, inputs: Sequence[StepInputs], adjacency: np.ndarray,
-               batched: bool = False) -> tuple[list[Decision], list[AgentDecision]]:
+def decide_all(
+    actor: Actor, p: WorldParams, inputs: Sequence[StepInputs], adjacency: np.ndarray, batched: bool = False
+) -> tuple[list[Decision], list[AgentDecision]]:
     """All agents' decisions with in-memory messages along ``adjacency`` [M, M] (receiver j hears i iff adj[i, j]).
 
     The env reference rollout uses this; it calls the same per-agent code as a live agent. ``batched``
@@ -364,11 +403,12 @@ def decide_all(actor: Actor, p: WorldParams, inputs: Sequence[StepInputs], adjac
     else:
         obs = [observation(inp, p) for inp in inputs]
         h0 = actor.encode(*(np.concatenate(col) for col in zip(*(o.rows() for o in obs))))
-        ds = [AgentDecision(actor, p, i, inputs[i], obs=obs[i], h0=h0[i:i + 1]) for i in range(m)]
+        ds = [AgentDecision(actor, p, i, inputs[i], obs=obs[i], h0=h0[i : i + 1]) for i in range(m)]
     for _ in range(actor.num_rounds):
         msgs = [d.message().copy() for d in ds]
-        slots = [neighbour_slots({i: msgs[i] for i in range(m) if i != j and adjacency[i, j]}, j, m, actor)
-                 for j in range(m)]
+        slots = [
+            neighbour_slots({i: msgs[i] for i in range(m) if i != j and adjacency[i, j]}, j, m, actor) for j in range(m)
+        ]
         if not batched:
             for d, sl in zip(ds, slots):
                 d.receive(*sl)
@@ -376,8 +416,8 @@ def decide_all(actor: Actor, p: WorldParams, inputs: Sequence[StepInputs], adjac
         args = [d.aggregate_args(*sl) for d, sl in zip(ds, slots)]
         h = actor.aggregate(args[0][0], *(np.concatenate(col) for col in zip(*(a[1:] for a in args))))
         for j, (d, sl) in enumerate(zip(ds, slots)):
-            d.receive(*sl, h=h[j:j + 1])
+            d.receive(*sl, h=h[j : j + 1])
     if not batched:
         return [d.finish() for d in ds], ds
     force = actor.head(np.concatenate([d.h0 for d in ds]), np.concatenate([d.h for d in ds]))
-    return [d.finish(force=force[j:j + 1]) for j, d in enumerate(ds)], ds
+    return [d.finish(force=force[j : j + 1]) for j, d in enumerate(ds)], ds

@@ -12,14 +12,16 @@ Exceptions::
     +-- BadUrl           the URL cannot be used
     +-- LinkLost         no message from the vehicle for too long (wall guard)
 """
+
 from __future__ import annotations
 
 import asyncio
 import math
 import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -87,8 +89,8 @@ class Telemetry:
     armed: bool = False
     heartbeats: int = 0
     landed_state: int = 0
-    samples: list = field(default_factory=list)   # recent LOCAL_POSITION_NED samples
-    acks: dict = field(default_factory=dict)       # command -> (result, count)
+    samples: list = field(default_factory=list)  # recent LOCAL_POSITION_NED samples
+    acks: dict = field(default_factory=dict)  # command -> (result, count)
     params: dict = field(default_factory=dict)
     statustext: list = field(default_factory=list)
     time_ms: int = 0
@@ -168,8 +170,13 @@ class _Proto(asyncio.DatagramProtocol):
 class MavLink:
     """One MAVLink UDP link (its own socket) feeding a :class:`Telemetry` and a callback."""
 
-    def __init__(self, url: str, on_message: Callable[[Any], None] | None = None,
-                 sysid: int = AGENT_SYSID, compid: int = AGENT_COMPID) -> None:
+    def __init__(
+        self,
+        url: str,
+        on_message: Callable[[Any], None] | None = None,
+        sysid: int = AGENT_SYSID,
+        compid: int = AGENT_COMPID,
+    ) -> None:
         self.kind, self.host, self.port = parse_url(url)
         self.url = url
         self.telemetry = Telemetry()
@@ -186,7 +193,9 @@ class MavLink:
         proto = _Proto(self._on_data)
         try:
             if self.kind == "udpin":
-                self.transport, _ = await loop.create_datagram_endpoint(lambda: proto, local_addr=(self.host, self.port))
+                self.transport, _ = await loop.create_datagram_endpoint(
+                    lambda: proto, local_addr=(self.host, self.port)
+                )
             else:
                 self.transport, _ = await loop.create_datagram_endpoint(lambda: proto, remote_addr=self.peer)
         except OSError as exc:
@@ -223,8 +232,11 @@ class MavLink:
         return (t.sysid or 1, t.compid or 1)
 
     def heartbeat(self) -> None:
-        self.send(self.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
-                                            MAV.MAV_STATE_ACTIVE))
+        self.send(
+            self.mav.heartbeat_encode(
+                MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0, MAV.MAV_STATE_ACTIVE
+            )
+        )
 
     def command(self, command: int, *params: float, confirmation: int = 0) -> None:
         p = list(params) + [0.0] * (7 - len(params))
@@ -235,9 +247,25 @@ class MavLink:
 
     def velocity_setpoint(self, time_ms: int, vn: float, ve: float, vd: float, yaw_rad: float = 0.0) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, velocity + yaw (type_mask 0x9C7)."""
-        self.send(self.mav.set_position_target_local_ned_encode(
-            time_ms & 0xFFFFFFFF, *self.target, MAV.MAV_FRAME_LOCAL_NED, 0x9C7, 0.0, 0.0, 0.0,
-            float(vn), float(ve), float(vd), 0.0, 0.0, 0.0, float(yaw_rad), 0.0))
+        self.send(
+            self.mav.set_position_target_local_ned_encode(
+                time_ms & 0xFFFFFFFF,
+                *self.target,
+                MAV.MAV_FRAME_LOCAL_NED,
+                0x9C7,
+                0.0,
+                0.0,
+                0.0,
+                float(vn),
+                float(ve),
+                float(vd),
+                0.0,
+                0.0,
+                0.0,
+                float(yaw_rad),
+                0.0,
+            )
+        )
 
     def close(self) -> None:
         if self.transport is not None:

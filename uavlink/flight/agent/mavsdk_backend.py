@@ -16,22 +16,35 @@ What differs from the pymavlink backend:
   offboard.start after the setpoint stream, land), which translate MAVSDK's result codes into
   :class:`agent.CommandFailed`.
 """
+
 from __future__ import annotations
 
 import asyncio
 import math
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from uavlink.flight.agent.agent import Agent, AgentConfig, AgentError, CommandFailed
-from uavlink.flight.protocol.control import ControlMessage, Tick
+from uavlink.flight.agent.decision import Actor
 from uavlink.flight.agent.link import LinkError, Sample, Telemetry, parse_url
 from uavlink.flight.mission.model import Mission
-from uavlink.flight.agent.decision import Actor
+from uavlink.flight.protocol.control import ControlMessage, Tick
 
-FLIGHT_MODES = {"READY": "AUTO.READY", "TAKEOFF": "AUTO.TAKEOFF", "HOLD": "AUTO.LOITER", "MISSION": "AUTO.MISSION",
-                "RETURN_TO_LAUNCH": "AUTO.RTL", "LAND": "AUTO.LAND", "OFFBOARD": "OFFBOARD", "MANUAL": "MANUAL",
-                "ALTCTL": "ALTCTL", "POSCTL": "POSCTL", "ACRO": "ACRO", "STABILIZED": "STABILIZED"}
+FLIGHT_MODES = {
+    "READY": "AUTO.READY",
+    "TAKEOFF": "AUTO.TAKEOFF",
+    "HOLD": "AUTO.LOITER",
+    "MISSION": "AUTO.MISSION",
+    "RETURN_TO_LAUNCH": "AUTO.RTL",
+    "LAND": "AUTO.LAND",
+    "OFFBOARD": "OFFBOARD",
+    "MANUAL": "MANUAL",
+    "ALTCTL": "ALTCTL",
+    "POSCTL": "POSCTL",
+    "ACRO": "ACRO",
+    "STABILIZED": "STABILIZED",
+}
 CONNECT_TIMEOUT_S = 20.0
 POSITION_RATE_HZ = 50.0
 POLL_S = 0.01
@@ -84,8 +97,11 @@ class MavsdkLink:
         if self.system is None:
             raise LinkError(f"{self.mavsdk_url}: MAVSDK found no autopilot within {CONNECT_TIMEOUT_S} s")
         self.peer = self.mavsdk_url
-        self.action, self.offboard, self.tel = ActionAsync(self.system), OffboardAsync(self.system), \
-            TelemetryAsync(self.system)
+        self.action, self.offboard, self.tel = (
+            ActionAsync(self.system),
+            OffboardAsync(self.system),
+            TelemetryAsync(self.system),
+        )
         await self.tel.set_rate_position_velocity_ned(POSITION_RATE_HZ)
         self._poller = asyncio.create_task(self._poll())
         self.telemetry.heartbeats = 1
@@ -109,7 +125,7 @@ class MavsdkLink:
             changed = cur != last or bool(armed) != t.armed
             if cur != last:
                 last, rx = cur, time.monotonic()
-            if all(math.isfinite(x) for x in cur):   # a sample per poll (a vehicle at rest repeats itself)
+            if all(math.isfinite(x) for x in cur):  # a sample per poll (a vehicle at rest repeats itself)
                 t.samples.append(Sample(self.clock_ms(), cur[:3], cur[3:], rx))
                 if len(t.samples) > 64:
                     del t.samples[:32]
@@ -149,8 +165,9 @@ class MavsdkAgent(Agent):
 
     def __init__(self, cfg: AgentConfig, mission: Mission, actor: Actor, batcher: Any = None) -> None:
         if cfg.lockstep or cfg.speedup != 1.0:
-            raise AgentError("the MAVSDK backend runs in real time only (speed-up 1, no lockstep): "
-                             "MAVSDK's timers are wall-clock")
+            raise AgentError(
+                "the MAVSDK backend runs in real time only (speed-up 1, no lockstep): MAVSDK's timers are wall-clock"
+            )
         super().__init__(cfg, mission, actor, batcher)
         self._tick_wall = time.monotonic()
         self.link = MavsdkLink(cfg.url, self._clock_ms, self._on_mav)
@@ -191,8 +208,9 @@ class MavsdkAgent(Agent):
         await self._wait(lambda: tel.armed, 2.0, "armed (MAVSDK telemetry)", lambda: tel.armed)
         self.phase = "takeoff"
         await self._mavsdk("takeoff", link.action.takeoff())
-        await self._wait(lambda: tel.altitude_m >= alt - 0.3, 120.0, f"altitude {alt} m",
-                         lambda: f"{tel.altitude_m:.2f} m")
+        await self._wait(
+            lambda: tel.altitude_m >= alt - 0.3, 120.0, f"altitude {alt} m", lambda: f"{tel.altitude_m:.2f} m"
+        )
         self.phase = "stream"
         self.offboard_hold = True
         link.streaming = True

@@ -7,6 +7,7 @@ observation -> encode -> K mesh rounds -> head -> velocity setpoint, and logs th
 so ``uavlink replay`` can redo it. It reads the agent's state (link, batcher, mesh receiver) and
 owns no socket.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -17,18 +18,24 @@ from typing import Any
 
 import numpy as np
 
-from uavlink.world.frames import ned_to_env, ned_vel_to_env
-
-from uavlink.flight.agent.decision import (AgentDecision, StepInputs, altitude_hold_vd, b64_f32, emb_digest,
-                                           neighbour_slots, observation)
+from uavlink.flight.agent.decision import (
+    AgentDecision,
+    StepInputs,
+    altitude_hold_vd,
+    b64_f32,
+    emb_digest,
+    neighbour_slots,
+    observation,
+)
 from uavlink.flight.agent.link import MAV, Sample
 from uavlink.flight.protocol.control import Tick
 from uavlink.flight.protocol.mesh import encode_message
+from uavlink.world.frames import ned_to_env, ned_vel_to_env
 
 STALE_TELEMETRY_S = 1.0
 STREAM_RATES_HZ = (
-    (MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0),   # a sample on every 0.1 s boundary
-    (MAV.MAVLINK_MSG_ID_ATTITUDE, None),             # None: off (SET_MESSAGE_INTERVAL -1), unused here
+    (MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0),  # a sample on every 0.1 s boundary
+    (MAV.MAVLINK_MSG_ID_ATTITUDE, None),  # None: off (SET_MESSAGE_INTERVAL -1), unused here
     (MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None),
     (MAV.MAVLINK_MSG_ID_GPS_RAW_INT, None),
     (MAV.MAVLINK_MSG_ID_VFR_HUD, None),
@@ -91,7 +98,7 @@ class PeriodLoop:
             got = await self._ticks.get()
             if got is None or self.killed:
                 return
-            while not self.cfg.lockstep and not self._ticks.empty():   # behind (speed-up): keep the newest tick
+            while not self.cfg.lockstep and not self._ticks.empty():  # behind (speed-up): keep the newest tick
                 nxt = self._ticks.get_nowait()
                 if nxt is None:
                     return
@@ -116,7 +123,7 @@ class PeriodLoop:
         for every setpoint before it advances, so a command sent here always takes effect at ``t_ms``
         (sent after the setpoint, it would land in this period or the next, as the scheduler decides)."""
         guard = time.monotonic() + 2.0
-        while self.link.telemetry.time_ms < t_ms - 1 and time.monotonic() < guard and not self.killed:   # -1:
+        while self.link.telemetry.time_ms < t_ms - 1 and time.monotonic() < guard and not self.killed:  # -1:
             # time_boot_ms truncates (32.3 s is stamped 32299 ms)
             await self._park("sample", None, guard - time.monotonic())
         self._boundaries += 1
@@ -124,7 +131,7 @@ class PeriodLoop:
         for f in waiters:
             if not f.done():
                 f.set_result(None)
-        for _ in range(4):      # the sequence's reaction is synchronous up to its next wait: one turn is enough
+        for _ in range(4):  # the sequence's reaction is synchronous up to its next wait: one turn is enough
             await asyncio.sleep(0)
 
     async def _sample(self, t_ms: int) -> Sample | None:
@@ -144,8 +151,11 @@ class PeriodLoop:
             await self._park("sample", None, guard - (time.monotonic() - wall0))
 
     async def _round_closed(self, k: tuple[int, int]) -> None:
-        guard = (self.mission.mesh.round_guard_wall_s + 1.0) if self.cfg.lockstep \
+        guard = (
+            (self.mission.mesh.round_guard_wall_s + 1.0)
+            if self.cfg.lockstep
             else self.mission.mesh.round_budget_s / self.cfg.speedup
+        )
         if k not in self._eor and not self.killed:
             await self._park("eor", k, guard)
 
@@ -158,8 +168,18 @@ class PeriodLoop:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
         xy, alt = ned_to_env(np.asarray(s.pos_ned_m, np.float32), self.p.area_m)
         vel = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32))
-        inp = StepInputs(k, xy.astype(np.float32), vel.astype(np.float32), float(alt), tick.node_idx,
-                         tick.node_pos, tick.node_vel, tick.uav_idx, tick.uav_pos, tick.uav_vel)
+        inp = StepInputs(
+            k,
+            xy.astype(np.float32),
+            vel.astype(np.float32),
+            float(alt),
+            tick.node_idx,
+            tick.node_pos,
+            tick.node_vel,
+            tick.uav_idx,
+            tick.uav_pos,
+            tick.uav_vel,
+        )
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         obs = observation(inp, self.p)
         dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
@@ -193,23 +213,43 @@ class PeriodLoop:
             self.jitter_ms.append(abs((sp_mono - self._last_sp[1]) - self.p.dt_s / self.cfg.speedup) * 1000.0)
         self._last_sp = (k, sp_mono)
         t_rx = got.rx_wall_s
-        split_ms = [round((t_enc - t_rx) * 1e3, 3), round((t_mesh - t_enc) * 1e3, 3), round((sp_mono - t_mesh) * 1e3, 3)]
+        split_ms = [
+            round((t_enc - t_rx) * 1e3, 3),
+            round((t_mesh - t_enc) * 1e3, 3),
+            round((sp_mono - t_mesh) * 1e3, 3),
+        ]
         if len(self._closed) > 256:
             self._closed = {x for x in self._closed if x[0] >= k - 4}
             self._inbox = {x: v for x, v in self._inbox.items() if x[0] >= k - 4}
-        self._event({
-            "t": t_ms / 1000.0, "uav": self.i, "step": k, "t_ms": t_ms, "telemetry_ms": s.time_ms, "stale": stale,
-            "obs_digest": d_digest(dec), "action": [float(v) for v in d.force_n],
-            "setpoint": [float(v) for v in sp], "v_sp_xy": [float(v) for v in d.v_sp_xy_m_s],
-            "neighbours": heard,
-            "dropped": {"late": self.rx.counters.late - c0["late"],
-                        "rejected": self.rx.counters.rejected - c0["rejected"]},
-            "sent_digest": [emb_digest(h) for h in d.h_sent],
-            "inputs": inp.to_json(), "received": received,
-            "pos_ned": [float(v) for v in s.pos_ned_m], "vel_ned": [float(v) for v in s.vel_ned_m_s],
-            "wall_unix": sp_unix, "tel_to_sp_ms": tel_to_sp_ms, "split_ms": split_ms,
-            "tick_rx_unix": got.rx_unix,
-        }, deferred=True)
+        self._event(
+            {
+                "t": t_ms / 1000.0,
+                "uav": self.i,
+                "step": k,
+                "t_ms": t_ms,
+                "telemetry_ms": s.time_ms,
+                "stale": stale,
+                "obs_digest": d_digest(dec),
+                "action": [float(v) for v in d.force_n],
+                "setpoint": [float(v) for v in sp],
+                "v_sp_xy": [float(v) for v in d.v_sp_xy_m_s],
+                "neighbours": heard,
+                "dropped": {
+                    "late": self.rx.counters.late - c0["late"],
+                    "rejected": self.rx.counters.rejected - c0["rejected"],
+                },
+                "sent_digest": [emb_digest(h) for h in d.h_sent],
+                "inputs": inp.to_json(),
+                "received": received,
+                "pos_ned": [float(v) for v in s.pos_ned_m],
+                "vel_ned": [float(v) for v in s.vel_ned_m_s],
+                "wall_unix": sp_unix,
+                "tel_to_sp_ms": tel_to_sp_ms,
+                "split_ms": split_ms,
+                "tick_rx_unix": got.rx_unix,
+            },
+            deferred=True,
+        )
 
 
 def d_digest(dec: AgentDecision) -> str:

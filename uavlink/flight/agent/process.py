@@ -14,6 +14,7 @@ they are only noted (no traceback); the process then writes each agent's
 ``logs/agent-<i>.json`` with ``"interrupted": true`` and exits 0, since a stop that was asked for is
 not a failure (the launcher owns the exit code of the run).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,13 +31,17 @@ from typing import Any
 
 
 def _args(argv: list[str] | None) -> Any:
-    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.agent",
-                                 description="companion agents of a run: reads the launcher's plan")
+    ap = argparse.ArgumentParser(
+        prog="python -m uavlink.flight.agent", description="companion agents of a run: reads the launcher's plan"
+    )
     ap.add_argument("--plan", required=True, help="the run's run.json (written by uavlink launch)")
     ap.add_argument("--uav", required=True, help="comma-separated agent indices run by this process")
-    ap.add_argument("--key-fd", type=int, default=None,
-                    help="read this process' mesh keys from this inherited pipe (the launcher's way; "
-                         "else UAVLINK_MESH_KEY)")
+    ap.add_argument(
+        "--key-fd",
+        type=int,
+        default=None,
+        help="read this process' mesh keys from this inherited pipe (the launcher's way; else UAVLINK_MESH_KEY)",
+    )
     a = ap.parse_args(argv)
     try:
         a.uavs = [int(x) for x in a.uav.split(",")]
@@ -65,8 +70,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     ap = plan.agents or AgentsPlan()
     if ap.backend == "mavsdk" and (plan.lockstep or plan.speedup != 1.0):
-        print("uavlink agent: the mavsdk backend runs in real time only (speed-up 1, no lockstep): "
-              "MAVSDK's timers are wall-clock", file=sys.stderr)
+        print(
+            "uavlink agent: the mavsdk backend runs in real time only (speed-up 1, no lockstep): "
+            "MAVSDK's timers are wall-clock",
+            file=sys.stderr,
+        )
         return 2
     idx, out = a.uavs, Path(plan.out)
     try:
@@ -84,15 +92,24 @@ def main(argv: list[str] | None = None) -> int:
             write_unstarted_result(out, i, "interrupted while the actor loaded")
         return 0
     batcher = ActorBatcher(actor, enabled=ap.batch)
-    print(f"agents {a.uav} of {mission.name}: actor {actor.digest[:12]}, {ap.backend} backend, vehicle link "
-          f"{ap.mav_url.format(i=idx[0], port=ap.mav_base_port + idx[0])}.., mesh port {plan.ports.agent_mesh(idx[0])}..",
-          file=sys.stderr, flush=True)
+    print(
+        f"agents {a.uav} of {mission.name}: actor {actor.digest[:12]}, {ap.backend} backend, vehicle link "
+        f"{ap.mav_url.format(i=idx[0], port=ap.mav_base_port + idx[0])}.., mesh port {plan.ports.agent_mesh(idx[0])}..",
+        file=sys.stderr,
+        flush=True,
+    )
     rss_base = _proc_memory_kib()
     cpu0, wall0 = time.process_time(), time.monotonic()
     rc = asyncio.run(_run_agents(plan, mission, idx, keys, actor, batcher, stop_asked))
-    stats = {"uavs": idx, "vmrss_kib_before_agents": rss_base.get("vmrss_kib"), **_proc_memory_kib(),
-             "cpu_s": time.process_time() - cpu0, "wall_s": time.monotonic() - wall0, "pid": os.getpid(),
-             "batching": batcher.stats()}
+    stats = {
+        "uavs": idx,
+        "vmrss_kib_before_agents": rss_base.get("vmrss_kib"),
+        **_proc_memory_kib(),
+        "cpu_s": time.process_time() - cpu0,
+        "wall_s": time.monotonic() - wall0,
+        "pid": os.getpid(),
+        "batching": batcher.stats(),
+    }
     try:
         (out / "logs" / f"proc-agents-{idx[0]}.json").write_text(json.dumps(stats))
     except OSError:
@@ -100,8 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     return rc
 
 
-async def _run_agents(plan: Any, mission: Any, idx: list[int], keys: Any, actor: Any, batcher: Any,
-                      stop_asked: list[int]) -> int:
+async def _run_agents(
+    plan: Any, mission: Any, idx: list[int], keys: Any, actor: Any, batcher: Any, stop_asked: list[int]
+) -> int:
     """Fly this process' agents to the end; the process' exit code."""
     from uavlink.flight.agent.agent import Agent, AgentConfig
 
@@ -114,8 +132,17 @@ async def _run_agents(plan: Any, mission: Any, idx: list[int], keys: Any, actor:
     agents = []
     for i in idx:
         url = ap.mav_url.format(i=i, port=ap.mav_base_port + i)
-        cfg = AgentConfig(i, url, ports.agent_mesh(i), (ap.host_addr, ports.host), plan.lockstep, plan.speedup, out,
-                          keys[i], bind_host=ap.bind)
+        cfg = AgentConfig(
+            i,
+            url,
+            ports.agent_mesh(i),
+            (ap.host_addr, ports.host),
+            plan.lockstep,
+            plan.speedup,
+            out,
+            keys[i],
+            bind_host=ap.bind,
+        )
         agents.append(AgentClass(cfg, mission, actor, batcher))
     signals_seen = [0]
 
@@ -132,15 +159,16 @@ async def _run_agents(plan: Any, mission: Any, idx: list[int], keys: Any, actor:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, land_all)
-    if stop_asked:      # a signal between the actor load and the loop
+    if stop_asked:  # a signal between the actor load and the loop
         land_all()
     lost: dict[int, str] = {}
     watch = None
     if plan.connect_timeout_s is not None or plan.peer_timeout_s is not None:
         from uavlink.flight.protocol.liveness import watch_agents
 
-        watch = asyncio.create_task(watch_agents(agents, (ap.host_addr, ports.host), plan.connect_timeout_s,
-                                                 plan.peer_timeout_s, lost))
+        watch = asyncio.create_task(
+            watch_agents(agents, (ap.host_addr, ports.host), plan.connect_timeout_s, plan.peer_timeout_s, lost)
+        )
     results = await asyncio.gather(*(ag.run() for ag in agents), return_exceptions=True)
     if watch is not None:
         watch.cancel()
@@ -151,7 +179,7 @@ def _report(agents: list[Any], results: list[Any], lost: dict[int, str]) -> int:
     """Write the result of each agent that failed (lost by the watchdog, or raised); 1 if one did."""
     rc = 0
     for ag in agents:
-        if ag.i in lost:      # stopped by the watchdog: a failure with its reason, not a kill
+        if ag.i in lost:  # stopped by the watchdog: a failure with its reason, not a kill
             print(lost[ag.i], file=sys.stderr)
             ag.killed, ag.error = False, lost[ag.i]
             ag._write_result()
@@ -170,10 +198,22 @@ def write_unstarted_result(out: Path, i: int, why: str) -> None:
     from uavlink.flight.protocol.control import ControlCounters
     from uavlink.flight.protocol.mesh import MeshCounters
 
-    res: dict[str, Any] = {"uav": i, "finished": False, "killed": False, "interrupted": True, "error": None,
-                           "note": why, "setpoints_sent": 0, "steps": 0, "overruns": 0, "mesh": MeshCounters().as_dict(),
-                           "control": ControlCounters().as_dict(),
-                           "latency_ms": {}, "jitter_ms": {}, "phase": "load"}
+    res: dict[str, Any] = {
+        "uav": i,
+        "finished": False,
+        "killed": False,
+        "interrupted": True,
+        "error": None,
+        "note": why,
+        "setpoints_sent": 0,
+        "steps": 0,
+        "overruns": 0,
+        "mesh": MeshCounters().as_dict(),
+        "control": ControlCounters().as_dict(),
+        "latency_ms": {},
+        "jitter_ms": {},
+        "phase": "load",
+    }
     try:
         (out / "logs").mkdir(parents=True, exist_ok=True)
         (out / "logs" / f"agent-{i}.json").write_text(json.dumps(res))

@@ -1,4 +1,5 @@
 """``python -m uavlink.flight.host``: the host process (see :mod:`uavlink.flight.host.process`)."""
+
 import sys
 
 from uavlink.flight.host.process import main

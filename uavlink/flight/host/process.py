@@ -24,6 +24,7 @@ datagram to an agent is authenticated under that agent's downlink key: mesh
 deliveries are re-tagged by the radio, control messages are sealed by
 :class:`control.ControlSender`.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,23 +42,33 @@ from typing import Any
 
 import numpy as np
 
-from uavlink.world.frames import env_to_ned
-
-from uavlink.flight.protocol.control import ControlMessage, ControlSender, End, Eor, Kill
-from uavlink.flight.protocol.ports import Ports
-from uavlink.flight.protocol.keys import LinkKeys, MissingKey, load_host_master
-from uavlink.flight.protocol.mesh import mission_id_of
-from uavlink.flight.mission.model import Mission
-from uavlink.flight.protocol.plan import HostPlan, PlanError, RunPlan, read_run
 from uavlink.flight.host.radio import RadioCore, Send
 from uavlink.flight.host.world_feed import Truth, WorldCore
+from uavlink.flight.mission.model import Mission
+from uavlink.flight.protocol.control import ControlMessage, ControlSender, End, Eor, Kill
+from uavlink.flight.protocol.keys import LinkKeys, MissingKey, load_host_master
+from uavlink.flight.protocol.mesh import mission_id_of
+from uavlink.flight.protocol.plan import HostPlan, PlanError, RunPlan, read_run
+from uavlink.flight.protocol.ports import Ports
+from uavlink.world.frames import env_to_ned
 
 
 class Host:
-    def __init__(self, mission: Mission, out: Path, lockstep: bool, speedup: float, ports: Ports,
-                 master_key: bytes, status_every: int = 5, start_on_ground_at_start: bool = True,
-                 bind_host: str = "127.0.0.1", agents_host: str = "127.0.0.1",
-                 lockstep_startup_timeout_s: float | None = None, sim_processes: int = 0) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        out: Path,
+        lockstep: bool,
+        speedup: float,
+        ports: Ports,
+        master_key: bytes,
+        status_every: int = 5,
+        start_on_ground_at_start: bool = True,
+        bind_host: str = "127.0.0.1",
+        agents_host: str = "127.0.0.1",
+        lockstep_startup_timeout_s: float | None = None,
+        sim_processes: int = 0,
+    ) -> None:
         from autopilot_sim.params import SimConfig, VehicleConfig
 
         self.sim_processes = sim_processes
@@ -73,28 +84,46 @@ class Host:
         self.mission_id = mission_id_of(mission.name, mission.seed)
         self.keys = LinkKeys.derive(master_key, self.mission_id, self.p.num_uavs)
         self.control = ControlSender(self.keys.down, self.mission_id)
-        self.radio = RadioCore(self.p, self.world.key, mission.mesh, 0, lockstep=lockstep, keys=self.keys,
-                               mission_id=self.mission_id)
+        self.radio = RadioCore(
+            self.p, self.world.key, mission.mesh, 0, lockstep=lockstep, keys=self.keys, mission_id=self.mission_id
+        )
         vs = mission.vehicle
         fence_m = self.p.area_m / 2.0 + 10.0
-        vc = VehicleConfig(tau_v_s=vs.tau_v_s, accel_max_m_s2=vs.accel_max_m_s2, takeoff_speed_m_s=vs.takeoff_speed_m_s,
-                           v_max_up_m_s=vs.v_max_up_m_s, com_of_loss_t_s=vs.com_of_loss_t_s,
-                           v_max_m_s=self.p.max_speed_m_s, home_lat_deg=vs.home_lat_deg,
-                           home_lon_deg=vs.home_lon_deg, home_alt_m=vs.home_alt_m,
-                           mis_takeoff_alt_m=min(max(self.p.altitude_m, 0.5), 100.0),
-                           # the mission's area (NED origin at its centre) plus the default 10 m margin
-                           geofence_north_m=(-fence_m, fence_m), geofence_east_m=(-fence_m, fence_m),
-                           stream_rates_hz=tuple(sorted(mission.stream_rates.items())))
+        vc = VehicleConfig(
+            tau_v_s=vs.tau_v_s,
+            accel_max_m_s2=vs.accel_max_m_s2,
+            takeoff_speed_m_s=vs.takeoff_speed_m_s,
+            v_max_up_m_s=vs.v_max_up_m_s,
+            com_of_loss_t_s=vs.com_of_loss_t_s,
+            v_max_m_s=self.p.max_speed_m_s,
+            home_lat_deg=vs.home_lat_deg,
+            home_lon_deg=vs.home_lon_deg,
+            home_alt_m=vs.home_alt_m,
+            mis_takeoff_alt_m=min(max(self.p.altitude_m, 0.5), 100.0),
+            # the mission's area (NED origin at its centre) plus the default 10 m margin
+            geofence_north_m=(-fence_m, fence_m),
+            geofence_east_m=(-fence_m, fence_m),
+            stream_rates_hz=tuple(sorted(mission.stream_rates.items())),
+        )
         initial = None
         if start_on_ground_at_start:
             # The vehicles boot on the ground below the env's start positions (NED origin = area centre).
             ned = env_to_ned(self.world.start_xy.astype(np.float64), 0.0, self.p.area_m)
             initial = tuple((float(n), float(e)) for n, e, _d in ned)
-        self.sim_config = SimConfig(count=self.p.num_uavs, vehicle=vc, speedup=speedup, lockstep=lockstep,
-                                    listen_base_port=ports.mav_listen, remote_base_port=ports.mav_remote,
-                                    tlog_dir=str(out), initial_ned_m=initial, bind_host=bind_host,
-                                    **({} if lockstep_startup_timeout_s is None else
-                                       {"lockstep_startup_timeout_s": lockstep_startup_timeout_s}))
+        self.sim_config = SimConfig(
+            count=self.p.num_uavs,
+            vehicle=vc,
+            speedup=speedup,
+            lockstep=lockstep,
+            listen_base_port=ports.mav_listen,
+            remote_base_port=ports.mav_remote,
+            tlog_dir=str(out),
+            initial_ned_m=initial,
+            bind_host=bind_host,
+            **(
+                {} if lockstep_startup_timeout_s is None else {"lockstep_startup_timeout_s": lockstep_startup_timeout_s}
+            ),
+        )
         self.lock = threading.Lock()
         self.stop_event = threading.Event()
         self.finished = threading.Event()
@@ -165,7 +194,7 @@ class Host:
                     break
                 except OSError:
                     break
-                with self.lock:   # every datagram is counted by the radio, garbage included
+                with self.lock:  # every datagram is counted by the radio, garbage included
                     self._emit(self.radio.submit(self._sender_of(addr), data, time.monotonic()))
                     self._flush_deliveries()
             with self.lock:
@@ -180,8 +209,9 @@ class Host:
     # ---------------------------------------------------------------- the world, every period
     def _on_period(self, sim_time_s: float, vehicles: list[Any]) -> None:
         wall_unix = time.time()
-        truths = [Truth(tuple(v.pos_ned_m), tuple(v.vel_ned_m_s), v.mode_name, bool(v.armed), bool(v.alive))
-                  for v in vehicles]
+        truths = [
+            Truth(tuple(v.pos_ned_m), tuple(v.vel_ned_m_s), v.mode_name, bool(v.armed), bool(v.alive)) for v in vehicles
+        ]
         with self.lock:
             if self.interrupted:
                 self.world.end_now()
@@ -214,7 +244,7 @@ class Host:
                     if a == "OFFBOARD" and b != "OFFBOARD" and self.world.phase == "mission":
                         self.failsafes.append({"uav": i, "t": sim_time_s, "step": self.world.step, "mode": b})
             self._prev_modes = modes
-            out.record["wall_unix"] = wall_unix   # when the sim reached this boundary (benchmarks)
+            out.record["wall_unix"] = wall_unix  # when the sim reached this boundary (benchmarks)
             self._world_log.write(json.dumps(out.record, separators=(",", ":")) + "\n")
             self._flush_deliveries()
             stage = _stage(self.world.phase, [t.armed for t in truths])
@@ -223,14 +253,25 @@ class Host:
                 self._status(out.record, stage)
             # Done when every vehicle is on the ground and disarmed, or has no agent left to land it (a
             # scripted agent failure: its vehicle holds until its failsafes, nobody will land it here).
-            if self.world.phase == "done" and (self.exit_at_done or all(
-                    (not t.armed) or not t.alive or i in self.world.dead_agents for i, t in enumerate(truths))):
+            if self.world.phase == "done" and (
+                self.exit_at_done
+                or all((not t.armed) or not t.alive or i in self.world.dead_agents for i, t in enumerate(truths))
+            ):
                 self.finished.set()
 
     def _status(self, rec: dict[str, Any], stage: str) -> None:
-        st = {"type": "status", "t": rec["t"], "phase": rec["phase"], "stage": stage, "step": rec["step"],
-              "coverage": rec.get("coverage"), "links": rec.get("links"), "modes": rec["modes"],
-              "alt": [round(a, 1) for a in rec["uav_alt"]], "wall": round(time.monotonic() - self.wall_start, 2)}
+        st = {
+            "type": "status",
+            "t": rec["t"],
+            "phase": rec["phase"],
+            "stage": stage,
+            "step": rec["step"],
+            "coverage": rec.get("coverage"),
+            "links": rec.get("links"),
+            "modes": rec["modes"],
+            "alt": [round(a, 1) for a in rec["uav_alt"]],
+            "wall": round(time.monotonic() - self.wall_start, 2),
+        }
         sys.stdout.write(json.dumps(st) + "\n")
         sys.stdout.flush()
 
@@ -243,7 +284,9 @@ class Host:
         try:
             self.sock.bind((self.bind_host, self.ports.host))
         except OSError as exc:
-            raise OSError(exc.errno, f"radio: cannot bind UDP {self.bind_host}:{self.ports.host}: {exc.strerror}") from exc
+            raise OSError(
+                exc.errno, f"radio: cannot bind UDP {self.bind_host}:{self.ports.host}: {exc.strerror}"
+            ) from exc
         self.sock.setblocking(False)
         if self.sim_processes:
             from uavlink.flight.host.shards import ShardedSim
@@ -275,19 +318,32 @@ class Host:
             self._deliveries.close()
         if self.sock is not None:
             self.sock.close()
-        vehicles = [{"counters": v.counters.as_dict(), "mode": v.mode_name, "armed": v.armed, "alive": v.alive}
-                    for v in self.sim.vehicles]
-        res = {"world": self.world.summary(), "radio": self.radio.counters.as_dict(),
-               "radio_guard_expiries": self.radio.guard_expiries,
-               "radio_dropped_silent": self.radio.dropped_silent, "edges_per_step": self.radio.edges_per_step,
-               "sim_stats": self.sim.stats.as_dict(), "epoch_unix_s": self.sim.epoch_unix_s,
-               "vehicles": vehicles, "failsafes": self.failsafes, "interrupted": self.interrupted,
-               "scripted_kills": sorted(self.world.dead_agents),
-               "radio_unknown_source": self.radio.unknown_source,
-               "start_xy": self.world.start_xy.tolist(), "sim_time_s": self.sim.sim_time_s,
-               "wall_s": time.monotonic() - self.wall_start, "cpu_s": time.process_time(),
-               "sim_error": repr(self.sim.error) if self.sim.error else None,
-               "lockstep": self.lockstep, "speedup": self.speedup, "ended": self.ended}
+        vehicles = [
+            {"counters": v.counters.as_dict(), "mode": v.mode_name, "armed": v.armed, "alive": v.alive}
+            for v in self.sim.vehicles
+        ]
+        res = {
+            "world": self.world.summary(),
+            "radio": self.radio.counters.as_dict(),
+            "radio_guard_expiries": self.radio.guard_expiries,
+            "radio_dropped_silent": self.radio.dropped_silent,
+            "edges_per_step": self.radio.edges_per_step,
+            "sim_stats": self.sim.stats.as_dict(),
+            "epoch_unix_s": self.sim.epoch_unix_s,
+            "vehicles": vehicles,
+            "failsafes": self.failsafes,
+            "interrupted": self.interrupted,
+            "scripted_kills": sorted(self.world.dead_agents),
+            "radio_unknown_source": self.radio.unknown_source,
+            "start_xy": self.world.start_xy.tolist(),
+            "sim_time_s": self.sim.sim_time_s,
+            "wall_s": time.monotonic() - self.wall_start,
+            "cpu_s": time.process_time(),
+            "sim_error": repr(self.sim.error) if self.sim.error else None,
+            "lockstep": self.lockstep,
+            "speedup": self.speedup,
+            "ended": self.ended,
+        }
         (self.out / "host.json").write_text(json.dumps(res))
         return res
 
@@ -300,13 +356,22 @@ def _stage(phase: str, armed: list[bool]) -> str:
 
 
 def _args(argv: list[str] | None) -> Any:
-    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.host",
-                                 description="the host process of a run: reads the launcher's plan")
+    ap = argparse.ArgumentParser(
+        prog="python -m uavlink.flight.host", description="the host process of a run: reads the launcher's plan"
+    )
     ap.add_argument("--plan", required=True, help="the run's run.json (written by uavlink launch)")
-    ap.add_argument("--key-fd", type=int, default=None,
-                    help="read the mesh master key from this inherited pipe (the launcher's way; else UAVLINK_MESH_KEY)")
-    ap.add_argument("--max-sim-s", type=float, default=None, help="end (exit 5) past this sim time "
-                                                                  "(default: the mission's duration + 180 s)")
+    ap.add_argument(
+        "--key-fd",
+        type=int,
+        default=None,
+        help="read the mesh master key from this inherited pipe (the launcher's way; else UAVLINK_MESH_KEY)",
+    )
+    ap.add_argument(
+        "--max-sim-s",
+        type=float,
+        default=None,
+        help="end (exit 5) past this sim time (default: the mission's duration + 180 s)",
+    )
     return ap.parse_args(argv)
 
 
@@ -327,11 +392,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"host: {exc}", file=sys.stderr)
         return 2
     try:
-        host = Host(mission, Path(plan.out), plan.lockstep, plan.speedup, plan.ports, master, bind_host=hp.bind,
-                    agents_host=hp.agents_at, lockstep_startup_timeout_s=(
-                        None if plan.connect_timeout_s is None else plan.connect_timeout_s + 5.0),
-                    sim_processes=hp.sim_processes)
-    except OSError as exc:   # --agents-at does not resolve
+        host = Host(
+            mission,
+            Path(plan.out),
+            plan.lockstep,
+            plan.speedup,
+            plan.ports,
+            master,
+            bind_host=hp.bind,
+            agents_host=hp.agents_at,
+            lockstep_startup_timeout_s=(None if plan.connect_timeout_s is None else plan.connect_timeout_s + 5.0),
+            sim_processes=hp.sim_processes,
+        )
+    except OSError as exc:  # --agents-at does not resolve
         print(f"host: --agents-at {hp.agents_at}: {exc}", file=sys.stderr)
         return 3
     host.exit_at_done = hp.exit_at_done
@@ -341,9 +414,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"host: {exc}", file=sys.stderr)
         return 3
     ports, m = plan.ports, mission.num_uavs
-    print(f"host: {mission.name}, {m} vehicles ({'lockstep' if plan.lockstep else f'speed-up {plan.speedup:g}'}): "
-          f"MAVLink on {hp.bind}:{ports.vehicle_in(0)}..{ports.vehicle_in(m - 1)}, radio on {hp.bind}:{ports.host}, "
-          f"agents at {hp.agents_at}:{ports.agent_mesh(0)}..{ports.agent_mesh(m - 1)}", file=sys.stderr, flush=True)
+    print(
+        f"host: {mission.name}, {m} vehicles ({'lockstep' if plan.lockstep else f'speed-up {plan.speedup:g}'}): "
+        f"MAVLink on {hp.bind}:{ports.vehicle_in(0)}..{ports.vehicle_in(m - 1)}, radio on {hp.bind}:{ports.host}, "
+        f"agents at {hp.agents_at}:{ports.agent_mesh(0)}..{ports.agent_mesh(m - 1)}",
+        file=sys.stderr,
+        flush=True,
+    )
 
     def on_usr1(*_: Any) -> None:
         host.interrupted = True
@@ -367,8 +444,9 @@ def main(argv: list[str] | None = None) -> int:
     return rc
 
 
-def _run_until_end(host: Host, stop: threading.Event, plan: RunPlan, max_sim: float,
-                   max_wall_s: float | None) -> tuple[int, str]:
+def _run_until_end(
+    host: Host, stop: threading.Event, plan: RunPlan, max_sim: float, max_wall_s: float | None
+) -> tuple[int, str]:
     """Wait until the flight ends, one way or another: (exit code, host.json "ended")."""
     t0 = time.monotonic()
     watch = None
@@ -381,13 +459,16 @@ def _run_until_end(host: Host, stop: threading.Event, plan: RunPlan, max_sim: fl
             return 0, "finished"
         stop.wait(0.1)
         if host.interrupted and not any(v.armed for v in host.sim.vehicles):
-            return 0, "interrupted_on_ground"   # interrupted before anything armed: no period will come
+            return 0, "interrupted_on_ground"  # interrupted before anything armed: no period will come
         if host.sim.error is not None:
             print(f"host: autopilot_sim failed: {host.sim.error!r}", file=sys.stderr)
             return 4, "sim_error"
         if host.sim.sim_time_s > max_sim:
-            print(f"host: sim time {host.sim.sim_time_s:.1f} s exceeded the limit {max_sim:.1f} s "
-                  f"(phase {host.world.phase})", file=sys.stderr)
+            print(
+                f"host: sim time {host.sim.sim_time_s:.1f} s exceeded the limit {max_sim:.1f} s "
+                f"(phase {host.world.phase})",
+                file=sys.stderr,
+            )
             return 5, "sim_time_limit"
         lost = watch.check(time.monotonic(), host.sim.vehicles) if watch is not None else None
         if lost is not None and not host.finished.is_set():

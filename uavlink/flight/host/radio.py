@@ -23,6 +23,7 @@ Speed-up: messages are forwarded on arrival; a message for a step older
 than the world's current step is late; markers are still sent when a
 round is complete, agents otherwise close rounds at a deadline.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -30,14 +31,13 @@ from typing import Any
 
 import numpy as np
 
-from uavlink.world import rng
-from uavlink.world.channel import link_snr_db
-from uavlink.world.params import WorldParams
-
 from uavlink.flight.mission.model import MeshSettings
 from uavlink.flight.protocol import auth
 from uavlink.flight.protocol.keys import LinkKeys
 from uavlink.flight.protocol.mesh import MeshCounters, MeshError, check_uplink, retag
+from uavlink.world import rng
+from uavlink.world.channel import link_snr_db
+from uavlink.world.params import WorldParams
 
 OUTCOMES = ("delivered", "dropped_snr", "dropped_loss", "late")
 _DELIVERED, _DROPPED_SNR, _DROPPED_LOSS, _LATE = range(4)
@@ -54,8 +54,14 @@ def iter_deliveries(records: Any) -> Any:
     ``{"step", "round", "sender", "receiver", "snr_db", "outcome"}`` dicts."""
     for rec in records:
         for j, snr, out in zip(rec["receivers"], rec["snr_db"], rec["outcome"]):
-            yield {"step": rec["step"], "round": rec["round"], "sender": rec["sender"], "receiver": j,
-                   "snr_db": snr, "outcome": out}
+            yield {
+                "step": rec["step"],
+                "round": rec["round"],
+                "sender": rec["sender"],
+                "receiver": j,
+                "snr_db": snr,
+                "outcome": out,
+            }
 
 
 @dataclass
@@ -88,11 +94,11 @@ class RadioCore:
     """Lockstep: live agents no longer waited for after settings.drop_after_guards guarded rounds without
     their message (a dead agent process); one message from an agent makes it waited for again."""
     dropped_silent: int = 0
-    _misses: dict = field(default_factory=dict)    # agent -> guarded rounds in a row without its message
+    _misses: dict = field(default_factory=dict)  # agent -> guarded rounds in a row without its message
     unknown_source: int = 0
-    _pos: dict = field(default_factory=dict)       # step -> [M, 3] NED
-    _snr: dict = field(default_factory=dict)       # step -> [M, M] dB
-    _pending: dict = field(default_factory=dict)   # (step, round) -> {sender: bytes}
+    _pos: dict = field(default_factory=dict)  # step -> [M, 3] NED
+    _snr: dict = field(default_factory=dict)  # step -> [M, M] dB
+    _pending: dict = field(default_factory=dict)  # (step, round) -> {sender: bytes}
     _opened_wall: dict = field(default_factory=dict)
     _closed: set = field(default_factory=set)
     current_step: int = -1
@@ -111,8 +117,9 @@ class RadioCore:
     def set_step_positions(self, step: int, pos_ned_m: np.ndarray) -> None:
         pos = np.asarray(pos_ned_m, np.float64)
         self._pos[step] = pos
-        self._snr[step] = link_snr_db(pos[None], np.asarray([self.key], np.int64), np.asarray([step], np.int64),
-                                      self.params.channel)[0]
+        self._snr[step] = link_snr_db(
+            pos[None], np.asarray([self.key], np.int64), np.asarray([step], np.int64), self.params.channel
+        )[0]
         self.current_step = max(self.current_step, step)
         for old in [s for s in self._pos if s < step - 50]:
             del self._pos[old]
@@ -130,7 +137,7 @@ class RadioCore:
         """(outcome codes, SNR dB) of sender's (step, round) message at each receiver, all at once."""
         snr = self._snr[step][sender, receivers]
         if self.params.comm == "rc":
-            code = np.where(snr >= self.params.channel.tau_db, _DELIVERED, _DROPPED_SNR)   # NaN SNR: dropped
+            code = np.where(snr >= self.params.channel.tau_db, _DELIVERED, _DROPPED_SNR)  # NaN SNR: dropped
         else:
             code = np.full(receivers.shape, _DELIVERED)
         if self.extra_loss > 0.0:
@@ -142,8 +149,16 @@ class RadioCore:
         return code, snr
 
     def _log_row(self, step: int, rnd: int, sender: int, receivers: list[int], snr: Any, outcome: list[str]) -> None:
-        self.log.append({"step": step, "round": rnd, "sender": sender, "receivers": receivers,
-                         "snr_db": np.round(np.asarray(snr, np.float64), 4).tolist(), "outcome": outcome})
+        self.log.append(
+            {
+                "step": step,
+                "round": rnd,
+                "sender": sender,
+                "receivers": receivers,
+                "snr_db": np.round(np.asarray(snr, np.float64), 4).tolist(),
+                "outcome": outcome,
+            }
+        )
 
     def _forward(self, step: int, rnd: int, sender: int, data: bytes) -> list[Send]:
         recv = [j for j in sorted(self.live) if j != sender]

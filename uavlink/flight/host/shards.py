@@ -27,6 +27,7 @@ to the host closes (a killed host leaves no orphan).
 ``AutopilotSim``'s interface that :class:`uavlink.flight.host.process.Host` uses,
 so the host runs the same code with either.
 """
+
 from __future__ import annotations
 
 import signal
@@ -35,9 +36,10 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection, wait
-from typing import Any, Callable
+from typing import Any
 
 from autopilot_sim.params import shard_ranges
 
@@ -51,8 +53,15 @@ _STARTUP_TIMEOUT_S = 60.0
 
 def _row(v: Any) -> tuple:
     """What the host reads of one vehicle at a period boundary."""
-    return (tuple(v.pos_ned_m), tuple(v.vel_ned_m_s), v.mode_name, bool(v.armed), bool(v.alive),
-            bool(v.heard_client), int(v.counters.rx_messages))
+    return (
+        tuple(v.pos_ned_m),
+        tuple(v.vel_ned_m_s),
+        v.mode_name,
+        bool(v.armed),
+        bool(v.alive),
+        bool(v.heard_client),
+        int(v.counters.rx_messages),
+    )
 
 
 def _vehicle_final(v: Any) -> dict[str, Any]:
@@ -64,7 +73,7 @@ def shard_main(cfg: Any, conn: Connection) -> None:
     """The shard process: one AutopilotSim over ``cfg`` (a SimConfig with its ``first_index``)."""
     from autopilot_sim.server import AutopilotSim
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)     # the host decides when the vehicles stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the host decides when the vehicles stop
     signal.signal(signal.SIGUSR1, signal.SIG_IGN)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -86,7 +95,7 @@ def shard_main(cfg: Any, conn: Connection) -> None:
     sim.add_period_listener(lambda t, vehicles: send(("period", sim.stats.periods, t, [_row(v) for v in vehicles])))
     send(("ready", sim.epoch_unix_s))
     start: float | None = None
-    while not stop.is_set():       # wait for "go"
+    while not stop.is_set():  # wait for "go"
         if conn.poll(0.1):
             try:
                 msg = conn.recv()
@@ -114,7 +123,7 @@ def shard_main(cfg: Any, conn: Connection) -> None:
         try:
             ready = conn.poll(0.2)
             msg = conn.recv() if ready else None
-        except (EOFError, OSError):   # the host is gone: stop, flush the tlogs
+        except (EOFError, OSError):  # the host is gone: stop, flush the tlogs
             break
         if msg is None:
             continue
@@ -127,8 +136,17 @@ def shard_main(cfg: Any, conn: Connection) -> None:
     sim.stop()
     if thread is not None:
         thread.join(5.0)
-    send(("final", {"vehicles": [_vehicle_final(v) for v in sim.vehicles], "stats": sim.stats.as_dict(),
-                    "sim_time_s": sim.sim_time_s, "error": repr(sim.error) if sim.error else None}))
+    send(
+        (
+            "final",
+            {
+                "vehicles": [_vehicle_final(v) for v in sim.vehicles],
+                "stats": sim.stats.as_dict(),
+                "sim_time_s": sim.sim_time_s,
+                "error": repr(sim.error) if sim.error else None,
+            },
+        )
+    )
     conn.close()
 
 
@@ -166,13 +184,16 @@ class VehicleView:
 class ShardStats:
     """The shards' TickStats, merged for host.json ``sim_stats`` (each shard's also under ``shards``)."""
 
-    def __init__(self, sim: "ShardedSim") -> None:
+    def __init__(self, sim: ShardedSim) -> None:
         self._sim = sim
 
     def as_dict(self) -> dict[str, Any]:
         per = [f.get("stats", {}) for f in self._sim.finals if f]
-        out: dict[str, Any] = {"processes": len(self._sim.ranges), "periods": self._sim.periods_fired,
-                               "ticks": max((s.get("ticks", 0) for s in per), default=0)}
+        out: dict[str, Any] = {
+            "processes": len(self._sim.ranges),
+            "periods": self._sim.periods_fired,
+            "ticks": max((s.get("ticks", 0) for s in per), default=0),
+        }
         for k in ("overruns", "lockstep_guard_expiries", "lockstep_startup_timeouts", "lockstep_dropped"):
             out[k] = sum(s.get(k, 0) for s in per)
         # Overruns are counted per shard tick: the fraction of all ticks, as one sim would count it.
@@ -191,7 +212,7 @@ class ShardedSim:
     def __init__(self, cfg: Any, processes: int) -> None:
         from autopilot_sim.clock import wall_unix_s
 
-        if cfg.epoch_unix_s is None:        # one epoch for every shard: tlog and signing timestamps agree
+        if cfg.epoch_unix_s is None:  # one epoch for every shard: tlog and signing timestamps agree
             cfg = replace(cfg, epoch_unix_s=wall_unix_s())
         self.config = cfg
         self.epoch_unix_s = cfg.epoch_unix_s
@@ -232,7 +253,7 @@ class ShardedSim:
             try:
                 self._conns[k].send(msg)
             except (OSError, EOFError, BrokenPipeError):
-                pass     # the shard is gone; run() reports it
+                pass  # the shard is gone; run() reports it
 
     def kill_vehicle(self, i: int) -> None:
         k, j = self._shard_of(i)
@@ -243,7 +264,7 @@ class ShardedSim:
         if not exempt:
             raise NotImplementedError("a sharded sim cannot take a lockstep exemption back")
         if i in self._exempt:
-            return            # the host re-asks every period: one message is enough
+            return  # the host re-asks every period: one message is enough
         k, j = self._shard_of(i)
         self._exempt.add(i)
         self._send(k, ("exempt", j))
@@ -259,11 +280,18 @@ class ShardedSim:
         spawn, which re-imports the parent's main module); its SimConfig comes pickled over the socketpair."""
         first_ned = self.config.initial_ned_m
         for a, b in self.ranges:
-            cfg = replace(self.config, count=b - a, first_index=a,
-                          initial_ned_m=None if first_ned is None else tuple(first_ned[a:b]))
+            cfg = replace(
+                self.config,
+                count=b - a,
+                first_index=a,
+                initial_ned_m=None if first_ned is None else tuple(first_ned[a:b]),
+            )
             parent, child = socket.socketpair()
-            proc = subprocess.Popen([sys.executable, "-m", "uavlink.flight.host.shards", "--fd", str(child.fileno())],
-                                    pass_fds=[child.fileno()], stdin=subprocess.DEVNULL)
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "uavlink.flight.host.shards", "--fd", str(child.fileno())],
+                pass_fds=[child.fileno()],
+                stdin=subprocess.DEVNULL,
+            )
             child.close()
             conn = Connection(parent.detach())
             conn.send(cfg)
@@ -304,8 +332,10 @@ class ShardedSim:
                 except (EOFError, OSError):
                     del live[conn]
                     if not self._stop.is_set() and self.error is None:
-                        self.error = RuntimeError(f"autopilot_sim shard of vehicles {self._range_text(k)} exited "
-                                                  f"(code {self._procs[k].poll()})")
+                        self.error = RuntimeError(
+                            f"autopilot_sim shard of vehicles {self._range_text(k)} exited "
+                            f"(code {self._procs[k].poll()})"
+                        )
                     continue
                 self._handle(k, msg)
                 if msg[0] == "final":
@@ -329,7 +359,7 @@ class ShardedSim:
 
     def _fire_complete(self) -> None:
         nshards = len(self.ranges)
-        while self._pending and not self._stop.is_set():   # after stop() no period reaches the world
+        while self._pending and not self._stop.is_set():  # after stop() no period reaches the world
             n = min(self._pending)
             got = self._pending[n]
             if len(got) < nshards:
@@ -374,7 +404,7 @@ class ShardedSim:
     def _kill_all(self) -> None:
         for p in self._procs:
             if p.poll() is None:
-                p.terminate()      # SIGTERM: the shard flushes its tlogs
+                p.terminate()  # SIGTERM: the shard flushes its tlogs
                 try:
                     p.wait(2.0)
                 except subprocess.TimeoutExpired:
@@ -387,8 +417,10 @@ class ShardedSim:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m uavlink.flight.host.shards",
-                                 description="one autopilot_sim shard of a host (started by ShardedSim)")
+    ap = argparse.ArgumentParser(
+        prog="python -m uavlink.flight.host.shards",
+        description="one autopilot_sim shard of a host (started by ShardedSim)",
+    )
     ap.add_argument("--fd", type=int, required=True, help="the socketpair end to the host")
     a = ap.parse_args(argv)
     conn = Connection(a.fd)

@@ -14,14 +14,18 @@ Phases:
             position and at rest. Nodes move one env step per period.
   done      after step T: the agents land.
 """
+
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
+from uavlink.flight.mission.model import Event, Mission
+from uavlink.flight.protocol.control import Tick
 from uavlink.world import core
 from uavlink.world.channel import adjacency, link_snr_db
 from uavlink.world.dynamics import node_velocity
@@ -29,9 +33,6 @@ from uavlink.world.frames import ned_to_env, ned_vel_to_env
 from uavlink.world.metrics import coverage_stats, uav_node_distance_m
 from uavlink.world.observation import sensing_mask, uav_sensing_mask
 from uavlink.world.rng import scenario_key
-
-from uavlink.flight.mission.model import Event, Mission
-from uavlink.flight.protocol.control import Tick
 
 START_POS_TOL_M = 0.1
 START_ALT_TOL_M = 0.2
@@ -73,7 +74,7 @@ class WorldCore:
         self.p = p = mission.world
         self.key = scenario_key(mission.seed, 0)
         st = core.initial_state(np.asarray([self.key], np.int64), p)
-        self.start_xy = st.uav_pos_m[0].copy()          # [M, 2] float32
+        self.start_xy = st.uav_pos_m[0].copy()  # [M, 2] float32
         self.node_pos, self.node_wp, self.node_speed = st.node_pos_m, st.node_wp_m, st.node_speed_m_s
         self.phase = "startup"
         self.step = -1
@@ -100,7 +101,10 @@ class WorldCore:
             xy, _ = ned_to_env(np.asarray([n, e, d], np.float64), self.p.area_m)
             if t.mode != "OFFBOARD" or abs(-d - alt) > START_ALT_TOL_M:
                 return False
-            if math.hypot(*(xy - self.start_xy[i])) > START_POS_TOL_M or math.hypot(*t.vel_ned_m_s) > START_SPEED_TOL_M_S:
+            if (
+                math.hypot(*(xy - self.start_xy[i])) > START_POS_TOL_M
+                or math.hypot(*t.vel_ned_m_s) > START_SPEED_TOL_M_S
+            ):
                 return False
         return True
 
@@ -118,8 +122,14 @@ class WorldCore:
                 self.phase, self.step, self.t0_s = "mission", 0, sim_time_s
         elif self.phase == "mission":
             self.step += 1
-            pos, wp, speed = core.step_nodes(self.node_pos, self.node_wp, self.node_speed,
-                                             np.asarray([self.key], np.int64), np.asarray([self.step], np.int64), p)
+            pos, wp, speed = core.step_nodes(
+                self.node_pos,
+                self.node_wp,
+                self.node_speed,
+                np.asarray([self.key], np.int64),
+                np.asarray([self.step], np.int64),
+                p,
+            )
             self.node_pos, self.node_wp, self.node_speed = pos, wp, speed
         if self.phase == "mission" and self.step < self.steps:
             while self._events and self._events[0].step(p.dt_s) <= self.step:
@@ -134,13 +144,20 @@ class WorldCore:
         node_vel = self.node_vel()
         flying = np.asarray([t.alive and i not in self.dead_vehicles for i, t in enumerate(truths)])
         record: dict[str, Any] = {
-            "t": round(sim_time_s, 6), "period": self.period, "phase": self.phase, "step": self.step,
-            "uav_xy": uav_xy.tolist(), "uav_alt": alt.tolist(), "uav_vel": uav_vel.tolist(),
-            "modes": [t.mode for t in truths], "armed": [bool(t.armed) for t in truths],
-            "alive": flying.tolist(), "node_xy": self.node_pos[0].tolist(),
+            "t": round(sim_time_s, 6),
+            "period": self.period,
+            "phase": self.phase,
+            "step": self.step,
+            "uav_xy": uav_xy.tolist(),
+            "uav_alt": alt.tolist(),
+            "uav_vel": uav_vel.tolist(),
+            "modes": [t.mode for t in truths],
+            "armed": [bool(t.armed) for t in truths],
+            "alive": flying.tolist(),
+            "node_xy": self.node_pos[0].tolist(),
         }
         out_pos = ned.copy() if self.phase == "mission" and flying.any() else None
-        scored_step, node_pos = self.step, self.node_pos   # arrays are replaced each step, never mutated
+        scored_step, node_pos = self.step, self.node_pos  # arrays are replaced each step, never mutated
 
         def score() -> None:
             if out_pos is None:
@@ -152,8 +169,9 @@ class WorldCore:
             if scored_step >= 1:
                 self.coverage.append(record["coverage"])
                 self.overlap.append(record["overlap_rate"])
-            snr = link_snr_db(ned[None], np.asarray([self.key], np.int64), np.asarray([scored_step], np.int64),
-                              p.channel)[0]
+            snr = link_snr_db(
+                ned[None], np.asarray([self.key], np.int64), np.asarray([scored_step], np.int64), p.channel
+            )[0]
             adj = adjacency(snr, p.channel, p.comm)
             adj &= flying[:, None] & flying[None, :]
             record["links"] = int(adj.sum()) // 2
@@ -176,8 +194,15 @@ class WorldCore:
                 tick = Tick(**clock, start_xy=(float(self.start_xy[i][0]), float(self.start_xy[i][1])))
             elif self.phase == "mission":
                 idx, uidx = np.nonzero(sensed[i])[0], np.nonzero(sensed_uav[i])[0]
-                tick = Tick(**clock, node_idx=idx, node_pos=self.node_pos[0, idx], node_vel=node_vel[0, idx],
-                            uav_idx=uidx, uav_pos=uav_xy[uidx], uav_vel=uav_vel[uidx])
+                tick = Tick(
+                    **clock,
+                    node_idx=idx,
+                    node_pos=self.node_pos[0, idx],
+                    node_vel=node_vel[0, idx],
+                    uav_idx=uidx,
+                    uav_pos=uav_xy[uidx],
+                    uav_vel=uav_vel[uidx],
+                )
             else:
                 tick = Tick(**clock)
             ticks[i] = tick
@@ -208,7 +233,10 @@ class WorldCore:
         raise ValueError(ev.action)
 
     def summary(self) -> dict[str, Any]:
-        return {"coverage_per_step": list(self.coverage),
-                "coverage_mean": float(np.mean(self.coverage)) if self.coverage else 0.0,
-                "overlap_rate": float(np.mean(self.overlap)) if self.overlap else 0.0,
-                "steps": max(self.step, 0), "t0_s": self.t0_s}
+        return {
+            "coverage_per_step": list(self.coverage),
+            "coverage_mean": float(np.mean(self.coverage)) if self.coverage else 0.0,
+            "overlap_rate": float(np.mean(self.overlap)) if self.overlap else 0.0,
+            "steps": max(self.step, 0),
+            "t0_s": self.t0_s,
+        }

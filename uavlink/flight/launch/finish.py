@@ -5,6 +5,7 @@ run was interrupted, whatever else happened; 4 when an agent failed (a non-zero 
 kill the mission did not script); 5 when the host failed; on the vehicle side of a split launch 3 or
 4 when the host gave up on its agents.
 """
+
 from __future__ import annotations
 
 import json
@@ -38,13 +39,19 @@ def finish(out: Path, role: str, mission: Mission, actor: Actor, rc: int, interr
     except Exception as exc:  # noqa: BLE001 - the PNG is a convenience; the JSON is the record
         print(f"uavlink launch: summary.png not written: {exc}", file=err)
     ref = s.get("env_reference", {}).get("coverage_mean")
-    print(f"uavlink launch: {mission.name}: {s['steps']} steps, coverage {s['coverage_mean']:.3f}"
-          + (f" (env reference {ref:.3f})" if ref is not None else "")
-          + f", mesh delivered {s['mesh']['delivered']} / dropped_snr {s['mesh']['dropped_snr']}"
-          + f", interrupted {s['interrupted']}; wrote {out}", file=err)
+    print(
+        f"uavlink launch: {mission.name}: {s['steps']} steps, coverage {s['coverage_mean']:.3f}"
+        + (f" (env reference {ref:.3f})" if ref is not None else "")
+        + f", mesh delivered {s['mesh']['delivered']} / dropped_snr {s['mesh']['dropped_snr']}"
+        + f", interrupted {s['interrupted']}; wrote {out}",
+        file=err,
+    )
     if role == "vehicles" and s["steps"]:
-        print(f"uavlink launch: the agents' traces are on their side; `uavlink merge {out} AGENTS_DIR --out RUN_DIR` "
-              f"joins the two into one run directory", file=err)
+        print(
+            f"uavlink launch: the agents' traces are on their side; `uavlink merge {out} AGENTS_DIR --out RUN_DIR` "
+            f"joins the two into one run directory",
+            file=err,
+        )
     return rc
 
 
@@ -69,14 +76,23 @@ def _finish_agents_side(out: Path, mission: Mission, rc: int, interrupted: bool,
         scripted = {e.uav for e in mission.events if e.action in ("kill_agent", "kill_vehicle")}
         rc = _check_agent_results(out, mission, err, scripted, remote_host=True) or rc
     decisions = len([e for e in merge_events(out) if "step" in e])
-    print(f"uavlink launch: agents side of {mission.name}: {decisions} decisions, interrupted {interrupted}; "
-          f"wrote {out}" + (f". `uavlink merge VEHICLES_DIR {out} --out RUN_DIR` joins it with the vehicle side's "
-                            f"traces and builds the summary" if decisions else ""), file=err)
+    print(
+        f"uavlink launch: agents side of {mission.name}: {decisions} decisions, interrupted {interrupted}; "
+        f"wrote {out}"
+        + (
+            f". `uavlink merge VEHICLES_DIR {out} --out RUN_DIR` joins it with the vehicle side's "
+            f"traces and builds the summary"
+            if decisions
+            else ""
+        ),
+        file=err,
+    )
     return rc
 
 
-def _check_agent_results(out: Path, mission: Mission, err: Any, scripted: set[int] | None = None,
-                         remote_host: bool = False) -> int:
+def _check_agent_results(
+    out: Path, mission: Mission, err: Any, scripted: set[int] | None = None, remote_host: bool = False
+) -> int:
     """An agent that stopped without the mission saying so is a failure, even when its process exited 0
     (e.g. it obeyed a kill the mission did not script). Returns 4 when one did, else 0. ``scripted``: the
     agents the mission kills (default: host.json's record of them)."""

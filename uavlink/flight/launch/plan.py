@@ -6,6 +6,7 @@ the run directory, writes the run's mission file from the mission's dataclass an
 the :class:`~uavlink.flight.protocol.plan.RunPlan` the children read. Any problem is a
 :class:`PlanProblem` with the one line to print (exit code 2).
 """
+
 from __future__ import annotations
 
 import json
@@ -17,13 +18,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uavlink.flight.agent.decision import Actor, ActorLoadError
 from uavlink.filekind import EXPORTED, wrong_kind_hint
+from uavlink.flight.agent.decision import Actor, ActorLoadError
 from uavlink.flight.mission.catalog import MissionNotFound, find_mission
 from uavlink.flight.mission.model import DEFAULT_MISSION, Mission, MissionError, load_mission
 from uavlink.flight.mission.writer import write_mission
 from uavlink.flight.protocol.keys import MissingKey, key_id, new_master_key, read_key_file, write_key_file
-from uavlink.flight.protocol.plan import (AGENT_MODULE, HOST_MODULE, AgentsPlan, HostPlan, ProcessPlan, RunPlan)
+from uavlink.flight.protocol.plan import AGENT_MODULE, HOST_MODULE, AgentsPlan, HostPlan, ProcessPlan, RunPlan
 from uavlink.flight.protocol.ports import check_port_base, port_layout
 from uavlink.flight.runs.traces import existing_run
 
@@ -104,8 +105,15 @@ def parse_agents_per_process(text: str | int) -> int | str:
         return str(text)
 
 
-def check_args(duration_s: float | None, speedup: float, agents_per_process: int | str, port_base: int | None,
-               peer_timeout_s: float = 1.0, connect_timeout_s: float = 1.0, sim_processes: int = 0) -> str | None:
+def check_args(
+    duration_s: float | None,
+    speedup: float,
+    agents_per_process: int | str,
+    port_base: int | None,
+    peer_timeout_s: float = 1.0,
+    connect_timeout_s: float = 1.0,
+    sim_processes: int = 0,
+) -> str | None:
     """The launch options that a child process would otherwise die on, checked up front: the problem
     in one line, or None."""
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
@@ -127,19 +135,30 @@ def check_args(duration_s: float | None, speedup: float, agents_per_process: int
 ROLES = ("both", "vehicles", "agents")
 """``both``: this machine runs everything. ``vehicles`` (``--vehicles-only``): the host (vehicles, world,
 radio) only. ``agents`` (``--agents-only``): the agents only, against the vehicle side at ``--vehicles-at``."""
-SPLIT_MISMATCH_HINT = {"mission": "the same mission", "seed": "the same mission", "num_uavs": "the same mission",
-                       "lockstep": "--lockstep on both sides or neither", "speedup": "the same --speedup",
-                       "duration_s": "the same --duration", "port_base": "the same --port-base"}
+SPLIT_MISMATCH_HINT = {
+    "mission": "the same mission",
+    "seed": "the same mission",
+    "num_uavs": "the same mission",
+    "lockstep": "--lockstep on both sides or neither",
+    "speedup": "the same --speedup",
+    "duration_s": "the same --duration",
+    "port_base": "the same --port-base",
+}
 
 
-def check_split(role: str, bind: str | None, agents_at: str | None, vehicles_at: str | None,
-                mesh_key_file: str | None, backend: str) -> str | None:
+def check_split(
+    role: str, bind: str | None, agents_at: str | None, vehicles_at: str | None, mesh_key_file: str | None, backend: str
+) -> str | None:
     """The options of a split launch (README "Flying across machines"): the problem in one line, or None."""
     if role not in ROLES:
         return f"unknown role {role!r}"
     if role == "both":
-        for name, v in (("--bind", bind), ("--agents-at", agents_at), ("--vehicles-at", vehicles_at),
-                        ("--mesh-key-file", mesh_key_file)):
+        for name, v in (
+            ("--bind", bind),
+            ("--agents-at", agents_at),
+            ("--vehicles-at", vehicles_at),
+            ("--mesh-key-file", mesh_key_file),
+        ):
             if v is not None:
                 return f"{name} is for a launch split across machines: add --vehicles-only or --agents-only"
         return None
@@ -151,8 +170,10 @@ def check_split(role: str, bind: str | None, agents_at: str | None, vehicles_at:
         if vehicles_at is None:
             return "--agents-only needs --vehicles-at HOST: the address of the machine running --vehicles-only"
         if mesh_key_file is None:
-            return ("--agents-only needs --mesh-key-file FILE: the mesh.key that the vehicle side wrote "
-                    "(there is no default key)")
+            return (
+                "--agents-only needs --mesh-key-file FILE: the mesh.key that the vehicle side wrote "
+                "(there is no default key)"
+            )
         if backend != "pymavlink":
             return "--agents-only flies the pymavlink backend only"
     for name, v in (("--bind", bind), ("--agents-at", agents_at), ("--vehicles-at", vehicles_at)):
@@ -166,14 +187,19 @@ def check_split(role: str, bind: str | None, agents_at: str | None, vehicles_at:
 
 def check_options(o: LaunchOptions) -> str | None:
     """Every option a child would otherwise die on: the problem in one line, or None."""
-    problem = (check_args(o.duration_s, o.speedup, o.agents_per_process, o.port_base, o.peer_timeout_s,
-                          o.connect_timeout_s, o.sim_processes)
-               or check_split(o.role, o.bind, o.agents_at, o.vehicles_at, o.mesh_key_file, o.backend))
+    problem = check_args(
+        o.duration_s,
+        o.speedup,
+        o.agents_per_process,
+        o.port_base,
+        o.peer_timeout_s,
+        o.connect_timeout_s,
+        o.sim_processes,
+    ) or check_split(o.role, o.bind, o.agents_at, o.vehicles_at, o.mesh_key_file, o.backend)
     if not problem and o.role == "agents" and o.sim_processes:
         problem = "--sim-processes belongs to the vehicle side (--vehicles-only, or a launch of both)"
     if not problem and o.backend == "mavsdk" and (o.lockstep or o.speedup != 1.0):
-        problem = ("--backend mavsdk runs in real time only (--speedup 1, no --lockstep): "
-                   "MAVSDK's timers are wall-clock")
+        problem = "--backend mavsdk runs in real time only (--speedup 1, no --lockstep): MAVSDK's timers are wall-clock"
     return problem
 
 
@@ -193,9 +219,15 @@ def _mission(o: LaunchOptions) -> tuple[Path, Mission]:
 
 def this_run(o: LaunchOptions, mission: Mission) -> dict[str, Any]:
     """What both sides of a split launch must agree on (recorded with the key file)."""
-    return {"mission": mission.name, "seed": mission.seed, "num_uavs": mission.num_uavs, "lockstep": o.lockstep,
-            "speedup": None if o.lockstep else o.speedup, "duration_s": mission.duration_s,
-            "port_base": o.port_base}
+    return {
+        "mission": mission.name,
+        "seed": mission.seed,
+        "num_uavs": mission.num_uavs,
+        "lockstep": o.lockstep,
+        "speedup": None if o.lockstep else o.speedup,
+        "duration_s": mission.duration_s,
+        "port_base": o.port_base,
+    }
 
 
 def _split_key(o: LaunchOptions, run: dict[str, Any]) -> bytes:
@@ -206,8 +238,10 @@ def _split_key(o: LaunchOptions, run: dict[str, Any]) -> bytes:
         raise PlanProblem(str(exc)) from None
     for k, v in run.items():
         if theirs.get(k) != v:
-            raise PlanProblem(f"the vehicle side's run (--mesh-key-file {o.mesh_key_file}) has {k} = "
-                              f"{theirs.get(k)!r}, this side {v!r}: launch both sides with {SPLIT_MISMATCH_HINT[k]}")
+            raise PlanProblem(
+                f"the vehicle side's run (--mesh-key-file {o.mesh_key_file}) has {k} = "
+                f"{theirs.get(k)!r}, this side {v!r}: launch both sides with {SPLIT_MISMATCH_HINT[k]}"
+            )
     return master
 
 
@@ -216,21 +250,32 @@ def _actor(o: LaunchOptions, mission: Mission, mission_path: Path) -> tuple[Acto
     try:
         return Actor(ckpt), ckpt
     except ActorLoadError as exc:
-        where = ("--checkpoint" if o.checkpoint else
-                 f"mission key 'checkpoint' = {mission.checkpoint!r} in {mission_path} (relative to the mission file)")
+        where = (
+            "--checkpoint"
+            if o.checkpoint
+            else f"mission key 'checkpoint' = {mission.checkpoint!r} in {mission_path} (relative to the mission file)"
+        )
         kind = wrong_kind_hint(ckpt, EXPORTED)
         if kind:  # a training checkpoint: say how to export it rather than "likely corrupted"
             raise PlanProblem(f"{ckpt} (from {where}): {kind}") from None
-        hint = "" if ckpt.exists() else (
-            "; export a trained actor there with `uavlink export CHECKPOINT --out "
-            f"{ckpt}`, or pass --checkpoint ACTOR.pt")
+        hint = (
+            ""
+            if ckpt.exists()
+            else (
+                "; export a trained actor there with `uavlink export CHECKPOINT --out "
+                f"{ckpt}`, or pass --checkpoint ACTOR.pt"
+            )
+        )
         raise PlanProblem(f"{exc} (from {where}){hint}") from None
 
 
 def _run_dir(o: LaunchOptions, mission: Mission) -> Path:
     split = o.role != "both"
-    out = Path(o.out) if o.out else Path("runs") / f"{mission.name}{'' if not split else '-' + o.role}-" \
-                                                   f"{time.strftime('%Y%m%d-%H%M%S')}"
+    out = (
+        Path(o.out)
+        if o.out
+        else Path("runs") / f"{mission.name}{'' if not split else '-' + o.role}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
     held = existing_run(out)
     if held and not o.force:
         raise PlanProblem(f"{out} already holds a run ({held}); pass --force to overwrite it, or choose another --out")
@@ -260,18 +305,31 @@ def build_plan(o: LaunchOptions, mission: Mission, run_mission: Path, out: Path,
         ports = port_layout(o.port_base)
         if o.role == "agents":
             ip = socket.gethostbyname(o.vehicles_at or "")
-            agents = AgentsPlan(f"udpout:{ip}:{{port}}", ports.mav_listen, ip, bind, o.backend, True, str(ckpt.resolve()))
+            agents = AgentsPlan(
+                f"udpout:{ip}:{{port}}", ports.mav_listen, ip, bind, o.backend, True, str(ckpt.resolve())
+            )
         else:
-            agents = AgentsPlan("udpin:127.0.0.1:{port}", ports.mav_remote, "127.0.0.1", bind, o.backend, True,
-                                str(ckpt.resolve()))
+            agents = AgentsPlan(
+                "udpin:127.0.0.1:{port}", ports.mav_remote, "127.0.0.1", bind, o.backend, True, str(ckpt.resolve())
+            )
         m = mission.num_uavs
         for k in range(0, m, apps):
             g = tuple(range(k, min(k + apps, m)))
             log = f"logs/agent-{g[0]}.log" if len(g) == 1 else f"logs/agent-{g[0]}-{g[-1]}.log"
             procs.append(ProcessPlan("agent " + ",".join(map(str, g)), AGENT_MODULE, g, log))
-    return RunPlan(str(run_mission.resolve()), str(out), o.role, o.lockstep, 1.0 if o.lockstep else o.speedup,
-                   o.port_base, o.connect_timeout_s if split else None, o.peer_timeout_s if split else None,
-                   host=host, agents=agents, processes=tuple(procs))
+    return RunPlan(
+        str(run_mission.resolve()),
+        str(out),
+        o.role,
+        o.lockstep,
+        1.0 if o.lockstep else o.speedup,
+        o.port_base,
+        o.connect_timeout_s if split else None,
+        o.peer_timeout_s if split else None,
+        host=host,
+        agents=agents,
+        processes=tuple(procs),
+    )
 
 
 def plan_run(o: LaunchOptions) -> Planned:
@@ -284,7 +342,7 @@ def plan_run(o: LaunchOptions) -> Planned:
     out = _run_dir(o, mission)
     actor, ckpt = _actor(o, mission, mission_path)
     _clear(out)
-    run_mission = out / "mission.toml"   # what the children load: the resolved checkpoint and duration
+    run_mission = out / "mission.toml"  # what the children load: the resolved checkpoint and duration
     write_mission(mission.replace(checkpoint=str(ckpt.resolve())), run_mission)
     plan = build_plan(o, mission, run_mission, out, ckpt)
     if master is None:
@@ -300,18 +358,28 @@ def plan_run(o: LaunchOptions) -> Planned:
     return Planned(plan, mission, actor, out, master, key_file)
 
 
-def _write_run_json(o: LaunchOptions, plan: RunPlan, mission: Mission, mission_path: Path, ckpt: Path,
-                    actor: Actor, master: bytes) -> None:
+def _write_run_json(
+    o: LaunchOptions, plan: RunPlan, mission: Mission, mission_path: Path, ckpt: Path, actor: Actor, master: bytes
+) -> None:
     bind = o.bind or "127.0.0.1"
     record = {
-        "mission": mission.to_dict(), "mission_file": str(mission_path), "checkpoint": str(ckpt),
-        "actor_digest": actor.digest, "lockstep": o.lockstep, "speedup": o.speedup, "port_base": o.port_base,
-        "agents_per_process": agents_per_process(o, mission), "backend": o.backend,
-        "started_unix_s": time.time(), "role": o.role, "sim_processes": o.sim_processes,
+        "mission": mission.to_dict(),
+        "mission_file": str(mission_path),
+        "checkpoint": str(ckpt),
+        "actor_digest": actor.digest,
+        "lockstep": o.lockstep,
+        "speedup": o.speedup,
+        "port_base": o.port_base,
+        "agents_per_process": agents_per_process(o, mission),
+        "backend": o.backend,
+        "started_unix_s": time.time(),
+        "role": o.role,
+        "sim_processes": o.sim_processes,
         **({"key_id": key_id(master)} if o.role != "both" else {}),
         **({"bind": bind, "agents_at": o.agents_at or "127.0.0.1"} if o.role == "vehicles" else {}),
         **({"bind": bind, "vehicles_at": o.vehicles_at} if o.role == "agents" else {}),
-        "plan": plan.to_dict()}
+        "plan": plan.to_dict(),
+    }
     (Path(plan.out) / "run.json").write_text(json.dumps(record, default=str))
 
 

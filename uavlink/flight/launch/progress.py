@@ -5,6 +5,7 @@ current step and the mean so far (over the status samples seen, which is close t
 summary.json's mean over every step), the UAV pairs linked, the vehicles' modes, wall time and an
 ETA of the mission phase from the wall-clock rate of the steps flown so far.
 """
+
 from __future__ import annotations
 
 from collections import Counter
@@ -16,7 +17,7 @@ class ProgressLine:
         self.total = total_steps
         self._cov_sum = 0.0
         self._cov_n = 0
-        self._first: tuple[int, float] | None = None   # (step, wall s) of the first mission status
+        self._first: tuple[int, float] | None = None  # (step, wall s) of the first mission status
 
     def line(self, st: dict[str, Any]) -> str:
         step, wall, phase = int(st.get("step", 0)), float(st.get("wall", 0.0)), st.get("phase", "")
@@ -38,6 +39,8 @@ class ProgressLine:
         links = st.get("links")
         now = "  -  " if cov is None else f"{cov:5.2f}"
         mean = "  -  " if not self._cov_n else f"{self._cov_sum / self._cov_n:5.2f}"
-        return (f"sim {st.get('t', 0.0):6.1f}s | {phase:<7} | step {max(step, 0):>4}/{self.total} | "
-                f"coverage now {now} mean {mean} | linked pairs {'-' if links is None else links} | "
-                f"modes {mode_txt} | wall {wall:.0f}s | ETA {eta}")
+        return (
+            f"sim {st.get('t', 0.0):6.1f}s | {phase:<7} | step {max(step, 0):>4}/{self.total} | "
+            f"coverage now {now} mean {mean} | linked pairs {'-' if links is None else links} | "
+            f"modes {mode_txt} | wall {wall:.0f}s | ETA {eta}"
+        )

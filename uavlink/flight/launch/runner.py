@@ -4,14 +4,15 @@ A :class:`Runner` owns its command and its log file in RUN_DIR/logs/, starts in 
 terminal Ctrl-C reaches only the launcher, which then lands the vehicles in order), gets its keys on
 an inherited pipe (``--key-fd``), and is terminated, waited for and killed at exit.
 """
+
 from __future__ import annotations
 
 import atexit
 import os
 import signal
 import subprocess
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from uavlink.flight.protocol.keys import key_pipe
 
@@ -31,9 +32,16 @@ class LaunchError(RuntimeError):
 class Runner:
     """One child process with its log file."""
 
-    def __init__(self, name: str, cmd: Sequence[str], log_path: Path, env: dict[str, str] | None = None,
-                 pipe_stdout: bool = False, key_payload: bytes | None = None,
-                 defer_signals: tuple[int, ...] = ()) -> None:
+    def __init__(
+        self,
+        name: str,
+        cmd: Sequence[str],
+        log_path: Path,
+        env: dict[str, str] | None = None,
+        pipe_stdout: bool = False,
+        key_payload: bytes | None = None,
+        defer_signals: tuple[int, ...] = (),
+    ) -> None:
         self.name, self.cmd, self.log_path = name, list(cmd), log_path
         self.env = env
         self.pipe_stdout = pipe_stdout
@@ -48,7 +56,7 @@ class Runner:
         self.reported = False
         self._log = None
 
-    def start(self) -> "Runner":
+    def start(self) -> Runner:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "w")
         cmd, fds = self.cmd, ()
@@ -56,15 +64,21 @@ class Runner:
             fd = key_pipe(self.key_payload)
             cmd, fds = cmd + ["--key-fd", str(fd)], (fd,)
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, self.defer_signals) if self.defer_signals else None
-        try:      # (the child inherits this thread's signal mask across fork and exec)
-            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if self.pipe_stdout else self._log,
-                                         stderr=self._log, env=self.env, start_new_session=True, text=True,
-                                         pass_fds=fds)
+        try:  # (the child inherits this thread's signal mask across fork and exec)
+            self.proc = subprocess.Popen(
+                cmd,
+                stdout=subprocess.PIPE if self.pipe_stdout else self._log,
+                stderr=self._log,
+                env=self.env,
+                start_new_session=True,
+                text=True,
+                pass_fds=fds,
+            )
         finally:
             if mask is not None:
                 signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             for fd in fds:
-                os.close(fd)   # the child has its copy; ours would keep the pipe alive
+                os.close(fd)  # the child has its copy; ours would keep the pipe alive
         atexit.register(self.stop)
         return self
 

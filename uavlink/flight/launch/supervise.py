@@ -6,6 +6,7 @@ acts on Ctrl-C: the first lands every vehicle (``LANDING_NOTICE``), the second s
 now. Its result is the exit code so far and whether the run was interrupted; the summary is the
 third step's (:mod:`uavlink.flight.launch.finish`).
 """
+
 from __future__ import annotations
 
 import json
@@ -43,9 +44,11 @@ def port_clash(log_text: str) -> str | None:
     for rx in _BIND:
         m = rx.search(log_text)
         if m:
-            return (f"UDP port {m.group(2)} on {m.group(1)} is already in use (another uavlink launch, "
-                    f"autopilot-sim or PX4 SITL?); pass --port-base P to move every port of this launch "
-                    f"({LAYOUT_TEXT})")
+            return (
+                f"UDP port {m.group(2)} on {m.group(1)} is already in use (another uavlink launch, "
+                f"autopilot-sim or PX4 SITL?); pass --port-base P to move every port of this launch "
+                f"({LAYOUT_TEXT})"
+            )
     return None
 
 
@@ -60,7 +63,7 @@ def status_of(line: str) -> dict[str, Any] | None:
 
 def child_env() -> dict[str, str]:
     env = dict(os.environ)
-    env.pop("UAVLINK_MESH_KEY", None)      # the children get this run's key on their pipe, nothing else
+    env.pop("UAVLINK_MESH_KEY", None)  # the children get this run's key on their pipe, nothing else
     env.setdefault("OMP_NUM_THREADS", "1")
     return env
 
@@ -88,8 +91,15 @@ class Supervisor:
     # ------------------------------------------------------------------ processes
     def _runner(self, proc: ProcessPlan, key: bytes, defer: tuple[int, ...], pipe_stdout: bool = False) -> Runner:
         plan_file = Path(self.plan.out) / "run.json"
-        return Runner(proc.name, self.plan.argv(proc, plan_file), self.out / proc.log, self.env,
-                      pipe_stdout=pipe_stdout, key_payload=key, defer_signals=defer)
+        return Runner(
+            proc.name,
+            self.plan.argv(proc, plan_file),
+            self.out / proc.log,
+            self.env,
+            pipe_stdout=pipe_stdout,
+            key_payload=key,
+            defer_signals=defer,
+        )
 
     def _start_host(self) -> int | None:
         """Start the host and wait for its ready line: None, or the exit code of a failed start."""
@@ -109,13 +119,13 @@ class Supervisor:
         t0 = time.monotonic()
         while True:
             if self.interrupts():
-                return None     # nothing flies yet: stop the host, summarise nothing
+                return None  # nothing flies yet: stop the host, summarise nothing
             try:
                 line = self.lines.get(timeout=0.2)
             except queue.Empty:
                 line = ""
             if line is None or host.poll() is not None and self.lines.empty() and line == "":
-                code = host.wait(5.0)   # its stdout closed first: wait for the exit code, not None
+                code = host.wait(5.0)  # its stdout closed first: wait for the exit code, not None
                 tail = host.log_tail()
                 return self._fail(host.name, port_clash(tail) or f"exited with {code} before it was ready\n{tail}")
             st = status_of(line) if line else None
@@ -134,9 +144,12 @@ class Supervisor:
             self.runners.append(r)
             self.agents.append(r)
         if not self.quiet:
-            print(f"uavlink launch: started {len(self.agents)} agent process(es)"
-                  + (f" against the vehicle side at {self._vehicles_at()}" if self.plan.role == "agents" else ""),
-                  file=self.err, flush=True)
+            print(
+                f"uavlink launch: started {len(self.agents)} agent process(es)"
+                + (f" against the vehicle side at {self._vehicles_at()}" if self.plan.role == "agents" else ""),
+                file=self.err,
+                flush=True,
+            )
 
     def _vehicles_at(self) -> str:
         return self.plan.agents.host_addr if self.plan.agents is not None else ""
@@ -199,7 +212,7 @@ class Supervisor:
                 signal.signal(sig, h)
             if self.key_file is not None:
                 try:
-                    self.key_file.unlink()   # the key lives as long as the run
+                    self.key_file.unlink()  # the key lives as long as the run
                 except OSError:
                     pass
         return None
@@ -207,14 +220,18 @@ class Supervisor:
     def _say_vehicle_side_ready(self) -> None:
         hp, ports = self.plan.host, self.plan.ports
         assert hp is not None
-        print(f"uavlink launch: vehicle side ready: {self.mission.num_uavs} vehicles listening on "
-              f"{hp.bind}:{ports.mav_listen}.., radio on {hp.bind}:{ports.host}, agents expected at "
-              f"{hp.agents_at}; the mesh key is in {self.key_file} (copy it to the agents' machine "
-              f"for --mesh-key-file; it is removed when this run ends)", file=self.err, flush=True)
+        print(
+            f"uavlink launch: vehicle side ready: {self.mission.num_uavs} vehicles listening on "
+            f"{hp.bind}:{ports.mav_listen}.., radio on {hp.bind}:{ports.host}, agents expected at "
+            f"{hp.agents_at}; the mesh key is in {self.key_file} (copy it to the agents' machine "
+            f"for --mesh-key-file; it is removed when this run ends)",
+            file=self.err,
+            flush=True,
+        )
 
     def _next_line(self) -> str | None:
         """The host's next stdout line ("" when none came within 0.2 s; None once its stdout closed)."""
-        if self.host is None:   # the agents side: no status lines, the agents' exits end the run
+        if self.host is None:  # the agents side: no status lines, the agents' exits end the run
             time.sleep(0.2)
             return ""
         try:
@@ -237,13 +254,17 @@ class Supervisor:
             st = status_of(line) if line else None
             if st is not None and st.get("type") == "status" and not self.quiet:
                 if st.get("stage", stage) != stage:
-                    stage = st["stage"]   # each stage change on a line of its own (tests wait for them)
+                    stage = st["stage"]  # each stage change on a line of its own (tests wait for them)
                     print(("\n" if tty else "") + f"uavlink launch: stage {stage}", file=self.err, flush=True)
                 now = time.monotonic()
                 if tty or now - last_print > 2.0:
                     text = progress.line(st)
-                    print(("\r" + text[:200] + "\033[K") if tty else text, file=self.err, end="" if tty else "\n",
-                          flush=True)
+                    print(
+                        ("\r" + text[:200] + "\033[K") if tty else text,
+                        file=self.err,
+                        end="" if tty else "\n",
+                        flush=True,
+                    )
                     last_print = now
             self._note_failed_agents(leading="\n")
             host = self.host
@@ -251,8 +272,12 @@ class Supervisor:
                 continue
             if host.poll() is not None and self.lines.empty():
                 break
-            if self.agents and all(a.poll() is not None for a in self.agents) and host.poll() is None \
-                    and not host_stopped:
+            if (
+                self.agents
+                and all(a.poll() is not None for a in self.agents)
+                and host.poll() is None
+                and not host_stopped
+            ):
                 # Every agent is gone. After a normal landing the host ends by itself; if an agent failed
                 # (or the host does not end), nothing else will end the flight: stop the host.
                 agents_gone = agents_gone or time.monotonic()

@@ -4,6 +4,7 @@ A launch argument is a mission file when that path exists; otherwise a bundled m
 (``agent_failure``, or ``agent_failure.toml``), so ``uavlink launch agent_failure`` works from any
 folder, in a checkout or an installed package.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,8 +30,10 @@ def find_mission(arg: str | Path) -> Path:
     bundled = MISSIONS_DIR / f"{name}.toml"
     if path.parent == Path(".") and bundled.is_file():
         return bundled
-    raise MissionNotFound(f"no mission file {arg} and no bundled mission named {name!r} "
-                          f"(bundled: {', '.join(bundled_names())}; `uavlink missions` describes them)")
+    raise MissionNotFound(
+        f"no mission file {arg} and no bundled mission named {name!r} "
+        f"(bundled: {', '.join(bundled_names())}; `uavlink missions` describes them)"
+    )
 
 
 def describe(path: Path) -> dict[str, Any]:
@@ -38,10 +41,20 @@ def describe(path: Path) -> dict[str, Any]:
         m = load_mission(path)
     except (MissionError, OSError) as exc:
         return {"name": path.stem, "file": str(path), "error": str(exc)}
-    return {"name": m.name, "file": str(path), "num_uavs": m.num_uavs, "num_nodes": m.num_nodes, "comm": m.comm,
-            "obs": m.obs, "seed": m.seed, "duration_s": m.duration_s, "events": len(m.events),
-            "description": m.description, "checkpoint": str(m.checkpoint_path()),
-            "checkpoint_exists": m.checkpoint_path().is_file()}
+    return {
+        "name": m.name,
+        "file": str(path),
+        "num_uavs": m.num_uavs,
+        "num_nodes": m.num_nodes,
+        "comm": m.comm,
+        "obs": m.obs,
+        "seed": m.seed,
+        "duration_s": m.duration_s,
+        "events": len(m.events),
+        "description": m.description,
+        "checkpoint": str(m.checkpoint_path()),
+        "checkpoint_exists": m.checkpoint_path().is_file(),
+    }
 
 
 def run(args: Any) -> int:
@@ -54,15 +67,20 @@ def run(args: Any) -> int:
         if "error" in r:
             print(f"  {r['name']:<18} (invalid: {r['error']})")
             continue
-        print(f"  {r['name']:<18} {r['num_uavs']}x{r['num_nodes']} {r['comm'].upper()}+{r['obs'].upper()}, "
-              f"{r['duration_s']:g} s, seed {r['seed']}, {r['events']} event(s): {r['description']}"
-              + ("" if r["checkpoint_exists"] else f"  [actor missing: {r['checkpoint']}]"))
+        print(
+            f"  {r['name']:<18} {r['num_uavs']}x{r['num_nodes']} {r['comm'].upper()}+{r['obs'].upper()}, "
+            f"{r['duration_s']:g} s, seed {r['seed']}, {r['events']} event(s): {r['description']}"
+            + ("" if r["checkpoint_exists"] else f"  [actor missing: {r['checkpoint']}]")
+        )
     return 0
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("missions", help="list the bundled missions, a line each (launch takes a name or a path)",
-                       description="List the bundled missions. `uavlink launch NAME` flies one by name; a path "
-                                   "to any mission TOML works too (README: Missions and run directories).")
+    p = sub.add_parser(
+        "missions",
+        help="list the bundled missions, a line each (launch takes a name or a path)",
+        description="List the bundled missions. `uavlink launch NAME` flies one by name; a path "
+        "to any mission TOML works too (README: Missions and run directories).",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)

@@ -32,19 +32,23 @@ Example::
     action = "kill_agent" # kill_agent | kill_vehicle | set_extra_loss | move_nodes
     uav = 2
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
+
+import tomllib
 
 from autopilot_sim.params import MAX_STREAM_RATE_HZ, PX4_STREAM_RATES_HZ, STREAM_NAMES
 from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldParams
 
 EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "move_nodes")
+
 
 def _missions_dir() -> Path:
     """The bundled missions: the package ``uavlink.missions`` (the repository's missions/ folder, mapped
@@ -72,8 +76,9 @@ class MissionError(ValueError):
         super().__init__(f"mission key '{key}': {message}")
 
 
-def _num(key: str, v: Any, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-         integer: bool = False) -> Any:
+def _num(
+    key: str, v: Any, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False, integer: bool = False
+) -> Any:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise MissionError(key, f"must be a number, got {v!r}")
     if integer and not isinstance(v, int):
@@ -174,8 +179,15 @@ class Mission:
 
     @property
     def world(self) -> WorldParams:
-        return WorldParams(num_uavs=self.num_uavs, num_nodes=self.num_nodes, comm=self.comm, obs=self.obs,
-                           altitude_m=self.altitude_m, channel=self.channel, **dict(self.world_overrides))
+        return WorldParams(
+            num_uavs=self.num_uavs,
+            num_nodes=self.num_nodes,
+            comm=self.comm,
+            obs=self.obs,
+            altitude_m=self.altitude_m,
+            channel=self.channel,
+            **dict(self.world_overrides),
+        )
 
     @property
     def steps(self) -> int:
@@ -187,7 +199,7 @@ class Mission:
             p = (Path(self.source).resolve().parent / p).resolve()
         return p
 
-    def replace(self, **kw: Any) -> "Mission":
+    def replace(self, **kw: Any) -> Mission:
         return dataclasses.replace(self, **kw)
 
     def to_dict(self) -> dict[str, Any]:
@@ -197,10 +209,34 @@ class Mission:
         return d
 
 
-_TOP = {"name", "description", "num_uavs", "num_nodes", "comm", "obs", "seed", "altitude_m", "duration_s",
-        "checkpoint", "channel", "world", "vehicle", "mesh", "events", "stream_rates"}
-_WORLD_ALLOWED = {"area_m", "coverage_radius_m", "sensing_radius_m", "node_speed_min_m_s", "node_speed_max_m_s",
-                  "max_speed_m_s", "max_force_n", "uav_mass_kg"}
+_TOP = {
+    "name",
+    "description",
+    "num_uavs",
+    "num_nodes",
+    "comm",
+    "obs",
+    "seed",
+    "altitude_m",
+    "duration_s",
+    "checkpoint",
+    "channel",
+    "world",
+    "vehicle",
+    "mesh",
+    "events",
+    "stream_rates",
+}
+_WORLD_ALLOWED = {
+    "area_m",
+    "coverage_radius_m",
+    "sensing_radius_m",
+    "node_speed_min_m_s",
+    "node_speed_max_m_s",
+    "max_speed_m_s",
+    "max_force_n",
+    "uav_mass_kg",
+}
 
 
 def _section(prefix: str, cls: type, data: Any) -> Any:
@@ -254,8 +290,11 @@ def _mesh(data: Any) -> MeshSettings:
 
 def _stream_rates(data: Any) -> dict[str, float]:
     if not isinstance(data, Mapping):
-        raise MissionError("stream_rates", "must be a table of MAVLink message name = Hz, "
-                           "e.g. stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0 }")
+        raise MissionError(
+            "stream_rates",
+            "must be a table of MAVLink message name = Hz, "
+            "e.g. stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0 }",
+        )
     out: dict[str, float] = {}
     for name, hz in data.items():
         key = f"stream_rates.{name}"
@@ -265,8 +304,9 @@ def _stream_rates(data: Any) -> dict[str, float]:
             raise MissionError(key, f"unknown stream (known: {', '.join(STREAM_NAMES)})")
         v = float(_num(key, hz))
         if not 0.0 <= v <= MAX_STREAM_RATE_HZ:
-            raise MissionError(key, f"must be a rate 0 < hz <= {MAX_STREAM_RATE_HZ:g}, or 0 to turn the stream "
-                                    f"off; got {hz!r}")
+            raise MissionError(
+                key, f"must be a rate 0 < hz <= {MAX_STREAM_RATE_HZ:g}, or 0 to turn the stream off; got {hz!r}"
+            )
         out[name] = v
     return out
 
@@ -280,8 +320,12 @@ def _event(i: int, data: Any, num_uavs: int, num_nodes: int, area_m: float) -> E
     action = data["action"]
     if action not in EVENT_ACTIONS:
         raise MissionError(pre + "action", f"must be one of {EVENT_ACTIONS}, got {action!r}")
-    need = {"kill_agent": {"uav"}, "kill_vehicle": {"uav"}, "set_extra_loss": {"p"},
-            "move_nodes": {"nodes", "to_xy_m"}}[action]
+    need = {
+        "kill_agent": {"uav"},
+        "kill_vehicle": {"uav"},
+        "set_extra_loss": {"p"},
+        "move_nodes": {"nodes", "to_xy_m"},
+    }[action]
     _check_keys(pre, data, {"t_s", "action"} | need)
     for k in sorted(need | {"t_s"}):
         if k not in data:
@@ -320,7 +364,7 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
         if not isinstance(data["description"], str):
             raise MissionError("description", "must be a string")
         kw["description"] = data["description"]
-    if "num_uavs" in data:    # system ids 1..M: MAVLink's 255 is the ground station's
+    if "num_uavs" in data:  # system ids 1..M: MAVLink's 255 is the ground station's
         kw["num_uavs"] = _num("num_uavs", data["num_uavs"], lo=1, hi=MAX_UAVS, integer=True)
     if "num_nodes" in data:
         kw["num_nodes"] = _num("num_nodes", data["num_nodes"], lo=1, hi=4 * MAX_UAVS, integer=True)

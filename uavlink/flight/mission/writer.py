@@ -4,27 +4,46 @@
 that :func:`~uavlink.flight.mission.model.mission_from_dict` reads, and :func:`dumps` writes the small
 subset of TOML a mission uses (scalars, arrays, tables, arrays of tables).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from uavlink.flight.mission.model import Event, Mission
 
-_TOP_SCALARS = ("name", "description", "num_uavs", "num_nodes", "comm", "obs", "seed", "altitude_m", "duration_s",
-                "checkpoint")
-_EVENT_KEYS = {"kill_agent": ("uav",), "kill_vehicle": ("uav",), "set_extra_loss": ("p",),
-               "move_nodes": ("nodes", "to_xy_m")}
+_TOP_SCALARS = (
+    "name",
+    "description",
+    "num_uavs",
+    "num_nodes",
+    "comm",
+    "obs",
+    "seed",
+    "altitude_m",
+    "duration_s",
+    "checkpoint",
+)
+_EVENT_KEYS = {
+    "kill_agent": ("uav",),
+    "kill_vehicle": ("uav",),
+    "set_extra_loss": ("p",),
+    "move_nodes": ("nodes", "to_xy_m"),
+}
 
 
 def _changed(obj: Any) -> dict[str, Any]:
     """The fields of a settings dataclass that differ from its defaults (what a mission file states)."""
     default = type(obj)()
-    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)
-            if getattr(obj, f.name) != getattr(default, f.name)}
+    return {
+        f.name: getattr(obj, f.name)
+        for f in dataclasses.fields(obj)
+        if getattr(obj, f.name) != getattr(default, f.name)
+    }
 
 
 def _event(e: Event) -> dict[str, Any]:
@@ -59,7 +78,7 @@ def _value(v: Any) -> str:
     if isinstance(v, float):
         return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
     if isinstance(v, str):
-        return json.dumps(v)   # a JSON string is a TOML basic string
+        return json.dumps(v)  # a JSON string is a TOML basic string
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_value(x) for x in v) + "]"
     raise TypeError(f"no TOML form for {type(v).__name__} {v!r}")

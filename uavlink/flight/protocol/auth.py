@@ -12,12 +12,13 @@ own header, but they end the same way and are checked the same way:
   (:data:`FATE_COUNTER`, :func:`count_rejection`), so the mesh, the radio and the control plane report
   rejections by the same names.
 """
+
 from __future__ import annotations
 
 import hashlib
 import hmac
+from collections.abc import Hashable
 from dataclasses import dataclass, field
-from typing import Hashable
 
 TAG_SIZE = 16
 
@@ -28,9 +29,13 @@ FATE_MISSION = "mission"
 FATE_REPLAY = "replay"
 FATE_STALE = "stale"
 
-FATE_COUNTER: dict[str, str] = {FATE_DECODE: "rejected_decode", FATE_AUTH: "rejected_auth",
-                                FATE_MISSION: "rejected_mission", FATE_REPLAY: "rejected_replay",
-                                FATE_STALE: "rejected_stale"}
+FATE_COUNTER: dict[str, str] = {
+    FATE_DECODE: "rejected_decode",
+    FATE_AUTH: "rejected_auth",
+    FATE_MISSION: "rejected_mission",
+    FATE_REPLAY: "rejected_replay",
+    FATE_STALE: "rejected_stale",
+}
 """The counter field each fate is counted under (a counters class without that field counts it nowhere
 but in ``rejected``)."""
 

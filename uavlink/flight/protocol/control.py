@@ -42,18 +42,20 @@ Exception tree::
     +-- ControlAuthError       the tag does not verify
     +-- ControlReplayError     this sequence number was accepted before, or is older than the window
 """
+
 from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, TypeVar, Union
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from uavlink.flight.protocol.counters import Counters
 from uavlink.flight.protocol import auth
 from uavlink.flight.protocol.auth import TAG_SIZE
+from uavlink.flight.protocol.counters import Counters
 
 CONTROL_MAGIC = b"UVLC"
 VERSION = 1
@@ -61,8 +63,23 @@ VERSION_TICK = 2
 HEADER = struct.Struct(">4sBIHQ")
 _TICK = struct.Struct("<qqqBdBddHH")
 PHASES = ("startup", "mission", "done")
-_TICK_KEYS = frozenset(("type", "t_ms", "period", "phase", "step", "alt_m", "start_xy", "node_idx", "node_pos",
-                        "node_vel", "uav_idx", "uav_pos", "uav_vel"))
+_TICK_KEYS = frozenset(
+    (
+        "type",
+        "t_ms",
+        "period",
+        "phase",
+        "step",
+        "alt_m",
+        "start_xy",
+        "node_idx",
+        "node_pos",
+        "node_vel",
+        "uav_idx",
+        "uav_pos",
+        "uav_vel",
+    )
+)
 _STATES = ("node_pos", "node_vel", "uav_pos", "uav_vel")
 _U16_MAX = 0xFFFF
 T = TypeVar("T")
@@ -81,11 +98,11 @@ class ControlAuthError(ControlError):
 
 
 class ControlReplayError(ControlError):
-    fate = auth.FATE_REPLAY   # too old and seen before are one counter here
+    fate = auth.FATE_REPLAY  # too old and seen before are one counter here
 
 
 def _index(a: Any) -> np.ndarray:
-    return np.array(a, np.int64).reshape(-1)    # a copy: a decoded tick does not keep the datagram
+    return np.array(a, np.int64).reshape(-1)  # a copy: a decoded tick does not keep the datagram
 
 
 def _states(a: Any, k: int) -> np.ndarray:
@@ -118,7 +135,7 @@ class Tick:
         if self.phase not in PHASES:
             raise ValueError(f"tick phase {self.phase!r}, expected one of {PHASES}")
         n, u = _index(self.node_idx), _index(self.uav_idx)
-        set_ = object.__setattr__   # normalise once, so every reader gets int64 indices and float32 [k, 2]
+        set_ = object.__setattr__  # normalise once, so every reader gets int64 indices and float32 [k, 2]
         set_(self, "node_idx", n)
         set_(self, "uav_idx", u)
         for name, k in (("node_pos", n.size), ("node_vel", n.size), ("uav_pos", u.size), ("uav_vel", u.size)):
@@ -130,14 +147,32 @@ class Tick:
         if any(a.size and (a.min() < 0 or a.max() > _U16_MAX) for a in (n, u)):
             return None
         start = self.start_xy if self.start_xy is not None else (0.0, 0.0)
-        head = _TICK.pack(int(self.t_ms), int(self.period), int(self.step), PHASES.index(self.phase),
-                          float(self.alt_m), self.start_xy is not None, float(start[0]), float(start[1]), n.size, u.size)
-        return b"".join((head, n.astype("<u2").tobytes(), self.node_pos.astype("<f4").tobytes(),
-                         self.node_vel.astype("<f4").tobytes(), u.astype("<u2").tobytes(),
-                         self.uav_pos.astype("<f4").tobytes(), self.uav_vel.astype("<f4").tobytes()))
+        head = _TICK.pack(
+            int(self.t_ms),
+            int(self.period),
+            int(self.step),
+            PHASES.index(self.phase),
+            float(self.alt_m),
+            self.start_xy is not None,
+            float(start[0]),
+            float(start[1]),
+            n.size,
+            u.size,
+        )
+        return b"".join(
+            (
+                head,
+                n.astype("<u2").tobytes(),
+                self.node_pos.astype("<f4").tobytes(),
+                self.node_vel.astype("<f4").tobytes(),
+                u.astype("<u2").tobytes(),
+                self.uav_pos.astype("<f4").tobytes(),
+                self.uav_vel.astype("<f4").tobytes(),
+            )
+        )
 
     @classmethod
-    def decode(cls, body: bytes) -> "Tick":
+    def decode(cls, body: bytes) -> Tick:
         """The tick of a binary body; ControlDecodeError when it is malformed."""
         if len(body) < _TICK.size:
             raise ControlDecodeError(f"a binary tick of {len(body)} bytes, shorter than its header")
@@ -147,7 +182,7 @@ class Tick:
         if len(body) != _TICK.size + 18 * (n + u):
             raise ControlDecodeError(f"a binary tick of {len(body)} bytes for {n} nodes and {u} UAVs")
         start = (sx, sy) if has_start else None
-        if PHASES[phase] != "mission":   # only the mission's ticks carry what the agent senses
+        if PHASES[phase] != "mission":  # only the mission's ticks carry what the agent senses
             return cls(t_ms, period, PHASES[phase], step, alt, start)
         off = _TICK.size
         parts = []
@@ -158,23 +193,40 @@ class Tick:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form (version 1), with the keys the binary form carries."""
-        obj: dict[str, Any] = {"type": "tick", "t_ms": self.t_ms, "period": self.period, "phase": self.phase,
-                               "step": self.step, "alt_m": self.alt_m}
+        obj: dict[str, Any] = {
+            "type": "tick",
+            "t_ms": self.t_ms,
+            "period": self.period,
+            "phase": self.phase,
+            "step": self.step,
+            "alt_m": self.alt_m,
+        }
         if self.start_xy is not None:
             obj["start_xy"] = list(self.start_xy)
         if self.phase == "mission":
-            obj.update(node_idx=self.node_idx, node_pos=self.node_pos, node_vel=self.node_vel,
-                       uav_idx=self.uav_idx, uav_pos=self.uav_pos, uav_vel=self.uav_vel)
+            obj.update(
+                node_idx=self.node_idx,
+                node_pos=self.node_pos,
+                node_vel=self.node_vel,
+                uav_idx=self.uav_idx,
+                uav_pos=self.uav_pos,
+                uav_vel=self.uav_vel,
+            )
         return obj
 
     @classmethod
-    def from_dict(cls, obj: dict[str, Any]) -> "Tick":
+    def from_dict(cls, obj: dict[str, Any]) -> Tick:
         """The tick of a JSON object; KeyError, TypeError or ValueError when it is not one."""
         start = obj.get("start_xy")
-        return cls(int(obj["t_ms"]), int(obj.get("period", 0)), str(obj.get("phase", "startup")),
-                   int(obj.get("step", 0)), float(obj.get("alt_m", 0.0)),
-                   None if start is None else (float(start[0]), float(start[1])),
-                   *(obj.get(k, ()) for k in ("node_idx", "node_pos", "node_vel", "uav_idx", "uav_pos", "uav_vel")))
+        return cls(
+            int(obj["t_ms"]),
+            int(obj.get("period", 0)),
+            str(obj.get("phase", "startup")),
+            int(obj.get("step", 0)),
+            float(obj.get("alt_m", 0.0)),
+            None if start is None else (float(start[0]), float(start[1])),
+            *(obj.get(k, ()) for k in ("node_idx", "node_pos", "node_vel", "uav_idx", "uav_pos", "uav_vel")),
+        )
 
 
 @dataclass(frozen=True)
@@ -189,7 +241,7 @@ class Eor:
         return {"type": "eor", "step": self.step, "round": self.round}
 
     @classmethod
-    def from_dict(cls, obj: dict[str, Any]) -> "Eor":
+    def from_dict(cls, obj: dict[str, Any]) -> Eor:
         return cls(int(obj["step"]), int(obj["round"]))
 
 
@@ -203,7 +255,7 @@ class Kill:
         return {"type": "kill"}
 
     @classmethod
-    def from_dict(cls, obj: dict[str, Any]) -> "Kill":
+    def from_dict(cls, obj: dict[str, Any]) -> Kill:
         return cls()
 
 
@@ -218,12 +270,12 @@ class End:
         return {"type": "end", "armed": self.armed}
 
     @classmethod
-    def from_dict(cls, obj: dict[str, Any]) -> "End":
+    def from_dict(cls, obj: dict[str, Any]) -> End:
         armed = obj.get("armed")
         return cls(None if armed is None else bool(armed))
 
 
-ControlMessage = Union[Tick, Eor, Kill, End]
+ControlMessage = Tick | Eor | Kill | End
 MESSAGES: dict[str, Any] = {m.type: m for m in (Tick, Eor, Kill, End)}
 
 
@@ -339,11 +391,10 @@ class ControlReceiver:
         c.received += 1
         try:
             version, seq = self._check(data)
-            payload = data[HEADER.size:-TAG_SIZE]
+            payload = data[HEADER.size : -TAG_SIZE]
             obj = tick(payload) if version == VERSION_TICK else self._json(payload)
             if self._replay.admit(seq, seq) is not None:
-                raise ControlReplayError(f"sequence number {seq} seen before or too old "
-                                         f"(newest {self._replay.newest})")
+                raise ControlReplayError(f"sequence number {seq} seen before or too old (newest {self._replay.newest})")
         except ControlError as exc:
             auth.count_rejection(c, exc.fate)
             raise
@@ -360,8 +411,9 @@ class ControlReceiver:
         if not auth.verify(self.key, data):
             raise ControlAuthError(f"bad tag on a control message (claimed receiver {receiver}, seq {seq})")
         if mid != self.mission_id or receiver != self.receiver:
-            raise ControlDecodeError(f"for mission {mid:#010x} receiver {receiver}, "
-                                     f"this is {self.mission_id:#010x} receiver {self.receiver}")
+            raise ControlDecodeError(
+                f"for mission {mid:#010x} receiver {receiver}, this is {self.mission_id:#010x} receiver {self.receiver}"
+            )
         return version, seq
 
     @staticmethod

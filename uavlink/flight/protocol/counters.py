@@ -4,6 +4,7 @@ The mesh receivers and the radio (:class:`~uavlink.flight.protocol.mesh.MeshCoun
 control plane (:class:`~uavlink.flight.protocol.control.ControlCounters`) count every datagram under
 one field per fate; each process writes them with ``as_dict`` and the launcher sums them with ``add``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, fields

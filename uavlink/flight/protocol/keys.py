@@ -24,6 +24,7 @@ between its sides: the vehicle side writes the master key to a 0600 key file (``
 agents side reads it (``read_key_file``, which refuses a file other users can read) and hands its agent
 processes their keys on the pipe as usual. ``key_id`` names a key in run.json without revealing it.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -74,10 +75,12 @@ class LinkKeys:
     down: tuple[bytes, ...]
 
     @classmethod
-    def derive(cls, master: bytes, mission_id: int, num_uavs: int) -> "LinkKeys":
+    def derive(cls, master: bytes, mission_id: int, num_uavs: int) -> LinkKeys:
         _check(master)
-        return cls(tuple(up_key(master, mission_id, i) for i in range(num_uavs)),
-                   tuple(down_key(master, mission_id, i) for i in range(num_uavs)))
+        return cls(
+            tuple(up_key(master, mission_id, i) for i in range(num_uavs)),
+            tuple(down_key(master, mission_id, i) for i in range(num_uavs)),
+        )
 
     def agent(self, i: int) -> AgentKeys:
         return AgentKeys(self.up[i], self.down[i])
@@ -96,8 +99,14 @@ def host_payload(master: bytes) -> bytes:
 
 def agent_payload(master: bytes, mission_id: int, indices: list[int]) -> bytes:
     _check(master)
-    return json.dumps({"agents": {str(i): {"up": up_key(master, mission_id, i).hex(),
-                                           "down": down_key(master, mission_id, i).hex()} for i in indices}}).encode()
+    return json.dumps(
+        {
+            "agents": {
+                str(i): {"up": up_key(master, mission_id, i).hex(), "down": down_key(master, mission_id, i).hex()}
+                for i in indices
+            }
+        }
+    ).encode()
 
 
 def key_pipe(payload: bytes) -> int:
@@ -136,9 +145,11 @@ def read_key_fd(fd: int) -> dict[str, Any]:
 def _env_master(who: str) -> bytes:
     raw = os.environ.get(ENV_VAR)
     if raw is None:
-        raise MissingKey(f"{who}: no mesh key. `uavlink launch` passes one on --key-fd; to run it by hand, "
-                         f"set {ENV_VAR} to the run's master key ({2 * KEY_BYTES} hex digits). "
-                         f"There is no default key.")
+        raise MissingKey(
+            f"{who}: no mesh key. `uavlink launch` passes one on --key-fd; to run it by hand, "
+            f"set {ENV_VAR} to the run's master key ({2 * KEY_BYTES} hex digits). "
+            f"There is no default key."
+        )
     try:
         master = bytes.fromhex(raw.strip())
     except ValueError:
@@ -181,7 +192,7 @@ RUN_FIELDS = ("mission", "seed", "num_uavs", "lockstep", "speedup", "duration_s"
 """What the key file says about the vehicle side's run, so the agents side can refuse a mismatch by name."""
 
 
-def write_key_file(path: "os.PathLike[str] | str", master: bytes, run: dict[str, Any]) -> None:
+def write_key_file(path: os.PathLike[str] | str, master: bytes, run: dict[str, Any]) -> None:
     """The master key of a ``--vehicles-only`` run, for its ``--agents-only`` side: JSON, created with mode
     0600 (owner only) and renamed into place, so no other user ever sees it, even half-written. ``run``
     holds RUN_FIELDS. The key is never printed; the file is removed when the vehicle side ends."""
@@ -190,15 +201,20 @@ def write_key_file(path: "os.PathLike[str] | str", master: bytes, run: dict[str,
     tmp = f"{path}.{os.getpid()}.tmp"
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     try:
-        os.fchmod(fd, 0o600)   # whatever the umask
-        os.write(fd, json.dumps({"kind": KEY_FILE_KIND, "master": master.hex(),
-                                 "run": {k: run.get(k) for k in RUN_FIELDS}}).encode() + b"\n")
+        os.fchmod(fd, 0o600)  # whatever the umask
+        os.write(
+            fd,
+            json.dumps(
+                {"kind": KEY_FILE_KIND, "master": master.hex(), "run": {k: run.get(k) for k in RUN_FIELDS}}
+            ).encode()
+            + b"\n",
+        )
     finally:
         os.close(fd)
     os.replace(tmp, path)
 
 
-def read_key_file(path: "os.PathLike[str] | str") -> tuple[bytes, dict[str, Any]]:
+def read_key_file(path: os.PathLike[str] | str) -> tuple[bytes, dict[str, Any]]:
     """(master key, run) from a key file that ``write_key_file`` wrote. MissingKey, naming the file and
     the problem (never the key), when it is missing, readable by others, or not a key file."""
     import stat
@@ -207,13 +223,17 @@ def read_key_file(path: "os.PathLike[str] | str") -> tuple[bytes, dict[str, Any]
     try:
         st = os.stat(path)
     except OSError as exc:
-        raise MissingKey(f"--mesh-key-file {path}: {exc.strerror}; copy the key file that "
-                         f"`uavlink launch --vehicles-only` wrote (its run directory's mesh.key)") from None
+        raise MissingKey(
+            f"--mesh-key-file {path}: {exc.strerror}; copy the key file that "
+            f"`uavlink launch --vehicles-only` wrote (its run directory's mesh.key)"
+        ) from None
     if not stat.S_ISREG(st.st_mode):
         raise MissingKey(f"--mesh-key-file {path}: not a regular file")
     if st.st_mode & 0o077:
-        raise MissingKey(f"--mesh-key-file {path}: readable by other users (mode {stat.S_IMODE(st.st_mode):04o}); "
-                         f"a mesh key must be private: chmod 600 {path}")
+        raise MissingKey(
+            f"--mesh-key-file {path}: readable by other users (mode {stat.S_IMODE(st.st_mode):04o}); "
+            f"a mesh key must be private: chmod 600 {path}"
+        )
     try:
         with open(path, "rb") as f:
             d = json.loads(f.read(65536))
@@ -223,8 +243,10 @@ def read_key_file(path: "os.PathLike[str] | str") -> tuple[bytes, dict[str, Any]
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         ok = False
     if not ok:
-        raise MissingKey(f"--mesh-key-file {path}: not a uavlink mesh key file (expected the mesh.key that "
-                         f"`uavlink launch --vehicles-only` wrote)")
+        raise MissingKey(
+            f"--mesh-key-file {path}: not a uavlink mesh key file (expected the mesh.key that "
+            f"`uavlink launch --vehicles-only` wrote)"
+        )
     if len(master) != KEY_BYTES:
         raise MissingKey(f"--mesh-key-file {path}: the key must be {KEY_BYTES} bytes")
     return master, run

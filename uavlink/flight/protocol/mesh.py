@@ -37,6 +37,7 @@ Exception tree::
         +-- ReplayedMessage      this (sender, step, round) was accepted before
         +-- StaleMessage         older than the replay window
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -49,10 +50,33 @@ from uavlink.flight.protocol import auth
 from uavlink.flight.protocol.auth import TAG_SIZE, retag
 from uavlink.flight.protocol.counters import Counters
 
-__all__ = ["MAGIC", "VERSION", "HEADER", "HEADER_SIZE", "TAG_SIZE", "MeshError", "MeshDecodeError",
-           "TruncatedMessage", "BadMagic", "BadVersion", "BadLength", "WrongMission", "MeshAuthError",
-           "MeshReplayError", "ReplayedMessage", "StaleMessage", "MeshMessage", "MeshCounters", "MeshReceiver",
-           "mission_id_of", "encode_message", "retag", "peek_header", "decode_message", "check_uplink"]
+__all__ = [
+    "MAGIC",
+    "VERSION",
+    "HEADER",
+    "HEADER_SIZE",
+    "TAG_SIZE",
+    "MeshError",
+    "MeshDecodeError",
+    "TruncatedMessage",
+    "BadMagic",
+    "BadVersion",
+    "BadLength",
+    "WrongMission",
+    "MeshAuthError",
+    "MeshReplayError",
+    "ReplayedMessage",
+    "StaleMessage",
+    "MeshMessage",
+    "MeshCounters",
+    "MeshReceiver",
+    "mission_id_of",
+    "encode_message",
+    "retag",
+    "peek_header",
+    "decode_message",
+    "check_uplink",
+]
 
 MAGIC = b"UVLM"
 VERSION = 1
@@ -128,10 +152,11 @@ def mission_id_of(name: str, seed: int) -> int:
 def encode_message(key: bytes, mission_id: int, sender: int, step: int, rnd: int, embedding: np.ndarray) -> bytes:
     """Bytes of one message. Raises ValueError for values that do not fit the header (our bug, not the peer's)."""
     emb = np.ascontiguousarray(embedding, dtype="<f4").reshape(-1)
-    if not (0 <= sender < 2 ** 16 and 0 <= step < 2 ** 32 and 0 <= rnd < 256 and emb.size < 2 ** 16):
+    if not (0 <= sender < 2**16 and 0 <= step < 2**32 and 0 <= rnd < 256 and emb.size < 2**16):
         raise ValueError(f"mesh header out of range: sender={sender} step={step} round={rnd} dim={emb.size}")
-    return auth.seal(key, HEADER.pack(MAGIC, VERSION, mission_id & 0xFFFFFFFF, sender, step, rnd, emb.size)
-                     + emb.tobytes())
+    return auth.seal(
+        key, HEADER.pack(MAGIC, VERSION, mission_id & 0xFFFFFFFF, sender, step, rnd, emb.size) + emb.tobytes()
+    )
 
 
 def peek_header(data: bytes) -> tuple[int, int, int, int, int]:
@@ -219,8 +244,10 @@ class MeshReceiver:
             msg = decode_message(self.key, data, self.mission_id, self.dim)
             fate = self._replay.admit(msg.key, msg.step, current_step)
             if fate == auth.FATE_STALE:
-                raise StaleMessage(f"step {msg.step} is older than the window "
-                                   f"({self._replay.reference(current_step)} - {self.window_steps})")
+                raise StaleMessage(
+                    f"step {msg.step} is older than the window "
+                    f"({self._replay.reference(current_step)} - {self.window_steps})"
+                )
             if fate == auth.FATE_REPLAY:
                 raise ReplayedMessage(f"(sender, step, round) = {msg.key} seen before")
         except MeshError as exc:

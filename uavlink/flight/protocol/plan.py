@@ -9,6 +9,7 @@ inherited pipe (``--key-fd``, see ``keys.py``), which the plan records as ``keys
 ``run.json`` keeps its other keys (the mission, the actor digest, ...) for the run tools; the plan is
 under ``"plan"``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -106,12 +107,13 @@ class RunPlan:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "RunPlan":
+    def from_dict(cls, d: dict[str, Any]) -> RunPlan:
         kw = dict(d)
         kw["host"] = HostPlan(**kw["host"]) if kw.get("host") else None
         kw["agents"] = AgentsPlan(**kw["agents"]) if kw.get("agents") else None
-        kw["processes"] = tuple(ProcessPlan(p["name"], p["module"], tuple(p["uavs"]), p["log"])
-                                for p in kw.get("processes", ()))
+        kw["processes"] = tuple(
+            ProcessPlan(p["name"], p["module"], tuple(p["uavs"]), p["log"]) for p in kw.get("processes", ())
+        )
         return cls(**kw)
 
 

@@ -10,6 +10,7 @@ Without a base the vehicles follow PX4 SITL (MAVLink to the companion on 14540 +
 
 So a launch of M agents binds ports P .. P + 2100 + M - 1.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -60,5 +61,7 @@ PORT_BASE_MAX = 65535 - MESH_OFFSET - MAX_UAVS
 def check_port_base(base: int | None) -> str | None:
     """The problem with a ``--port-base`` in one line, or None."""
     if base is not None and not 1024 <= base <= PORT_BASE_MAX:
-        return f"--port-base must be in 1024..{PORT_BASE_MAX} (the launch uses PORT .. PORT+{MESH_OFFSET}+M), got {base}"
+        return (
+            f"--port-base must be in 1024..{PORT_BASE_MAX} (the launch uses PORT .. PORT+{MESH_OFFSET}+M), got {base}"
+        )
     return None

@@ -8,6 +8,7 @@ events.jsonl). Copy one to the other's machine, then merge: RUN_DIR is then an o
 read. The two must be one flight: their run.json files carry the same ``key_id`` (a public name of the
 run's mesh key), or the merge refuses.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,22 +30,27 @@ def _run_json(d: Path, role: str) -> dict[str, Any]:
         raise MergeError(f"{d}: no readable run.json (not a `uavlink launch` run directory)") from None
     if run.get("role") != role:
         flag = "--vehicles-only" if role == "vehicles" else "--agents-only"
-        raise MergeError(f"{d}: not the {role} side of a split launch (run.json role {run.get('role')!r}; "
-                         f"expected a `uavlink launch {flag}` run)")
+        raise MergeError(
+            f"{d}: not the {role} side of a split launch (run.json role {run.get('role')!r}; "
+            f"expected a `uavlink launch {flag}` run)"
+        )
     return run
 
 
-def merge_runs(vehicles: Path, agents: Path, out: Path, force: bool = False,
-               checkpoint: str | None = None) -> dict[str, Any]:
-    from uavlink.flight.runs.traces import existing_run
-    from uavlink.flight.mission.model import load_mission
+def merge_runs(
+    vehicles: Path, agents: Path, out: Path, force: bool = False, checkpoint: str | None = None
+) -> dict[str, Any]:
     from uavlink.flight.agent.decision import Actor
+    from uavlink.flight.mission.model import load_mission
     from uavlink.flight.runs.summary import build_summary, drop_event_parts, plot_summary
+    from uavlink.flight.runs.traces import existing_run
 
     vrun, arun = _run_json(vehicles, "vehicles"), _run_json(agents, "agents")
     if not vrun.get("key_id") or vrun.get("key_id") != arun.get("key_id"):
-        raise MergeError(f"{vehicles} and {agents} are not one flight: their run.json key_id differ "
-                         f"({vrun.get('key_id')} / {arun.get('key_id')})")
+        raise MergeError(
+            f"{vehicles} and {agents} are not one flight: their run.json key_id differ "
+            f"({vrun.get('key_id')} / {arun.get('key_id')})"
+        )
     if not (vehicles / "host.json").is_file():
         raise MergeError(f"{vehicles}: no host.json (the vehicle side did not finish writing its traces)")
     if not list((agents / "logs").glob("agent-*.json")):
@@ -59,8 +65,10 @@ def merge_runs(vehicles: Path, agents: Path, out: Path, force: bool = False,
     ckpt = Path(checkpoint) if checkpoint else mission.checkpoint_path()
     actor = Actor(ckpt)
     if actor.digest != arun.get("actor_digest"):
-        raise MergeError(f"{ckpt} is not the actor the agents flew (digest {actor.digest[:12]}, run.json "
-                         f"{str(arun.get('actor_digest'))[:12]}); pass --checkpoint with the original")
+        raise MergeError(
+            f"{ckpt} is not the actor the agents flew (digest {actor.digest[:12]}, run.json "
+            f"{str(arun.get('actor_digest'))[:12]}); pass --checkpoint with the original"
+        )
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     for f in vehicles.iterdir():
@@ -72,8 +80,11 @@ def merge_runs(vehicles: Path, agents: Path, out: Path, force: bool = False,
         shutil.copy2(f, out / "logs" / f.name)
     # the mission as the agents flew it: its checkpoint is the actor that made the decisions
     shutil.copy2(agents / "mission.toml", out / "mission.toml")
-    (out / "run.json").write_text(json.dumps({**arun, "role": "merged", "vehicles_run": vrun,
-                                              "merged_from": [str(vehicles), str(agents)]}, default=str))
+    (out / "run.json").write_text(
+        json.dumps(
+            {**arun, "role": "merged", "vehicles_run": vrun, "merged_from": [str(vehicles), str(agents)]}, default=str
+        )
+    )
     mission = load_mission(out / "mission.toml")
     host = json.loads((out / "host.json").read_text())
     s = build_summary(out, mission, actor, bool(host.get("interrupted")))
@@ -94,21 +105,31 @@ def _cmd(a: Any) -> int:
         print(f"uavlink merge: {exc}", file=sys.stderr)
         return 2
     ref = s.get("env_reference", {}).get("coverage_mean")
-    print(f"uavlink merge: {s['mission']}: {s['steps']} steps, coverage {s['coverage_mean']:.3f}"
-          + (f" (env reference {ref:.3f})" if ref is not None else "")
-          + f", {s['setpoints_policy']} policy setpoints; wrote {a.out}", file=sys.stderr)
+    print(
+        f"uavlink merge: {s['mission']}: {s['steps']} steps, coverage {s['coverage_mean']:.3f}"
+        + (f" (env reference {ref:.3f})" if ref is not None else "")
+        + f", {s['setpoints_policy']} policy setpoints; wrote {a.out}",
+        file=sys.stderr,
+    )
     return 0
 
 
 def register(sub: Any) -> None:
     from uavlink.helpfmt import DefaultsHelpFormatter as d
 
-    p = sub.add_parser("merge", help="join the two run directories of a launch split across machines",
-                       formatter_class=d, description=__doc__.split("\n\n")[1])
+    p = sub.add_parser(
+        "merge",
+        help="join the two run directories of a launch split across machines",
+        formatter_class=d,
+        description=__doc__.split("\n\n")[1],
+    )
     p.add_argument("vehicles_dir", help="the run directory of `uavlink launch --vehicles-only`")
     p.add_argument("agents_dir", help="the run directory of `uavlink launch --agents-only`")
     p.add_argument("--out", required=True, help="the merged run directory (new)")
     p.add_argument("--force", action="store_true", help="overwrite --out when it already holds a run")
-    p.add_argument("--checkpoint", default=None,
-                   help="the actor the agents flew, when its path in the agents' mission.toml is not on this machine")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        help="the actor the agents flew, when its path in the agents' mission.toml is not on this machine",
+    )
     p.set_defaults(func=_cmd)

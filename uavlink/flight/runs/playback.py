@@ -9,6 +9,7 @@ Everything comes from the run directory's files, never from the processes that w
   so the picture shows what the agents actually heard, not what the channel model would allow;
 * the world parameters from the run's ``mission.toml``; failsafes from ``summary.json``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -17,10 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from uavlink.world import WorldParams
-
 from uavlink.flight.mission.model import Mission, MissionError, load_mission
 from uavlink.flight.runs.summary import read_jsonl
+from uavlink.world import WorldParams
 
 
 class PlaybackError(ValueError):
@@ -31,12 +31,12 @@ class PlaybackError(ValueError):
 class Scene:
     step: int
     t_s: float
-    uav_xy: np.ndarray          # [M, 2] m, env frame
-    node_xy: np.ndarray         # [N, 2] m
-    covered: np.ndarray         # [N] bool
+    uav_xy: np.ndarray  # [M, 2] m, env frame
+    node_xy: np.ndarray  # [N, 2] m
+    covered: np.ndarray  # [N] bool
     coverage: float
-    snr_db: np.ndarray          # [M, M], NaN where no message was delivered
-    adjacency: np.ndarray       # [M, M] bool, delivered in either direction
+    snr_db: np.ndarray  # [M, M], NaN where no message was delivered
+    adjacency: np.ndarray  # [M, M] bool, delivered in either direction
     modes: list[str]
     alive: list[bool]
 
@@ -83,20 +83,31 @@ def load_playback(run_dir: str | Path) -> RunPlayback:
     by_step: dict[int, dict[str, Any]] = {}
     for r in read_jsonl(out / "world.jsonl"):
         if r.get("phase") == "mission" and "coverage" in r and r.get("step", -1) >= 0:
-            by_step[int(r["step"])] = r          # the last record of a step wins
+            by_step[int(r["step"])] = r  # the last record of a step wins
     if not by_step:
         raise PlaybackError(f"{out}/world.jsonl holds no mission step (the run ended before its mission began)")
     scenes = []
     for k in sorted(by_step):
         r = by_step[k]
         snr, adj = links.get(k, (np.full((m, m), np.nan), np.zeros((m, m), bool)))
-        scenes.append(Scene(step=k, t_s=float(r["t"]), uav_xy=np.asarray(r["uav_xy"], np.float64),
-                            node_xy=np.asarray(r["node_xy"], np.float64), covered=np.asarray(r["covered"], bool),
-                            coverage=float(r["coverage"]), snr_db=snr, adjacency=adj, modes=list(r["modes"]),
-                            alive=list(r.get("alive", [True] * m))))
+        scenes.append(
+            Scene(
+                step=k,
+                t_s=float(r["t"]),
+                uav_xy=np.asarray(r["uav_xy"], np.float64),
+                node_xy=np.asarray(r["node_xy"], np.float64),
+                covered=np.asarray(r["covered"], bool),
+                coverage=float(r["coverage"]),
+                snr_db=snr,
+                adjacency=adj,
+                modes=list(r["modes"]),
+                alive=list(r.get("alive", [True] * m)),
+            )
+        )
     failsafes = []
     if (out / "summary.json").is_file():
         import json
+
         try:
             failsafes = json.loads((out / "summary.json").read_text()).get("failsafes", [])
         except ValueError:

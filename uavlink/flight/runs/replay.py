@@ -8,6 +8,7 @@ against the tlogs (the LOCAL_POSITION_NED the agent used, the
 SET_POSITION_TARGET_LOCAL_NED it sent) and the received embeddings against
 their senders' own digests.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -18,8 +19,16 @@ from typing import Any
 
 import numpy as np
 
+from uavlink.flight.agent.decision import (
+    Actor,
+    ActorLoadError,
+    AgentDecision,
+    StepInputs,
+    emb_digest,
+    f32_b64,
+    neighbour_slots,
+)
 from uavlink.flight.mission.model import MissionError, load_mission
-from uavlink.flight.agent.decision import Actor, ActorLoadError, AgentDecision, StepInputs, emb_digest, f32_b64, neighbour_slots
 from uavlink.flight.runs.summary import read_jsonl
 from uavlink.flight.runs.traces import read_tlog, sample_near
 
@@ -35,10 +44,15 @@ def check_run_dir(out: Path) -> None:
         raise ReplayError(f"no such run directory: {out}")
     missing = [n for n in ("mission.toml", "events.jsonl") if not (out / n).is_file()]
     if missing:
-        partial = " (its agents' logs/events-*.jsonl are there: the launch ended before it summarised)" \
-            if list((out / "logs").glob("events-*.jsonl")) else ""
-        raise ReplayError(f"{out} is not a complete run directory: no {' or '.join(missing)}{partial}; "
-                          f"replay takes the --out DIR of a finished `uavlink launch`")
+        partial = (
+            " (its agents' logs/events-*.jsonl are there: the launch ended before it summarised)"
+            if list((out / "logs").glob("events-*.jsonl"))
+            else ""
+        )
+        raise ReplayError(
+            f"{out} is not a complete run directory: no {' or '.join(missing)}{partial}; "
+            f"replay takes the --out DIR of a finished `uavlink launch`"
+        )
     if not read_jsonl(out / "events.jsonl"):
         raise ReplayError(f"{out}/events.jsonl holds no agent decision to replay")
 
@@ -58,9 +72,11 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
     flown = json.loads(run_json.read_text()).get("actor_digest") if run_json.exists() else None
     # A different actor would "mismatch" every decision; say why instead of reporting 0 reproduced.
     if flown is not None and flown != actor.digest:
-        raise ReplayError(f"{actor.path} (digest {actor.digest}) is not the actor this run flew (digest {flown}, "
-                          f"recorded in {run_json}); the file has changed since the run. Pass the original "
-                          f"export with --checkpoint.")
+        raise ReplayError(
+            f"{actor.path} (digest {actor.digest}) is not the actor this run flew (digest {flown}, "
+            f"recorded in {run_json}); the file has changed since the run. Pass the original "
+            f"export with --checkpoint."
+        )
     p = mission.world
     events = [e for e in read_jsonl(out / "events.jsonl") if "step" in e]
     sent = {(e["uav"], e["step"]): e["sent_digest"] for e in events}
@@ -76,9 +92,17 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
     for i, tr in traces.items():
         sps = sorted(tr.setpoints, key=lambda m: int(m.time_boot_ms))
         sp_index[i] = ([int(m.time_boot_ms) for m in sps], sps)
-    res = {"decisions": len(events), "reproduced": 0, "mismatches": [], "tlog_inputs_checked": 0,
-           "tlog_input_mismatches": [], "tlog_setpoints_checked": 0, "tlog_setpoint_mismatches": [],
-           "neighbour_checked": 0, "neighbour_mismatches": []}
+    res = {
+        "decisions": len(events),
+        "reproduced": 0,
+        "mismatches": [],
+        "tlog_inputs_checked": 0,
+        "tlog_input_mismatches": [],
+        "tlog_setpoints_checked": 0,
+        "tlog_setpoint_mismatches": [],
+        "neighbour_checked": 0,
+        "neighbour_mismatches": [],
+    }
     f32 = np.float32
     for e in events:
         i, k = e["uav"], e["step"]
@@ -95,10 +119,12 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
             dec.receive(*neighbour_slots(emb, i, p.num_uavs, actor))
         d = dec.finish()
         sp = np.zeros(3, f32) if e["stale"] else d.v_sp_ned_m_s
-        ok = (dec.digest == e["obs_digest"]
-              and np.array_equal(d.force_n.astype(f32), np.asarray(e["action"], f32))
-              and np.array_equal(sp.astype(f32), np.asarray(e["setpoint"], f32))
-              and [emb_digest(h) for h in d.h_sent] == e["sent_digest"])
+        ok = (
+            dec.digest == e["obs_digest"]
+            and np.array_equal(d.force_n.astype(f32), np.asarray(e["action"], f32))
+            and np.array_equal(sp.astype(f32), np.asarray(e["setpoint"], f32))
+            and [emb_digest(h) for h in d.h_sent] == e["sent_digest"]
+        )
         if ok:
             res["reproduced"] += 1
         elif len(res["mismatches"]) < 20:
@@ -108,26 +134,37 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
             continue
         m = sample_near(tr.local_position, e["telemetry_ms"], 0)
         res["tlog_inputs_checked"] += 1
-        if m is None or [f32(v) for v in (m.x, m.y, m.z)] != [f32(v) for v in e["pos_ned"]] \
-                or [f32(v) for v in (m.vx, m.vy, m.vz)] != [f32(v) for v in e["vel_ned"]]:
+        if (
+            m is None
+            or [f32(v) for v in (m.x, m.y, m.z)] != [f32(v) for v in e["pos_ned"]]
+            or [f32(v) for v in (m.vx, m.vy, m.vz)] != [f32(v) for v in e["vel_ned"]]
+        ):
             res["tlog_input_mismatches"].append({"uav": i, "step": k, "telemetry_ms": e["telemetry_ms"]})
         res["tlog_setpoints_checked"] += 1
         stamps, sps = sp_index[i]
         t0 = int(e["t_ms"])
-        cands = sps[bisect.bisect_left(stamps, t0):bisect.bisect_left(stamps, t0 + period_ms)]
+        cands = sps[bisect.bisect_left(stamps, t0) : bisect.bisect_left(stamps, t0 + period_ms)]
         if not any([f32(c.vx), f32(c.vy), f32(c.vz)] == [f32(v) for v in e["setpoint"]] for c in cands):
             res["tlog_setpoint_mismatches"].append({"uav": i, "step": k})
     res["batching"] = batching_of(out)
-    res["ok"] = (res["decisions"] > 0 and res["reproduced"] == res["decisions"] and not res["tlog_input_mismatches"]
-                 and not res["tlog_setpoint_mismatches"] and not res["neighbour_mismatches"])
+    res["ok"] = (
+        res["decisions"] > 0
+        and res["reproduced"] == res["decisions"]
+        and not res["tlog_input_mismatches"]
+        and not res["tlog_setpoint_mismatches"]
+        and not res["neighbour_mismatches"]
+    )
     return res
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("replay", help="re-run the agents' decisions from a run's traces and compare")
     p.add_argument("dir", help="the run directory of a finished `uavlink launch --out DIR`")
-    p.add_argument("--checkpoint", default=None,
-                   help="the exported actor the run flew (default: the run's mission.toml checkpoint)")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        help="the exported actor the run flew (default: the run's mission.toml checkpoint)",
+    )
     p.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
 
     def run(a: Any) -> int:
@@ -136,17 +173,19 @@ def register(sub: Any) -> None:
         except ReplayError as exc:
             print(f"uavlink replay: {exc}", file=sys.stderr)
             return 2
-        except (KeyError, ValueError, TypeError, OSError) as exc:   # a trace cut or edited by hand
+        except (KeyError, ValueError, TypeError, OSError) as exc:  # a trace cut or edited by hand
             print(f"uavlink replay: {a.dir} has a damaged trace ({type(exc).__name__}: {exc})", file=sys.stderr)
             return 2
         if a.json:
             print(json.dumps(r))
         else:
-            print(f"replay {a.dir}: {r['reproduced']}/{r['decisions']} decisions reproduced exactly; "
-                  f"tlog inputs {r['tlog_inputs_checked'] - len(r['tlog_input_mismatches'])}/{r['tlog_inputs_checked']}, "
-                  f"tlog setpoints {r['tlog_setpoints_checked'] - len(r['tlog_setpoint_mismatches'])}/"
-                  f"{r['tlog_setpoints_checked']}, neighbour embeddings "
-                  f"{r['neighbour_checked'] - len(r['neighbour_mismatches'])}/{r['neighbour_checked']} match")
+            print(
+                f"replay {a.dir}: {r['reproduced']}/{r['decisions']} decisions reproduced exactly; "
+                f"tlog inputs {r['tlog_inputs_checked'] - len(r['tlog_input_mismatches'])}/{r['tlog_inputs_checked']}, "
+                f"tlog setpoints {r['tlog_setpoints_checked'] - len(r['tlog_setpoint_mismatches'])}/"
+                f"{r['tlog_setpoints_checked']}, neighbour embeddings "
+                f"{r['neighbour_checked'] - len(r['neighbour_mismatches'])}/{r['neighbour_checked']} match"
+            )
         return 0 if r["ok"] else 1
 
     p.set_defaults(func=run)
@@ -167,6 +206,9 @@ def batching_of(out: Path) -> dict[str, Any]:
         rows += int(b.get("rows", 0))
         for k, v in (b.get("rows_per_call") or {}).items():
             sizes[k] = sizes.get(k, 0) + int(v)
-    return {"calls": calls, "rows": rows, "mean_rows_per_call": rows / calls if calls else 0.0,
-            "rows_per_call": dict(sorted(sizes.items(), key=lambda kv: int(kv[0])))}
-
+    return {
+        "calls": calls,
+        "rows": rows,
+        "mean_rows_per_call": rows / calls if calls else 0.0,
+        "rows_per_call": dict(sorted(sizes.items(), key=lambda kv: int(kv[0]))),
+    }

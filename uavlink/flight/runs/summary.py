@@ -1,4 +1,5 @@
 """Build a run's summary.json and summary.png from its trace files (design.md#run-output)."""
+
 from __future__ import annotations
 
 import json
@@ -7,11 +8,10 @@ from typing import Any
 
 import numpy as np
 
+from uavlink.flight.mission.model import Mission
 from uavlink.world.channel import adjacency, link_snr_db
 from uavlink.world.frames import env_to_ned
 from uavlink.world.rng import scenario_key
-
-from uavlink.flight.mission.model import Mission
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -24,7 +24,7 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
             try:
                 out.append(json.loads(line))
             except ValueError:
-                pass   # a line cut by a crash
+                pass  # a line cut by a crash
     return out
 
 
@@ -70,23 +70,45 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
     # design.md#observation-and-messages: the payload size (h, plus 8 bytes of position for an actor that sends it) per delivered message
     msg_bytes = 4 * actor.payload_dim if actor is not None else p.bytes_per_message
     s: dict[str, Any] = {
-        "mission": mission.name, "seed": mission.seed, "num_uavs": p.num_uavs, "num_nodes": p.num_nodes,
-        "comm": p.comm, "obs": p.obs, "checkpoint": str(mission.checkpoint_path()),
+        "mission": mission.name,
+        "seed": mission.seed,
+        "num_uavs": p.num_uavs,
+        "num_nodes": p.num_nodes,
+        "comm": p.comm,
+        "obs": p.obs,
+        "checkpoint": str(mission.checkpoint_path()),
         "mode": "lockstep" if host.get("lockstep") else f"speedup {host.get('speedup')}",
-        "steps": steps, "coverage_mean": float(np.mean(cov)) if cov else 0.0, "coverage_per_step": cov,
+        "steps": steps,
+        "coverage_mean": float(np.mean(cov)) if cov else 0.0,
+        "coverage_per_step": cov,
         "overlap_rate": world.get("overlap_rate", 0.0),
-        "mesh": {"sent": radio.get("sent", 0), "delivered": delivered, "dropped_snr": radio.get("dropped_snr", 0),
-                 "dropped_loss": radio.get("dropped_loss", 0), "late": late, "rejected": rejected,
-                 "mean_degree": float(np.mean(deg)) if deg else 0.0,
-                 "bytes_per_step": msg_bytes * delivered / mission_steps},
+        "mesh": {
+            "sent": radio.get("sent", 0),
+            "delivered": delivered,
+            "dropped_snr": radio.get("dropped_snr", 0),
+            "dropped_loss": radio.get("dropped_loss", 0),
+            "late": late,
+            "rejected": rejected,
+            "mean_degree": float(np.mean(deg)) if deg else 0.0,
+            "bytes_per_step": msg_bytes * delivered / mission_steps,
+        },
         "setpoints_sent": sum(a["setpoints_sent"] for a in agents),
         "setpoints_policy": len([e for e in events if "step" in e]),
         "setpoints_accepted_by_vehicles": sum(v["counters"]["setpoints_accepted"] for v in host.get("vehicles", [])),
         "failsafes": host.get("failsafes", []),
         "offboard_losses": sum(v["counters"]["offboard_losses"] for v in host.get("vehicles", [])),
-        "agents": [{"uav": a["uav"], "finished": a["finished"], "killed": a["killed"], "error": a["error"],
-                    "latency_ms": a.get("latency_ms", {})} for a in agents],
-        "sim_time_s": host.get("sim_time_s"), "wall_s": host.get("wall_s"),
+        "agents": [
+            {
+                "uav": a["uav"],
+                "finished": a["finished"],
+                "killed": a["killed"],
+                "error": a["error"],
+                "latency_ms": a.get("latency_ms", {}),
+            }
+            for a in agents
+        ],
+        "sim_time_s": host.get("sim_time_s"),
+        "wall_s": host.get("wall_s"),
         "lockstep_guard_expiries": host.get("sim_stats", {}).get("lockstep_guard_expiries"),
         "radio_guard_expiries": host.get("radio_guard_expiries"),
         "interrupted": bool(interrupted or host.get("interrupted", False)),
@@ -95,8 +117,11 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
         from uavlink.flight.runs.reference import reference_rollout
 
         ref = reference_rollout(actor, p, mission.seed, steps)
-        s["env_reference"] = {"coverage_mean": ref["coverage_mean"], "coverage_per_step": ref["coverage_per_step"],
-                              "overlap_rate": ref["overlap_rate"]}
+        s["env_reference"] = {
+            "coverage_mean": ref["coverage_mean"],
+            "coverage_per_step": ref["coverage_per_step"],
+            "overlap_rate": ref["overlap_rate"],
+        }
         s["coverage_minus_env"] = s["coverage_mean"] - ref["coverage_mean"]
     (out / "summary.json").write_text(json.dumps(s, indent=1))
     return s
@@ -140,28 +165,57 @@ def summary_figure(out: Path, mission: Mission) -> Any:
     fig = Figure(figsize=(13.0, 6.2))
     FigureCanvasAgg(fig)
     ax, axc = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.05]})
-    plot_snapshot(ax, uav, np.asarray(last["node_xy"]), np.asarray(last["covered"], bool), snr, adj, p,
-                  trails=trails, title=f"map at the last step ({last['step']}): coverage {last['coverage']:.2f}")
+    plot_snapshot(
+        ax,
+        uav,
+        np.asarray(last["node_xy"]),
+        np.asarray(last["covered"], bool),
+        snr,
+        adj,
+        p,
+        trails=trails,
+        title=f"map at the last step ({last['step']}): coverage {last['coverage']:.2f}",
+    )
     dt = p.dt_s
     if flight:
-        axc.plot((np.arange(len(flight)) + 1) * dt, flight, color="tab:blue", linewidth=1.4,
-                 label=f"MAVLink flight (mean {mean:.3f})")
+        axc.plot(
+            (np.arange(len(flight)) + 1) * dt,
+            flight,
+            color="tab:blue",
+            linewidth=1.4,
+            label=f"MAVLink flight (mean {mean:.3f})",
+        )
     ref = env_ref.get("coverage_per_step") or []
     if ref:
-        axc.plot((np.arange(len(ref)) + 1) * dt, ref, color="tab:orange", linewidth=1.2, linestyle="--",
-                 label=f"env reference, same scenario and seed (mean {env_ref.get('coverage_mean', np.mean(ref)):.3f})")
+        axc.plot(
+            (np.arange(len(ref)) + 1) * dt,
+            ref,
+            color="tab:orange",
+            linewidth=1.2,
+            linestyle="--",
+            label=f"env reference, same scenario and seed (mean {env_ref.get('coverage_mean', np.mean(ref)):.3f})",
+        )
     for k, f in enumerate(summ.get("failsafes", [])):
         t = float(f.get("step", 0)) * dt
         axc.axvline(t, color="tab:red", linewidth=1.0, alpha=0.8, label="failsafe" if k == 0 else None)
-        axc.annotate(f"UAV {f.get('uav')} -> {str(f.get('mode', '')).replace('AUTO.', '')}", (t, 1.0),
-                     xytext=(3, -12 - 11 * k), textcoords="offset points", fontsize=7, color="tab:red")
+        axc.annotate(
+            f"UAV {f.get('uav')} -> {str(f.get('mode', '')).replace('AUTO.', '')}",
+            (t, 1.0),
+            xytext=(3, -12 - 11 * k),
+            textcoords="offset points",
+            fontsize=7,
+            color="tab:red",
+        )
     n_fail = len(summ.get("failsafes", []))
     for k, ev in enumerate(mission.events):
         t = ev.step(dt) * dt
-        what = ev.action + (f" uav {ev.uav}" if ev.uav is not None else "") + (f" p={ev.p:g}" if ev.p is not None else "")
+        what = (
+            ev.action + (f" uav {ev.uav}" if ev.uav is not None else "") + (f" p={ev.p:g}" if ev.p is not None else "")
+        )
         axc.axvline(t, color="gray", linewidth=1.0, linestyle=":", label="mission event" if k == 0 else None)
-        axc.annotate(what, (t, 1.0), xytext=(3, -12 - 11 * (n_fail + k)), textcoords="offset points", fontsize=7,
-                     color="dimgray")
+        axc.annotate(
+            what, (t, 1.0), xytext=(3, -12 - 11 * (n_fail + k)), textcoords="offset points", fontsize=7, color="dimgray"
+        )
     axc.set_xlim(0, max(len(flight), len(ref), 1) * dt)
     axc.set_ylim(-0.02, 1.02)
     axc.set_xlabel("mission time (s)")

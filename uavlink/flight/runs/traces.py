@@ -3,6 +3,7 @@
 Everything here recomputes from the files: it never asks the processes
 that wrote them.
 """
+
 from __future__ import annotations
 
 import json
@@ -19,9 +20,9 @@ from uavlink.flight.runs.summary import read_jsonl
 @dataclass
 class VehicleTrace:
     sysid: int
-    local_position: dict[int, Any]     # time_boot_ms -> LOCAL_POSITION_NED (from the vehicle)
-    setpoints: list[Any]               # SET_POSITION_TARGET_LOCAL_NED (from the agent), in order
-    heartbeats: list[tuple[float, str, bool]]   # (tlog time s, mode, armed) from the vehicle
+    local_position: dict[int, Any]  # time_boot_ms -> LOCAL_POSITION_NED (from the vehicle)
+    setpoints: list[Any]  # SET_POSITION_TARGET_LOCAL_NED (from the agent), in order
+    heartbeats: list[tuple[float, str, bool]]  # (tlog time s, mode, armed) from the vehicle
     from_vehicle: int
     from_agent: int
     types: dict[str, int]
@@ -61,9 +62,13 @@ def read_tlog(path: Path, sysid: int) -> VehicleTrace:
 
 def read_run(out: Path) -> dict[str, Any]:
     host = json.loads((out / "host.json").read_text())
-    return {"host": host, "world": read_jsonl(out / "world.jsonl"), "events": read_jsonl(out / "events.jsonl"),
-            "deliveries": read_jsonl(out / "deliveries.jsonl"),
-            "summary": json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}}
+    return {
+        "host": host,
+        "world": read_jsonl(out / "world.jsonl"),
+        "events": read_jsonl(out / "events.jsonl"),
+        "deliveries": read_jsonl(out / "deliveries.jsonl"),
+        "summary": json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {},
+    }
 
 
 def step_times_ms(world: list[dict[str, Any]]) -> dict[int, int]:

@@ -35,6 +35,7 @@
 The machine's cores may be shared with other work; every figure carries the load average it ran
 under. Output: a table on stderr, or one JSON object on stdout with ``--json``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,14 +52,14 @@ from typing import Any
 
 import numpy as np
 
-from uavlink.flight.protocol.ports import LAYOUT_TEXT, port_layout
-from uavlink.flight.protocol.keys import agent_payload, host_payload, new_master_key
 from uavlink.flight.launch.runner import Runner
 from uavlink.flight.launch.supervise import child_env
-from uavlink.flight.protocol.plan import AGENT_MODULE, HOST_MODULE, AgentsPlan, HostPlan, ProcessPlan, RunPlan
-from uavlink.flight.protocol.mesh import mission_id_of
 from uavlink.flight.mission.model import DEFAULT_MISSION, Mission, load_mission
 from uavlink.flight.mission.writer import write_mission
+from uavlink.flight.protocol.keys import agent_payload, host_payload, new_master_key
+from uavlink.flight.protocol.mesh import mission_id_of
+from uavlink.flight.protocol.plan import AGENT_MODULE, HOST_MODULE, AgentsPlan, HostPlan, ProcessPlan, RunPlan
+from uavlink.flight.protocol.ports import LAYOUT_TEXT, port_layout
 from uavlink.flight.runs.summary import read_jsonl
 
 JITTER_LIMIT_MS = 20.0
@@ -75,8 +76,12 @@ def _pcts(xs: Any) -> dict[str, float]:
     a = a[np.isfinite(a)]
     if a.size == 0:
         return {"n": 0}
-    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3),
-            "max": round(float(a.max()), 3), "n": int(a.size)}
+    return {
+        "p50": round(float(np.percentile(a, 50)), 3),
+        "p99": round(float(np.percentile(a, 99)), 3),
+        "max": round(float(a.max()), 3),
+        "n": int(a.size),
+    }
 
 
 def _loadavg() -> list[float]:
@@ -94,10 +99,19 @@ def bench_area_m(num_uavs: int) -> float:
 def bench_mission(num_uavs: int, seconds: float, checkpoint: Path, altitude_m: float = 10.0) -> Mission:
     """The real-time benchmark's mission: M UAVs, 2M nodes at relay_5x10's densities (as the swarm
     missions), RC+PO, default channel, vehicle and mesh."""
-    return Mission(name=f"bench_rt_{num_uavs}", description=f"uavlink bench flight: {num_uavs} vehicles + agents "
-                   f"in real time", num_uavs=num_uavs, num_nodes=2 * num_uavs, comm="rc", obs="po", seed=0,
-                   altitude_m=altitude_m, duration_s=seconds, checkpoint=str(checkpoint.resolve()),
-                   world_overrides={"area_m": bench_area_m(num_uavs)})
+    return Mission(
+        name=f"bench_rt_{num_uavs}",
+        description=f"uavlink bench flight: {num_uavs} vehicles + agents in real time",
+        num_uavs=num_uavs,
+        num_nodes=2 * num_uavs,
+        comm="rc",
+        obs="po",
+        seed=0,
+        altitude_m=altitude_m,
+        duration_s=seconds,
+        checkpoint=str(checkpoint.resolve()),
+        world_overrides={"area_m": bench_area_m(num_uavs)},
+    )
 
 
 def _drain(proc: subprocess.Popen, q: queue.Queue) -> None:
@@ -125,9 +139,18 @@ def _wait_ready(host: Runner, q: queue.Queue, timeout_s: float = 60.0) -> None:
     raise BenchError(f"{host.name} not ready (exit {host.poll()}):\n{host.log_tail()}")
 
 
-def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, port_base: int,
-                 agents_per_process: int | None = None, altitude_m: float = 10.0,
-                 wall_limit_s: float | None = None, batching: bool = True, sim_processes: int = 0) -> dict[str, Any]:
+def run_realtime(
+    num_uavs: int,
+    seconds: float,
+    checkpoint: Path,
+    out: Path,
+    port_base: int,
+    agents_per_process: int | None = None,
+    altitude_m: float = 10.0,
+    wall_limit_s: float | None = None,
+    batching: bool = True,
+    sim_processes: int = 0,
+) -> dict[str, Any]:
     """Fly one real-time benchmark mission and analyse its traces (see the module docstring)."""
     out.mkdir(parents=True, exist_ok=True)
     mission_path = out / "mission.toml"
@@ -139,17 +162,27 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
     mission_id = mission_id_of(mission.name, mission.seed)
     limit = wall_limit_s or (120.0 + 4.0 * seconds)
     groups = [tuple(range(k, min(k + app, num_uavs))) for k in range(0, num_uavs, app)]
-    plan = RunPlan(str(mission_path.resolve()), str(out), speedup=1.0, port_base=port_base,
-                   host=HostPlan(max_wall_s=limit, sim_processes=sim_processes, exit_at_done=True),
-                   agents=AgentsPlan(mav_base_port=port_layout(port_base).mav_remote, batch=batching),
-                   processes=(ProcessPlan(f"host ({num_uavs} vehicles, world, radio)", HOST_MODULE, (), "logs/host.log"),
-                              *(ProcessPlan(f"agents {g[0]}..{g[-1]}", AGENT_MODULE, g, f"logs/agent-{g[0]}-{g[-1]}.log")
-                                for g in groups)))
+    plan = RunPlan(
+        str(mission_path.resolve()),
+        str(out),
+        speedup=1.0,
+        port_base=port_base,
+        host=HostPlan(max_wall_s=limit, sim_processes=sim_processes, exit_at_done=True),
+        agents=AgentsPlan(mav_base_port=port_layout(port_base).mav_remote, batch=batching),
+        processes=(
+            ProcessPlan(f"host ({num_uavs} vehicles, world, radio)", HOST_MODULE, (), "logs/host.log"),
+            *(
+                ProcessPlan(f"agents {g[0]}..{g[-1]}", AGENT_MODULE, g, f"logs/agent-{g[0]}-{g[-1]}.log")
+                for g in groups
+            ),
+        ),
+    )
     plan_file = out / "run.json"
     plan_file.write_text(json.dumps({"plan": plan.to_dict()}))
     hp = plan.processes[0]
-    host = Runner(hp.name, plan.argv(hp, plan_file), out / hp.log, env, pipe_stdout=True,
-                  key_payload=host_payload(master))
+    host = Runner(
+        hp.name, plan.argv(hp, plan_file), out / hp.log, env, pipe_stdout=True, key_payload=host_payload(master)
+    )
     runners = [host]
     load0 = _loadavg()
     t0 = time.monotonic()
@@ -159,8 +192,13 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
         threading.Thread(target=_drain, args=(host.proc, q), daemon=True).start()
         _wait_ready(host, q)
         for ap in plan.processes[1:]:
-            r = Runner(ap.name, plan.argv(ap, plan_file), out / ap.log, env,
-                       key_payload=agent_payload(master, mission_id, list(ap.uavs)))
+            r = Runner(
+                ap.name,
+                plan.argv(ap, plan_file),
+                out / ap.log,
+                env,
+                key_payload=agent_payload(master, mission_id, list(ap.uavs)),
+            )
             runners.append(r.start())
         if host.wait(limit + 10.0) is None:
             raise BenchError(f"{host.name} still running after {limit + 10.0:.0f} s:\n{host.log_tail()}")
@@ -173,17 +211,25 @@ def run_realtime(num_uavs: int, seconds: float, checkpoint: Path, out: Path, por
         for r in runners:
             r.stop(3.0)
     res = analyse_realtime(out, mission)
-    res.update({"batching": batching, "sim_processes": sim_processes, "agents_per_process": app, "agent_processes": len(runners) - 1,
-                "loadavg_before": load0,
-                "loadavg_after": _loadavg(), "bench_wall_s": round(time.monotonic() - t0, 1)})
+    res.update(
+        {
+            "batching": batching,
+            "sim_processes": sim_processes,
+            "agents_per_process": app,
+            "agent_processes": len(runners) - 1,
+            "loadavg_before": load0,
+            "loadavg_after": _loadavg(),
+            "bench_wall_s": round(time.monotonic() - t0, 1),
+        }
+    )
     return res
 
 
 def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
     host = json.loads((out / "host.json").read_text())
     world = [r for r in read_jsonl(out / "world.jsonl") if r.get("phase") == "mission" and r["step"] >= 0]
-    boundary = {r["step"]: r["wall_unix"] for r in world}     # policy steps 0 .. T-1
-    n_steps = host["world"]["steps"]                       # policy steps 0 .. T-1 were commanded
+    boundary = {r["step"]: r["wall_unix"] for r in world}  # policy steps 0 .. T-1
+    n_steps = host["world"]["steps"]  # policy steps 0 .. T-1 were commanded
     m = mission.num_uavs
     per_uav: dict[int, list[dict[str, Any]]] = {i: [] for i in range(m)}
     for path in sorted((out / "logs").glob("events-*.jsonl")):
@@ -192,7 +238,7 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
                 per_uav[e["uav"]].append(e)
     jitter, tel_lat, bnd_lat = [], [], []
     done = 0
-    for i, evs in per_uav.items():
+    for evs in per_uav.values():
         evs.sort(key=lambda e: e["step"])
         done += len({e["step"] for e in evs if e["step"] < n_steps})
         for a, b in zip(evs, evs[1:]):
@@ -213,28 +259,47 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
     procs = [json.loads(p.read_text()) for p in sorted((out / "logs").glob("proc-agents-*.json"))]
     late = host["radio"].get("late", 0) + sum(a["mesh"]["late"] for a in agents)
     delivered = host["radio"].get("delivered", 0)
-    marginal = [(p["vmrss_kib"] - p["vmrss_kib_before_agents"]) / len(p["uavs"]) for p in procs
-                if p.get("vmrss_kib") and p.get("vmrss_kib_before_agents")]
+    marginal = [
+        (p["vmrss_kib"] - p["vmrss_kib_before_agents"]) / len(p["uavs"])
+        for p in procs
+        if p.get("vmrss_kib") and p.get("vmrss_kib_before_agents")
+    ]
     jit = _pcts(jitter)
     res = {
-        "vehicles": m, "agents": m, "nodes": mission.num_nodes, "mission_steps": n_steps,
-        "jitter_ms": jit, "sim_period_jitter_ms": _pcts(sim_period_jitter),
+        "vehicles": m,
+        "agents": m,
+        "nodes": mission.num_nodes,
+        "mission_steps": n_steps,
+        "jitter_ms": jit,
+        "sim_period_jitter_ms": _pcts(sim_period_jitter),
         "latency_telemetry_rx_to_setpoint_ms": _pcts(tel_lat),
         "latency_boundary_to_setpoint_ms": _pcts(bnd_lat),
-        "steps_expected": expected, "steps_missed": missed, "missed_fraction": round(missed / max(1, expected), 4),
+        "steps_expected": expected,
+        "steps_missed": missed,
+        "missed_fraction": round(missed / max(1, expected), 4),
         "agent_overruns": sum(a.get("overruns", 0) for a in agents),
-        "sim_ticks": stats.get("ticks"), "sim_overruns": stats.get("overruns"),
+        "sim_ticks": stats.get("ticks"),
+        "sim_overruns": stats.get("overruns"),
         "sim_overrun_fraction": round(overrun_frac, 4),
         "sim_p99_tick_lateness_ms": round(1000.0 * stats.get("p99_lateness_s", 0.0), 3),
-        "mesh": {"sent": host["radio"].get("sent", 0), "delivered": delivered, "late": late,
-                 "dropped_snr": host["radio"].get("dropped_snr", 0),
-                 "late_fraction": round(late / max(1, late + delivered), 4)},
-        "memory": {"agent_processes": len(procs),
-                   "vmrss_mib_per_process": [round(p.get("vmrss_kib", 0) / 1024, 1) for p in procs],
-                   "pss_mib_per_agent": round(sum(p.get("pss_kib", 0) for p in procs) / 1024 / max(1, m), 2),
-                   "marginal_rss_kib_per_agent": round(float(np.mean(marginal)), 1) if marginal else None},
-        "cpu_s": {"host": round(host.get("cpu_s", 0.0), 2), "agents": round(sum(p["cpu_s"] for p in procs), 2),
-                  "wall_s": round(host.get("wall_s", 0.0), 2)},
+        "mesh": {
+            "sent": host["radio"].get("sent", 0),
+            "delivered": delivered,
+            "late": late,
+            "dropped_snr": host["radio"].get("dropped_snr", 0),
+            "late_fraction": round(late / max(1, late + delivered), 4),
+        },
+        "memory": {
+            "agent_processes": len(procs),
+            "vmrss_mib_per_process": [round(p.get("vmrss_kib", 0) / 1024, 1) for p in procs],
+            "pss_mib_per_agent": round(sum(p.get("pss_kib", 0) for p in procs) / 1024 / max(1, m), 2),
+            "marginal_rss_kib_per_agent": round(float(np.mean(marginal)), 1) if marginal else None,
+        },
+        "cpu_s": {
+            "host": round(host.get("cpu_s", 0.0), 2),
+            "agents": round(sum(p["cpu_s"] for p in procs), 2),
+            "wall_s": round(host.get("wall_s", 0.0), 2),
+        },
         "coverage_mean": host["world"].get("coverage_mean"),
         "area_m": mission.world.area_m,
     }
@@ -245,17 +310,42 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
         # every agent process' CPU over the mission, per decision (telemetry, ticks, mesh, traces, actor)
         "all": round(1000.0 * sum(b.get("mission_cpu_s", 0.0) for b in bat) / decisions, 3) if decisions else None,
         "actor": round(1000.0 * sum(b.get("actor_cpu_s", 0.0) for b in bat) / decisions, 3) if decisions else None,
-        "mean_rows_per_call": round(sum(b.get("rows", 0) for b in bat) / calls, 2) if calls else None}
-    res["real_time"] = bool(jit.get("n", 0) > 0 and jit["p99"] <= JITTER_LIMIT_MS and res["missed_fraction"] <= MISSED_LIMIT
-                            and overrun_frac <= OVERRUN_LIMIT)
+        "mean_rows_per_call": round(sum(b.get("rows", 0) for b in bat) / calls, 2) if calls else None,
+    }
+    res["real_time"] = bool(
+        jit.get("n", 0) > 0
+        and jit["p99"] <= JITTER_LIMIT_MS
+        and res["missed_fraction"] <= MISSED_LIMIT
+        and overrun_frac <= OVERRUN_LIMIT
+    )
     return res
 
 
-def run_lockstep(mission_path: Path, checkpoint: Path | None, out: Path, port_base: int,
-                 agents_per_process: int = 1, duration_s: float | None = None) -> dict[str, Any]:
+def run_lockstep(
+    mission_path: Path,
+    checkpoint: Path | None,
+    out: Path,
+    port_base: int,
+    agents_per_process: int = 1,
+    duration_s: float | None = None,
+) -> dict[str, Any]:
     """``uavlink launch MISSION --lockstep`` and its speed-up, whole flight and per phase."""
-    cmd = [sys.executable, "-m", "uavlink", "launch", str(mission_path), "--lockstep", "--out", str(out), "--quiet", "--force",
-           "--port-base", str(port_base), "--agents-per-process", str(agents_per_process)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "uavlink",
+        "launch",
+        str(mission_path),
+        "--lockstep",
+        "--out",
+        str(out),
+        "--quiet",
+        "--force",
+        "--port-base",
+        str(port_base),
+        "--agents-per-process",
+        str(agents_per_process),
+    ]
     if checkpoint is not None:
         cmd += ["--checkpoint", str(checkpoint)]
     if duration_s is not None:
@@ -275,19 +365,32 @@ def run_lockstep(mission_path: Path, checkpoint: Path | None, out: Path, port_ba
             dsim = rows[-1]["t"] - rows[0]["t"]
             dwall = rows[-1]["wall_unix"] - rows[0]["wall_unix"]
             phases["landing" if name == "done" else name] = {
-                "sim_s": round(dsim, 2), "wall_s": round(dwall, 3), "speedup": round(dsim / dwall, 2) if dwall > 0 else None}
-    if len(world) >= 2:   # the whole flight: first to last period boundary (after every process is up)
+                "sim_s": round(dsim, 2),
+                "wall_s": round(dwall, 3),
+                "speedup": round(dsim / dwall, 2) if dwall > 0 else None,
+            }
+    if len(world) >= 2:  # the whole flight: first to last period boundary (after every process is up)
         dsim, dwall = world[-1]["t"] - world[0]["t"], world[-1]["wall_unix"] - world[0]["wall_unix"]
-        phases["flight"] = {"sim_s": round(dsim, 2), "wall_s": round(dwall, 3),
-                            "speedup": round(dsim / dwall, 2) if dwall > 0 else None}
+        phases["flight"] = {
+            "sim_s": round(dsim, 2),
+            "wall_s": round(dwall, 3),
+            "speedup": round(dsim / dwall, 2) if dwall > 0 else None,
+        }
     summary = json.loads((out / "summary.json").read_text())
-    return {"vehicles": summary["num_uavs"], "agents_per_process": agents_per_process,
-            "sim_s": round(host["sim_time_s"], 2), "host_wall_s": round(host["wall_s"], 2),
-            "speedup_incl_process_start": round(host["sim_time_s"] / host["wall_s"], 2), "phases": phases,
-            "launch_wall_s": round(wall, 2), "lockstep_guard_expiries": host["sim_stats"].get("lockstep_guard_expiries"),
-            "coverage_mean": summary["coverage_mean"],
-            "env_reference_coverage": summary.get("env_reference", {}).get("coverage_mean"),
-            "loadavg_before": load0, "loadavg_after": _loadavg()}
+    return {
+        "vehicles": summary["num_uavs"],
+        "agents_per_process": agents_per_process,
+        "sim_s": round(host["sim_time_s"], 2),
+        "host_wall_s": round(host["wall_s"], 2),
+        "speedup_incl_process_start": round(host["sim_time_s"] / host["wall_s"], 2),
+        "phases": phases,
+        "launch_wall_s": round(wall, 2),
+        "lockstep_guard_expiries": host["sim_stats"].get("lockstep_guard_expiries"),
+        "coverage_mean": summary["coverage_mean"],
+        "env_reference_coverage": summary.get("env_reference", {}).get("coverage_mean"),
+        "loadavg_before": load0,
+        "loadavg_after": _loadavg(),
+    }
 
 
 def _default_checkpoint() -> Path:
@@ -309,10 +412,19 @@ def run(a: argparse.Namespace) -> int:
         print(f"uavlink bench flight: checkpoint not found: {ckpt} (pass --checkpoint ACTOR.pt)", file=err)
         return 2
     root = Path(a.out) if a.out else Path("runs") / f"bench-flight-{time.strftime('%Y%m%d-%H%M%S')}"
-    res: dict[str, Any] = {"checkpoint": str(ckpt), "cpus": os.cpu_count(), "seconds": a.seconds,
-                           "criteria": {"p99_jitter_ms_max": JITTER_LIMIT_MS, "missed_fraction_max": MISSED_LIMIT,
-                                        "sim_overrun_fraction_max": OVERRUN_LIMIT},
-                           "realtime": [], "lockstep": [], "out": str(root)}
+    res: dict[str, Any] = {
+        "checkpoint": str(ckpt),
+        "cpus": os.cpu_count(),
+        "seconds": a.seconds,
+        "criteria": {
+            "p99_jitter_ms_max": JITTER_LIMIT_MS,
+            "missed_fraction_max": MISSED_LIMIT,
+            "sim_overrun_fraction_max": OVERRUN_LIMIT,
+        },
+        "realtime": [],
+        "lockstep": [],
+        "out": str(root),
+    }
     rc = 0
     modes = [m.strip() for m in a.batching.split(",") if m.strip()]
     if not modes or any(m not in ("on", "off") for m in modes):
@@ -323,28 +435,43 @@ def run(a: argparse.Namespace) -> int:
     except ValueError:
         shards = []
     if not shards or min(shards) < 0:
-        print(f"uavlink bench flight: --sim-processes takes whole numbers >= 0, e.g. 0,2; got {a.sim_processes!r}",
-              file=err)
+        print(
+            f"uavlink bench flight: --sim-processes takes whole numbers >= 0, e.g. 0,2; got {a.sim_processes!r}",
+            file=err,
+        )
         return 2
     for n in counts if not a.no_realtime else []:
         for mode in modes:
             for k in shards:
-                print(f"bench flight: real time, {n} vehicles + {n} agents, batching {mode}, sim processes {k}, "
-                      f"{a.seconds} s of mission ...", file=err, flush=True)
+                print(
+                    f"bench flight: real time, {n} vehicles + {n} agents, batching {mode}, sim processes {k}, "
+                    f"{a.seconds} s of mission ...",
+                    file=err,
+                    flush=True,
+                )
                 try:
-                    r = run_realtime(n, a.seconds, ckpt, root / f"realtime-{n}-batch-{mode}-simproc-{k}", a.port_base,
-                                     a.agents_per_process, batching=mode == "on", sim_processes=k)
+                    r = run_realtime(
+                        n,
+                        a.seconds,
+                        ckpt,
+                        root / f"realtime-{n}-batch-{mode}-simproc-{k}",
+                        a.port_base,
+                        a.agents_per_process,
+                        batching=mode == "on",
+                        sim_processes=k,
+                    )
                 except BenchError as exc:
                     print(f"bench flight: {n} vehicles failed: {exc}", file=err)
-                    res["realtime"].append({"vehicles": n, "batching": mode == "on", "sim_processes": k,
-                                            "error": str(exc)[:2000]})
+                    res["realtime"].append(
+                        {"vehicles": n, "batching": mode == "on", "sim_processes": k, "error": str(exc)[:2000]}
+                    )
                     rc = 1
                     continue
                 res["realtime"].append(r)
                 print(_rt_line(r), file=err, flush=True)
     ok = [r["vehicles"] for r in res["realtime"] if r.get("real_time")]
     res["max_real_time_count"] = max(ok) if ok else 0
-    for app in ([] if a.no_lockstep else [1, 5]):
+    for app in [] if a.no_lockstep else [1, 5]:
         print(f"bench flight: lockstep relay_5x10, {app} agent(s) per process ...", file=err, flush=True)
         try:
             r = run_lockstep(DEFAULT_MISSION, ckpt, root / f"lockstep-app{app}", a.port_base + 5000, app)
@@ -355,10 +482,14 @@ def run(a: argparse.Namespace) -> int:
             continue
         res["lockstep"].append(r)
         ph = r["phases"]
-        print(f"  lockstep 5 vehicles, {app}/process: " + ", ".join(f"{k} {v['speedup']}x" for k, v in ph.items())
-              + f"; {r['speedup_incl_process_start']}x with the processes' start ({r['sim_s']} sim s in "
-              f"{r['host_wall_s']} s)"
-              + f"; load {r['loadavg_before']}", file=err, flush=True)
+        print(
+            f"  lockstep 5 vehicles, {app}/process: "
+            + ", ".join(f"{k} {v['speedup']}x" for k, v in ph.items())
+            + f"; {r['speedup_incl_process_start']}x with the processes' start ({r['sim_s']} sim s in "
+            f"{r['host_wall_s']} s)" + f"; load {r['loadavg_before']}",
+            file=err,
+            flush=True,
+        )
     if a.json:
         print(json.dumps(res))
     else:
@@ -370,38 +501,53 @@ def _rt_line(r: dict[str, Any]) -> str:
     j, lt, lb = r["jitter_ms"], r["latency_telemetry_rx_to_setpoint_ms"], r["latency_boundary_to_setpoint_ms"]
     mem = r["memory"]
     cpu = r.get("decision_cpu_ms") or {}
-    return (f"  {r['vehicles']:>3} vehicles (batching {'on ' if r.get('batching', True) else 'off'}, "
-            f"sim processes {r.get('sim_processes', 0)}, "
-            f"{cpu.get('mean_rows_per_call')} rows/call): real time {'yes' if r['real_time'] else 'NO '}  "
-            f"CPU/decision {cpu.get('all')} ms (actor {cpu.get('actor')} ms)  jitter p50/p99 "
-            f"{j.get('p50')}/{j.get('p99')} ms  latency rx->sp p50/p99 {lt.get('p50')}/{lt.get('p99')} ms, "
-            f"boundary->sp {lb.get('p50')}/{lb.get('p99')} ms  missed {r['steps_missed']}/{r['steps_expected']}  "
-            f"sim overruns {r['sim_overrun_fraction']:.3f}  mesh late {r['mesh']['late_fraction']:.3f}  "
-            f"Pss/agent {mem['pss_mib_per_agent']} MiB, +{mem['marginal_rss_kib_per_agent']} KiB RSS/agent  "
-            f"cpu host {r['cpu_s']['host']} s agents {r['cpu_s']['agents']} s in {r['cpu_s']['wall_s']} s  "
-            f"load {r['loadavg_before']}")
+    return (
+        f"  {r['vehicles']:>3} vehicles (batching {'on ' if r.get('batching', True) else 'off'}, "
+        f"sim processes {r.get('sim_processes', 0)}, "
+        f"{cpu.get('mean_rows_per_call')} rows/call): real time {'yes' if r['real_time'] else 'NO '}  "
+        f"CPU/decision {cpu.get('all')} ms (actor {cpu.get('actor')} ms)  jitter p50/p99 "
+        f"{j.get('p50')}/{j.get('p99')} ms  latency rx->sp p50/p99 {lt.get('p50')}/{lt.get('p99')} ms, "
+        f"boundary->sp {lb.get('p50')}/{lb.get('p99')} ms  missed {r['steps_missed']}/{r['steps_expected']}  "
+        f"sim overruns {r['sim_overrun_fraction']:.3f}  mesh late {r['mesh']['late_fraction']:.3f}  "
+        f"Pss/agent {mem['pss_mib_per_agent']} MiB, +{mem['marginal_rss_kib_per_agent']} KiB RSS/agent  "
+        f"cpu host {r['cpu_s']['host']} s agents {r['cpu_s']['agents']} s in {r['cpu_s']['wall_s']} s  "
+        f"load {r['loadavg_before']}"
+    )
 
 
 def register(sub: Any) -> None:
     from uavlink.bench import bench_subparsers, plain_help
 
     p = bench_subparsers(sub).add_parser(
-        "flight", help="flight stack: vehicles + agents in real time, latency, memory, lockstep speed-up",
-        description=plain_help(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
+        "flight",
+        help="flight stack: vehicles + agents in real time, latency, memory, lockstep speed-up",
+        description=plain_help(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     p.add_argument("--counts", default="10,25,50", help="vehicle (= agent) counts of the real-time runs")
     p.add_argument("--seconds", type=float, default=10.0, help="mission seconds per real-time run (after startup)")
-    p.add_argument("--agents-per-process", type=int, default=None,
-                   help="agents sharing one process/asyncio loop (default: each count split over 2 processes)")
+    p.add_argument(
+        "--agents-per-process",
+        type=int,
+        default=None,
+        help="agents sharing one process/asyncio loop (default: each count split over 2 processes)",
+    )
     p.add_argument("--checkpoint", default=None, help="exported actor (default: the relay_5x10 mission's)")
     p.add_argument("--out", default=None, help="folder for the runs' traces (default runs/bench-flight-<time>)")
     p.add_argument("--port-base", type=int, default=42000, help=f"first UDP port P (each run uses {LAYOUT_TEXT})")
-    p.add_argument("--batching", default="on",
-                   help="on: each agent process shares its agents' actor calls (the default); off: one call per "
-                        "agent; on,off: both, side by side for each count")
-    p.add_argument("--sim-processes", default="0",
-                   help="vehicle processes of the host for the real-time runs, one run per value (0: in the host "
-                        "process); e.g. 0,2 to compare")
+    p.add_argument(
+        "--batching",
+        default="on",
+        help="on: each agent process shares its agents' actor calls (the default); off: one call per "
+        "agent; on,off: both, side by side for each count",
+    )
+    p.add_argument(
+        "--sim-processes",
+        default="0",
+        help="vehicle processes of the host for the real-time runs, one run per value (0: in the host "
+        "process); e.g. 0,2 to compare",
+    )
     p.add_argument("--no-realtime", action="store_true", help="skip the real-time runs")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep runs")
     p.set_defaults(func=run)

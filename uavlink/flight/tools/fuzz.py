@@ -19,6 +19,7 @@ changed a decision (the world's per-period vehicle states and every agent decisi
 clean run's), that ``uavlink replay`` of the fuzzed run is exact, and that no telemetry was sent to
 the fuzzer's socket. Exit 0 when every check holds, 1 otherwise, 2 for bad arguments.
 """
+
 from __future__ import annotations
 
 import collections
@@ -33,13 +34,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uavlink.flight.protocol.control import CONTROL_MAGIC, HEADER as CONTROL_HEADER, VERSION_TICK as CONTROL_VERSION_TICK
-from uavlink.flight.protocol.control import ControlError, decode_tick
-from uavlink.flight.tools.fuzz_inputs import AGENT_KINDS, RADIO_KINDS, corrupt_tag, forged_control, garbage, vehicle_frames
-from uavlink.flight.tools.fuzz_verdict import format_table, judge
-from uavlink.flight.protocol.ports import port_layout
-from uavlink.flight.protocol.mesh import MAGIC, mission_id_of
 from uavlink.flight.mission.model import DEFAULT_MISSION, MISSIONS_DIR, load_mission
+from uavlink.flight.protocol.control import CONTROL_MAGIC, ControlError, decode_tick
+from uavlink.flight.protocol.control import HEADER as CONTROL_HEADER
+from uavlink.flight.protocol.control import VERSION_TICK as CONTROL_VERSION_TICK
+from uavlink.flight.protocol.mesh import MAGIC, mission_id_of
+from uavlink.flight.protocol.ports import port_layout
+from uavlink.flight.tools.fuzz_inputs import (
+    AGENT_KINDS,
+    RADIO_KINDS,
+    corrupt_tag,
+    forged_control,
+    garbage,
+    vehicle_frames,
+)
+from uavlink.flight.tools.fuzz_verdict import format_table, judge
+
 
 @dataclass(frozen=True)
 class FuzzConfig:
@@ -121,9 +131,9 @@ class Fuzzer:
         self.skipped = [k for k in kinds if k not in self.kinds]
         self.sent: dict[str, int] = collections.Counter()
         self.vehicle_sent = 0
-        self.uplinks: collections.deque = collections.deque(maxlen=512)     # (sender, bytes)
+        self.uplinks: collections.deque = collections.deque(maxlen=512)  # (sender, bytes)
         self.deliveries: collections.deque = collections.deque(maxlen=512)  # (receiver, bytes)
-        self.controls: collections.deque = collections.deque(maxlen=512)    # (receiver, bytes)
+        self.controls: collections.deque = collections.deque(maxlen=512)  # (receiver, bytes)
         self.phase = ""
         self.stop = threading.Event()
         self.started = threading.Event()
@@ -172,13 +182,13 @@ class Fuzzer:
         while not self.stop.is_set():
             try:
                 pkt, addr = self._cap.recvfrom(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
-            if addr[2] != 0 or len(pkt) < 28 or pkt[9] != 17:     # PACKET_HOST, UDP
+            if addr[2] != 0 or len(pkt) < 28 or pkt[9] != 17:  # PACKET_HOST, UDP
                 continue
             ihl = (pkt[0] & 0x0F) * 4
             sport, dport, ulen = struct.unpack_from(">HHH", pkt, ihl)
-            payload = pkt[ihl + 8: ihl + ulen]
+            payload = pkt[ihl + 8 : ihl + ulen]
             if hash(payload) in self._injected:
                 continue
             if dport == host_port and sport in self.mesh_ports and payload[:4] == MAGIC:
@@ -195,7 +205,7 @@ class Fuzzer:
     def _note_phase(self, payload: bytes) -> None:
         # The control body is authenticated, not encrypted: a bystander reads the phase, as we do here.
         try:
-            self.phase = decode_tick(payload[CONTROL_HEADER.size:-16]).get("phase", self.phase)
+            self.phase = decode_tick(payload[CONTROL_HEADER.size : -16]).get("phase", self.phase)
         except ControlError:
             pass
 
@@ -240,8 +250,11 @@ class Fuzzer:
                 return False
             s, data = r.choice(self.uplinks)
             self._send(kind, mesh + (s + 1 + r.randrange(m - 1)) % m, data)
-        elif kind in ("agent: forged mesh message (bad tag)", "agent: relayed radio delivery (other receiver)",
-                      "agent: replayed radio delivery"):
+        elif kind in (
+            "agent: forged mesh message (bad tag)",
+            "agent: relayed radio delivery (other receiver)",
+            "agent: replayed radio delivery",
+        ):
             if not self.deliveries:
                 return False
             j, data = r.choice(self.deliveries)
@@ -251,7 +264,7 @@ class Fuzzer:
                 self._send(kind, mesh + j, data)
             else:
                 self._send(kind, mesh + (j + 1 + r.randrange(m - 1)) % m, data)
-        else:   # control: relayed / replayed
+        else:  # control: relayed / replayed
             if not self.controls:
                 return False
             j, data = r.choice(self.controls)
@@ -266,7 +279,7 @@ class Fuzzer:
         while not self.stop.is_set():
             if time.monotonic() > deadline:
                 raise RuntimeError("the flight never reached the mission phase")
-            if self.raw and self.phase == "mission":     # agents are up once the mission runs
+            if self.raw and self.phase == "mission":  # agents are up once the mission runs
                 break
             if not self.raw and len(_udp_queues(mesh)) == len(mesh):
                 # No capture, so no phase: start once every agent's mesh socket is bound (the startup takes
@@ -281,13 +294,19 @@ class Fuzzer:
         vi = 0
         mesh_quota = cfg.mesh_datagrams
         # spread the mesh datagrams evenly over the kinds, the vehicle frames over the same window
-        per_kind = {k: mesh_quota // len(self.kinds) + (1 if n < mesh_quota % len(self.kinds) else 0)
-                    for n, k in enumerate(self.kinds)} if self.kinds else {}
+        per_kind = (
+            {
+                k: mesh_quota // len(self.kinds) + (1 if n < mesh_quota % len(self.kinds) else 0)
+                for n, k in enumerate(self.kinds)
+            }
+            if self.kinds
+            else {}
+        )
         batch = 200
         while not self.stop.is_set() and self.phase != "done":
             q = _udp_queues(watch)
             if any(rx > 128 * 1024 for rx, _ in q.values()):
-                time.sleep(0.002)          # let the receivers drain: a kernel drop would be an uncounted input
+                time.sleep(0.002)  # let the receivers drain: a kernel drop would be an uncounted input
                 continue
             for _ in range(batch):
                 if vi >= len(frames):
@@ -318,16 +337,22 @@ class Fuzzer:
 # ---------------------------------------------------------------------- the checks
 def run_fuzz(cfg: FuzzConfig) -> dict[str, Any]:
     from uavlink.flight.launch.launch import launch
+
     mpath = Path(cfg.mission)
     if not mpath.exists() and (MISSIONS_DIR / f"{cfg.mission}.toml").exists():
         mpath = MISSIONS_DIR / f"{cfg.mission}.toml"
     mission = load_mission(mpath)
     m = mission.num_uavs
     out = Path(cfg.out)
-    common = dict(lockstep=True, duration_s=cfg.duration_s, port_base=cfg.port_base, checkpoint=cfg.checkpoint,
-                  quiet=True)
-    res: dict[str, Any] = {"mission": mission.name, "seed": mission.seed, "fuzz_seed": cfg.seed,
-                           "duration_s": cfg.duration_s}
+    common = dict(
+        lockstep=True, duration_s=cfg.duration_s, port_base=cfg.port_base, checkpoint=cfg.checkpoint, quiet=True
+    )
+    res: dict[str, Any] = {
+        "mission": mission.name,
+        "seed": mission.seed,
+        "fuzz_seed": cfg.seed,
+        "duration_s": cfg.duration_s,
+    }
     rc_clean = launch(mpath, out=out / "clean", **common)
     fz = Fuzzer(cfg, m, mission_id_of(mission.name, mission.seed))
     fz.start()
@@ -335,8 +360,16 @@ def run_fuzz(cfg: FuzzConfig) -> dict[str, Any]:
         rc_fuzz = launch(mpath, out=out / "fuzzed", **common)
     finally:
         fz.finish()
-    res.update({"rc_clean": rc_clean, "rc_fuzzed": rc_fuzz, "raw_sockets": fz.raw, "skipped_kinds": fz.skipped,
-                "fuzz_window_wall_s": round(fz.window_wall_s, 2), "fuzzer_error": repr(fz.error) if fz.error else None})
+    res.update(
+        {
+            "rc_clean": rc_clean,
+            "rc_fuzzed": rc_fuzz,
+            "raw_sockets": fz.raw,
+            "skipped_kinds": fz.skipped,
+            "fuzz_window_wall_s": round(fz.window_wall_s, 2),
+            "fuzzer_error": repr(fz.error) if fz.error else None,
+        }
+    )
     if rc_clean != 0 or rc_fuzz != 0 or not (out / "fuzzed" / "host.json").exists():
         res["ok"] = False
         return res
@@ -358,8 +391,9 @@ def register(sub: Any) -> None:
 
     def run(a: Any) -> int:
         try:
-            cfg = FuzzConfig(a.mission, a.duration, a.vehicle_frames, a.mesh_datagrams, a.seed, a.out, a.port_base,
-                             a.checkpoint)
+            cfg = FuzzConfig(
+                a.mission, a.duration, a.vehicle_frames, a.mesh_datagrams, a.seed, a.out, a.port_base, a.checkpoint
+            )
         except ValueError as exc:
             print(f"uavlink fuzz: {exc}", file=sys.stderr)
             return 2
@@ -371,4 +405,3 @@ def register(sub: Any) -> None:
         return 0 if r.get("ok") else 1
 
     p.set_defaults(func=run)
-

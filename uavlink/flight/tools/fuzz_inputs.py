@@ -5,6 +5,7 @@ Every vehicle frame is checked against a scratch :class:`autopilot_sim.Vehicle` 
 used: the same parser must drop it (counted in a rejection counter, nothing handled, nothing sent
 back), so the fuzz knows exactly which counters each frame must move on the real vehicles.
 """
+
 from __future__ import annotations
 
 import json
@@ -16,27 +17,45 @@ from typing import Any
 from pymavlink.dialects.v20 import common as M
 
 from autopilot_sim import Vehicle
-
 from uavlink.flight.protocol.control import CONTROL_MAGIC, seal
 from uavlink.flight.protocol.mesh import MAGIC, TAG_SIZE
 
-REJECT_COUNTERS = ("bad_prefix", "bad_crc", "bad_length", "truncated", "bad_other", "unknown_msgid",
-                   "unsigned_rejected", "bad_signature", "signature_replays", "foreign_target", "own_sysid_echo")
+REJECT_COUNTERS = (
+    "bad_prefix",
+    "bad_crc",
+    "bad_length",
+    "truncated",
+    "bad_other",
+    "unknown_msgid",
+    "unsigned_rejected",
+    "bad_signature",
+    "signature_replays",
+    "foreign_target",
+    "own_sysid_echo",
+)
 """Where a dropped frame may be counted (autopilot_sim.counters.Counters)."""
 _ALLOWED = set(REJECT_COUNTERS) | {"rx_datagrams", "rx_bytes", "rx_messages"}
 
-VEHICLE_KINDS = ("random bytes", "bit flip", "truncated", "bad length", "unknown msgid", "fragments",
-                 "foreign target", "own sysid echo")
+VEHICLE_KINDS = (
+    "random bytes",
+    "bit flip",
+    "truncated",
+    "bad length",
+    "unknown msgid",
+    "fragments",
+    "foreign target",
+    "own sysid echo",
+)
 
 
-RADIO_KINDS = {   # kind -> (what the radio must count it as, needs raw sockets)
+RADIO_KINDS = {  # kind -> (what the radio must count it as, needs raw sockets)
     "radio: garbage from a stray socket": (("unknown_source",), False),
     "radio: garbage, spoofed agent source": (("rejected_decode",), True),
     "radio: forged tag, spoofed agent source": (("rejected_auth",), True),
     "radio: another agent's message, spoofed source": (("rejected_auth",), True),
     "radio: replayed genuine, spoofed source": (("rejected_replay", "rejected_stale"), True),
 }
-AGENT_KINDS = {   # kind -> (counters at the agent, needs raw sockets / capture)
+AGENT_KINDS = {  # kind -> (counters at the agent, needs raw sockets / capture)
     "agent: garbage ('{' non-JSON, random)": (("mesh.rejected_decode",), False),
     "agent: forged control, plain JSON": (("mesh.rejected_decode",), False),
     "agent: forged control, wrong key": (("control.rejected_auth",), False),
@@ -53,18 +72,20 @@ AGENT_KINDS = {   # kind -> (counters at the agent, needs raw sockets / capture)
 class VehicleFrames:
     """Datagrams for vehicle i (index), each one malformed or not addressed to it, and what it must count."""
 
-    datagrams: list = field(default_factory=list)        # (vehicle index, kind, bytes, {counter: n it moves})
-    per_kind: dict = field(default_factory=dict)         # kind -> datagrams
+    datagrams: list = field(default_factory=list)  # (vehicle index, kind, bytes, {counter: n it moves})
+    per_kind: dict = field(default_factory=dict)  # kind -> datagrams
     rejected_candidates: int = 0
     """Candidates the scratch vehicle would have handled (e.g. a bit flip that stayed valid): not sent."""
 
 
 def _templates(enc: M.MAVLink, sysid: int) -> list[bytes]:
-    return [enc.command_long_encode(sysid, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(enc),
-            enc.command_long_encode(sysid, 1, 22, 0, *([float("nan")] * 7)).pack(enc),
-            enc.set_position_target_local_ned_encode(0, sysid, 1, 1, 0x9C7, 0, 0, 0, 5, 0, -1, 0, 0, 0, 0, 0).pack(enc),
-            enc.param_set_encode(sysid, 1, b"COM_OF_LOSS_T", 0.1, 9).pack(enc),
-            enc.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(enc)]
+    return [
+        enc.command_long_encode(sysid, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(enc),
+        enc.command_long_encode(sysid, 1, 22, 0, *([float("nan")] * 7)).pack(enc),
+        enc.set_position_target_local_ned_encode(0, sysid, 1, 1, 0x9C7, 0, 0, 0, 5, 0, -1, 0, 0, 0, 0, 0).pack(enc),
+        enc.param_set_encode(sysid, 1, b"COM_OF_LOSS_T", 0.1, 9).pack(enc),
+        enc.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(enc),
+    ]
 
 
 _TEMPLATES: dict[int, list[bytes]] = {}
@@ -87,7 +108,7 @@ def _candidate(rng: random.Random, kind: str, sysid: int, num_vehicles: int) -> 
         return bytes(b)
     if kind == "truncated":
         t = rng.choice(tpl)
-        return t[:rng.randrange(1, len(t))]
+        return t[: rng.randrange(1, len(t))]
     if kind == "bad length":
         b = bytearray(rng.choice(tpl))
         b[1] = (b[1] + rng.randrange(1, 255)) & 0xFF
@@ -121,7 +142,7 @@ def vehicle_frames(n: int, num_vehicles: int, seed: int) -> VehicleFrames:
         delta = _drop_delta(scratch[i], data)
         if delta is None:
             out.rejected_candidates += 1
-            scratch[i] = Vehicle(i)          # it may have acted on the candidate: start clean
+            scratch[i] = Vehicle(i)  # it may have acted on the candidate: start clean
             continue
         out.datagrams.append((i, kind, data, delta))
         out.per_kind[kind] = out.per_kind.get(kind, 0) + 1
@@ -161,15 +182,16 @@ def garbage(rng: random.Random) -> bytes:
         elif choice == 2:
             d = rng.randbytes(rng.randint(1, 200))
         else:
-            d = MAGIC + rng.randbytes(rng.randint(0, 10))      # a mesh header cut short
+            d = MAGIC + rng.randbytes(rng.randint(0, 10))  # a mesh header cut short
         if d[:4] != CONTROL_MAGIC and (d[:4] != MAGIC or len(d) < 18):
             return d
 
 
 def forged_control(rng: random.Random, mission_id: int, receiver: int) -> tuple[str, bytes]:
     """A kill / eor / end for ``receiver``: plain JSON (as in the issue) or sealed with a wrong key."""
-    obj: dict[str, Any] = rng.choice([{"type": "kill"}, {"type": "end"},
-                                      {"type": "eor", "step": rng.randrange(1000), "round": rng.randrange(2)}])
+    obj: dict[str, Any] = rng.choice(
+        [{"type": "kill"}, {"type": "end"}, {"type": "eor", "step": rng.randrange(1000), "round": rng.randrange(2)}]
+    )
     if rng.random() < 0.5:
         return "plain", json.dumps(obj).encode()
-    return "sealed", seal(rng.randbytes(32), mission_id, receiver, rng.randrange(1, 2 ** 40), obj)
+    return "sealed", seal(rng.randbytes(32), mission_id, receiver, rng.randrange(1, 2**40), obj)

@@ -4,6 +4,7 @@
 exactly the counters its kind names (``fuzz_inputs.RADIO_KINDS``, ``AGENT_KINDS``), no decision or vehicle
 state may differ, and the fuzzed run must replay exactly. :func:`format_table` prints it.
 """
+
 from __future__ import annotations
 
 import collections
@@ -12,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from uavlink.flight.runs.summary import read_jsonl
-from uavlink.flight.tools.fuzz_inputs import AGENT_KINDS, REJECT_COUNTERS, RADIO_KINDS
+from uavlink.flight.tools.fuzz_inputs import AGENT_KINDS, RADIO_KINDS, REJECT_COUNTERS
 
 
 def _agent_results(out: Path, m: int) -> list[dict[str, Any]]:
@@ -26,12 +27,17 @@ def _agent_counter(results: list[dict[str, Any]], name: str) -> int:
 
 def _compare_flights(clean: Path, fuzzed: Path) -> dict[str, Any]:
     def events(d: Path) -> dict:
-        return {(e["uav"], e["step"]): (e["obs_digest"], e["action"], e["setpoint"], e["sent_digest"], e["neighbours"])
-                for e in read_jsonl(d / "events.jsonl") if "step" in e}
+        return {
+            (e["uav"], e["step"]): (e["obs_digest"], e["action"], e["setpoint"], e["sent_digest"], e["neighbours"])
+            for e in read_jsonl(d / "events.jsonl")
+            if "step" in e
+        }
 
     def world(d: Path) -> list:
-        return [(r["period"], r["phase"], r["uav_xy"], r["uav_alt"], r["modes"], r["armed"])
-                for r in read_jsonl(d / "world.jsonl")]
+        return [
+            (r["period"], r["phase"], r["uav_xy"], r["uav_alt"], r["modes"], r["armed"])
+            for r in read_jsonl(d / "world.jsonl")
+        ]
 
     ea, eb = events(clean), events(fuzzed)
     same = sum(1 for k, v in ea.items() if eb.get(k) == v)
@@ -40,29 +46,46 @@ def _compare_flights(clean: Path, fuzzed: Path) -> dict[str, Any]:
     # sim free-runs until the host stops, a wall-clock matter)
     end = next((n for n, r in enumerate(wa) if r[1] == "done" and not any(r[5])), len(wa) - 1) + 1
     periods = sum(1 for a, b in zip(wa[:end], wb[:end]) if a == b)
-    return {"decisions": len(ea), "decisions_equal": same, "decisions_extra": len(set(eb) - set(ea)),
-            "periods": end, "periods_equal": periods}
+    return {
+        "decisions": len(ea),
+        "decisions_equal": same,
+        "decisions_extra": len(set(eb) - set(ea)),
+        "periods": end,
+        "periods_equal": periods,
+    }
 
 
-def _vehicle_rows(fz: Any, hc: dict[str, Any], hf: dict[str, Any], m: int, rows: list[dict[str, Any]]
-                  ) -> tuple[bool, dict[str, int]]:
+def _vehicle_rows(
+    fz: Any, hc: dict[str, Any], hf: dict[str, Any], m: int, rows: list[dict[str, Any]]
+) -> tuple[bool, dict[str, int]]:
     """Every counter each malformed frame had to move at the vehicles, against the fuzzed minus the clean
     run: (all matched, how much the vehicles' actions moved)."""
     sent_v = fz.vehicle_sent
     expected: dict[str, int] = collections.Counter()
     for _i, _k, _d, delta in fz.frames.datagrams[:sent_v]:
         expected.update(delta)
-    observed = {c: sum(hf["vehicles"][i]["counters"][c] - hc["vehicles"][i]["counters"][c] for i in range(m))
-                for c in REJECT_COUNTERS}
+    observed = {
+        c: sum(hf["vehicles"][i]["counters"][c] - hc["vehicles"][i]["counters"][c] for i in range(m))
+        for c in REJECT_COUNTERS
+    }
     per_kind_sent = collections.Counter(k for _i, k, _d, _x in fz.frames.datagrams[:sent_v])
     for kind, n in per_kind_sent.items():
         rows.append({"target": "vehicles", "kind": kind, "sent": n})
     v_ok = all(observed[c] == expected.get(c, 0) for c in REJECT_COUNTERS)
-    rows.append({"target": "vehicles", "kind": "all frames (one per datagram)", "sent": sent_v,
-                 "counted": {c: observed[c] for c in REJECT_COUNTERS if observed[c] or expected.get(c)},
-                 "expected": {c: n for c, n in expected.items() if n}, "match": v_ok})
-    moved = {c: sum(hf["vehicles"][i]["counters"][c] - hc["vehicles"][i]["counters"][c] for i in range(m))
-             for c in ("commands", "commands_accepted", "params_set", "bad_setpoints")}
+    rows.append(
+        {
+            "target": "vehicles",
+            "kind": "all frames (one per datagram)",
+            "sent": sent_v,
+            "counted": {c: observed[c] for c in REJECT_COUNTERS if observed[c] or expected.get(c)},
+            "expected": {c: n for c, n in expected.items() if n},
+            "match": v_ok,
+        }
+    )
+    moved = {
+        c: sum(hf["vehicles"][i]["counters"][c] - hc["vehicles"][i]["counters"][c] for i in range(m))
+        for c in ("commands", "commands_accepted", "params_set", "bad_setpoints")
+    }
     # (setpoints_accepted is not compared: before the first lockstep advance an agent sends a setpoint per
     # 50 ms of wall time until it hears its vehicle, a count the wall clock decides)
 
@@ -84,8 +107,9 @@ def _group_rows(fz: Any, table: dict[str, Any], deltas: Any, rows: list[dict[str
         checks.append(ok)
         for k in kinds:
             rows.append({"target": target, "kind": k, "sent": fz.sent[k], "expect": "+".join(counters)})
-        rows.append({"target": target, "kind": "  = " + " + ".join(counters), "sent": n_sent, "counted": got,
-                     "match": ok})
+        rows.append(
+            {"target": target, "kind": "  = " + " + ".join(counters), "sent": n_sent, "counted": got, "match": ok}
+        )
     return checks
 
 
@@ -107,33 +131,52 @@ def judge(cfg: Any, fz: Any, out: Path, m: int, res: dict[str, Any]) -> dict[str
             return hf.get("radio_unknown_source", 0) - hc.get("radio_unknown_source", 0)
         return hf["radio"].get(name, 0) - hc["radio"].get(name, 0)
 
-    checks_counted = [v_ok, *_group_rows(fz, RADIO_KINDS, radio_delta, rows),
-                      *_group_rows(fz, AGENT_KINDS, lambda n: _agent_counter(af, n) - _agent_counter(ac, n), rows)]
+    checks_counted = [
+        v_ok,
+        *_group_rows(fz, RADIO_KINDS, radio_delta, rows),
+        *_group_rows(fz, AGENT_KINDS, lambda n: _agent_counter(af, n) - _agent_counter(ac, n), rows),
+    ]
     radio_flow = {c: radio_delta(c) for c in ("sent", "delivered", "dropped_snr", "dropped_loss", "late")}
     # (control.accepted is not compared: the ticks after the last landing depend on when the host stops)
     agent_flow = {c: _agent_counter(af, c) - _agent_counter(ac, c) for c in ("mesh.late",)}
     agent_flow["mesh.accepted"] = (_agent_counter(af, "mesh.received") - _agent_counter(af, "mesh.rejected")) - (
-        _agent_counter(ac, "mesh.received") - _agent_counter(ac, "mesh.rejected"))
+        _agent_counter(ac, "mesh.received") - _agent_counter(ac, "mesh.rejected")
+    )
     cmp = _compare_flights(out / "clean", out / "fuzzed")
     rep = replay(out / "fuzzed")
     drops = sum(fz.kernel_drops.values())
     mesh_total = sum(fz.sent.values())
-    res.update({
-        "vehicle_frames_sent": sent_v, "mesh_datagrams_sent": mesh_total, "rows": rows,
-        "kernel_drops": drops, "telemetry_to_fuzzer": fz.telemetry_to_fuzzer,
-        "vehicle_actions_delta": moved, "radio_flow_delta": radio_flow, "agent_flow_delta": agent_flow,
-        "flights": cmp, "replay": {k: rep[k] for k in ("decisions", "reproduced", "ok")},
-        "lockstep_guard_expiries": [hc["sim_stats"].get("lockstep_guard_expiries"),
-                                    hf["sim_stats"].get("lockstep_guard_expiries")],
-        "radio_guard_expiries": [hc.get("radio_guard_expiries"), hf.get("radio_guard_expiries")],
-    })
+    res.update(
+        {
+            "vehicle_frames_sent": sent_v,
+            "mesh_datagrams_sent": mesh_total,
+            "rows": rows,
+            "kernel_drops": drops,
+            "telemetry_to_fuzzer": fz.telemetry_to_fuzzer,
+            "vehicle_actions_delta": moved,
+            "radio_flow_delta": radio_flow,
+            "agent_flow_delta": agent_flow,
+            "flights": cmp,
+            "replay": {k: rep[k] for k in ("decisions", "reproduced", "ok")},
+            "lockstep_guard_expiries": [
+                hc["sim_stats"].get("lockstep_guard_expiries"),
+                hf["sim_stats"].get("lockstep_guard_expiries"),
+            ],
+            "radio_guard_expiries": [hc.get("radio_guard_expiries"), hf.get("radio_guard_expiries")],
+        }
+    )
     checks = {
         "enough inputs": sent_v >= cfg.vehicle_frames and mesh_total >= cfg.mesh_datagrams,
         "every input counted": all(checks_counted) and drops == 0,
         "nothing moved a vehicle or changed a decision": (
-            cmp["decisions"] > 0 and cmp["decisions_equal"] == cmp["decisions"] and cmp["decisions_extra"] == 0
-            and cmp["periods_equal"] == cmp["periods"] and not any(moved.values())
-            and not any(radio_flow.values()) and not any(agent_flow.values())),
+            cmp["decisions"] > 0
+            and cmp["decisions_equal"] == cmp["decisions"]
+            and cmp["decisions_extra"] == 0
+            and cmp["periods_equal"] == cmp["periods"]
+            and not any(moved.values())
+            and not any(radio_flow.values())
+            and not any(agent_flow.values())
+        ),
         "replay exact": bool(rep["ok"]),
         "no telemetry to the fuzzer": fz.telemetry_to_fuzzer == 0,
         "fuzzer ran": fz.error is None,
@@ -144,11 +187,15 @@ def judge(cfg: Any, fz: Any, out: Path, m: int, res: dict[str, Any]) -> dict[str
 
 
 def format_table(r: dict[str, Any]) -> str:
-    lines = [f"uavlink fuzz: {r['mission']} (seed {r['seed']}), lockstep, {r['duration_s']:g} s mission, "
-             f"fuzz seed {r['fuzz_seed']}; raw sockets (capture, spoofing): {'yes' if r.get('raw_sockets') else 'no'}"]
+    lines = [
+        f"uavlink fuzz: {r['mission']} (seed {r['seed']}), lockstep, {r['duration_s']:g} s mission, "
+        f"fuzz seed {r['fuzz_seed']}; raw sockets (capture, spoofing): {'yes' if r.get('raw_sockets') else 'no'}"
+    ]
     if "rows" not in r:
-        lines.append(f"a flight failed: clean rc {r.get('rc_clean')}, fuzzed rc {r.get('rc_fuzzed')}"
-                     f"{', fuzzer error ' + r['fuzzer_error'] if r.get('fuzzer_error') else ''}")
+        lines.append(
+            f"a flight failed: clean rc {r.get('rc_clean')}, fuzzed rc {r.get('rc_fuzzed')}"
+            f"{', fuzzer error ' + r['fuzzer_error'] if r.get('fuzzer_error') else ''}"
+        )
         return "\n".join(lines)
     lines.append(f"{'target':<9}{'kind':<50}{'sent':>9}  counted as")
     for row in r["rows"]:
