@@ -6,7 +6,7 @@ process on the same machine sends
 * malformed MAVLink frames to every vehicle's port (:func:`fuzz_inputs.vehicle_frames`: each one
   checked in advance to be dropped by the same parser, so its counters are known), and
 * hostile datagrams to the radio and to every agent's mesh port: garbage, forged control
-  messages (plain JSON as in issue 10, or sealed with a wrong key), genuine messages with a
+  messages (plain unsealed JSON, or sealed with a wrong key), genuine messages with a
   corrupted tag, and genuine traffic captured on the loopback interface and then replayed to its
   receiver or relayed to another one (agent-to-radio datagrams sent straight to agents: the SNR
   bypass), some sent from spoofed agent addresses (a raw socket writes the source port).
