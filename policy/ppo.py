@@ -44,85 +44,16 @@ from .checkpoint import CheckpointError, config_of, load_checkpoint, save_checkp
 from .config import TrainConfig
 from .critic import build_critic
 from .interrupt import StopRequest
-
-LOG_2PI = math.log(2.0 * math.pi)
-
-
-class ValueNorm(nn.Module):
-    """Running mean/std of the value targets (debiased EMA, as MAPPO's ValueNorm).
-
-    The critic predicts normalized values; ``denormalize`` maps them back for GAE.
-    """
-
-    def __init__(self, beta: float = 0.99, eps: float = 1e-5) -> None:
-        super().__init__()
-        self.beta, self.eps = beta, eps
-        self.register_buffer("mean", torch.zeros(()))
-        self.register_buffer("mean_sq", torch.zeros(()))
-        self.register_buffer("debias", torch.zeros(()))
-
-    def stats(self) -> tuple[Tensor, Tensor]:
-        d = self.debias.clamp(min=self.eps)
-        mean = self.mean / d
-        var = (self.mean_sq / d - mean * mean).clamp(min=1e-2)
-        return mean, var.sqrt()
-
-    @torch.no_grad()
-    def update(self, x: Tensor) -> None:
-        b = self.beta
-        self.mean.mul_(b).add_((1 - b) * x.mean())
-        self.mean_sq.mul_(b).add_((1 - b) * (x * x).mean())
-        self.debias.mul_(b).add_(1 - b)
-
-    def normalize(self, x: Tensor) -> Tensor:
-        mean, std = self.stats()
-        return (x - mean) / std
-
-    def denormalize(self, x: Tensor) -> Tensor:
-        mean, std = self.stats()
-        return x * std + mean
-
-
-def gaussian_logp(action: Tensor, mean: Tensor, log_std_n: Tensor) -> Tensor:
-    """log N(action | mean, exp(log_std_n)) summed over the 2 force axes -> [..., M]."""
-    z = (action - mean) * torch.exp(-log_std_n)
-    return (-0.5 * z * z - log_std_n - 0.5 * LOG_2PI).sum(-1)
-
-
-def sample_action(mu: Tensor, log_std: Tensor, std: Tensor, f_max: float, squash: bool,
-                  gen: torch.Generator) -> tuple[Tensor, Tensor]:
-    """Draw one action per UAV from the policy whose pre-squash mean is ``mu`` [..., 2].
-
-    Returns (the sample that is stored and scored, the force sent to the env):
-
-    * ``squash`` (action_dist 'tanh'): u ~ N(mu, std), force = F_max tanh(u), always inside the box.
-      The stored sample is u.
-    * else ('clip'): force ~ N(F_max tanh(mu), F_max std), which the env clips to the box.
-    """
-    eps = torch.randn(mu.shape, generator=gen)
-    if squash:
-        u = mu + std * eps
-        return u, torch.tanh(u) * f_max
-    a = torch.tanh(mu) * f_max + (std * f_max) * eps
-    return a, a
-
-
-def action_logp(sample: Tensor, mu: Tensor, log_std: Tensor, f_max: float, squash: bool) -> Tensor:
-    """log-probability of a stored ``sample`` (see ``sample_action``) -> [..., M].
-
-    For 'tanh' this is the density of u; the density of the force adds
-    -sum log(F_max (1 - tanh(u)^2)), which does not depend on the parameters and so cancels in every
-    PPO ratio; it is left out.
-    """
-    if squash:
-        return gaussian_logp(sample, mu, log_std)
-    return gaussian_logp(sample, torch.tanh(mu) * f_max, log_std + math.log(f_max))
-
-
-def gaussian_entropy(log_std: Tensor, f_max: float, squash: bool) -> Tensor:
-    """Entropy of one UAV's Gaussian (pre-squash for 'tanh', in newtons for 'clip'), summed over the 2 axes."""
-    ls = log_std if squash else log_std + math.log(f_max)
-    return (ls + 0.5 + 0.5 * LOG_2PI).sum()
+from .ppo_math import (  # noqa: F401  (re-exported: policy.ppo is where callers find them)
+    LOG_2PI,
+    ValueNorm,
+    action_logp,
+    compute_gae,
+    gaussian_entropy,
+    gaussian_logp,
+    sample_action,
+    value_targets,
+)
 
 
 def stagger_episodes(envs: DroneConnectVectorEnv, episode_steps: int, gen: torch.Generator) -> dict[str, Tensor]:
@@ -149,40 +80,6 @@ def stagger_episodes(envs: DroneConnectVectorEnv, episode_steps: int, gen: torch
         if obs is None or bool(fresh.any()):
             obs, _ = envs.reset(options={"reset_mask": fresh})
     return obs
-
-
-def compute_gae(rewards: Tensor, values: Tensor, dones: Tensor, next_value: Tensor, gamma: float,
-                lam: float) -> Tensor:
-    """GAE advantages [T, B].
-
-    ``rewards[t]`` is the reward of step t with any truncation bootstrap already added
-    (r_t + gamma V(final state)); ``values[t]`` = V(s_t), where s_t is the state acted on at t (after a
-    same-step autoreset, the first state of the next episode); ``dones[t]`` = 1 where the episode ended
-    at step t, which cuts both the bootstrap from values[t + 1] and the trace; ``next_value`` = V of the
-    state after the last step.
-    """
-    T = rewards.shape[0]
-    adv = torch.zeros_like(rewards)
-    last = torch.zeros_like(next_value)
-    for t in reversed(range(T)):
-        nxt = next_value if t == T - 1 else values[t + 1]
-        nonterm = 1.0 - dones[t]
-        delta = rewards[t] + gamma * nxt * nonterm - values[t]
-        last = delta + gamma * lam * nonterm * last
-        adv[t] = last
-    return adv
-
-
-def value_targets(value_norm: Optional["ValueNorm"], returns: Tensor, old_values: Tensor) -> tuple[Tensor, Tensor]:
-    """(targets, old predictions) for the value loss, both on the critic's output scale.
-
-    With value normalization both use the statistics just updated with ``returns``: the old
-    predictions are re-normalized from their denormalized values (comparing the critic to old
-    outputs on the previous update's scale would clip it towards stale values).
-    """
-    if value_norm is None:
-        return returns, old_values
-    return value_norm.normalize(returns), value_norm.normalize(old_values)
 
 
 def batched_critic(critic: nn.Module, uav: Tensor, nodes: Tensor, chunk: int = 4096) -> Tensor:
@@ -234,76 +131,269 @@ def checkpoint_payload(cfg: TrainConfig, world, actor, critic, value_norm, opt_a
     }
 
 
+def save_checkpoints(run_dir: Path, payload: dict) -> Path:
+    """Write ``payload`` as this step's checkpoint and as ``latest.pt`` -> the path of ``latest.pt``."""
+    save_checkpoint(run_dir / "checkpoints" / f"step_{payload['global_step']:09d}.pt", payload)
+    return save_checkpoint(run_dir / "checkpoints" / "latest.pt", payload)
+
+
+def resumed_config(cfg: TrainConfig, ckpt: dict) -> TrainConfig:
+    """The stored run's config with the new step budget, progress bar and thread count."""
+    cfg_stored, _ = config_of(ckpt)
+    cfg = cfg_stored.replace(total_steps=max(cfg.total_steps, cfg_stored.total_steps), progress=cfg.progress,
+                             torch_threads=cfg.torch_threads)
+    if cfg.anneal_lr and cfg.num_updates > cfg_stored.num_updates:
+        # the linear schedule is stretched over the new total, so the lr steps up here; say so
+        done = int(ckpt.get("update", 0))
+        before = cfg.lr * (1.0 - done / cfg_stored.num_updates)
+        print(f"resume: {cfg.total_steps} steps is more than this run's {cfg_stored.total_steps}: the annealed lr "
+              f"goes on from {cfg.lr * (1.0 - done / cfg.num_updates):.3g}, not {before:.3g}", file=sys.stderr)
+    return cfg
+
+
+def restore_run(resume: str, ckpt: dict, actor, critic, value_norm, opt_a, opt_c,
+                gen: torch.Generator) -> tuple[int, int]:
+    """Load the checkpoint's state into the freshly built run -> (global_step, first update to run)."""
+    try:
+        actor.load_state_dict(ckpt["actor"])
+        critic.load_state_dict(ckpt["critic"])
+        value_norm.load_state_dict(ckpt["value_norm"])
+        opt_a.load_state_dict(ckpt["optim_actor"])
+        opt_c.load_state_dict(ckpt["optim_critic"])
+        gen.set_state(ckpt["generator"])
+    except (KeyError, RuntimeError, ValueError) as exc:
+        raise CheckpointError(resume, f"cannot resume from it ({type(exc).__name__}: {exc})") from None
+    return int(ckpt["global_step"]), int(ckpt["update"]) + 1
+
+
+class RunLog:
+    """The run folder's config.json, TensorBoard events and progress.csv."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, resumed: bool) -> None:
+        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(cfg.to_json() + "\n")
+        from torch.utils.tensorboard import SummaryWriter
+        self.writer = SummaryWriter(str(run_dir / "tb"))
+        self.writer.add_text("config", "\n".join(f"|{k}|{v}|" for k, v in cfg.to_dict().items()))
+        csv_path = run_dir / "progress.csv"
+        # a resumed run appends (plots keep the later of repeated steps); a fresh one starts a new CSV
+        # rather than appending a second run to an old one in the same folder
+        new_csv = not resumed or not csv_path.exists()
+        self.csv_file = open(csv_path, "a" if resumed else "w", newline="")
+        self.csv_out = csv.DictWriter(self.csv_file, fieldnames=CSV_FIELDS)
+        if new_csv:
+            self.csv_out.writeheader()
+
+    def write(self, row: dict, global_step: int) -> None:
+        for k, v in row.items():
+            if "/" in k and not (isinstance(v, float) and math.isnan(v)):
+                self.writer.add_scalar(k, v, global_step)
+        self.csv_out.writerow(row)
+        self.csv_file.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+        self.csv_file.close()
+
+
+@dataclass
+class Rollout:
+    """Rollout storage; index t holds the obs/state acted on at step t."""
+    obs: dict[str, Tensor]
+    guav: Tensor
+    gnodes: Tensor
+    action: Tensor
+    logp: Tensor
+    value: Tensor     # denormalized V(s_t)
+    vnorm: Tensor     # critic output (normalized scale) for value clipping
+    reward: Tensor    # what is trained on: the team reward, or each UAV's difference reward
+    done: Tensor      # 1 where the episode ended at step t
+
+    @classmethod
+    def empty(cls, obs: dict[str, Tensor], T: int, B: int, M: int, N: int, per_agent: bool) -> "Rollout":
+        vshape = (T, B, M) if per_agent else (T, B)   # one value and reward per UAV under 'difference'
+        return cls({k: torch.zeros((T,) + tuple(v.shape), dtype=v.dtype) for k, v in obs.items()},
+                   torch.zeros(T, B, M, 4), torch.zeros(T, B, N, 4), torch.zeros(T, B, M, 2), torch.zeros(T, B, M),
+                   torch.zeros(vshape), torch.zeros(vshape), torch.zeros(vshape), torch.zeros(T, B))
+
+
+def set_learning_rates(cfg: TrainConfig, opt_a, opt_c, update: int) -> float:
+    """Linear annealing (when enabled) of both learning rates -> the actor's lr."""
+    frac = 1.0 - (update - 1.0) / cfg.num_updates
+    lr_a = cfg.lr * frac if cfg.anneal_lr else cfg.lr
+    lr_c = cfg.critic_lr * frac if cfg.anneal_lr else cfg.critic_lr
+    for g in opt_a.param_groups:
+        g["lr"] = lr_a
+    for g in opt_c.param_groups:
+        g["lr"] = lr_c
+    return lr_a
+
+
+def collect_rollout(cfg: TrainConfig, envs: DroneConnectVectorEnv, actor, critic, value_norm, buf: Rollout,
+                    episode: tuple[Tensor, Tensor, Tensor], obs, gstate, f_max: float, gen: torch.Generator):
+    """Fill ``buf`` with ``num_steps`` steps of every env, then score them with the critic.
+
+    ``episode`` holds the running (coverage sum, return, length) of each env's episode and is updated
+    in place. Returns (obs, global state) after the last step, V of that state and the rollout's
+    chart values.
+    """
+    T, per_agent = buf.done.shape[0], cfg.reward_mode == "difference"
+    squash = cfg.action_dist == "tanh"
+    ep_cov, ep_ret, ep_len = episode
+    roll_cov = torch.zeros(()); roll_ovl = torch.zeros(()); roll_rew = torch.zeros(())
+    done_cov, done_ret = [], []
+    finals = []                      # (t, done mask [B], final global state) of truncated envs
+    actor.eval(); critic.eval()
+    with torch.inference_mode():
+        log_std = actor.action_log_std().detach().clone()
+        std = torch.exp(log_std)
+        for t in range(T):
+            for k, v in obs.items():
+                buf.obs[k][t] = v
+            buf.guav[t], buf.gnodes[t] = gstate
+            mu = actor.forward_pre(obs)
+            sample, force = sample_action(mu, log_std, std, f_max, squash, gen)
+            buf.action[t] = sample
+            buf.logp[t] = action_logp(sample, mu, log_std, f_max, squash)
+
+            obs, reward, terminated, truncated, info = envs.step(force)
+            buf.reward[t] = info["difference_reward"] if per_agent else reward
+            ep_cov += info["coverage"]; ep_ret += reward; ep_len += 1
+            roll_cov += info["coverage"].mean(); roll_ovl += info["overlap_rate"].mean(); roll_rew += reward.mean()
+            done = terminated | truncated
+            boot = truncated & ~terminated
+            if bool(boot.any()):
+                fu, fn = info["final_global_state"]
+                finals.append((t, boot.clone(), fu[boot].clone(), fn[boot].clone()))
+            if bool(done.any()):
+                done_cov.append((ep_cov / ep_len.clamp(min=1))[done])
+                done_ret.append(ep_ret[done])
+                ep_cov[done] = 0; ep_ret[done] = 0; ep_len[done] = 0
+            buf.done[t] = done.float()
+            gstate = envs.global_state()
+        # The critic scores every state of the rollout in a few large batches (not T small ones).
+        B, M, N = buf.guav.shape[1], buf.guav.shape[2], buf.gnodes.shape[2]
+        buf.vnorm.copy_(batched_critic(critic, buf.guav.reshape(T * B, M, -1), buf.gnodes.reshape(T * B, N, -1))
+                        .reshape(buf.vnorm.shape))
+        denorm = value_norm.denormalize if cfg.value_norm else (lambda x: x)  # noqa: E731
+        buf.value.copy_(denorm(buf.vnorm))
+        next_v = denorm(critic(*gstate))
+        # Truncation (not termination) is bootstrapped: r_t += gamma * V(final state of that episode).
+        for t, boot, fu, fn in finals:
+            buf.reward[t, boot] += cfg.gamma * denorm(batched_critic(critic, fu, fn))
+    charts = {
+        "charts/coverage": float(roll_cov / T),
+        "charts/episode_coverage": float(torch.cat(done_cov).mean()) if done_cov else float("nan"),
+        "charts/reward": float(roll_rew / T),
+        "charts/episode_return": float(torch.cat(done_ret).mean()) if done_ret else float("nan"),
+        "charts/overlap_rate": float(roll_ovl / T),
+    }
+    return obs, gstate, next_v, charts
+
+
+def ppo_update(cfg: TrainConfig, actor, critic, value_norm, opt_a, opt_c, buf: Rollout, adv: Tensor,
+               returns: Tensor, f_max: float, gen: torch.Generator) -> dict[str, float]:
+    """``update_epochs`` epochs of clipped PPO over shuffled minibatches -> the ``losses/`` values."""
+    T, B = buf.done.shape
+    per_agent, squash = cfg.reward_mode == "difference", cfg.action_dist == "tanh"
+    flat = lambda x: x.reshape(T * B, *x.shape[2:])  # noqa: E731
+    b_obs = {k: flat(v) for k, v in buf.obs.items()}
+    b_guav, b_gnodes, b_action, b_logp = flat(buf.guav), flat(buf.gnodes), flat(buf.action), flat(buf.logp)
+    b_adv, b_ret = flat(adv), flat(returns)                              # [T*B] or [T*B, M]
+    # Targets and the old predictions (for value clipping) on the same, just-updated scale:
+    # the old normalized outputs buf.vnorm were on the previous update's scale.
+    b_target, b_vold = value_targets(value_norm if cfg.value_norm else None, b_ret, flat(buf.value))
+    actor.train(); critic.train()
+    clipfracs, kls = [], []
+    pg_l = v_l = ent_l = gn_a = gn_c = torch.zeros(())
+    for epoch in range(cfg.update_epochs):
+        perm = torch.randperm(T * B, generator=gen)
+        for start in range(0, T * B, cfg.minibatch_size):
+            idx = perm[start:start + cfg.minibatch_size]
+            mu = actor.forward_pre({k: v[idx] for k, v in b_obs.items()})
+            log_std = actor.action_log_std()
+            logp = action_logp(b_action[idx], mu, log_std, f_max, squash)     # [mb, M]
+            old = b_logp[idx]
+            if cfg.joint_ratio:
+                logp, old = logp.sum(-1, keepdim=True), old.sum(-1, keepdim=True)
+            logratio = logp - old
+            ratio = logratio.exp()
+            with torch.no_grad():
+                kls.append(((ratio - 1) - logratio).mean())
+                clipfracs.append(((ratio - 1.0).abs() > cfg.clip_coef).float().mean())
+            a = b_adv[idx]
+            if cfg.norm_adv:
+                a = (a - a.mean()) / (a.std() + 1e-8)
+            if not per_agent:
+                a = a[:, None]                                             # shared team advantage
+            pg_l = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
+            ent_l = gaussian_entropy(log_std, f_max, squash)               # per-agent Gaussian entropy
+            v = critic(b_guav[idx], b_gnodes[idx])
+            tgt = b_target[idx]
+            err = v - tgt
+            if cfg.clip_vloss:
+                v_clip = b_vold[idx] + (v - b_vold[idx]).clamp(-cfg.clip_coef, cfg.clip_coef)
+                err_c = v_clip - tgt
+                err = torch.where(err.abs() > err_c.abs(), err, err_c)     # the larger of the two losses
+            if cfg.value_loss == "huber":
+                v_l = F.huber_loss(err, torch.zeros_like(err), delta=cfg.huber_delta)
+            else:
+                v_l = 0.5 * (err * err).mean()
+            loss = pg_l - cfg.ent_coef * ent_l + cfg.vf_coef * v_l
+            opt_a.zero_grad(set_to_none=True)
+            opt_c.zero_grad(set_to_none=True)
+            loss.backward()
+            pg_l, v_l, ent_l = pg_l.detach(), v_l.detach(), ent_l.detach()
+            gn_a = nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
+            gn_c = nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
+            opt_a.step()
+            opt_c.step()
+    return {
+        "losses/policy": pg_l.item(), "losses/value": v_l.item(), "losses/entropy": ent_l.item(),
+        "losses/approx_kl": float(torch.stack(kls).mean()), "losses/clipfrac": float(torch.stack(clipfracs).mean()),
+        "losses/actor_grad_norm": float(gn_a), "losses/critic_grad_norm": float(gn_c),
+    }
+
+
+def explained_variance(returns: Tensor, values: Tensor) -> float:
+    """1 - Var(returns - values) / Var(returns) over a rollout's [T, B, ...]; nan when the returns do not vary."""
+    flat = lambda x: x.reshape(x.shape[0] * x.shape[1], *x.shape[2:])  # noqa: E731
+    returns, values = flat(returns), flat(values)
+    with torch.no_grad():
+        var_y = returns.var()
+        return float("nan") if var_y == 0 else float(1 - (returns - values).var() / var_y)
+
+
+def start_envs(cfg: TrainConfig, world, start_update: int, gen: torch.Generator):
+    """The training envs, reset (and staggered when configured) -> (envs, first observation)."""
+    envs = DroneConnectVectorEnv(cfg.num_envs, params=world, difference_rewards=cfg.reward_mode == "difference")
+    # a resumed run starts fresh episodes on seeds no earlier update used
+    obs, _ = envs.reset(seed=cfg.train_seed + cfg.num_envs * (start_update - 1))
+    if cfg.stagger_episodes:
+        obs = stagger_episodes(envs, world.episode_steps, gen)
+    return envs, obs
+
+
 def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     # ---- setup -------------------------------------------------------------------------
-    if resume is not None:
-        ckpt = load_checkpoint(resume)
-        cfg_stored, _ = config_of(ckpt)
-        cfg = cfg_stored.replace(total_steps=max(cfg.total_steps, cfg_stored.total_steps), progress=cfg.progress,
-                                 torch_threads=cfg.torch_threads)
-        if cfg.anneal_lr and cfg.num_updates > cfg_stored.num_updates:
-            # the linear schedule is stretched over the new total, so the lr steps up here; say so
-            done = int(ckpt.get("update", 0))
-            before = cfg.lr * (1.0 - done / cfg_stored.num_updates)
-            print(f"resume: {cfg.total_steps} steps is more than this run's {cfg_stored.total_steps}: the annealed lr "
-                  f"goes on from {cfg.lr * (1.0 - done / cfg.num_updates):.3g}, not {before:.3g}", file=sys.stderr)
+    ckpt = load_checkpoint(resume) if resume is not None else None
+    if ckpt is not None:
+        cfg = resumed_config(cfg, ckpt)
     torch.set_num_threads(cfg.torch_threads)
     gen = torch.Generator().manual_seed(cfg.seed)
     world, actor, critic, value_norm, opt_a, opt_c = build_run(cfg, gen)
     global_step, start_update = 0, 1
-    if resume is not None:
-        try:
-            actor.load_state_dict(ckpt["actor"])
-            critic.load_state_dict(ckpt["critic"])
-            value_norm.load_state_dict(ckpt["value_norm"])
-            opt_a.load_state_dict(ckpt["optim_actor"])
-            opt_c.load_state_dict(ckpt["optim_critic"])
-            gen.set_state(ckpt["generator"])
-        except (KeyError, RuntimeError, ValueError) as exc:
-            raise CheckpointError(resume, f"cannot resume from it ({type(exc).__name__}: {exc})") from None
-        global_step, start_update = int(ckpt["global_step"]), int(ckpt["update"]) + 1
-
+    if ckpt is not None:
+        global_step, start_update = restore_run(resume, ckpt, actor, critic, value_norm, opt_a, opt_c, gen)
     run_dir = Path(cfg.out_dir) / cfg.run_name
-    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(cfg.to_json() + "\n")
-    from torch.utils.tensorboard import SummaryWriter
-    writer = SummaryWriter(str(run_dir / "tb"))
-    writer.add_text("config", "\n".join(f"|{k}|{v}|" for k, v in cfg.to_dict().items()))
-    csv_path = run_dir / "progress.csv"
-    # a resumed run appends (plots keep the later of repeated steps); a fresh one starts a new CSV
-    # rather than appending a second run to an old one in the same folder
-    new_csv = resume is None or not csv_path.exists()
-    csv_file = open(csv_path, "a" if resume is not None else "w", newline="")
-    csv_out = csv.DictWriter(csv_file, fieldnames=CSV_FIELDS)
-    if new_csv:
-        csv_out.writeheader()
+    log = RunLog(cfg, run_dir, resumed=resume is not None)
 
     per_agent = cfg.reward_mode == "difference"
-    envs = DroneConnectVectorEnv(cfg.num_envs, params=world, difference_rewards=per_agent)
     B, T, M, N = cfg.num_envs, cfg.num_steps, world.num_uavs, world.num_nodes
-    # a resumed run starts fresh episodes on seeds no earlier update used
-    obs, info = envs.reset(seed=cfg.train_seed + B * (start_update - 1))
-    if cfg.stagger_episodes:
-        obs = stagger_episodes(envs, world.episode_steps, gen)
+    envs, obs = start_envs(cfg, world, start_update, gen)
     gstate = envs.global_state()
-    f_max = world.max_force_n
-    squash = cfg.action_dist == "tanh"
-
-    # rollout storage; index t holds the obs/state acted on at step t
-    s_obs = {k: torch.zeros((T,) + tuple(v.shape), dtype=v.dtype) for k, v in obs.items()}
-    s_guav = torch.zeros(T, B, M, 4)
-    s_gnodes = torch.zeros(T, B, N, 4)
-    s_action = torch.zeros(T, B, M, 2)
-    s_logp = torch.zeros(T, B, M)
-    vshape = (T, B, M) if per_agent else (T, B)   # one value and reward per UAV under 'difference'
-    s_value = torch.zeros(vshape)    # denormalized V(s_t)
-    s_vnorm = torch.zeros(vshape)    # critic output (normalized scale) for value clipping
-    s_reward = torch.zeros(vshape)   # what is trained on: the team reward, or each UAV's difference reward
-    s_done = torch.zeros(T, B)       # 1 where the episode ended at step t
-
-    ep_cov = torch.zeros(B)
-    ep_ret = torch.zeros(B)
-    ep_len = torch.zeros(B)
+    buf = Rollout.empty(obs, T, B, M, N, per_agent)
+    episode = (torch.zeros(B), torch.zeros(B), torch.zeros(B))   # running coverage sum, return, length
     from tqdm import tqdm
     bar = tqdm(total=cfg.num_updates * cfg.batch_size, initial=global_step, unit="step", dynamic_ncols=True,
                disable=not cfg.progress, desc=cfg.run_name)
@@ -314,163 +404,52 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     stop = StopRequest().install()
 
     for update in range(start_update, cfg.num_updates + 1):
-        frac = 1.0 - (update - 1.0) / cfg.num_updates
-        lr_a = cfg.lr * frac if cfg.anneal_lr else cfg.lr
-        lr_c = cfg.critic_lr * frac if cfg.anneal_lr else cfg.critic_lr
-        for g in opt_a.param_groups:
-            g["lr"] = lr_a
-        for g in opt_c.param_groups:
-            g["lr"] = lr_c
+        lr_a = set_learning_rates(cfg, opt_a, opt_c, update)
 
         # ---- 1. rollout ------------------------------------------------------------------
         t_roll = time.perf_counter()
-        roll_cov = torch.zeros(()); roll_ovl = torch.zeros(()); roll_rew = torch.zeros(())
-        done_cov, done_ret = [], []
-        finals = []                      # (t, done mask [B], final global state) of truncated envs
-        actor.eval(); critic.eval()
-        with torch.inference_mode():
-            log_std = actor.action_log_std().detach().clone()
-            std = torch.exp(log_std)
-            for t in range(T):
-                for k, v in obs.items():
-                    s_obs[k][t] = v
-                s_guav[t], s_gnodes[t] = gstate
-                mu = actor.forward_pre(obs)
-                sample, force = sample_action(mu, log_std, std, f_max, squash, gen)
-                s_action[t] = sample
-                s_logp[t] = action_logp(sample, mu, log_std, f_max, squash)
-
-                obs, reward, terminated, truncated, info = envs.step(force)
-                s_reward[t] = info["difference_reward"] if per_agent else reward
-                ep_cov += info["coverage"]; ep_ret += reward; ep_len += 1
-                roll_cov += info["coverage"].mean(); roll_ovl += info["overlap_rate"].mean(); roll_rew += reward.mean()
-                done = terminated | truncated
-                boot = truncated & ~terminated
-                if bool(boot.any()):
-                    fu, fn = info["final_global_state"]
-                    finals.append((t, boot.clone(), fu[boot].clone(), fn[boot].clone()))
-                if bool(done.any()):
-                    done_cov.append((ep_cov / ep_len.clamp(min=1))[done])
-                    done_ret.append(ep_ret[done])
-                    ep_cov[done] = 0; ep_ret[done] = 0; ep_len[done] = 0
-                s_done[t] = done.float()
-                gstate = envs.global_state()
-            # The critic scores every state of the rollout in a few large batches (not T small ones).
-            s_vnorm.copy_(batched_critic(critic, s_guav.reshape(T * B, M, -1), s_gnodes.reshape(T * B, N, -1))
-                          .reshape(vshape))
-            denorm = value_norm.denormalize if cfg.value_norm else (lambda x: x)  # noqa: E731
-            s_value.copy_(denorm(s_vnorm))
-            next_v = denorm(critic(*gstate))
-            # Truncation (not termination) is bootstrapped: r_t += gamma * V(final state of that episode).
-            for t, boot, fu, fn in finals:
-                s_reward[t, boot] += cfg.gamma * denorm(batched_critic(critic, fu, fn))
+        obs, gstate, next_v, charts = collect_rollout(cfg, envs, actor, critic, value_norm, buf, episode, obs,
+                                                      gstate, world.max_force_n, gen)
         global_step += B * T
         t_upd = time.perf_counter()
         t_roll = t_upd - t_roll
 
         # ---- 2. GAE on the team reward ----------------------------------------------------
-        adv = compute_gae(s_reward, s_value, s_done[..., None] if per_agent else s_done, next_v, cfg.gamma,
-                          cfg.gae_lambda)
-        returns = adv + s_value
+        adv = compute_gae(buf.reward, buf.value, buf.done[..., None] if per_agent else buf.done, next_v,
+                          cfg.gamma, cfg.gae_lambda)
+        returns = adv + buf.value
         if cfg.value_norm:
             value_norm.update(returns)
 
         # ---- 3. PPO update ------------------------------------------------------------------
-        flat = lambda x: x.reshape(T * B, *x.shape[2:])  # noqa: E731
-        b_obs = {k: flat(v) for k, v in s_obs.items()}
-        b_guav, b_gnodes, b_action, b_logp = flat(s_guav), flat(s_gnodes), flat(s_action), flat(s_logp)
-        b_adv, b_ret = flat(adv), flat(returns)                              # [T*B] or [T*B, M]
-        # Targets and the old predictions (for value clipping) on the same, just-updated scale:
-        # the old normalized outputs s_vnorm were on the previous update's scale.
-        b_target, b_vold = value_targets(value_norm if cfg.value_norm else None, b_ret, flat(s_value))
-        actor.train(); critic.train()
-        clipfracs, kls = [], []
-        pg_l = v_l = ent_l = gn_a = gn_c = torch.zeros(())
-        for epoch in range(cfg.update_epochs):
-            perm = torch.randperm(T * B, generator=gen)
-            for start in range(0, T * B, cfg.minibatch_size):
-                idx = perm[start:start + cfg.minibatch_size]
-                mu = actor.forward_pre({k: v[idx] for k, v in b_obs.items()})
-                log_std = actor.action_log_std()
-                logp = action_logp(b_action[idx], mu, log_std, f_max, squash)     # [mb, M]
-                old = b_logp[idx]
-                if cfg.joint_ratio:
-                    logp, old = logp.sum(-1, keepdim=True), old.sum(-1, keepdim=True)
-                logratio = logp - old
-                ratio = logratio.exp()
-                with torch.no_grad():
-                    kls.append(((ratio - 1) - logratio).mean())
-                    clipfracs.append(((ratio - 1.0).abs() > cfg.clip_coef).float().mean())
-                a = b_adv[idx]
-                if cfg.norm_adv:
-                    a = (a - a.mean()) / (a.std() + 1e-8)
-                if not per_agent:
-                    a = a[:, None]                                             # shared team advantage
-                pg_l = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
-                ent_l = gaussian_entropy(log_std, f_max, squash)               # per-agent Gaussian entropy
-                v = critic(b_guav[idx], b_gnodes[idx])
-                tgt = b_target[idx]
-                err = v - tgt
-                if cfg.clip_vloss:
-                    v_clip = b_vold[idx] + (v - b_vold[idx]).clamp(-cfg.clip_coef, cfg.clip_coef)
-                    err_c = v_clip - tgt
-                    err = torch.where(err.abs() > err_c.abs(), err, err_c)     # the larger of the two losses
-                if cfg.value_loss == "huber":
-                    v_l = F.huber_loss(err, torch.zeros_like(err), delta=cfg.huber_delta)
-                else:
-                    v_l = 0.5 * (err * err).mean()
-                loss = pg_l - cfg.ent_coef * ent_l + cfg.vf_coef * v_l
-                opt_a.zero_grad(set_to_none=True)
-                opt_c.zero_grad(set_to_none=True)
-                loss.backward()
-                pg_l, v_l, ent_l = pg_l.detach(), v_l.detach(), ent_l.detach()
-                gn_a = nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
-                gn_c = nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
-                opt_a.step()
-                opt_c.step()
+        losses = ppo_update(cfg, actor, critic, value_norm, opt_a, opt_c, buf, adv, returns, world.max_force_n,
+                            gen)
 
         # ---- 4. log and checkpoint -----------------------------------------------------------
         t_upd = time.perf_counter() - t_upd
-        with torch.no_grad():
-            var_y = b_ret.var()
-            ev = float("nan") if var_y == 0 else float(1 - (b_ret - flat(s_value)).var() / var_y)
         elapsed = time.perf_counter() - t_start
         sps = (global_step - steps_at_start) / max(elapsed, 1e-9)
-        last_cov = float(roll_cov / T)
+        last_cov = charts["charts/coverage"]
         row = {
             "global_step": global_step, "update": update, "time_s": round(elapsed, 3), "charts/sps": sps,
-            "charts/coverage": last_cov,
-            "charts/episode_coverage": float(torch.cat(done_cov).mean()) if done_cov else float("nan"),
-            "charts/reward": float(roll_rew / T),
-            "charts/episode_return": float(torch.cat(done_ret).mean()) if done_ret else float("nan"),
-            "charts/overlap_rate": float(roll_ovl / T), "charts/lr": lr_a,
+            **charts, "charts/lr": lr_a,
             "charts/action_std": float(torch.exp(actor.action_log_std().detach()).mean()),
-            "losses/policy": pg_l.item(), "losses/value": v_l.item(), "losses/entropy": ent_l.item(),
-            "losses/approx_kl": float(torch.stack(kls).mean()), "losses/clipfrac": float(torch.stack(clipfracs).mean()),
-            "losses/explained_variance": ev, "losses/actor_grad_norm": float(gn_a),
-            "losses/critic_grad_norm": float(gn_c),
+            **losses, "losses/explained_variance": explained_variance(returns, buf.value),
             "time/rollout_s": round(t_roll, 4), "time/update_s": round(t_upd, 4),
             "time/process_cpu_s": round(time.process_time(), 2),
         }
-        for k, v in row.items():
-            if "/" in k and not (isinstance(v, float) and math.isnan(v)):
-                writer.add_scalar(k, v, global_step)
-        csv_out.writerow(row)
-        csv_file.flush()
+        log.write(row, global_step)
         bar.update(B * T)
         bar.set_postfix(sps=f"{sps:.0f}", cov=f"{last_cov:.3f}", rew=f"{row['charts/reward']:.3f}")
         if update % cfg.checkpoint_every == 0 or update == cfg.num_updates or stop.requested:
-            payload = checkpoint_payload(cfg, world, actor, critic, value_norm, opt_a, opt_c, gen,
-                                         global_step=global_step, update=update)
-            save_checkpoint(run_dir / "checkpoints" / f"step_{global_step:09d}.pt", payload)
-            ckpt_path = save_checkpoint(run_dir / "checkpoints" / "latest.pt", payload)
+            ckpt_path = save_checkpoints(run_dir, checkpoint_payload(
+                cfg, world, actor, critic, value_norm, opt_a, opt_c, gen, global_step=global_step, update=update))
         if stop.requested:
             break
 
     stop.restore()
     bar.close()
-    writer.close()
-    csv_file.close()
+    log.close()
     envs.close()
     elapsed = time.perf_counter() - t_start
     return TrainResult(run_dir, ckpt_path, global_step, last_cov,
