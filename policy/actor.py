@@ -35,67 +35,34 @@ exactly the same parts (a test holds it equal to the per-UAV path).
 ``MLPActor`` (preset 'mappo') has the same three parts with no messages
 (num_rounds = 0). ``JointActor`` (preset 'central') maps the joint
 observation of all M UAVs to the joint action, so it has no per-UAV parts.
+Both are in ``policy.actor_mlp``; the shared building blocks in ``policy.actor_layers``.
 ``policy.export`` writes a per-UAV actor's weights and config, and the flight stack rebuilds it from
 this module (``policy.actor_file``). The modules stay TorchScript-compatible: actor files of earlier
 versions are TorchScript exports of them.
 """
 import math
-from typing import Dict, List, Optional
+from typing import Dict, Optional
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from uavlink.world import NODE_DIM, SELF_DIM, UAV_DIM
 
+# The shared building blocks and the actors without messages live in their own modules; they are
+# re-exported here, where checkpoints, the actor file and the flight stack look them up.
+from .actor_layers import (  # noqa: F401
+    _MASKED_SCORE,
+    MLP1,
+    init_linear,
+    masked_attention,
+    raw_log_std,
+    squash_force,
+    squeeze_log_std,
+)
+from .actor_mlp import JointActor, MLPActor, padded_obs, padded_obs_dim  # noqa: F401
+
 EDGE_DIM = 3
 """e_ij = [dx, dy, |d|] / r_s, the neighbour-attention edge feature."""
-
-#: Added to masked attention scores. Finite (not -inf), so an all-masked row
-#: gives a finite softmax, which the mask then zeroes: no NaN values or gradients.
-_MASKED_SCORE = -1e9
-
-
-def init_linear(layer: nn.Linear, gain: float, generator: Optional[torch.Generator]) -> nn.Linear:
-    """Orthogonal weights, zero bias (CleanRL / MAPPO), from an explicit generator."""
-    nn.init.orthogonal_(layer.weight, gain=gain, generator=generator)
-    if layer.bias is not None:
-        nn.init.zeros_(layer.bias)
-    return layer
-
-
-class MLP1(nn.Module):
-    """One-hidden-layer ReLU MLP: Linear -> ReLU -> Linear."""
-
-    def __init__(self, d_in: int, d_hidden: int, d_out: int, generator: Optional[torch.Generator] = None,
-                 out_gain: float = 1.0) -> None:
-        super().__init__()
-        self.fc1 = init_linear(nn.Linear(d_in, d_hidden), math.sqrt(2.0), generator)
-        self.fc2 = init_linear(nn.Linear(d_hidden, d_out), out_gain, generator)
-
-    def forward(self, x: Tensor) -> Tensor:
-        return self.fc2(F.relu(self.fc1(x)))
-
-
-def masked_attention(q: Tensor, k: Tensor, v: Tensor, mask: Tensor) -> Tensor:
-    """Scaled dot-product attention of one query per row over a masked set.
-
-    q [..., d_k], k [..., L, d_k], v [..., L, d_v], mask [..., L] bool -> [..., d_v].
-    Rows whose mask is all False give exactly 0 (with finite gradients).
-    """
-    scores = (k * q.unsqueeze(-2)).sum(-1) * (1.0 / math.sqrt(q.shape[-1]))
-    scores = scores.masked_fill(~mask, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
-    w = torch.softmax(scores, dim=-1) * mask.to(q.dtype)
-    return (w.unsqueeze(-1) * v).sum(-2)
-
-
-def squash_force(mu: Tensor, max_force_n: float) -> Tensor:
-    """The deterministic action of every actor: F_max tanh(mu), in newtons, clamped to [-F_max, F_max].
-
-    The clamp never moves a value: |tanh| <= 1 in floating point and rounding is monotonic, so
-    F_max tanh(mu) already lies in the box. It states the contract, which the env and the flight
-    stack rely on."""
-    return (torch.tanh(mu) * max_force_n).clamp(-max_force_n, max_force_n)
 
 
 class GRUUpdate(nn.Module):
@@ -259,20 +226,6 @@ def edge_features(offset_m: Tensor, inv_scale: float) -> Tensor:
     dist = torch.sqrt(off[..., 0:1] * off[..., 0:1] + off[..., 1:2] * off[..., 1:2])
     return torch.cat([off, dist], dim=-1)
 
-
-def squeeze_log_std(raw: Tensor, bounded: bool, lo: float, hi: float) -> Tensor:
-    """The action log std from its raw parameter: itself, or with ``bounded`` lo + (hi - lo) sigmoid(raw)."""
-    if bounded:
-        return lo + (hi - lo) * torch.sigmoid(raw)
-    return raw
-
-
-def raw_log_std(init_log_std: float, bounded: bool, lo: float, hi: float) -> float:
-    """The raw parameter whose ``squeeze_log_std`` is ``init_log_std``."""
-    if not bounded:
-        return float(init_log_std)
-    frac = min(max((init_log_std - lo) / (hi - lo), 1e-3), 1.0 - 1e-3)
-    return math.log(frac / (1.0 - frac))
 
 
 class EntitySelfAttention(nn.Module):
@@ -473,149 +426,6 @@ class DualAttentionActor(nn.Module):
                 h = rnd.forward_team(h, mask, e)
         return self.head_pre(h0, h.reshape(b * m, h.shape[-1])).reshape(b, m, 2)
 
-
-def _mlp_stack(d_in: int, hidden: int, layers: int, generator: Optional[torch.Generator]) -> nn.Sequential:
-    mods: List[nn.Module] = []
-    for i in range(layers):
-        mods += [init_linear(nn.Linear(d_in if i == 0 else hidden, hidden), math.sqrt(2.0), generator), nn.ReLU()]
-    return nn.Sequential(*mods)
-
-
-def padded_obs_dim(num_uavs: int, num_nodes: int, uav_entities: bool) -> int:
-    """Size of one UAV's padded local observation [S_i; x_i1..x_iN; node mask; (y_i1..y_iM; UAV mask)]."""
-    return SELF_DIM + num_nodes * (NODE_DIM + 1) + (num_uavs * (UAV_DIM + 1) if uav_entities else 0)
-
-
-def padded_obs(self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor, uav_mask: Tensor,
-               uav_entities: bool) -> Tensor:
-    """The padded local observation over the leading dims (MAPPO's flat input)."""
-    parts = [self_feat, node_feat.flatten(-2), node_mask.to(self_feat.dtype)]
-    if uav_entities:
-        parts += [uav_feat.flatten(-2), uav_mask.to(self_feat.dtype)]
-    return torch.cat(parts, dim=-1)
-
-
-class MLPActor(nn.Module):
-    """MAPPO's actor: an MLP over the padded local observation [S_i; x_i1..x_iN; mask; (y_i1..y_iM; mask)],
-    no messages."""
-
-    num_rounds: int
-    message_dim: int
-    max_force_n: float
-    num_nodes: int
-    num_uavs: int
-    uav_entities: bool
-    message_pos: bool
-    bounded_std: bool
-    log_std_min: float
-    log_std_max: float
-    actor_api: int
-    config_json: str
-
-    def __init__(self, num_nodes: int, hidden: int = 64, layers: int = 2, feature_norm: bool = True,
-                 max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
-                 generator: Optional[torch.Generator] = None, config_json: str = "{}", num_uavs: int = 1,
-                 uav_entities: bool = False, bounded_std: bool = False, log_std_min: float = -3.0,
-                 log_std_max: float = -0.25) -> None:
-        super().__init__()
-        d_in = padded_obs_dim(num_uavs, num_nodes, uav_entities)
-        self.num_rounds = 0
-        self.message_dim = int(hidden)
-        self.max_force_n = float(max_force_n)
-        self.num_nodes = int(num_nodes)
-        self.num_uavs = int(num_uavs)
-        self.uav_entities = bool(uav_entities)
-        self.message_pos = False
-        self.bounded_std = bool(bounded_std)
-        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
-        self.actor_api = 2
-        self.config_json = config_json
-        self.norm = nn.LayerNorm(d_in) if feature_norm else nn.Identity()
-        self.body = _mlp_stack(d_in, hidden, layers, generator)
-        self.pi = init_linear(nn.Linear(hidden, 2), head_gain, generator)
-        raw = raw_log_std(init_log_std, bounded_std, log_std_min, log_std_max)
-        self.log_std = nn.Parameter(torch.full((2,), raw))
-
-    @torch.jit.export
-    def action_log_std(self) -> Tensor:
-        return squeeze_log_std(self.log_std, self.bounded_std, self.log_std_min, self.log_std_max)
-
-    @torch.jit.export
-    def encode(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor,
-               uav_mask: Tensor) -> Tensor:
-        if node_feat.shape[-2] != self.num_nodes:
-            raise RuntimeError("MLPActor: the padded observation has a fixed number of nodes")
-        if self.uav_entities and uav_feat.shape[-2] != self.num_uavs:
-            raise RuntimeError("MLPActor: the padded observation has a fixed number of UAVs")
-        x = padded_obs(self_feat, node_feat, node_mask, uav_feat, uav_mask, self.uav_entities)
-        return self.body(self.norm(x))
-
-    @torch.jit.export
-    def aggregate(self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor, pos: Tensor,
-                  neigh_pos: Tensor) -> Tensor:
-        raise RuntimeError("MLPActor has no message rounds (num_rounds = 0)")
-
-    @torch.jit.export
-    def head_pre(self, h0: Tensor, hk: Tensor) -> Tensor:
-        return self.pi(h0)
-
-    @torch.jit.export
-    def head(self, h0: Tensor, hk: Tensor) -> Tensor:
-        return squash_force(self.head_pre(h0, hk), self.max_force_n)
-
-    def forward(self, obs: Dict[str, Tensor]) -> Tensor:
-        return squash_force(self.forward_pre(obs), self.max_force_n)
-
-    @torch.jit.export
-    def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
-        h0 = self.encode(obs["self"], obs["nodes"], obs["node_mask"], obs["uavs"], obs["uav_mask"])
-        return self.head_pre(h0, h0)
-
-
-class JointActor(nn.Module):
-    """Single-agent baseline ('central'): the joint observation of all M UAVs -> the joint action [M,2]."""
-
-    num_uavs: int
-    num_nodes: int
-    max_force_n: float
-    uav_entities: bool
-    bounded_std: bool
-    log_std_min: float
-    log_std_max: float
-
-    def __init__(self, num_uavs: int, num_nodes: int, hidden: int = 256, layers: int = 2, feature_norm: bool = False,
-                 max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
-                 generator: Optional[torch.Generator] = None, uav_entities: bool = False, bounded_std: bool = False,
-                 log_std_min: float = -3.0, log_std_max: float = -0.25) -> None:
-        super().__init__()
-        d_in = num_uavs * padded_obs_dim(num_uavs, num_nodes, uav_entities)
-        self.num_uavs = int(num_uavs)
-        self.num_nodes = int(num_nodes)
-        self.max_force_n = float(max_force_n)
-        self.uav_entities = bool(uav_entities)
-        self.bounded_std = bool(bounded_std)
-        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
-        self.norm = nn.LayerNorm(d_in) if feature_norm else nn.Identity()
-        self.body = _mlp_stack(d_in, hidden, layers, generator)
-        self.pi = init_linear(nn.Linear(hidden, 2 * num_uavs), head_gain, generator)
-        raw = raw_log_std(init_log_std, bounded_std, log_std_min, log_std_max)
-        self.log_std = nn.Parameter(torch.full((2,), raw))
-
-    def action_log_std(self) -> Tensor:
-        return squeeze_log_std(self.log_std, self.bounded_std, self.log_std_min, self.log_std_max)
-
-    def forward(self, obs: Dict[str, Tensor]) -> Tensor:
-        return squash_force(self.forward_pre(obs), self.max_force_n)
-
-    def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
-        self_feat, node_feat = obs["self"], obs["nodes"]
-        b, m = self_feat.shape[0], self_feat.shape[1]
-        if m != self.num_uavs or node_feat.shape[2] != self.num_nodes:
-            raise ValueError(f"JointActor was built for M={self.num_uavs}, N={self.num_nodes}; "
-                             f"got M={m}, N={node_feat.shape[2]}")
-        x = padded_obs(self_feat, node_feat, obs["node_mask"], obs["uavs"], obs["uav_mask"],
-                       self.uav_entities).reshape(b, -1)
-        return self.pi(self.body(self.norm(x))).reshape(b, m, 2)
 
 
 def build_actor(cfg, max_force_n: float, generator: Optional[torch.Generator] = None,
