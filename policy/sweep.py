@@ -126,8 +126,7 @@ def _fmt(v: Any) -> str:
 def load_spec(path: str | os.PathLike) -> SweepSpec:
     """Read and validate a sweep file: every trial's TrainConfig is built here, so a bad value is
     reported (with the trial) before anything runs."""
-    from .config import PRESETS, ConfigError
-    from .presets import make_config
+    from .config import PRESETS
 
     path = Path(path)
     try:
@@ -194,6 +193,15 @@ def load_spec(path: str | os.PathLike) -> SweepSpec:
                      grid={k: tuple(v) for k, v in grid.items()}, fixed=fixed, episodes=episodes,
                      points=tuple(dict(p) for p in points),
                      out=need("out", str, "runs/sweeps"))
+    _check_trials(path, spec)
+    return spec
+
+
+def _check_trials(path: Path, spec: SweepSpec) -> None:
+    """Build every trial's TrainConfig, so that a bad value is reported (with the trial) before anything runs."""
+    from .config import ConfigError
+    from .presets import make_config
+
     for t in spec.trials():
         try:
             cfg = make_config(t.preset, seed=t.seed, **t.overrides)
@@ -204,7 +212,6 @@ def load_spec(path: str | os.PathLike) -> SweepSpec:
             lo = cfg.total_steps // cfg.batch_size * cfg.batch_size
             raise SweepError(f"{path}: trial {t.name}: steps {cfg.total_steps} is not a whole number of updates "
                              f"of {cfg.batch_size} env steps; use {lo} or {lo + cfg.batch_size}")
-    return spec
 
 
 # ------------------------------------------------------------------------------ one trial
