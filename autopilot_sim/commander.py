@@ -49,11 +49,19 @@ LANDED_ON_GROUND = MAV.MAV_LANDED_STATE_ON_GROUND
 LANDED_IN_AIR = MAV.MAV_LANDED_STATE_IN_AIR
 LANDED_TAKEOFF = MAV.MAV_LANDED_STATE_TAKEOFF
 LANDED_LANDING = MAV.MAV_LANDED_STATE_LANDING
-LANDED_NAMES = {LANDED_ON_GROUND: "ON_GROUND", LANDED_IN_AIR: "IN_AIR", LANDED_TAKEOFF: "TAKEOFF",
-                LANDED_LANDING: "LANDING"}
-FAULT_BITS = {"gyro": MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
-              "mag": MAV.MAV_SYS_STATUS_SENSOR_3D_MAG, "gps": MAV.MAV_SYS_STATUS_SENSOR_GPS,
-              "baro": MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE}
+LANDED_NAMES = {
+    LANDED_ON_GROUND: "ON_GROUND",
+    LANDED_IN_AIR: "IN_AIR",
+    LANDED_TAKEOFF: "TAKEOFF",
+    LANDED_LANDING: "LANDING",
+}
+FAULT_BITS = {
+    "gyro": MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO,
+    "accel": MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+    "mag": MAV.MAV_SYS_STATUS_SENSOR_3D_MAG,
+    "gps": MAV.MAV_SYS_STATUS_SENSOR_GPS,
+    "baro": MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+}
 
 Say = Callable[..., None]
 
@@ -111,8 +119,10 @@ class Commander(Failsafes):
         return RES_ACCEPTED, None, None
 
     def mode_named(self, behaviour: str) -> ModeInfo:
-        names = {"px4": {"land": "AUTO.LAND", "rtl": "AUTO.RTL", "hold": "AUTO.LOITER", "takeoff": "AUTO.TAKEOFF"},
-                 "ardupilot": {"land": "LAND", "rtl": "RTL", "hold": "LOITER", "takeoff": "GUIDED"}}
+        names = {
+            "px4": {"land": "AUTO.LAND", "rtl": "AUTO.RTL", "hold": "AUTO.LOITER", "takeoff": "AUTO.TAKEOFF"},
+            "ardupilot": {"land": "LAND", "rtl": "RTL", "hold": "LOITER", "takeoff": "GUIDED"},
+        }
         return self._modes[names[self.flavour][behaviour]]
 
     def prearm_failure(self) -> str | None:
@@ -205,8 +215,14 @@ class Commander(Failsafes):
         if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
             return RES_DENIED, "Reposition denied: invalid position", None
         cfg = self.config
-        n, e, d = geodetic_to_ned(lat, lon, alt if math.isfinite(alt) else cfg.home_alt_m - self.state.d_m,
-                                  cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+        n, e, d = geodetic_to_ned(
+            lat,
+            lon,
+            alt if math.isfinite(alt) else cfg.home_alt_m - self.state.d_m,
+            cfg.home_lat_deg,
+            cfg.home_lon_deg,
+            cfg.home_alt_m,
+        )
         if max(abs(n), abs(e)) > cfg.setpoint_range_absurd_m:
             return RES_DENIED, "Reposition denied: too far", None
         self.set_mode(self.mode_named("hold"), now_s)
@@ -282,8 +298,10 @@ class Commander(Failsafes):
         cfg = self.config
         if self._sp_last_s is None or self._sp_run_start_s is None:
             return False
-        return (now_s - self._sp_last_s <= 1.0 / cfg.offboard_min_rate_hz
-                and now_s - self._sp_run_start_s > cfg.offboard_min_duration_s)
+        return (
+            now_s - self._sp_last_s <= 1.0 / cfg.offboard_min_rate_hz
+            and now_s - self._sp_run_start_s > cfg.offboard_min_duration_s
+        )
 
     def accept_setpoint(self, sp: Setpoint, now_s: float) -> None:
         """A valid setpoint (parsed and checked by the receiver): it feeds offboard entry and loss."""
@@ -300,8 +318,17 @@ class Commander(Failsafes):
         key = (p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"])
         if self._limits_cache is None or self._limits_cache[0] != key:
             cfg = self.config
-            self._limits_cache = (key, ModelLimits(cfg.tau_v_s, cfg.accel_max_m_s2, key[0], key[1],
-                                                   max(key[2], p["MPC_LAND_SPEED"]), cfg.yaw_rate_max_rad_s))
+            self._limits_cache = (
+                key,
+                ModelLimits(
+                    cfg.tau_v_s,
+                    cfg.accel_max_m_s2,
+                    key[0],
+                    key[1],
+                    max(key[2], p["MPC_LAND_SPEED"]),
+                    cfg.yaw_rate_max_rad_s,
+                ),
+            )
         return self._limits_cache[1]
 
     def advance(self, now_s: float) -> None:
@@ -364,13 +391,26 @@ class Commander(Failsafes):
                     yaw = s.yaw_rad + sp.yaw_rate * dt
                 if sp.kind == "velocity":
                     return sp.vn, sp.ve, sp.vd, yaw
-                vn, ve, vd = position_velocity_cmd(s, sp.n, sp.e, sp.d, gain, brake, vxy, p["MPC_Z_VEL_MAX_UP"],
-                                                   p["MPC_Z_VEL_MAX_DN"], sp.vn, sp.ve, sp.vd)
+                vn, ve, vd = position_velocity_cmd(
+                    s,
+                    sp.n,
+                    sp.e,
+                    sp.d,
+                    gain,
+                    brake,
+                    vxy,
+                    p["MPC_Z_VEL_MAX_UP"],
+                    p["MPC_Z_VEL_MAX_DN"],
+                    sp.vn,
+                    sp.ve,
+                    sp.vd,
+                )
                 return vn, ve, vd, yaw
         if nav == "hold":
             h = self._hold
-            vn, ve, vd = position_velocity_cmd(s, h[0], h[1], h[2], gain, brake, vxy, p["MPC_Z_VEL_MAX_UP"],
-                                               p["MPC_Z_VEL_MAX_DN"])
+            vn, ve, vd = position_velocity_cmd(
+                s, h[0], h[1], h[2], gain, brake, vxy, p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
+            )
             return vn, ve, vd, math.nan
         if nav == "takeoff":
             h = self._hold
@@ -399,8 +439,9 @@ class Commander(Failsafes):
                 return 0.0, 0.0, vd, math.nan
             if self._rtl_phase == "return":
                 h = self._hold
-                vn, ve, vd = position_velocity_cmd(s, 0.0, 0.0, h[2], gain, brake, vxy, p["MPC_Z_VEL_MAX_UP"],
-                                                   p["MPC_Z_VEL_MAX_DN"])
+                vn, ve, vd = position_velocity_cmd(
+                    s, 0.0, 0.0, h[2], gain, brake, vxy, p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
+                )
                 if math.hypot(s.n_m, s.e_m) < 0.5 and math.hypot(s.vn_m_s, s.ve_m_s) < 0.3:
                     self._rtl_phase = "land"
                 return vn, ve, vd, math.nan

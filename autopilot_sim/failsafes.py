@@ -47,13 +47,16 @@ class Failsafes:
             if act in (3, 4) and not s.on_ground:
                 self.counters.failsafe_escalations += 1
                 self.set_mode(self.mode_named("rtl" if act == 3 else "land"), t)
-                self.say(MAV.MAV_SEVERITY_CRITICAL,
-                                "Failsafe: " + ("Return" if act == 3 else "Land"), t)
+                self.say(MAV.MAV_SEVERITY_CRITICAL, "Failsafe: " + ("Return" if act == 3 else "Land"), t)
         # ArduCopter GUIDED velocity timeout
-        if (self.mode.behaviour == "guided" and self._nav == "setpoint" and self._sp is not None
-                and self._sp.kind == "velocity"
-                and (self._sp.vn != 0.0 or self._sp.ve != 0.0 or self._sp.vd != 0.0)
-                and t - self._sp.time_s > self.config.guided_velocity_timeout_s):
+        if (
+            self.mode.behaviour == "guided"
+            and self._nav == "setpoint"
+            and self._sp is not None
+            and self._sp.kind == "velocity"
+            and (self._sp.vn != 0.0 or self._sp.ve != 0.0 or self._sp.vd != 0.0)
+            and t - self._sp.time_s > self.config.guided_velocity_timeout_s
+        ):
             self.counters.guided_timeouts += 1
             self._sp = Setpoint("velocity", math.nan, math.nan, math.nan, 0.0, 0.0, 0.0, math.nan, math.nan, t)
         # auto-disarm
@@ -72,8 +75,11 @@ class Failsafes:
 
     def _climb_commanded(self) -> bool:
         sp = self._sp
-        return (self._nav == "setpoint" and sp is not None
-                and ((sp.kind == "velocity" and sp.vd < 0) or (sp.kind == "position" and sp.d < -0.1)))
+        return (
+            self._nav == "setpoint"
+            and sp is not None
+            and ((sp.kind == "velocity" and sp.vd < 0) or (sp.kind == "position" and sp.d < -0.1))
+        )
 
     def _battery(self, t: float, dt: float) -> None:
         cfg = self.config
@@ -83,7 +89,7 @@ class Failsafes:
         if s.on_ground:
             amps = cfg.battery_current_idle_a
         else:
-            speed = math.sqrt(s.vn_m_s ** 2 + s.ve_m_s ** 2 + s.vd_m_s ** 2)
+            speed = math.sqrt(s.vn_m_s**2 + s.ve_m_s**2 + s.vd_m_s**2)
             amps = cfg.battery_current_hover_a + cfg.battery_current_per_m_s_a * speed
         self.amps = amps
         self.battery_consumed_mah += amps * dt / 3.6
@@ -105,9 +111,11 @@ class Failsafes:
     def inside_fence(self) -> bool:
         s = self.state
         cfg = self.config
-        return (cfg.geofence_north_m[0] <= s.n_m <= cfg.geofence_north_m[1]
-                and cfg.geofence_east_m[0] <= s.e_m <= cfg.geofence_east_m[1]
-                and -s.d_m <= self.params["GF_MAX_VER_DIST"])
+        return (
+            cfg.geofence_north_m[0] <= s.n_m <= cfg.geofence_north_m[1]
+            and cfg.geofence_east_m[0] <= s.e_m <= cfg.geofence_east_m[1]
+            and -s.d_m <= self.params["GF_MAX_VER_DIST"]
+        )
 
     def _geofence(self, t: float) -> None:
         inside = self.inside_fence()
@@ -125,9 +133,11 @@ class Failsafes:
             self.say(MAV.MAV_SEVERITY_CRITICAL, "Geofence breached: holding", t, key="fence")
             self.set_mode(self.mode_named("hold"), t)
             s, cfg = self.state, self.config
-            self._hold = (min(max(s.n_m, cfg.geofence_north_m[0]), cfg.geofence_north_m[1]),
-                          min(max(s.e_m, cfg.geofence_east_m[0]), cfg.geofence_east_m[1]),
-                          max(s.d_m, -(self.params["GF_MAX_VER_DIST"] - 1.0)))
+            self._hold = (
+                min(max(s.n_m, cfg.geofence_north_m[0]), cfg.geofence_north_m[1]),
+                min(max(s.e_m, cfg.geofence_east_m[0]), cfg.geofence_east_m[1]),
+                max(s.d_m, -(self.params["GF_MAX_VER_DIST"] - 1.0)),
+            )
             self._nav = "hold"
         else:
             self.say(MAV.MAV_SEVERITY_WARNING, "Geofence breached", t, key="fence")

@@ -40,8 +40,8 @@ Both are in ``policy.actor_mlp``; the shared building blocks in ``policy.actor_l
 this module (``policy.actor_file``). The modules stay TorchScript-compatible: actor files of earlier
 versions are TorchScript exports of them.
 """
+
 import math
-from typing import Dict, Optional
 
 import torch
 from torch import Tensor, nn
@@ -68,7 +68,7 @@ EDGE_DIM = 3
 class GRUUpdate(nn.Module):
     """f_upd(h, m) = GRUCell(input=m, hidden=h)."""
 
-    def __init__(self, d: int, generator: Optional[torch.Generator]) -> None:
+    def __init__(self, d: int, generator: torch.Generator | None) -> None:
         super().__init__()
         self.cell = nn.GRUCell(d, d)
         for w in (self.cell.weight_ih, self.cell.weight_hh):
@@ -84,7 +84,7 @@ class GRUUpdate(nn.Module):
 class MLPUpdate(nn.Module):
     """f_upd(h, m) = MLP([h; m]) (one hidden ReLU layer)."""
 
-    def __init__(self, d: int, generator: Optional[torch.Generator]) -> None:
+    def __init__(self, d: int, generator: torch.Generator | None) -> None:
         super().__init__()
         self.mlp = MLP1(2 * d, d, d, generator)
 
@@ -96,7 +96,7 @@ class ResidualUpdate(nn.Module):
     """f_upd(h, m) = h + MLP([h; m]) with the MLP's output layer at zero: at initialisation h_k = h_{k-1},
     so an actor with messages starts as the one without (nocomm) and the round adds only what it learns."""
 
-    def __init__(self, d: int, generator: Optional[torch.Generator]) -> None:
+    def __init__(self, d: int, generator: torch.Generator | None) -> None:
         super().__init__()
         self.mlp = MLP1(2 * d, d, d, generator, out_gain=0.0)
 
@@ -110,7 +110,7 @@ class ResidualLNUpdate(nn.Module):
     (results/README.md, "Do the messages help?"); the LayerNorm keeps their inputs at unit scale and
     tanh passes a gradient on both sides of zero."""
 
-    def __init__(self, d: int, generator: Optional[torch.Generator]) -> None:
+    def __init__(self, d: int, generator: torch.Generator | None) -> None:
         super().__init__()
         self.norm = nn.LayerNorm(2 * d)
         self.fc1 = init_linear(nn.Linear(2 * d, d), 1.0, generator)
@@ -120,7 +120,7 @@ class ResidualLNUpdate(nn.Module):
         return h + self.fc2(torch.tanh(self.fc1(self.norm(torch.cat([h, m], dim=-1)))))
 
 
-def make_update(update_fn: str, d: int, generator: Optional[torch.Generator]) -> nn.Module:
+def make_update(update_fn: str, d: int, generator: torch.Generator | None) -> nn.Module:
     if update_fn == "gru":
         return GRUUpdate(d, generator)
     if update_fn == "residual":
@@ -137,7 +137,7 @@ class NeighbourRound(nn.Module):
     edge: bool
     d: int
 
-    def __init__(self, d: int, update_fn: str, generator: Optional[torch.Generator], edge: bool = False) -> None:
+    def __init__(self, d: int, update_fn: str, generator: torch.Generator | None, edge: bool = False) -> None:
         super().__init__()
         self.d = int(d)
         self.edge = bool(edge)
@@ -153,8 +153,8 @@ class NeighbourRound(nn.Module):
         k, v = self.wk(h_all), self.wv(h_all)
         if self.edge:
             g = self.g(e_all)
-            k = k + g[..., :self.d]
-            v = v + g[..., self.d:]
+            k = k + g[..., : self.d]
+            v = v + g[..., self.d :]
         m = masked_attention(self.wq(h_self), k, v, mask)
         return self.upd(h_self, m)
 
@@ -180,13 +180,16 @@ class NeighbourRound(nn.Module):
             eye = torch.eye(n, dtype=torch.bool, device=mask.device)
             nz = (mask & ~eye).nonzero()
             bi, ri, si = nz[:, 0], nz[:, 1], nz[:, 2]
-            recv = bi * n + ri                                                    # receiver row in [B*M]
-            gk, gv = self.g(e[bi, ri, si]).split(self.d, dim=-1)                  # [L,d] each
-            zero = torch.zeros(1, 3, dtype=h.dtype, device=h.device)             # EDGE_DIM
-            gk_self, gv_self = self.g(zero).split(self.d, dim=-1)              # [1,d] each
-            extra = (gk * q.reshape(b * n, d)[recv]).sum(-1)                      # [L]
-            scores = scores + torch.zeros_like(scores).index_put((bi, ri, si), extra) \
+            recv = bi * n + ri  # receiver row in [B*M]
+            gk, gv = self.g(e[bi, ri, si]).split(self.d, dim=-1)  # [L,d] each
+            zero = torch.zeros(1, 3, dtype=h.dtype, device=h.device)  # EDGE_DIM
+            gk_self, gv_self = self.g(zero).split(self.d, dim=-1)  # [1,d] each
+            extra = (gk * q.reshape(b * n, d)[recv]).sum(-1)  # [L]
+            scores = (
+                scores
+                + torch.zeros_like(scores).index_put((bi, ri, si), extra)
                 + torch.diag_embed((q * gk_self).sum(-1))
+            )
         scores = scores * (1.0 / math.sqrt(q.shape[-1]))
         scores = scores.masked_fill(~mask, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
         beta = torch.softmax(scores, dim=-1) * mask.to(h.dtype)
@@ -208,14 +211,15 @@ class NeighbourRound(nn.Module):
             nz = mask.nonzero()
             idx = (nz[:, 0], nz[:, 1], nz[:, 2])
             g = torch.zeros(e.shape[:-1] + (2 * self.d,), dtype=h.dtype, device=h.device).index_put(
-                idx, self.g(e[idx[0], idx[1], idx[2]]))                         # [B,M,M,2d]
-            scores = scores + (g[..., :self.d] * q.unsqueeze(-2)).sum(-1)
+                idx, self.g(e[idx[0], idx[1], idx[2]])
+            )  # [B,M,M,2d]
+            scores = scores + (g[..., : self.d] * q.unsqueeze(-2)).sum(-1)
         scores = scores * (1.0 / math.sqrt(q.shape[-1]))
         scores = scores.masked_fill(~mask, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
         beta = torch.softmax(scores, dim=-1) * mask.to(h.dtype)
         m = torch.matmul(beta, v)
         if self.edge:
-            m = m + (beta.unsqueeze(-1) * g[..., self.d:]).sum(-2)
+            m = m + (beta.unsqueeze(-1) * g[..., self.d :]).sum(-2)
         b, n, d = h.shape[0], h.shape[1], h.shape[2]
         return self.upd(h.reshape(b * n, d), m.reshape(b * n, d)).reshape(b, n, d)
 
@@ -225,7 +229,6 @@ def edge_features(offset_m: Tensor, inv_scale: float) -> Tensor:
     off = offset_m * inv_scale
     dist = torch.sqrt(off[..., 0:1] * off[..., 0:1] + off[..., 1:2] * off[..., 1:2])
     return torch.cat([off, dist], dim=-1)
-
 
 
 class EntitySelfAttention(nn.Module):
@@ -238,7 +241,7 @@ class EntitySelfAttention(nn.Module):
     entity-entity relations. This layer gives every entity embedding a view of the others (a residual
     attention step, then a residual ReLU MLP), as the entity encoders of Baker et al. 2020 do."""
 
-    def __init__(self, d: int, generator: Optional[torch.Generator]) -> None:
+    def __init__(self, d: int, generator: torch.Generator | None) -> None:
         super().__init__()
         self.wq = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
         self.wk = init_linear(nn.Linear(d, d, bias=False), 1.0, generator)
@@ -253,8 +256,9 @@ class EntitySelfAttention(nn.Module):
         d = e.shape[-1]
         qkv = torch.cat([self.wq(e), self.wk(e), self.wv(e)], dim=-1)
         pad = torch.zeros(mask.shape[0], mask.shape[1], 3 * d, dtype=e.dtype, device=e.device).index_put(
-            (owner, slot), qkv)
-        q, k, v = pad[..., :d], pad[..., d:2 * d], pad[..., 2 * d:]
+            (owner, slot), qkv
+        )
+        q, k, v = pad[..., :d], pad[..., d : 2 * d], pad[..., 2 * d :]
         scores = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(d))
         keys = mask.unsqueeze(-2)
         scores = scores.masked_fill(~keys, -1.0e9)  # _MASKED_SCORE (TorchScript needs the literal)
@@ -279,11 +283,25 @@ class DualAttentionActor(nn.Module):
     actor_api: int
     config_json: str
 
-    def __init__(self, d_model: int = 64, num_rounds: int = 1, update_fn: str = "gru", entity_agg: str = "attention",
-                 max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
-                 generator: Optional[torch.Generator] = None, config_json: str = "{}", uav_entities: bool = False,
-                 message_pos: bool = False, bounded_std: bool = False, log_std_min: float = -3.0,
-                 log_std_max: float = -0.25, sensing_radius_m: float = 30.0, entity_layers: int = 0) -> None:
+    def __init__(
+        self,
+        d_model: int = 64,
+        num_rounds: int = 1,
+        update_fn: str = "gru",
+        entity_agg: str = "attention",
+        max_force_n: float = 5.0,
+        init_log_std: float = -0.5,
+        head_gain: float = 0.01,
+        generator: torch.Generator | None = None,
+        config_json: str = "{}",
+        uav_entities: bool = False,
+        message_pos: bool = False,
+        bounded_std: bool = False,
+        log_std_min: float = -3.0,
+        log_std_max: float = -0.25,
+        sensing_radius_m: float = 30.0,
+        entity_layers: int = 0,
+    ) -> None:
         super().__init__()
         if d_model % 2:
             raise ValueError(f"d_model must be even, got {d_model}")
@@ -305,8 +323,9 @@ class DualAttentionActor(nn.Module):
         self.w_q = init_linear(nn.Linear(half, half, bias=False), 1.0, generator)
         self.w_k = init_linear(nn.Linear(half, half, bias=False), 1.0, generator)
         self.w_v = init_linear(nn.Linear(half, half, bias=False), 1.0, generator)
-        self.rounds = nn.ModuleList([NeighbourRound(d_model, update_fn, generator, self.message_pos)
-                                     for _ in range(self.num_rounds)])
+        self.rounds = nn.ModuleList(
+            [NeighbourRound(d_model, update_fn, generator, self.message_pos) for _ in range(self.num_rounds)]
+        )
         self.pi = MLP1(2 * d_model, d_model, 2, generator, out_gain=head_gain)
         raw = raw_log_std(init_log_std, bounded_std, log_std_min, log_std_max)
         self.log_std = nn.Parameter(torch.full((2,), raw))
@@ -322,8 +341,9 @@ class DualAttentionActor(nn.Module):
 
     # --- the per-UAV parts ---------------------------------------------------------------
     @torch.jit.export
-    def encode(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor,
-               uav_mask: Tensor) -> Tensor:
+    def encode(
+        self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor, uav_mask: Tensor
+    ) -> Tensor:
         """h0 = [h^a; E^agg] for [..., 4], [..., N, 5], [..., N] bool, [..., K, 5], [..., K] bool -> [..., d].
 
         f_e / f_u, W_k and W_v run on the sensed entities only (gathered), which is exactly
@@ -332,9 +352,9 @@ class DualAttentionActor(nn.Module):
         """
         lead = self_feat.shape[:-1]
         n = node_feat.shape[-2]
-        ha = self.f_a(self_feat.reshape(-1, self_feat.shape[-1]))                 # [A, d/2]
-        mask = node_mask.reshape(-1, n).to(torch.bool)                # [A, N]
-        idx = mask.nonzero()                                          # [S, 2] (row-major, like boolean indexing)
+        ha = self.f_a(self_feat.reshape(-1, self_feat.shape[-1]))  # [A, d/2]
+        mask = node_mask.reshape(-1, n).to(torch.bool)  # [A, N]
+        idx = mask.nonzero()  # [S, 2] (row-major, like boolean indexing)
         owner, slot = idx[:, 0], idx[:, 1]
         e = self.f_e(node_feat.reshape(-1, n, node_feat.shape[-1])[owner, slot])  # [S, d/2], sensed nodes only
         width = n
@@ -357,17 +377,19 @@ class DualAttentionActor(nn.Module):
             agg = torch.zeros(a, v.shape[-1], dtype=v.dtype, device=v.device).index_add(0, owner, v) / count
         else:
             q = self.w_q(ha)
-            score = (self.w_k(e) * q[owner]).sum(-1) * (1.0 / math.sqrt(q.shape[-1]))    # [S]
+            score = (self.w_k(e) * q[owner]).sum(-1) * (1.0 / math.sqrt(q.shape[-1]))  # [S]
             scores = torch.full((a, width), -1.0e9, dtype=v.dtype, device=v.device).index_put((owner, slot), score)
-            w = torch.softmax(scores, dim=-1) * mask.to(v.dtype)      # all-masked rows -> exactly 0
+            w = torch.softmax(scores, dim=-1) * mask.to(v.dtype)  # all-masked rows -> exactly 0
             agg = torch.zeros(a, v.shape[-1], dtype=v.dtype, device=v.device).index_add(
-                0, owner, w[owner, slot].unsqueeze(-1) * v)
+                0, owner, w[owner, slot].unsqueeze(-1) * v
+            )
         h0 = torch.cat([ha, agg], dim=-1)
         return h0.reshape(lead + (h0.shape[-1],))
 
     @torch.jit.export
-    def aggregate(self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor, pos: Tensor,
-                  neigh_pos: Tensor) -> Tensor:
+    def aggregate(
+        self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor, pos: Tensor, neigh_pos: Tensor
+    ) -> Tensor:
         """Round k (0-based) at one UAV: h_self [A,d] is its h_{k-1}, h_neigh [A,J,d] the received
         h_{k-1} of its neighbours, neigh_mask [A,J] bool which of those slots are real, pos [A,2] its own
         position and neigh_pos [A,J,2] the senders' (env metres; unused without ``message_pos``). -> h_k [A,d]."""
@@ -395,23 +417,29 @@ class DualAttentionActor(nn.Module):
         return squash_force(self.head_pre(h0, hk), self.max_force_n)
 
     # --- the batched training path ---------------------------------------------------------
-    def forward(self, obs: Dict[str, Tensor]) -> Tensor:
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
         """The env's observation dict ([B,M,...] entries) -> mean force [B,M,2]."""
         return squash_force(self.forward_pre(obs), self.max_force_n)
 
     @torch.jit.export
-    def forward_pre(self, obs: Dict[str, Tensor]) -> Tensor:
+    def forward_pre(self, obs: dict[str, Tensor]) -> Tensor:
         """The batched path up to the squash: mu [B,M,2] (``forward`` = F_max * tanh(mu))."""
         self_feat, node_feat, node_mask = obs["self"], obs["nodes"], obs["node_mask"]
         b, m = self_feat.shape[0], self_feat.shape[1]
         if self.uav_entities:
             uav_feat, uav_mask = obs["uavs"].reshape(b * m, m, -1), obs["uav_mask"].reshape(b * m, m)
         else:
-            uav_feat = torch.zeros(b * m, 0, 5, dtype=self_feat.dtype, device=self_feat.device)  # UAV_DIM (TorchScript needs the literal)
+            uav_feat = torch.zeros(
+                b * m, 0, 5, dtype=self_feat.dtype, device=self_feat.device
+            )  # UAV_DIM (TorchScript needs the literal)
             uav_mask = torch.zeros(b * m, 0, dtype=torch.bool, device=self_feat.device)
-        h0 = self.encode(self_feat.reshape(b * m, self_feat.shape[-1]),
-                         node_feat.reshape(b * m, node_feat.shape[2], node_feat.shape[-1]),
-                         node_mask.reshape(b * m, node_mask.shape[2]), uav_feat, uav_mask)
+        h0 = self.encode(
+            self_feat.reshape(b * m, self_feat.shape[-1]),
+            node_feat.reshape(b * m, node_feat.shape[2], node_feat.shape[-1]),
+            node_mask.reshape(b * m, node_mask.shape[2]),
+            uav_feat,
+            uav_mask,
+        )
         h = h0.reshape(b, m, h0.shape[-1])
         if self.num_rounds > 0:
             comm_mask = obs["comm_mask"]
@@ -419,7 +447,7 @@ class DualAttentionActor(nn.Module):
             mask = comm_mask.to(torch.bool) | eye
             if self.message_pos:
                 pos = obs["pos"]
-                e = edge_features(pos.unsqueeze(-3) - pos.unsqueeze(-2), self.edge_scale)   # [B,M(recv),M(send),3]
+                e = edge_features(pos.unsqueeze(-3) - pos.unsqueeze(-2), self.edge_scale)  # [B,M(recv),M(send),3]
             else:
                 e = torch.zeros(b, m, m, 3, dtype=h.dtype, device=h.device)  # EDGE_DIM
             for rnd in self.rounds:
@@ -427,22 +455,55 @@ class DualAttentionActor(nn.Module):
         return self.head_pre(h0, h.reshape(b * m, h.shape[-1])).reshape(b, m, 2)
 
 
-
-def build_actor(cfg, max_force_n: float, generator: Optional[torch.Generator] = None,
-                sensing_radius_m: float = 30.0) -> nn.Module:
+def build_actor(
+    cfg, max_force_n: float, generator: torch.Generator | None = None, sensing_radius_m: float = 30.0
+) -> nn.Module:
     """The actor a TrainConfig describes (``cfg`` is a policy.config.TrainConfig)."""
     std = dict(bounded_std=cfg.bounded_std, log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max)
     if cfg.actor == "attention":
-        return DualAttentionActor(cfg.d_model, cfg.num_rounds, cfg.update_fn, cfg.entity_agg, max_force_n,
-                                  cfg.init_log_std, cfg.head_gain, generator, cfg.to_json(),
-                                  uav_entities=cfg.uav_entities, message_pos=cfg.message_pos,
-                                  sensing_radius_m=sensing_radius_m, entity_layers=cfg.entity_layers, **std)
+        return DualAttentionActor(
+            cfg.d_model,
+            cfg.num_rounds,
+            cfg.update_fn,
+            cfg.entity_agg,
+            max_force_n,
+            cfg.init_log_std,
+            cfg.head_gain,
+            generator,
+            cfg.to_json(),
+            uav_entities=cfg.uav_entities,
+            message_pos=cfg.message_pos,
+            sensing_radius_m=sensing_radius_m,
+            entity_layers=cfg.entity_layers,
+            **std,
+        )
     if cfg.actor == "mlp":
-        return MLPActor(cfg.num_nodes, cfg.mlp_hidden, cfg.mlp_layers, cfg.feature_norm, max_force_n,
-                        cfg.init_log_std, cfg.head_gain, generator, cfg.to_json(), num_uavs=cfg.num_uavs,
-                        uav_entities=cfg.uav_entities, **std)
+        return MLPActor(
+            cfg.num_nodes,
+            cfg.mlp_hidden,
+            cfg.mlp_layers,
+            cfg.feature_norm,
+            max_force_n,
+            cfg.init_log_std,
+            cfg.head_gain,
+            generator,
+            cfg.to_json(),
+            num_uavs=cfg.num_uavs,
+            uav_entities=cfg.uav_entities,
+            **std,
+        )
     if cfg.actor == "joint":
-        return JointActor(cfg.num_uavs, cfg.num_nodes, cfg.mlp_hidden, cfg.mlp_layers, cfg.feature_norm,
-                          max_force_n, cfg.init_log_std, cfg.head_gain, generator, uav_entities=cfg.uav_entities,
-                          **std)
+        return JointActor(
+            cfg.num_uavs,
+            cfg.num_nodes,
+            cfg.mlp_hidden,
+            cfg.mlp_layers,
+            cfg.feature_norm,
+            max_force_n,
+            cfg.init_log_std,
+            cfg.head_gain,
+            generator,
+            uav_entities=cfg.uav_entities,
+            **std,
+        )
     raise ValueError(f"unknown actor kind {cfg.actor!r}")

@@ -2,6 +2,7 @@
 masked attention, the force squash and the action log-std parametrization. ``policy.actor``
 re-exports them.
 """
+
 import math
 
 import torch
@@ -24,8 +25,9 @@ def init_linear(layer: nn.Linear, gain: float, generator: torch.Generator | None
 class MLP1(nn.Module):
     """One-hidden-layer ReLU MLP: Linear -> ReLU -> Linear."""
 
-    def __init__(self, d_in: int, d_hidden: int, d_out: int, generator: torch.Generator | None = None,
-                 out_gain: float = 1.0) -> None:
+    def __init__(
+        self, d_in: int, d_hidden: int, d_out: int, generator: torch.Generator | None = None, out_gain: float = 1.0
+    ) -> None:
         super().__init__()
         self.fc1 = init_linear(nn.Linear(d_in, d_hidden), math.sqrt(2.0), generator)
         self.fc2 = init_linear(nn.Linear(d_hidden, d_out), out_gain, generator)

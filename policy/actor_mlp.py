@@ -2,6 +2,7 @@
 observation) and ``JointActor`` (preset 'central', the joint observation of all M UAVs -> the joint
 action). ``policy.actor`` re-exports them.
 """
+
 import math
 
 import torch
@@ -24,8 +25,9 @@ def padded_obs_dim(num_uavs: int, num_nodes: int, uav_entities: bool) -> int:
     return SELF_DIM + num_nodes * (NODE_DIM + 1) + (num_uavs * (UAV_DIM + 1) if uav_entities else 0)
 
 
-def padded_obs(self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor, uav_mask: Tensor,
-               uav_entities: bool) -> Tensor:
+def padded_obs(
+    self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor, uav_mask: Tensor, uav_entities: bool
+) -> Tensor:
     """The padded local observation over the leading dims (MAPPO's flat input)."""
     parts = [self_feat, node_feat.flatten(-2), node_mask.to(self_feat.dtype)]
     if uav_entities:
@@ -50,11 +52,23 @@ class MLPActor(nn.Module):
     actor_api: int
     config_json: str
 
-    def __init__(self, num_nodes: int, hidden: int = 64, layers: int = 2, feature_norm: bool = True,
-                 max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
-                 generator: torch.Generator | None = None, config_json: str = "{}", num_uavs: int = 1,
-                 uav_entities: bool = False, bounded_std: bool = False, log_std_min: float = -3.0,
-                 log_std_max: float = -0.25) -> None:
+    def __init__(
+        self,
+        num_nodes: int,
+        hidden: int = 64,
+        layers: int = 2,
+        feature_norm: bool = True,
+        max_force_n: float = 5.0,
+        init_log_std: float = -0.5,
+        head_gain: float = 0.01,
+        generator: torch.Generator | None = None,
+        config_json: str = "{}",
+        num_uavs: int = 1,
+        uav_entities: bool = False,
+        bounded_std: bool = False,
+        log_std_min: float = -3.0,
+        log_std_max: float = -0.25,
+    ) -> None:
         super().__init__()
         d_in = padded_obs_dim(num_uavs, num_nodes, uav_entities)
         self.num_rounds = 0
@@ -79,8 +93,9 @@ class MLPActor(nn.Module):
         return squeeze_log_std(self.log_std, self.bounded_std, self.log_std_min, self.log_std_max)
 
     @torch.jit.export
-    def encode(self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor,
-               uav_mask: Tensor) -> Tensor:
+    def encode(
+        self, self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor, uav_mask: Tensor
+    ) -> Tensor:
         if node_feat.shape[-2] != self.num_nodes:
             raise RuntimeError("MLPActor: the padded observation has a fixed number of nodes")
         if self.uav_entities and uav_feat.shape[-2] != self.num_uavs:
@@ -89,8 +104,9 @@ class MLPActor(nn.Module):
         return self.body(self.norm(x))
 
     @torch.jit.export
-    def aggregate(self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor, pos: Tensor,
-                  neigh_pos: Tensor) -> Tensor:
+    def aggregate(
+        self, k: int, h_self: Tensor, h_neigh: Tensor, neigh_mask: Tensor, pos: Tensor, neigh_pos: Tensor
+    ) -> Tensor:
         raise RuntimeError("MLPActor has no message rounds (num_rounds = 0)")
 
     @torch.jit.export
@@ -121,10 +137,22 @@ class JointActor(nn.Module):
     log_std_min: float
     log_std_max: float
 
-    def __init__(self, num_uavs: int, num_nodes: int, hidden: int = 256, layers: int = 2, feature_norm: bool = False,
-                 max_force_n: float = 5.0, init_log_std: float = -0.5, head_gain: float = 0.01,
-                 generator: torch.Generator | None = None, uav_entities: bool = False, bounded_std: bool = False,
-                 log_std_min: float = -3.0, log_std_max: float = -0.25) -> None:
+    def __init__(
+        self,
+        num_uavs: int,
+        num_nodes: int,
+        hidden: int = 256,
+        layers: int = 2,
+        feature_norm: bool = False,
+        max_force_n: float = 5.0,
+        init_log_std: float = -0.5,
+        head_gain: float = 0.01,
+        generator: torch.Generator | None = None,
+        uav_entities: bool = False,
+        bounded_std: bool = False,
+        log_std_min: float = -3.0,
+        log_std_max: float = -0.25,
+    ) -> None:
         super().__init__()
         d_in = num_uavs * padded_obs_dim(num_uavs, num_nodes, uav_entities)
         self.num_uavs = int(num_uavs)
@@ -149,8 +177,10 @@ class JointActor(nn.Module):
         self_feat, node_feat = obs["self"], obs["nodes"]
         b, m = self_feat.shape[0], self_feat.shape[1]
         if m != self.num_uavs or node_feat.shape[2] != self.num_nodes:
-            raise ValueError(f"JointActor was built for M={self.num_uavs}, N={self.num_nodes}; "
-                             f"got M={m}, N={node_feat.shape[2]}")
-        x = padded_obs(self_feat, node_feat, obs["node_mask"], obs["uavs"], obs["uav_mask"],
-                       self.uav_entities).reshape(b, -1)
+            raise ValueError(
+                f"JointActor was built for M={self.num_uavs}, N={self.num_nodes}; got M={m}, N={node_feat.shape[2]}"
+            )
+        x = padded_obs(self_feat, node_feat, obs["node_mask"], obs["uavs"], obs["uav_mask"], self.uav_entities).reshape(
+            b, -1
+        )
         return self.pi(self.body(self.norm(x))).reshape(b, m, 2)

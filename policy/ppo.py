@@ -23,6 +23,7 @@ All randomness comes from one local ``torch.Generator`` seeded with
 env's seeds; no global RNG is reseeded. ``train(cfg, resume=path)`` picks a
 run up from a checkpoint (weights, optimizers, value norm, generator, step).
 """
+
 from __future__ import annotations
 
 import csv
@@ -31,7 +32,6 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
 
 import torch
 import torch.nn.functional as F
@@ -86,7 +86,7 @@ def batched_critic(critic: nn.Module, uav: Tensor, nodes: Tensor, chunk: int = 4
     """critic(uav, nodes) over a large batch in chunks (bounded memory) -> [B] (or [B, M] per agent)."""
     if uav.shape[0] <= chunk:
         return critic(uav, nodes)
-    return torch.cat([critic(uav[i:i + chunk], nodes[i:i + chunk]) for i in range(0, uav.shape[0], chunk)])
+    return torch.cat([critic(uav[i : i + chunk], nodes[i : i + chunk]) for i in range(0, uav.shape[0], chunk)])
 
 
 @dataclass
@@ -112,22 +112,56 @@ def build_run(cfg: TrainConfig, generator: torch.Generator):
 
 
 CSV_FIELDS = (
-    "global_step", "update", "time_s", "charts/sps", "charts/coverage", "charts/episode_coverage",
-    "charts/reward", "charts/episode_return", "charts/overlap_rate", "charts/lr", "charts/action_std",
-    "losses/policy", "losses/value", "losses/entropy", "losses/approx_kl", "losses/clipfrac",
-    "losses/explained_variance", "losses/actor_grad_norm", "losses/critic_grad_norm",
-    "time/rollout_s", "time/update_s", "time/process_cpu_s",
+    "global_step",
+    "update",
+    "time_s",
+    "charts/sps",
+    "charts/coverage",
+    "charts/episode_coverage",
+    "charts/reward",
+    "charts/episode_return",
+    "charts/overlap_rate",
+    "charts/lr",
+    "charts/action_std",
+    "losses/policy",
+    "losses/value",
+    "losses/entropy",
+    "losses/approx_kl",
+    "losses/clipfrac",
+    "losses/explained_variance",
+    "losses/actor_grad_norm",
+    "losses/critic_grad_norm",
+    "time/rollout_s",
+    "time/update_s",
+    "time/process_cpu_s",
 )
 
 
-def checkpoint_payload(cfg: TrainConfig, world, actor, critic, value_norm, opt_a, opt_c,
-                       gen: torch.Generator, *, global_step: int, update: int) -> dict:
+def checkpoint_payload(
+    cfg: TrainConfig,
+    world,
+    actor,
+    critic,
+    value_norm,
+    opt_a,
+    opt_c,
+    gen: torch.Generator,
+    *,
+    global_step: int,
+    update: int,
+) -> dict:
     """Everything ``train(cfg, resume=...)`` needs to continue a run exactly where it stopped."""
     return {
-        "config": cfg.to_dict(), "world": world.to_dict(), "actor": actor.state_dict(),
-        "critic": critic.state_dict(), "value_norm": value_norm.state_dict(),
-        "optim_actor": opt_a.state_dict(), "optim_critic": opt_c.state_dict(),
-        "generator": gen.get_state(), "global_step": global_step, "update": update,
+        "config": cfg.to_dict(),
+        "world": world.to_dict(),
+        "actor": actor.state_dict(),
+        "critic": critic.state_dict(),
+        "value_norm": value_norm.state_dict(),
+        "optim_actor": opt_a.state_dict(),
+        "optim_critic": opt_c.state_dict(),
+        "generator": gen.get_state(),
+        "global_step": global_step,
+        "update": update,
     }
 
 
@@ -140,19 +174,24 @@ def save_checkpoints(run_dir: Path, payload: dict) -> Path:
 def resumed_config(cfg: TrainConfig, ckpt: dict) -> TrainConfig:
     """The stored run's config with the new step budget, progress bar and thread count."""
     cfg_stored, _ = config_of(ckpt)
-    cfg = cfg_stored.replace(total_steps=max(cfg.total_steps, cfg_stored.total_steps), progress=cfg.progress,
-                             torch_threads=cfg.torch_threads)
+    cfg = cfg_stored.replace(
+        total_steps=max(cfg.total_steps, cfg_stored.total_steps), progress=cfg.progress, torch_threads=cfg.torch_threads
+    )
     if cfg.anneal_lr and cfg.num_updates > cfg_stored.num_updates:
         # the linear schedule is stretched over the new total, so the lr steps up here; say so
         done = int(ckpt.get("update", 0))
         before = cfg.lr * (1.0 - done / cfg_stored.num_updates)
-        print(f"resume: {cfg.total_steps} steps is more than this run's {cfg_stored.total_steps}: the annealed lr "
-              f"goes on from {cfg.lr * (1.0 - done / cfg.num_updates):.3g}, not {before:.3g}", file=sys.stderr)
+        print(
+            f"resume: {cfg.total_steps} steps is more than this run's {cfg_stored.total_steps}: the annealed lr "
+            f"goes on from {cfg.lr * (1.0 - done / cfg.num_updates):.3g}, not {before:.3g}",
+            file=sys.stderr,
+        )
     return cfg
 
 
-def restore_run(resume: str, ckpt: dict, actor, critic, value_norm, opt_a, opt_c,
-                gen: torch.Generator) -> tuple[int, int]:
+def restore_run(
+    resume: str, ckpt: dict, actor, critic, value_norm, opt_a, opt_c, gen: torch.Generator
+) -> tuple[int, int]:
     """Load the checkpoint's state into the freshly built run -> (global_step, first update to run)."""
     try:
         actor.load_state_dict(ckpt["actor"])
@@ -173,6 +212,7 @@ class RunLog:
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         (run_dir / "config.json").write_text(cfg.to_json() + "\n")
         from torch.utils.tensorboard import SummaryWriter
+
         self.writer = SummaryWriter(str(run_dir / "tb"))
         self.writer.add_text("config", "\n".join(f"|{k}|{v}|" for k, v in cfg.to_dict().items()))
         csv_path = run_dir / "progress.csv"
@@ -199,22 +239,31 @@ class RunLog:
 @dataclass
 class Rollout:
     """Rollout storage; index t holds the obs/state acted on at step t."""
+
     obs: dict[str, Tensor]
     guav: Tensor
     gnodes: Tensor
     action: Tensor
     logp: Tensor
-    value: Tensor     # denormalized V(s_t)
-    vnorm: Tensor     # critic output (normalized scale) for value clipping
-    reward: Tensor    # what is trained on: the team reward, or each UAV's difference reward
-    done: Tensor      # 1 where the episode ended at step t
+    value: Tensor  # denormalized V(s_t)
+    vnorm: Tensor  # critic output (normalized scale) for value clipping
+    reward: Tensor  # what is trained on: the team reward, or each UAV's difference reward
+    done: Tensor  # 1 where the episode ended at step t
 
     @classmethod
-    def empty(cls, obs: dict[str, Tensor], T: int, B: int, M: int, N: int, per_agent: bool) -> "Rollout":
-        vshape = (T, B, M) if per_agent else (T, B)   # one value and reward per UAV under 'difference'
-        return cls({k: torch.zeros((T,) + tuple(v.shape), dtype=v.dtype) for k, v in obs.items()},
-                   torch.zeros(T, B, M, 4), torch.zeros(T, B, N, 4), torch.zeros(T, B, M, 2), torch.zeros(T, B, M),
-                   torch.zeros(vshape), torch.zeros(vshape), torch.zeros(vshape), torch.zeros(T, B))
+    def empty(cls, obs: dict[str, Tensor], T: int, B: int, M: int, N: int, per_agent: bool) -> Rollout:
+        vshape = (T, B, M) if per_agent else (T, B)  # one value and reward per UAV under 'difference'
+        return cls(
+            {k: torch.zeros((T,) + tuple(v.shape), dtype=v.dtype) for k, v in obs.items()},
+            torch.zeros(T, B, M, 4),
+            torch.zeros(T, B, N, 4),
+            torch.zeros(T, B, M, 2),
+            torch.zeros(T, B, M),
+            torch.zeros(vshape),
+            torch.zeros(vshape),
+            torch.zeros(vshape),
+            torch.zeros(T, B),
+        )
 
 
 def set_learning_rates(cfg: TrainConfig, opt_a, opt_c, update: int) -> float:
@@ -229,8 +278,19 @@ def set_learning_rates(cfg: TrainConfig, opt_a, opt_c, update: int) -> float:
     return lr_a
 
 
-def collect_rollout(cfg: TrainConfig, envs: DroneConnectVectorEnv, actor, critic, value_norm, buf: Rollout,
-                    episode: tuple[Tensor, Tensor, Tensor], obs, gstate, f_max: float, gen: torch.Generator):
+def collect_rollout(
+    cfg: TrainConfig,
+    envs: DroneConnectVectorEnv,
+    actor,
+    critic,
+    value_norm,
+    buf: Rollout,
+    episode: tuple[Tensor, Tensor, Tensor],
+    obs,
+    gstate,
+    f_max: float,
+    gen: torch.Generator,
+):
     """Fill ``buf`` with ``num_steps`` steps of every env, then score them with the critic.
 
     ``episode`` holds the running (coverage sum, return, length) of each env's episode and is updated
@@ -240,10 +300,13 @@ def collect_rollout(cfg: TrainConfig, envs: DroneConnectVectorEnv, actor, critic
     T, per_agent = buf.done.shape[0], cfg.reward_mode == "difference"
     squash = cfg.action_dist == "tanh"
     ep_cov, ep_ret, ep_len = episode
-    roll_cov = torch.zeros(()); roll_ovl = torch.zeros(()); roll_rew = torch.zeros(())
+    roll_cov = torch.zeros(())
+    roll_ovl = torch.zeros(())
+    roll_rew = torch.zeros(())
     done_cov, done_ret = [], []
-    finals = []                      # (t, done mask [B], final global state) of truncated envs
-    actor.eval(); critic.eval()
+    finals = []  # (t, done mask [B], final global state) of truncated envs
+    actor.eval()
+    critic.eval()
     with torch.inference_mode():
         log_std = actor.action_log_std().detach().clone()
         std = torch.exp(log_std)
@@ -258,8 +321,12 @@ def collect_rollout(cfg: TrainConfig, envs: DroneConnectVectorEnv, actor, critic
 
             obs, reward, terminated, truncated, info = envs.step(force)
             buf.reward[t] = info["difference_reward"] if per_agent else reward
-            ep_cov += info["coverage"]; ep_ret += reward; ep_len += 1
-            roll_cov += info["coverage"].mean(); roll_ovl += info["overlap_rate"].mean(); roll_rew += reward.mean()
+            ep_cov += info["coverage"]
+            ep_ret += reward
+            ep_len += 1
+            roll_cov += info["coverage"].mean()
+            roll_ovl += info["overlap_rate"].mean()
+            roll_rew += reward.mean()
             done = terminated | truncated
             boot = truncated & ~terminated
             if bool(boot.any()):
@@ -268,14 +335,19 @@ def collect_rollout(cfg: TrainConfig, envs: DroneConnectVectorEnv, actor, critic
             if bool(done.any()):
                 done_cov.append((ep_cov / ep_len.clamp(min=1))[done])
                 done_ret.append(ep_ret[done])
-                ep_cov[done] = 0; ep_ret[done] = 0; ep_len[done] = 0
+                ep_cov[done] = 0
+                ep_ret[done] = 0
+                ep_len[done] = 0
             buf.done[t] = done.float()
             gstate = envs.global_state()
         # The critic scores every state of the rollout in a few large batches (not T small ones).
         B, M, N = buf.guav.shape[1], buf.guav.shape[2], buf.gnodes.shape[2]
-        buf.vnorm.copy_(batched_critic(critic, buf.guav.reshape(T * B, M, -1), buf.gnodes.reshape(T * B, N, -1))
-                        .reshape(buf.vnorm.shape))
-        denorm = value_norm.denormalize if cfg.value_norm else (lambda x: x)  # noqa: E731
+        buf.vnorm.copy_(
+            batched_critic(critic, buf.guav.reshape(T * B, M, -1), buf.gnodes.reshape(T * B, N, -1)).reshape(
+                buf.vnorm.shape
+            )
+        )
+        denorm = value_norm.denormalize if cfg.value_norm else (lambda x: x)
         buf.value.copy_(denorm(buf.vnorm))
         next_v = denorm(critic(*gstate))
         # Truncation (not termination) is bootstrapped: r_t += gamma * V(final state of that episode).
@@ -291,28 +363,40 @@ def collect_rollout(cfg: TrainConfig, envs: DroneConnectVectorEnv, actor, critic
     return obs, gstate, next_v, charts
 
 
-def ppo_update(cfg: TrainConfig, actor, critic, value_norm, opt_a, opt_c, buf: Rollout, adv: Tensor,
-               returns: Tensor, f_max: float, gen: torch.Generator) -> dict[str, float]:
+def ppo_update(
+    cfg: TrainConfig,
+    actor,
+    critic,
+    value_norm,
+    opt_a,
+    opt_c,
+    buf: Rollout,
+    adv: Tensor,
+    returns: Tensor,
+    f_max: float,
+    gen: torch.Generator,
+) -> dict[str, float]:
     """``update_epochs`` epochs of clipped PPO over shuffled minibatches -> the ``losses/`` values."""
     T, B = buf.done.shape
     per_agent, squash = cfg.reward_mode == "difference", cfg.action_dist == "tanh"
-    flat = lambda x: x.reshape(T * B, *x.shape[2:])  # noqa: E731
+    flat = lambda x: x.reshape(T * B, *x.shape[2:])
     b_obs = {k: flat(v) for k, v in buf.obs.items()}
     b_guav, b_gnodes, b_action, b_logp = flat(buf.guav), flat(buf.gnodes), flat(buf.action), flat(buf.logp)
-    b_adv, b_ret = flat(adv), flat(returns)                              # [T*B] or [T*B, M]
+    b_adv, b_ret = flat(adv), flat(returns)  # [T*B] or [T*B, M]
     # Targets and the old predictions (for value clipping) on the same, just-updated scale:
     # the old normalized outputs buf.vnorm were on the previous update's scale.
     b_target, b_vold = value_targets(value_norm if cfg.value_norm else None, b_ret, flat(buf.value))
-    actor.train(); critic.train()
+    actor.train()
+    critic.train()
     clipfracs, kls = [], []
     pg_l = v_l = ent_l = gn_a = gn_c = torch.zeros(())
-    for epoch in range(cfg.update_epochs):
+    for _epoch in range(cfg.update_epochs):
         perm = torch.randperm(T * B, generator=gen)
         for start in range(0, T * B, cfg.minibatch_size):
-            idx = perm[start:start + cfg.minibatch_size]
+            idx = perm[start : start + cfg.minibatch_size]
             mu = actor.forward_pre({k: v[idx] for k, v in b_obs.items()})
             log_std = actor.action_log_std()
-            logp = action_logp(b_action[idx], mu, log_std, f_max, squash)     # [mb, M]
+            logp = action_logp(b_action[idx], mu, log_std, f_max, squash)  # [mb, M]
             old = b_logp[idx]
             if cfg.joint_ratio:
                 logp, old = logp.sum(-1, keepdim=True), old.sum(-1, keepdim=True)
@@ -325,16 +409,16 @@ def ppo_update(cfg: TrainConfig, actor, critic, value_norm, opt_a, opt_c, buf: R
             if cfg.norm_adv:
                 a = (a - a.mean()) / (a.std() + 1e-8)
             if not per_agent:
-                a = a[:, None]                                             # shared team advantage
+                a = a[:, None]  # shared team advantage
             pg_l = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
-            ent_l = gaussian_entropy(log_std, f_max, squash)               # per-agent Gaussian entropy
+            ent_l = gaussian_entropy(log_std, f_max, squash)  # per-agent Gaussian entropy
             v = critic(b_guav[idx], b_gnodes[idx])
             tgt = b_target[idx]
             err = v - tgt
             if cfg.clip_vloss:
                 v_clip = b_vold[idx] + (v - b_vold[idx]).clamp(-cfg.clip_coef, cfg.clip_coef)
                 err_c = v_clip - tgt
-                err = torch.where(err.abs() > err_c.abs(), err, err_c)     # the larger of the two losses
+                err = torch.where(err.abs() > err_c.abs(), err, err_c)  # the larger of the two losses
             if cfg.value_loss == "huber":
                 v_l = F.huber_loss(err, torch.zeros_like(err), delta=cfg.huber_delta)
             else:
@@ -349,15 +433,19 @@ def ppo_update(cfg: TrainConfig, actor, critic, value_norm, opt_a, opt_c, buf: R
             opt_a.step()
             opt_c.step()
     return {
-        "losses/policy": pg_l.item(), "losses/value": v_l.item(), "losses/entropy": ent_l.item(),
-        "losses/approx_kl": float(torch.stack(kls).mean()), "losses/clipfrac": float(torch.stack(clipfracs).mean()),
-        "losses/actor_grad_norm": float(gn_a), "losses/critic_grad_norm": float(gn_c),
+        "losses/policy": pg_l.item(),
+        "losses/value": v_l.item(),
+        "losses/entropy": ent_l.item(),
+        "losses/approx_kl": float(torch.stack(kls).mean()),
+        "losses/clipfrac": float(torch.stack(clipfracs).mean()),
+        "losses/actor_grad_norm": float(gn_a),
+        "losses/critic_grad_norm": float(gn_c),
     }
 
 
 def explained_variance(returns: Tensor, values: Tensor) -> float:
     """1 - Var(returns - values) / Var(returns) over a rollout's [T, B, ...]; nan when the returns do not vary."""
-    flat = lambda x: x.reshape(x.shape[0] * x.shape[1], *x.shape[2:])  # noqa: E731
+    flat = lambda x: x.reshape(x.shape[0] * x.shape[1], *x.shape[2:])
     returns, values = flat(returns), flat(values)
     with torch.no_grad():
         var_y = returns.var()
@@ -374,7 +462,7 @@ def start_envs(cfg: TrainConfig, world, start_update: int, gen: torch.Generator)
     return envs, obs
 
 
-def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
+def train(cfg: TrainConfig, resume: str | None = None) -> TrainResult:
     # ---- setup -------------------------------------------------------------------------
     ckpt = load_checkpoint(resume) if resume is not None else None
     if ckpt is not None:
@@ -393,10 +481,17 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     envs, obs = start_envs(cfg, world, start_update, gen)
     gstate = envs.global_state()
     buf = Rollout.empty(obs, T, B, M, N, per_agent)
-    episode = (torch.zeros(B), torch.zeros(B), torch.zeros(B))   # running coverage sum, return, length
+    episode = (torch.zeros(B), torch.zeros(B), torch.zeros(B))  # running coverage sum, return, length
     from tqdm import tqdm
-    bar = tqdm(total=cfg.num_updates * cfg.batch_size, initial=global_step, unit="step", dynamic_ncols=True,
-               disable=not cfg.progress, desc=cfg.run_name)
+
+    bar = tqdm(
+        total=cfg.num_updates * cfg.batch_size,
+        initial=global_step,
+        unit="step",
+        dynamic_ncols=True,
+        disable=not cfg.progress,
+        desc=cfg.run_name,
+    )
     t_start = time.perf_counter()
     steps_at_start = global_step
     ckpt_path = run_dir / "checkpoints" / "latest.pt"
@@ -408,22 +503,23 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
 
         # ---- 1. rollout ------------------------------------------------------------------
         t_roll = time.perf_counter()
-        obs, gstate, next_v, charts = collect_rollout(cfg, envs, actor, critic, value_norm, buf, episode, obs,
-                                                      gstate, world.max_force_n, gen)
+        obs, gstate, next_v, charts = collect_rollout(
+            cfg, envs, actor, critic, value_norm, buf, episode, obs, gstate, world.max_force_n, gen
+        )
         global_step += B * T
         t_upd = time.perf_counter()
         t_roll = t_upd - t_roll
 
         # ---- 2. GAE on the team reward ----------------------------------------------------
-        adv = compute_gae(buf.reward, buf.value, buf.done[..., None] if per_agent else buf.done, next_v,
-                          cfg.gamma, cfg.gae_lambda)
+        adv = compute_gae(
+            buf.reward, buf.value, buf.done[..., None] if per_agent else buf.done, next_v, cfg.gamma, cfg.gae_lambda
+        )
         returns = adv + buf.value
         if cfg.value_norm:
             value_norm.update(returns)
 
         # ---- 3. PPO update ------------------------------------------------------------------
-        losses = ppo_update(cfg, actor, critic, value_norm, opt_a, opt_c, buf, adv, returns, world.max_force_n,
-                            gen)
+        losses = ppo_update(cfg, actor, critic, value_norm, opt_a, opt_c, buf, adv, returns, world.max_force_n, gen)
 
         # ---- 4. log and checkpoint -----------------------------------------------------------
         t_upd = time.perf_counter() - t_upd
@@ -431,19 +527,29 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
         sps = (global_step - steps_at_start) / max(elapsed, 1e-9)
         last_cov = charts["charts/coverage"]
         row = {
-            "global_step": global_step, "update": update, "time_s": round(elapsed, 3), "charts/sps": sps,
-            **charts, "charts/lr": lr_a,
+            "global_step": global_step,
+            "update": update,
+            "time_s": round(elapsed, 3),
+            "charts/sps": sps,
+            **charts,
+            "charts/lr": lr_a,
             "charts/action_std": float(torch.exp(actor.action_log_std().detach()).mean()),
-            **losses, "losses/explained_variance": explained_variance(returns, buf.value),
-            "time/rollout_s": round(t_roll, 4), "time/update_s": round(t_upd, 4),
+            **losses,
+            "losses/explained_variance": explained_variance(returns, buf.value),
+            "time/rollout_s": round(t_roll, 4),
+            "time/update_s": round(t_upd, 4),
             "time/process_cpu_s": round(time.process_time(), 2),
         }
         log.write(row, global_step)
         bar.update(B * T)
         bar.set_postfix(sps=f"{sps:.0f}", cov=f"{last_cov:.3f}", rew=f"{row['charts/reward']:.3f}")
         if update % cfg.checkpoint_every == 0 or update == cfg.num_updates or stop.requested:
-            ckpt_path = save_checkpoints(run_dir, checkpoint_payload(
-                cfg, world, actor, critic, value_norm, opt_a, opt_c, gen, global_step=global_step, update=update))
+            ckpt_path = save_checkpoints(
+                run_dir,
+                checkpoint_payload(
+                    cfg, world, actor, critic, value_norm, opt_a, opt_c, gen, global_step=global_step, update=update
+                ),
+            )
         if stop.requested:
             break
 
@@ -452,5 +558,11 @@ def train(cfg: TrainConfig, resume: Optional[str] = None) -> TrainResult:
     log.close()
     envs.close()
     elapsed = time.perf_counter() - t_start
-    return TrainResult(run_dir, ckpt_path, global_step, last_cov,
-                       (global_step - steps_at_start) / max(elapsed, 1e-9), interrupted=stop.requested)
+    return TrainResult(
+        run_dir,
+        ckpt_path,
+        global_step,
+        last_cov,
+        (global_step - steps_at_start) / max(elapsed, 1e-9),
+        interrupted=stop.requested,
+    )

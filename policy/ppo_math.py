@@ -1,6 +1,7 @@
 """The maths of PPO that needs no env or network: the policy's action distribution, GAE and the
 running value normalization. ``policy.ppo`` uses these and re-exports them.
 """
+
 from __future__ import annotations
 
 import math
@@ -52,8 +53,9 @@ def gaussian_logp(action: Tensor, mean: Tensor, log_std_n: Tensor) -> Tensor:
     return (-0.5 * z * z - log_std_n - 0.5 * LOG_2PI).sum(-1)
 
 
-def sample_action(mu: Tensor, log_std: Tensor, std: Tensor, f_max: float, squash: bool,
-                  gen: torch.Generator) -> tuple[Tensor, Tensor]:
+def sample_action(
+    mu: Tensor, log_std: Tensor, std: Tensor, f_max: float, squash: bool, gen: torch.Generator
+) -> tuple[Tensor, Tensor]:
     """Draw one action per UAV from the policy whose pre-squash mean is ``mu`` [..., 2].
 
     Returns (the sample that is stored and scored, the force sent to the env):
@@ -88,8 +90,7 @@ def gaussian_entropy(log_std: Tensor, f_max: float, squash: bool) -> Tensor:
     return (ls + 0.5 + 0.5 * LOG_2PI).sum()
 
 
-def compute_gae(rewards: Tensor, values: Tensor, dones: Tensor, next_value: Tensor, gamma: float,
-                lam: float) -> Tensor:
+def compute_gae(rewards: Tensor, values: Tensor, dones: Tensor, next_value: Tensor, gamma: float, lam: float) -> Tensor:
     """GAE advantages [T, B].
 
     ``rewards[t]`` is the reward of step t with any truncation bootstrap already added

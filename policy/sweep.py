@@ -44,6 +44,7 @@ trials, locally by default (one CPU per trial) or on a cluster with
 ``--address``. Without Ray the trials run in this process, one after the
 other. There is no scheduler of our own here.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -53,10 +54,12 @@ import os
 import sys
 import time
 import traceback
-import tomllib
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
+
+import tomllib
 
 ENGINES = ("auto", "ray", "inprocess")
 _TOP_KEYS = {"name", "presets", "steps", "seeds", "episodes", "out", "world", "fixed", "grid", "points"}
@@ -184,15 +187,25 @@ def load_spec(path: str | os.PathLike) -> SweepSpec:
     grid_keys = set(grid) | point_keys
     owned = sorted((set(fixed) | grid_keys) & _OWNED)
     if owned:
-        raise SweepError(f"{path}: {owned} are set by the sweep itself (presets, seeds, steps, [world], out), "
-                         f"not by [fixed] or [grid]")
+        raise SweepError(
+            f"{path}: {owned} are set by the sweep itself (presets, seeds, steps, [world], out), "
+            f"not by [fixed] or [grid]"
+        )
     both = sorted(set(fixed) & grid_keys)
     if both:
         raise SweepError(f"{path}: {both} appear in both [fixed] and [grid] / [[points]]")
-    spec = SweepSpec(name=name, presets=tuple(presets), steps=steps, seeds=tuple(seeds), world=world,
-                     grid={k: tuple(v) for k, v in grid.items()}, fixed=fixed, episodes=episodes,
-                     points=tuple(dict(p) for p in points),
-                     out=need("out", str, "runs/sweeps"))
+    spec = SweepSpec(
+        name=name,
+        presets=tuple(presets),
+        steps=steps,
+        seeds=tuple(seeds),
+        world=world,
+        grid={k: tuple(v) for k, v in grid.items()},
+        fixed=fixed,
+        episodes=episodes,
+        points=tuple(dict(p) for p in points),
+        out=need("out", str, "runs/sweeps"),
+    )
     _check_trials(path, spec)
     return spec
 
@@ -210,8 +223,10 @@ def _check_trials(path: Path, spec: SweepSpec) -> None:
         # PPO runs whole updates; a budget that is not one would silently differ between trials
         if cfg.total_steps % cfg.batch_size:
             lo = cfg.total_steps // cfg.batch_size * cfg.batch_size
-            raise SweepError(f"{path}: trial {t.name}: steps {cfg.total_steps} is not a whole number of updates "
-                             f"of {cfg.batch_size} env steps; use {lo} or {lo + cfg.batch_size}")
+            raise SweepError(
+                f"{path}: trial {t.name}: steps {cfg.total_steps} is not a whole number of updates "
+                f"of {cfg.batch_size} env steps; use {lo} or {lo + cfg.batch_size}"
+            )
 
 
 # ------------------------------------------------------------------------------ one trial
@@ -228,11 +243,23 @@ def run_trial(trial: Trial, root: str, episodes: int, fresh: bool = False) -> di
     root_p = Path(root)
     eval_path = root_p / "evals" / f"{trial.name}_eval.json"
     t0 = time.perf_counter()
-    res: dict[str, Any] = {"name": trial.name, "preset": trial.preset, "seed": trial.seed,
-                           "grid_point": trial.grid_point, "eval_json": str(eval_path)}
+    res: dict[str, Any] = {
+        "name": trial.name,
+        "preset": trial.preset,
+        "seed": trial.seed,
+        "grid_point": trial.grid_point,
+        "eval_json": str(eval_path),
+    }
     try:
-        cfg = make_config(trial.preset, seed=trial.seed, out_dir=str(root_p / "runs"), run_name=trial.name,
-                          torch_threads=1, progress=False, **trial.overrides)
+        cfg = make_config(
+            trial.preset,
+            seed=trial.seed,
+            out_dir=str(root_p / "runs"),
+            run_name=trial.name,
+            torch_threads=1,
+            progress=False,
+            **trial.overrides,
+        )
         latest = root_p / "runs" / trial.name / "checkpoints" / "latest.pt"
         resume = None if fresh or not latest.is_file() else _resume_point(latest, cfg)
         if resume is not None:
@@ -240,16 +267,23 @@ def run_trial(trial: Trial, root: str, episodes: int, fresh: bool = False) -> di
         result = train(cfg, resume=resume[0] if resume else None)
         if result.interrupted:
             # not evaluated: an eval JSON would mark the trial done at a part of its budget
-            raise RuntimeError(f"stopped at step {result.global_step} of {cfg.total_steps}; run the sweep again "
-                               f"to continue it from {result.checkpoint}")
+            raise RuntimeError(
+                f"stopped at step {result.global_step} of {cfg.total_steps}; run the sweep again "
+                f"to continue it from {result.checkpoint}"
+            )
         ev = evaluate(result.checkpoint, episodes=episodes)
         eval_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = eval_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(ev, indent=2, sort_keys=True) + "\n")
         os.replace(tmp, eval_path)
-        res.update(ok=True, error=None, coverage_mean=ev["coverage_mean"], milp_ratio=ev.get("milp_ratio"),
-                   overlap_rate=ev["overlap_rate"], train_s=round(result.steps_per_s and
-                                                                  result.global_step / result.steps_per_s, 1))
+        res.update(
+            ok=True,
+            error=None,
+            coverage_mean=ev["coverage_mean"],
+            milp_ratio=ev.get("milp_ratio"),
+            overlap_rate=ev["overlap_rate"],
+            train_s=round(result.steps_per_s and result.global_step / result.steps_per_s, 1),
+        )
     except Exception as exc:  # noqa: BLE001 - a failed trial is reported, the sweep goes on
         res.update(ok=False, error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc(limit=8))
     res["wall_s"] = round(time.perf_counter() - t0, 1)
@@ -270,8 +304,10 @@ def _resume_point(latest: Path, cfg: Any) -> tuple[str, int]:
     diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
     if diff:
         said = "; ".join(f"{k} {a.get(k)!r} there, {b.get(k)!r} here" for k in diff[:4])
-        raise SweepError(f"{latest.parent.parent} holds a run of other settings ({said}); delete that folder, "
-                         f"or pass --force to start the trial over")
+        raise SweepError(
+            f"{latest.parent.parent} holds a run of other settings ({said}); delete that folder, "
+            f"or pass --force to start the trial over"
+        )
     return str(latest), int(data.get("global_step", 0))
 
 
@@ -283,10 +319,20 @@ def _cached(trial: Trial, root: Path) -> dict[str, Any] | None:
         ev = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    return {"name": trial.name, "preset": trial.preset, "seed": trial.seed, "grid_point": trial.grid_point,
-            "eval_json": str(path), "ok": True, "error": None, "cached": True,
-            "coverage_mean": ev.get("coverage_mean"), "milp_ratio": ev.get("milp_ratio"),
-            "overlap_rate": ev.get("overlap_rate"), "wall_s": 0.0}
+    return {
+        "name": trial.name,
+        "preset": trial.preset,
+        "seed": trial.seed,
+        "grid_point": trial.grid_point,
+        "eval_json": str(path),
+        "ok": True,
+        "error": None,
+        "cached": True,
+        "coverage_mean": ev.get("coverage_mean"),
+        "milp_ratio": ev.get("milp_ratio"),
+        "overlap_rate": ev.get("overlap_rate"),
+        "wall_s": 0.0,
+    }
 
 
 # ------------------------------------------------------------------------------ engines
@@ -298,14 +344,20 @@ def ray_available() -> bool:
     return True
 
 
-def _run_inprocess(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None],
-                   fresh: bool) -> None:
+def _run_inprocess(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None], fresh: bool) -> None:
     for t in todo:
         done(run_trial(t, str(root), episodes, fresh))
 
 
-def _run_ray(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None],
-             address: str | None, max_concurrent: int | None, fresh: bool) -> None:
+def _run_ray(
+    todo: Sequence[Trial],
+    root: Path,
+    episodes: int,
+    done: Callable[[dict], None],
+    address: str | None,
+    max_concurrent: int | None,
+    fresh: bool,
+) -> None:
     import ray
 
     if not ray.is_initialized():
@@ -326,13 +378,28 @@ def _run_ray(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[d
             try:
                 done(ray.get(ref))
             except Exception as exc:  # noqa: BLE001 - a worker that died is a failed trial, not a failed sweep
-                done({"name": t.name, "preset": t.preset, "seed": t.seed, "grid_point": t.grid_point,
-                      "ok": False, "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-                      "wall_s": None})
+                done(
+                    {
+                        "name": t.name,
+                        "preset": t.preset,
+                        "seed": t.seed,
+                        "grid_point": t.grid_point,
+                        "ok": False,
+                        "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+                        "wall_s": None,
+                    }
+                )
 
 
-def run_sweep(spec: SweepSpec, *, engine: str = "auto", address: str | None = None,
-              max_concurrent: int | None = None, force: bool = False, progress: bool = True) -> dict[str, Any]:
+def run_sweep(
+    spec: SweepSpec,
+    *,
+    engine: str = "auto",
+    address: str | None = None,
+    max_concurrent: int | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Run every trial not yet evaluated; write OUT/NAME/sweep.json; return its content."""
     if engine not in ENGINES:
         raise SweepError(f"engine must be one of {ENGINES}, got {engine!r}")
@@ -354,8 +421,16 @@ def run_sweep(spec: SweepSpec, *, engine: str = "auto", address: str | None = No
         else:
             todo.append(t)
     from tqdm import tqdm
-    bar = tqdm(total=len(trials), initial=len(trials) - len(todo), unit="trial", desc=f"sweep {spec.name}",
-               file=sys.stderr, disable=not progress, dynamic_ncols=True)
+
+    bar = tqdm(
+        total=len(trials),
+        initial=len(trials) - len(todo),
+        unit="trial",
+        desc=f"sweep {spec.name}",
+        file=sys.stderr,
+        disable=not progress,
+        dynamic_ncols=True,
+    )
 
     def done(r: dict[str, Any]) -> None:
         results[r["name"]] = r
@@ -370,12 +445,25 @@ def run_sweep(spec: SweepSpec, *, engine: str = "auto", address: str | None = No
         _run_inprocess(todo, root, spec.episodes, done, force)
     bar.close()
     ordered = [results[t.name] for t in trials if t.name in results]
-    out = {"name": spec.name, "engine": "ray" if use_ray else "inprocess", "address": address,
-           "trials": ordered, "failed": [r["name"] for r in ordered if not r["ok"]],
-           "ranking": rank(ordered), "wall_s": round(time.perf_counter() - t0, 1),
-           "spec": {"presets": list(spec.presets), "steps": spec.steps, "seeds": list(spec.seeds),
-                    "world": spec.world, "fixed": spec.fixed, "grid": {k: list(v) for k, v in spec.grid.items()},
-                    "points": [dict(p) for p in spec.points], "episodes": spec.episodes}}
+    out = {
+        "name": spec.name,
+        "engine": "ray" if use_ray else "inprocess",
+        "address": address,
+        "trials": ordered,
+        "failed": [r["name"] for r in ordered if not r["ok"]],
+        "ranking": rank(ordered),
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "spec": {
+            "presets": list(spec.presets),
+            "steps": spec.steps,
+            "seeds": list(spec.seeds),
+            "world": spec.world,
+            "fixed": spec.fixed,
+            "grid": {k: list(v) for k, v in spec.grid.items()},
+            "points": [dict(p) for p in spec.points],
+            "episodes": spec.episodes,
+        },
+    }
     (root / "sweep.json").write_text(json.dumps(out, indent=2, sort_keys=True, default=str) + "\n")
     return out
 
@@ -391,45 +479,79 @@ def rank(results: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
         ok = [r for r in rs if r["ok"] and r.get("milp_ratio") is not None]
         ratios = [float(r["milp_ratio"]) for r in ok]
         mean = sum(ratios) / len(ratios) if ratios else math.nan
-        rows.append({"preset": preset, "grid_point": json.loads(point), "seeds_ok": len(ok), "seeds": len(rs),
-                     "milp_ratio_mean": mean,
-                     "coverage_mean": (sum(float(r["coverage_mean"]) for r in ok) / len(ok)) if ok else math.nan})
+        rows.append(
+            {
+                "preset": preset,
+                "grid_point": json.loads(point),
+                "seeds_ok": len(ok),
+                "seeds": len(rs),
+                "milp_ratio_mean": mean,
+                "coverage_mean": (sum(float(r["coverage_mean"]) for r in ok) / len(ok)) if ok else math.nan,
+            }
+        )
     rows.sort(key=lambda r: (r["preset"], -(r["milp_ratio_mean"] if r["seeds_ok"] else -1.0)))
     return rows
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("sweep", help="a grid of train + eval trials (Ray when installed, else in-process)",
-                       description="Run the train + eval trials of a sweep file (see policy/sweep.py for the "
-                                   "format). Eval JSONs land in OUT/NAME/evals/ for `uavlink table`.")
+    p = sub.add_parser(
+        "sweep",
+        help="a grid of train + eval trials (Ray when installed, else in-process)",
+        description="Run the train + eval trials of a sweep file (see policy/sweep.py for the "
+        "format). Eval JSONs land in OUT/NAME/evals/ for `uavlink table`.",
+    )
     p.add_argument("spec", metavar="SWEEP.toml", help="the sweep file")
     p.add_argument("--address", default=None, help="a Ray cluster address (default: a local Ray)")
-    p.add_argument("--engine", choices=ENGINES, default="auto",
-                   help="ray, inprocess, or auto: Ray when it is installed (default auto)")
-    p.add_argument("--max-concurrent", type=int, default=None, metavar="K",
-                   help="local Ray: trials at once (default: the CPU count; one CPU and one torch thread each)")
-    p.add_argument("--force", action="store_true", help="re-run every trial from scratch, even those with an eval JSON or a checkpoint")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="auto",
+        help="ray, inprocess, or auto: Ray when it is installed (default auto)",
+    )
+    p.add_argument(
+        "--max-concurrent",
+        type=int,
+        default=None,
+        metavar="K",
+        help="local Ray: trials at once (default: the CPU count; one CPU and one torch thread each)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="re-run every trial from scratch, even those with an eval JSON or a checkpoint",
+    )
     p.add_argument("--json", action="store_true", help="print sweep.json's content as one JSON object")
 
     def run(a: Any) -> int:
         try:
             spec = load_spec(a.spec)
-            out = run_sweep(spec, engine=a.engine, address=a.address, max_concurrent=a.max_concurrent,
-                            force=a.force, progress=not a.json)
+            out = run_sweep(
+                spec,
+                engine=a.engine,
+                address=a.address,
+                max_concurrent=a.max_concurrent,
+                force=a.force,
+                progress=not a.json,
+            )
         except SweepError as exc:
             print(f"uavlink sweep: {exc}", file=sys.stderr)
             return 2
         if a.json:
             sys.stdout.write(json.dumps(out, sort_keys=True, default=str) + "\n")
         else:
-            print(f"sweep {spec.name}: {len(out['trials'])} trials ({out['engine']}), "
-                  f"{len(out['failed'])} failed; eval JSONs in {spec.root / 'evals'}", file=sys.stderr)
+            print(
+                f"sweep {spec.name}: {len(out['trials'])} trials ({out['engine']}), "
+                f"{len(out['failed'])} failed; eval JSONs in {spec.root / 'evals'}",
+                file=sys.stderr,
+            )
             print("| preset | grid point | seeds ok | ratio to MILP (mean) | coverage (mean) |")
             print("|---|---|---|---|---|")
             for r in out["ranking"]:
                 point = ", ".join(f"{k}={_fmt(v)}" for k, v in r["grid_point"].items()) or "-"
-                print(f"| {r['preset']} | {point} | {r['seeds_ok']}/{r['seeds']} | {r['milp_ratio_mean']:.3f} | "
-                      f"{r['coverage_mean']:.3f} |")
+                print(
+                    f"| {r['preset']} | {point} | {r['seeds_ok']}/{r['seeds']} | {r['milp_ratio_mean']:.3f} | "
+                    f"{r['coverage_mean']:.3f} |"
+                )
         return 1 if out["failed"] else 0
 
     p.set_defaults(func=run)
