@@ -72,8 +72,9 @@ MAPPO_HPARAMS: dict[str, Any] = dict(
 PRESET_VALUES: dict[str, dict[str, Any]] = {
     # lr 5e-3: the winner of results/sweeps/ours_screen.toml (lr x epochs, 1e6 steps, 2 seeds); the
     # critic keeps 2e-3, which the screen did not vary. Difference rewards (each UAV trains on what it
-    # adds to the team reward): 0.652 +- 0.013 at 2e6 steps on 3 seeds against the team reward's 0.620 +-
-    # 0.007 (results/sweeps/ours_difference_confirm/); --set reward_mode=team is the paper's shared reward.
+    # adds to the team reward) beat the team reward at 2e6 steps on 3 seeds (the confirm in
+    # results/sweeps/ours_difference_confirm/, tabled in docs/results/policy.md); --set reward_mode=team
+    # is the paper's shared reward.
     "ours": dict(
         actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru", lr=5e-3, reward_mode="difference"
     ),
