@@ -166,36 +166,12 @@ class PeriodLoop:
         stale = s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
         if s is None:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
-        xy, alt = ned_to_env(np.asarray(s.pos_ned_m, np.float32), self.p.area_m)
-        vel = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32))
-        inp = StepInputs(
-            k,
-            xy.astype(np.float32),
-            vel.astype(np.float32),
-            float(alt),
-            tick.node_idx,
-            tick.node_pos,
-            tick.node_vel,
-            tick.uav_idx,
-            tick.uav_pos,
-            tick.uav_vel,
-        )
+        inp = step_inputs(tick, s, self.p)
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         obs = observation(inp, self.p)
         dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
         t_enc = time.monotonic()
-        received, heard = [], []
-        for r in range(self.actor.num_rounds):
-            h = dec.message()
-            self._send_host(encode_message(self.cfg.keys.up, self.mission_id, self.i, k, r, h))
-            await self._round_closed((k, r))
-            self._closed.add((k, r))
-            self._eor.discard((k, r))
-            rec = self._inbox.pop((k, r), {})
-            received.append({str(sdr): b64_f32(e) for sdr, e in sorted(rec.items())})
-            heard.append(sorted(rec))
-            slots = neighbour_slots(rec, self.i, self.p.num_uavs, self.actor)
-            dec.receive(*slots, h=await self.batcher.aggregate(*dec.aggregate_args(*slots)))
+        received, heard = await self._mesh_rounds(dec, k)
         if self.killed:
             return
         t_mesh = time.monotonic()
@@ -206,21 +182,9 @@ class PeriodLoop:
         self._setpoint(float(sp[0]), float(sp[1]), float(sp[2]))
         sp_mono, sp_unix = time.monotonic(), time.time()
         self.steps_done += 1
-        tel_to_sp_ms = (sp_mono - s.rx_wall_s) * 1000.0 if s.rx_wall_s > 0 else None
-        if tel_to_sp_ms is not None:
-            self.latency_ms.append(tel_to_sp_ms)
-        if not self.cfg.lockstep and self._last_sp is not None and self._last_sp[0] == k - 1:
-            self.jitter_ms.append(abs((sp_mono - self._last_sp[1]) - self.p.dt_s / self.cfg.speedup) * 1000.0)
-        self._last_sp = (k, sp_mono)
-        t_rx = got.rx_wall_s
-        split_ms = [
-            round((t_enc - t_rx) * 1e3, 3),
-            round((t_mesh - t_enc) * 1e3, 3),
-            round((sp_mono - t_mesh) * 1e3, 3),
-        ]
-        if len(self._closed) > 256:
-            self._closed = {x for x in self._closed if x[0] >= k - 4}
-            self._inbox = {x: v for x, v in self._inbox.items() if x[0] >= k - 4}
+        tel_to_sp_ms = self._record_timing(k, s, sp_mono)
+        split_ms = stage_split_ms(got.rx_wall_s, t_enc, t_mesh, sp_mono)
+        self._prune_rounds(k)
         self._event(
             {
                 "t": t_ms / 1000.0,
@@ -250,6 +214,68 @@ class PeriodLoop:
             },
             deferred=True,
         )
+
+    async def _mesh_rounds(self, dec: AgentDecision, k: int) -> tuple[list[dict[str, str]], list[list[int]]]:
+        """Run the K mesh rounds of step ``k``: send, wait for the round to close, aggregate what came in.
+
+        Returns per round the received embeddings (sender -> base64) and the sorted senders heard.
+        """
+        received, heard = [], []
+        for r in range(self.actor.num_rounds):
+            h = dec.message()
+            self._send_host(encode_message(self.cfg.keys.up, self.mission_id, self.i, k, r, h))
+            await self._round_closed((k, r))
+            self._closed.add((k, r))
+            self._eor.discard((k, r))
+            rec = self._inbox.pop((k, r), {})
+            received.append({str(sdr): b64_f32(e) for sdr, e in sorted(rec.items())})
+            heard.append(sorted(rec))
+            slots = neighbour_slots(rec, self.i, self.p.num_uavs, self.actor)
+            dec.receive(*slots, h=await self.batcher.aggregate(*dec.aggregate_args(*slots)))
+        return received, heard
+
+    def _record_timing(self, k: int, s: Sample, sp_mono: float) -> float | None:
+        """Log telemetry-to-setpoint latency and (free-running only) setpoint jitter; return the latency."""
+        tel_to_sp_ms = (sp_mono - s.rx_wall_s) * 1000.0 if s.rx_wall_s > 0 else None
+        if tel_to_sp_ms is not None:
+            self.latency_ms.append(tel_to_sp_ms)
+        if not self.cfg.lockstep and self._last_sp is not None and self._last_sp[0] == k - 1:
+            self.jitter_ms.append(abs((sp_mono - self._last_sp[1]) - self.p.dt_s / self.cfg.speedup) * 1000.0)
+        self._last_sp = (k, sp_mono)
+        return tel_to_sp_ms
+
+    def _prune_rounds(self, k: int) -> None:
+        # bound the per-round bookkeeping: past 256 entries keep only the last few steps
+        if len(self._closed) > 256:
+            self._closed = {x for x in self._closed if x[0] >= k - 4}
+            self._inbox = {x: v for x, v in self._inbox.items() if x[0] >= k - 4}
+
+
+def step_inputs(tick: Tick, s: Sample, p: Any) -> StepInputs:
+    """The policy step's inputs: own telemetry in env coordinates plus what the tick says was sensed."""
+    xy, alt = ned_to_env(np.asarray(s.pos_ned_m, np.float32), p.area_m)
+    vel = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32))
+    return StepInputs(
+        tick.step,
+        xy.astype(np.float32),
+        vel.astype(np.float32),
+        float(alt),
+        tick.node_idx,
+        tick.node_pos,
+        tick.node_vel,
+        tick.uav_idx,
+        tick.uav_pos,
+        tick.uav_vel,
+    )
+
+
+def stage_split_ms(t_rx: float, t_enc: float, t_mesh: float, sp_mono: float) -> list[float]:
+    """Wall time of the step's stages (tick -> encoded, mesh rounds, head -> setpoint), in ms."""
+    return [
+        round((t_enc - t_rx) * 1e3, 3),
+        round((t_mesh - t_enc) * 1e3, 3),
+        round((sp_mono - t_mesh) * 1e3, 3),
+    ]
 
 
 def d_digest(dec: AgentDecision) -> str:
