@@ -112,6 +112,41 @@ class WorldCore:
     def on_period(self, sim_time_s: float, truths: Sequence[Truth]) -> PeriodOutput:
         p = self.p
         self.period += 1
+        actions = self._advance(sim_time_s, truths)
+
+        ned = np.asarray([t.pos_ned_m for t in truths], np.float64)
+        vel_ned = np.asarray([t.vel_ned_m_s for t in truths], np.float64)
+        xy64, alt = ned_to_env(ned, p.area_m)
+        uav_xy = xy64.astype(np.float32)
+        uav_vel = ned_vel_to_env(vel_ned).astype(np.float32)
+        node_vel = self.node_vel()
+        flying = np.asarray([t.alive and i not in self.dead_vehicles for i, t in enumerate(truths)])
+        record: dict[str, Any] = {
+            "t": round(sim_time_s, 6),
+            "period": self.period,
+            "phase": self.phase,
+            "step": self.step,
+            "uav_xy": uav_xy.tolist(),
+            "uav_alt": alt.tolist(),
+            "uav_vel": uav_vel.tolist(),
+            "modes": [t.mode for t in truths],
+            "armed": [bool(t.armed) for t in truths],
+            "alive": flying.tolist(),
+            "node_xy": self.node_pos[0].tolist(),
+        }
+        out_pos = ned.copy() if self.phase == "mission" and flying.any() else None
+        score = self._scorer(record, out_pos, ned, uav_xy, flying)
+
+        if self.phase == "mission" and self.step >= self.steps:
+            self.phase = "done"
+            record["phase"] = "done"
+
+        ticks = self._ticks(sim_time_s, len(truths), uav_xy, uav_vel, node_vel, flying)
+        return PeriodOutput(ticks, record, actions, out_pos, score)
+
+    def _advance(self, sim_time_s: float, truths: Sequence[Truth]) -> list[tuple[str, Any]]:
+        """One period of the phase machine: the startup hold, the nodes' env step, the scripted events due."""
+        p = self.p
         actions: list[tuple[str, Any]] = []
         if self.phase == "startup":
             if not self._ready(truths):
@@ -135,28 +170,18 @@ class WorldCore:
             while self._events and self._events[0].step(p.dt_s) <= self.step:
                 ev = self._events.pop(0)
                 actions.append(self._apply(ev))
+        return actions
 
-        ned = np.asarray([t.pos_ned_m for t in truths], np.float64)
-        vel_ned = np.asarray([t.vel_ned_m_s for t in truths], np.float64)
-        xy64, alt = ned_to_env(ned, p.area_m)
-        uav_xy = xy64.astype(np.float32)
-        uav_vel = ned_vel_to_env(vel_ned).astype(np.float32)
-        node_vel = self.node_vel()
-        flying = np.asarray([t.alive and i not in self.dead_vehicles for i, t in enumerate(truths)])
-        record: dict[str, Any] = {
-            "t": round(sim_time_s, 6),
-            "period": self.period,
-            "phase": self.phase,
-            "step": self.step,
-            "uav_xy": uav_xy.tolist(),
-            "uav_alt": alt.tolist(),
-            "uav_vel": uav_vel.tolist(),
-            "modes": [t.mode for t in truths],
-            "armed": [bool(t.armed) for t in truths],
-            "alive": flying.tolist(),
-            "node_xy": self.node_pos[0].tolist(),
-        }
-        out_pos = ned.copy() if self.phase == "mission" and flying.any() else None
+    def _scorer(
+        self,
+        record: dict[str, Any],
+        out_pos: np.ndarray | None,
+        ned: np.ndarray,
+        uav_xy: np.ndarray,
+        flying: np.ndarray,
+    ) -> Any:
+        """The step's deferred scoring (see :attr:`PeriodOutput.score`), bound to this period's state."""
+        p = self.p
         scored_step, node_pos = self.step, self.node_pos  # arrays are replaced each step, never mutated
 
         def score() -> None:
@@ -176,17 +201,26 @@ class WorldCore:
             adj &= flying[:, None] & flying[None, :]
             record["links"] = int(adj.sum()) // 2
 
-        if self.phase == "mission" and self.step >= self.steps:
-            self.phase = "done"
-            record["phase"] = "done"
+        return score
 
+    def _ticks(
+        self,
+        sim_time_s: float,
+        count: int,
+        uav_xy: np.ndarray,
+        uav_vel: np.ndarray,
+        node_vel: np.ndarray,
+        flying: np.ndarray,
+    ) -> dict[int, Tick]:
+        """Each live agent's tick: the clock and phase, plus in the mission what its UAV senses."""
+        p = self.p
         ticks: dict[int, Tick] = {}
         dist = uav_node_distance_m(uav_xy[None], self.node_pos)[0]
         sensed = sensing_mask(dist, p)
         # Other UAVs are sensed like nodes, from true positions (design.md#observation-and-messages); a vehicle that is down is not.
         sensed_uav = uav_sensing_mask(uav_node_distance_m(uav_xy, uav_xy), p) & flying[None, :]
         t_ms = int(round(sim_time_s * 1000))
-        for i in range(len(truths)):
+        for i in range(count):
             if i in self.dead_agents:
                 continue
             clock = dict(t_ms=t_ms, period=self.period, phase=self.phase, step=self.step, alt_m=p.altitude_m)
@@ -206,7 +240,7 @@ class WorldCore:
             else:
                 tick = Tick(**clock)
             ticks[i] = tick
-        return PeriodOutput(ticks, record, actions, out_pos, score)
+        return ticks
 
     def end_now(self) -> None:
         """Interrupted (the launcher's Ctrl-C): the startup or the mission ends; the ticks say "done" from
