@@ -57,8 +57,8 @@ def check_run_dir(out: Path) -> None:
         raise ReplayError(f"{out}/events.jsonl holds no agent decision to replay")
 
 
-def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
-    out = Path(out)
+def load_run(out: Path, checkpoint: str | None) -> tuple[Any, Actor]:
+    """The run's mission and the actor to replay it with; ReplayError unless that actor is the one it flew."""
     check_run_dir(out)
     try:
         mission = load_mission(out / "mission.toml")
@@ -77,6 +77,71 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
             f"recorded in {run_json}); the file has changed since the run. Pass the original "
             f"export with --checkpoint."
         )
+    return mission, actor
+
+
+def setpoint_index(traces: dict[int, Any]) -> dict[int, tuple[list[int], list]]:
+    """Per vehicle: its SET_POSITION_TARGET_LOCAL_NED messages sorted by stamp, and the stamps (for bisect)."""
+    sp_index: dict[int, tuple[list[int], list]] = {}
+    for i, tr in traces.items():
+        sps = sorted(tr.setpoints, key=lambda m: int(m.time_boot_ms))
+        sp_index[i] = ([int(m.time_boot_ms) for m in sps], sps)
+    return sp_index
+
+
+def replay_decision(e: dict[str, Any], actor: Actor, p: Any, sent: dict, res: dict[str, Any]) -> None:
+    """Redo one recorded decision and count it in ``res``; check its received embeddings against the
+    digests their senders logged."""
+    f32 = np.float32
+    i, k = e["uav"], e["step"]
+    inp = StepInputs.from_json(e["inputs"])
+    dec = AgentDecision(actor, p, i, inp)
+    for r, rec in enumerate(e["received"]):
+        emb = {int(s): f32_b64(b) for s, b in rec.items()}
+        for s, h in emb.items():
+            res["neighbour_checked"] += 1
+            want = sent.get((s, k))
+            if want is None or r >= len(want) or emb_digest(h) != want[r]:
+                res["neighbour_mismatches"].append({"uav": i, "step": k, "round": r, "sender": s})
+        dec.message()
+        dec.receive(*neighbour_slots(emb, i, p.num_uavs, actor))
+    d = dec.finish()
+    sp = np.zeros(3, f32) if e["stale"] else d.v_sp_ned_m_s
+    ok = (
+        dec.digest == e["obs_digest"]
+        and np.array_equal(d.force_n.astype(f32), np.asarray(e["action"], f32))
+        and np.array_equal(sp.astype(f32), np.asarray(e["setpoint"], f32))
+        and [emb_digest(h) for h in d.h_sent] == e["sent_digest"]
+    )
+    if ok:
+        res["reproduced"] += 1
+    elif len(res["mismatches"]) < 20:
+        res["mismatches"].append({"uav": i, "step": k, "recorded": e["action"], "replayed": d.force_n.tolist()})
+
+
+def check_tlog(e: dict[str, Any], tr: Any, sp_index: tuple[list[int], list], period_ms: int, res: dict) -> None:
+    """Cross-check one decision against its vehicle's tlog: the telemetry it used, the setpoint it sent."""
+    f32 = np.float32
+    i, k = e["uav"], e["step"]
+    m = sample_near(tr.local_position, e["telemetry_ms"], 0)
+    res["tlog_inputs_checked"] += 1
+    if (
+        m is None
+        or [f32(v) for v in (m.x, m.y, m.z)] != [f32(v) for v in e["pos_ned"]]
+        or [f32(v) for v in (m.vx, m.vy, m.vz)] != [f32(v) for v in e["vel_ned"]]
+    ):
+        res["tlog_input_mismatches"].append({"uav": i, "step": k, "telemetry_ms": e["telemetry_ms"]})
+    res["tlog_setpoints_checked"] += 1
+    stamps, sps = sp_index
+    t0 = int(e["t_ms"])
+    cands = sps[bisect.bisect_left(stamps, t0) : bisect.bisect_left(stamps, t0 + period_ms)]
+    if not any([f32(c.vx), f32(c.vy), f32(c.vz)] == [f32(v) for v in e["setpoint"]] for c in cands):
+        res["tlog_setpoint_mismatches"].append({"uav": i, "step": k})
+
+
+def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
+    out = Path(out)
+    mission, actor = load_run(out, checkpoint)
     p = mission.world
     events = [e for e in read_jsonl(out / "events.jsonl") if "step" in e]
     sent = {(e["uav"], e["step"]): e["sent_digest"] for e in events}
@@ -88,10 +153,7 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
     # A setpoint is stamped with the agent's newest view of vehicle time when it is sent: the period's
     # t_ms in lockstep, up to a period later in real time (telemetry keeps arriving while it decides).
     period_ms = int(round(p.dt_s * 1000))
-    sp_index: dict[int, tuple[list[int], list]] = {}
-    for i, tr in traces.items():
-        sps = sorted(tr.setpoints, key=lambda m: int(m.time_boot_ms))
-        sp_index[i] = ([int(m.time_boot_ms) for m in sps], sps)
+    sp_index = setpoint_index(traces)
     res = {
         "decisions": len(events),
         "reproduced": 0,
@@ -103,49 +165,11 @@ def replay(out: Path, checkpoint: str | None = None) -> dict[str, Any]:
         "neighbour_checked": 0,
         "neighbour_mismatches": [],
     }
-    f32 = np.float32
     for e in events:
-        i, k = e["uav"], e["step"]
-        inp = StepInputs.from_json(e["inputs"])
-        dec = AgentDecision(actor, p, i, inp)
-        for r, rec in enumerate(e["received"]):
-            emb = {int(s): f32_b64(b) for s, b in rec.items()}
-            for s, h in emb.items():
-                res["neighbour_checked"] += 1
-                want = sent.get((s, k))
-                if want is None or r >= len(want) or emb_digest(h) != want[r]:
-                    res["neighbour_mismatches"].append({"uav": i, "step": k, "round": r, "sender": s})
-            dec.message()
-            dec.receive(*neighbour_slots(emb, i, p.num_uavs, actor))
-        d = dec.finish()
-        sp = np.zeros(3, f32) if e["stale"] else d.v_sp_ned_m_s
-        ok = (
-            dec.digest == e["obs_digest"]
-            and np.array_equal(d.force_n.astype(f32), np.asarray(e["action"], f32))
-            and np.array_equal(sp.astype(f32), np.asarray(e["setpoint"], f32))
-            and [emb_digest(h) for h in d.h_sent] == e["sent_digest"]
-        )
-        if ok:
-            res["reproduced"] += 1
-        elif len(res["mismatches"]) < 20:
-            res["mismatches"].append({"uav": i, "step": k, "recorded": e["action"], "replayed": d.force_n.tolist()})
-        tr = traces.get(i)
-        if tr is None:
-            continue
-        m = sample_near(tr.local_position, e["telemetry_ms"], 0)
-        res["tlog_inputs_checked"] += 1
-        if (
-            m is None
-            or [f32(v) for v in (m.x, m.y, m.z)] != [f32(v) for v in e["pos_ned"]]
-            or [f32(v) for v in (m.vx, m.vy, m.vz)] != [f32(v) for v in e["vel_ned"]]
-        ):
-            res["tlog_input_mismatches"].append({"uav": i, "step": k, "telemetry_ms": e["telemetry_ms"]})
-        res["tlog_setpoints_checked"] += 1
-        stamps, sps = sp_index[i]
-        t0 = int(e["t_ms"])
-        cands = sps[bisect.bisect_left(stamps, t0) : bisect.bisect_left(stamps, t0 + period_ms)]
-        if not any([f32(c.vx), f32(c.vy), f32(c.vz)] == [f32(v) for v in e["setpoint"]] for c in cands):
-            res["tlog_setpoint_mismatches"].append({"uav": i, "step": k})
+        replay_decision(e, actor, p, sent, res)
+        tr = traces.get(e["uav"])
+        if tr is not None:
+            check_tlog(e, tr, sp_index[e["uav"]], period_ms, res)
     res["batching"] = batching_of(out)
     res["ok"] = (
         res["decisions"] > 0
