@@ -144,19 +144,10 @@ def summary_figure(out: Path, mission: Mission) -> Any:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from uavlink.env.render import plot_snapshot
-
     recs = [r for r in read_jsonl(out / "world.jsonl") if r.get("step", -1) >= 0 and "coverage" in r]
     if not recs:
         return None
-    p = mission.world
     last = recs[-1]
-    uav = np.asarray(last["uav_xy"], np.float64)
-    ned = env_to_ned(uav, np.asarray(last["uav_alt"], np.float64), p.area_m)
-    key = np.asarray([scenario_key(mission.seed, 0)], np.int64)
-    snr = link_snr_db(ned[None], key, np.asarray([last["step"]], np.int64), p.channel)[0]
-    adj = adjacency(snr, p.channel, p.comm)
-    trails = np.asarray([r["uav_xy"] for r in recs], np.float64)
     summ = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
     flight = list(summ.get("coverage_per_step") or [r["coverage"] for r in recs[1:]])
     env_ref = summ.get("env_reference", {})
@@ -165,6 +156,37 @@ def summary_figure(out: Path, mission: Mission) -> Any:
     fig = Figure(figsize=(13.0, 6.2))
     FigureCanvasAgg(fig)
     ax, axc = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.05]})
+    _plot_last_map(ax, recs, mission)
+    dt = mission.world.dt_s
+    ref = _plot_coverage_series(axc, flight, mean, env_ref, dt)
+    _mark_failsafes_and_events(axc, summ.get("failsafes", []), mission, dt)
+    axc.set_xlim(0, max(len(flight), len(ref), 1) * dt)
+    axc.set_ylim(-0.02, 1.02)
+    axc.set_xlabel("mission time (s)")
+    axc.set_ylabel("coverage (fraction of nodes within r_cov)")
+    axc.set_title("coverage over time", fontsize=10)
+    axc.grid(alpha=0.3)
+    axc.legend(loc="lower right", fontsize=8)
+    title = f"{mission.name}: MAVLink flight, {len(flight)} steps ({len(flight) * dt:g} s), mean coverage {mean:.3f}"
+    if "coverage_mean" in env_ref:
+        title += f" (env reference {env_ref['coverage_mean']:.3f})"
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_last_map(ax: Any, recs: list[dict[str, Any]], mission: Mission) -> None:
+    """The map at the last scored step: trajectories so far, coverage discs and the links of that step."""
+    from uavlink.env.render import plot_snapshot
+
+    p = mission.world
+    last = recs[-1]
+    uav = np.asarray(last["uav_xy"], np.float64)
+    ned = env_to_ned(uav, np.asarray(last["uav_alt"], np.float64), p.area_m)
+    key = np.asarray([scenario_key(mission.seed, 0)], np.int64)
+    snr = link_snr_db(ned[None], key, np.asarray([last["step"]], np.int64), p.channel)[0]
+    adj = adjacency(snr, p.channel, p.comm)
+    trails = np.asarray([r["uav_xy"] for r in recs], np.float64)
     plot_snapshot(
         ax,
         uav,
@@ -176,7 +198,10 @@ def summary_figure(out: Path, mission: Mission) -> Any:
         trails=trails,
         title=f"map at the last step ({last['step']}): coverage {last['coverage']:.2f}",
     )
-    dt = p.dt_s
+
+
+def _plot_coverage_series(axc: Any, flight: list, mean: float, env_ref: dict[str, Any], dt: float) -> list:
+    """Coverage per step of the flight and of the env reference; returns the reference series."""
     if flight:
         axc.plot(
             (np.arange(len(flight)) + 1) * dt,
@@ -195,7 +220,12 @@ def summary_figure(out: Path, mission: Mission) -> Any:
             linestyle="--",
             label=f"env reference, same scenario and seed (mean {env_ref.get('coverage_mean', np.mean(ref)):.3f})",
         )
-    for k, f in enumerate(summ.get("failsafes", [])):
+    return ref
+
+
+def _mark_failsafes_and_events(axc: Any, failsafes: list[dict[str, Any]], mission: Mission, dt: float) -> None:
+    """Vertical marks with labels: the failsafes the run logged (red), then the scripted events (grey)."""
+    for k, f in enumerate(failsafes):
         t = float(f.get("step", 0)) * dt
         axc.axvline(t, color="tab:red", linewidth=1.0, alpha=0.8, label="failsafe" if k == 0 else None)
         axc.annotate(
@@ -206,7 +236,7 @@ def summary_figure(out: Path, mission: Mission) -> Any:
             fontsize=7,
             color="tab:red",
         )
-    n_fail = len(summ.get("failsafes", []))
+    n_fail = len(failsafes)
     for k, ev in enumerate(mission.events):
         t = ev.step(dt) * dt
         what = (
@@ -216,16 +246,3 @@ def summary_figure(out: Path, mission: Mission) -> Any:
         axc.annotate(
             what, (t, 1.0), xytext=(3, -12 - 11 * (n_fail + k)), textcoords="offset points", fontsize=7, color="dimgray"
         )
-    axc.set_xlim(0, max(len(flight), len(ref), 1) * dt)
-    axc.set_ylim(-0.02, 1.02)
-    axc.set_xlabel("mission time (s)")
-    axc.set_ylabel("coverage (fraction of nodes within r_cov)")
-    axc.set_title("coverage over time", fontsize=10)
-    axc.grid(alpha=0.3)
-    axc.legend(loc="lower right", fontsize=8)
-    title = f"{mission.name}: MAVLink flight, {len(flight)} steps ({len(flight) * dt:g} s), mean coverage {mean:.3f}"
-    if "coverage_mean" in env_ref:
-        title += f" (env reference {env_ref['coverage_mean']:.3f})"
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    return fig
