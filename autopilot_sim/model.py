@@ -101,6 +101,17 @@ def step(
         else:
             vn_cmd, ve_cmd, vd_cmd = s.vn_m_s, s.ve_m_s, 1e3
         yaw_cmd_rad = math.nan
+    an, ae, ad = _limited_accel(s, vn_cmd, ve_cmd, vd_cmd, lim)
+    vn, ve, vd = _next_velocity(s, an, ae, ad, vn_cmd, ve_cmd, vd_cmd, lim, dt, motors_on)
+    _integrate(s, vn, ve, vd, dt)
+    _track_yaw(s, yaw_cmd_rad, lim, dt)
+    return s
+
+
+def _limited_accel(
+    s: PointMassState, vn_cmd: float, ve_cmd: float, vd_cmd: float, lim: ModelLimits
+) -> tuple[float, float, float]:
+    """First-order velocity tracking, the 3-D acceleration norm clipped to accel_max."""
     inv_tau = 1.0 / lim.tau_v_s
     an = (vn_cmd - s.vn_m_s) * inv_tau
     ae = (ve_cmd - s.ve_m_s) * inv_tau
@@ -112,6 +123,22 @@ def step(
         an *= k
         ae *= k
         ad *= k
+    return an, ae, ad
+
+
+def _next_velocity(
+    s: PointMassState,
+    an: float,
+    ae: float,
+    ad: float,
+    vn_cmd: float,
+    ve_cmd: float,
+    vd_cmd: float,
+    lim: ModelLimits,
+    dt: float,
+    motors_on: bool,
+) -> tuple[float, float, float]:
+    """The velocity after ``dt``: no overshoot of the command, speed limits, a landed vehicle held still."""
     # Do not overshoot the command within one step.
     vn = s.vn_m_s + an * dt
     ve = s.ve_m_s + ae * dt
@@ -136,6 +163,11 @@ def step(
     # Ground: a landed vehicle moves only when it climbs.
     if s.on_ground and vd >= 0.0:
         vn = ve = vd = 0.0
+    return vn, ve, vd
+
+
+def _integrate(s: PointMassState, vn: float, ve: float, vd: float, dt: float) -> None:
+    """Store the new velocity (and the acceleration it implies) and move; ground contact at z = 0."""
     s.an_m_s2 = (vn - s.vn_m_s) / dt
     s.ae_m_s2 = (ve - s.ve_m_s) / dt
     s.ad_m_s2 = (vd - s.vd_m_s) / dt
@@ -151,7 +183,10 @@ def step(
     else:
         s.on_ground = False
     s.d_m = d
-    # Yaw: rate-limited tracking.
+
+
+def _track_yaw(s: PointMassState, yaw_cmd_rad: float, lim: ModelLimits, dt: float) -> None:
+    """Yaw: rate-limited tracking of the command; NaN keeps the heading."""
     if yaw_cmd_rad == yaw_cmd_rad:  # not NaN
         err = wrap_pi(yaw_cmd_rad - s.yaw_rad)
         rmax = lim.yaw_rate_max_rad_s * dt
@@ -163,7 +198,6 @@ def step(
         s.yaw_rad = wrap_pi(s.yaw_rad + err)
     else:
         s.yaw_rate_rad_s = 0.0
-    return s
 
 
 def position_velocity_cmd(
