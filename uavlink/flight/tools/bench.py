@@ -157,12 +157,41 @@ def run_realtime(
     write_mission(bench_mission(num_uavs, seconds, checkpoint, altitude_m), mission_path)
     mission = load_mission(mission_path)
     app = agents_per_process or max(1, math.ceil(num_uavs / 2))
-    env = child_env()
-    master = new_master_key()
-    mission_id = mission_id_of(mission.name, mission.seed)
     limit = wall_limit_s or (120.0 + 4.0 * seconds)
+    plan = _realtime_plan(num_uavs, mission_path, out, port_base, app, limit, batching, sim_processes)
+    plan_file = out / "run.json"
+    plan_file.write_text(json.dumps({"plan": plan.to_dict()}))
+    load0 = _loadavg()
+    t0 = time.monotonic()
+    n_runners = _fly(plan, plan_file, out, mission_id_of(mission.name, mission.seed), limit)
+    res = analyse_realtime(out, mission)
+    res.update(
+        {
+            "batching": batching,
+            "sim_processes": sim_processes,
+            "agents_per_process": app,
+            "agent_processes": n_runners - 1,
+            "loadavg_before": load0,
+            "loadavg_after": _loadavg(),
+            "bench_wall_s": round(time.monotonic() - t0, 1),
+        }
+    )
+    return res
+
+
+def _realtime_plan(
+    num_uavs: int,
+    mission_path: Path,
+    out: Path,
+    port_base: int,
+    app: int,
+    limit: float,
+    batching: bool,
+    sim_processes: int,
+) -> RunPlan:
+    """The run plan of a real-time benchmark: one host, the agents in groups of ``app`` per process."""
     groups = [tuple(range(k, min(k + app, num_uavs))) for k in range(0, num_uavs, app)]
-    plan = RunPlan(
+    return RunPlan(
         str(mission_path.resolve()),
         str(out),
         speedup=1.0,
@@ -177,15 +206,18 @@ def run_realtime(
             ),
         ),
     )
-    plan_file = out / "run.json"
-    plan_file.write_text(json.dumps({"plan": plan.to_dict()}))
+
+
+def _fly(plan: RunPlan, plan_file: Path, out: Path, mission_id: Any, limit: float) -> int:
+    """Start the host, then the agents once it is ready; wait for the host to end the mission and stop
+    everything. Returns how many processes were started; BenchError if the host fails or overruns."""
+    env = child_env()
+    master = new_master_key()
     hp = plan.processes[0]
     host = Runner(
         hp.name, plan.argv(hp, plan_file), out / hp.log, env, pipe_stdout=True, key_payload=host_payload(master)
     )
     runners = [host]
-    load0 = _loadavg()
-    t0 = time.monotonic()
     try:
         host.start()
         q: queue.Queue = queue.Queue()
@@ -210,19 +242,7 @@ def run_realtime(
     finally:
         for r in runners:
             r.stop(3.0)
-    res = analyse_realtime(out, mission)
-    res.update(
-        {
-            "batching": batching,
-            "sim_processes": sim_processes,
-            "agents_per_process": app,
-            "agent_processes": len(runners) - 1,
-            "loadavg_before": load0,
-            "loadavg_after": _loadavg(),
-            "bench_wall_s": round(time.monotonic() - t0, 1),
-        }
-    )
-    return res
+    return len(runners)
 
 
 def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
@@ -231,24 +251,8 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
     boundary = {r["step"]: r["wall_unix"] for r in world}  # policy steps 0 .. T-1
     n_steps = host["world"]["steps"]  # policy steps 0 .. T-1 were commanded
     m = mission.num_uavs
-    per_uav: dict[int, list[dict[str, Any]]] = {i: [] for i in range(m)}
-    for path in sorted((out / "logs").glob("events-*.jsonl")):
-        for e in read_jsonl(path):
-            if "step" in e and "wall_unix" in e:
-                per_uav[e["uav"]].append(e)
-    jitter, tel_lat, bnd_lat = [], [], []
-    done = 0
-    for evs in per_uav.values():
-        evs.sort(key=lambda e: e["step"])
-        done += len({e["step"] for e in evs if e["step"] < n_steps})
-        for a, b in zip(evs, evs[1:]):
-            if b["step"] == a["step"] + 1:
-                jitter.append(abs(b["wall_unix"] - a["wall_unix"] - mission.world.dt_s) * 1000.0)
-        for e in evs:
-            if e.get("tel_to_sp_ms") is not None:
-                tel_lat.append(e["tel_to_sp_ms"])
-            if e["step"] in boundary:
-                bnd_lat.append((e["wall_unix"] - boundary[e["step"]]) * 1000.0)
+    per_uav = _events_per_uav(out, m)
+    jitter, tel_lat, bnd_lat, done = _step_timing(per_uav, boundary, n_steps, mission.world.dt_s)
     walls = [boundary[k] for k in sorted(boundary)]
     sim_period_jitter = [abs(b - a - mission.world.dt_s) * 1000.0 for a, b in zip(walls, walls[1:])]
     expected = m * n_steps
@@ -259,11 +263,6 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
     procs = [json.loads(p.read_text()) for p in sorted((out / "logs").glob("proc-agents-*.json"))]
     late = host["radio"].get("late", 0) + sum(a["mesh"]["late"] for a in agents)
     delivered = host["radio"].get("delivered", 0)
-    marginal = [
-        (p["vmrss_kib"] - p["vmrss_kib_before_agents"]) / len(p["uavs"])
-        for p in procs
-        if p.get("vmrss_kib") and p.get("vmrss_kib_before_agents")
-    ]
     jit = _pcts(jitter)
     res = {
         "vehicles": m,
@@ -289,12 +288,7 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
             "dropped_snr": host["radio"].get("dropped_snr", 0),
             "late_fraction": round(late / max(1, late + delivered), 4),
         },
-        "memory": {
-            "agent_processes": len(procs),
-            "vmrss_mib_per_process": [round(p.get("vmrss_kib", 0) / 1024, 1) for p in procs],
-            "pss_mib_per_agent": round(sum(p.get("pss_kib", 0) for p in procs) / 1024 / max(1, m), 2),
-            "marginal_rss_kib_per_agent": round(float(np.mean(marginal)), 1) if marginal else None,
-        },
+        "memory": _memory(procs, m),
         "cpu_s": {
             "host": round(host.get("cpu_s", 0.0), 2),
             "agents": round(sum(p["cpu_s"] for p in procs), 2),
@@ -303,15 +297,7 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
         "coverage_mean": host["world"].get("coverage_mean"),
         "area_m": mission.world.area_m,
     }
-    bat = [p.get("batching") or {} for p in procs]
-    decisions = sum(b.get("decisions", 0) for b in bat)
-    calls = sum(b.get("calls", 0) for b in bat)
-    res["decision_cpu_ms"] = {
-        # every agent process' CPU over the mission, per decision (telemetry, ticks, mesh, traces, actor)
-        "all": round(1000.0 * sum(b.get("mission_cpu_s", 0.0) for b in bat) / decisions, 3) if decisions else None,
-        "actor": round(1000.0 * sum(b.get("actor_cpu_s", 0.0) for b in bat) / decisions, 3) if decisions else None,
-        "mean_rows_per_call": round(sum(b.get("rows", 0) for b in bat) / calls, 2) if calls else None,
-    }
+    res["decision_cpu_ms"] = _decision_cpu_ms(procs)
     res["real_time"] = bool(
         jit.get("n", 0) > 0
         and jit["p99"] <= JITTER_LIMIT_MS
@@ -319,6 +305,65 @@ def analyse_realtime(out: Path, mission: Any) -> dict[str, Any]:
         and overrun_frac <= OVERRUN_LIMIT
     )
     return res
+
+
+def _events_per_uav(out: Path, m: int) -> dict[int, list[dict[str, Any]]]:
+    """The agents' policy-step events (the ones stamped with a wall time), per UAV."""
+    per_uav: dict[int, list[dict[str, Any]]] = {i: [] for i in range(m)}
+    for path in sorted((out / "logs").glob("events-*.jsonl")):
+        for e in read_jsonl(path):
+            if "step" in e and "wall_unix" in e:
+                per_uav[e["uav"]].append(e)
+    return per_uav
+
+
+def _step_timing(
+    per_uav: dict[int, list[dict[str, Any]]], boundary: dict[int, float], n_steps: int, dt_s: float
+) -> tuple[list[float], list[float], list[float], int]:
+    """Setpoint jitter between consecutive steps, telemetry-to-setpoint and boundary-to-setpoint latency
+    (all ms), and how many commanded steps the agents did. Sorts each UAV's events by step."""
+    jitter, tel_lat, bnd_lat = [], [], []
+    done = 0
+    for evs in per_uav.values():
+        evs.sort(key=lambda e: e["step"])
+        done += len({e["step"] for e in evs if e["step"] < n_steps})
+        for a, b in zip(evs, evs[1:]):
+            if b["step"] == a["step"] + 1:
+                jitter.append(abs(b["wall_unix"] - a["wall_unix"] - dt_s) * 1000.0)
+        for e in evs:
+            if e.get("tel_to_sp_ms") is not None:
+                tel_lat.append(e["tel_to_sp_ms"])
+            if e["step"] in boundary:
+                bnd_lat.append((e["wall_unix"] - boundary[e["step"]]) * 1000.0)
+    return jitter, tel_lat, bnd_lat, done
+
+
+def _memory(procs: list[dict[str, Any]], m: int) -> dict[str, Any]:
+    """The agent processes' memory: RSS per process, PSS per agent, RSS the agents added per agent."""
+    marginal = [
+        (p["vmrss_kib"] - p["vmrss_kib_before_agents"]) / len(p["uavs"])
+        for p in procs
+        if p.get("vmrss_kib") and p.get("vmrss_kib_before_agents")
+    ]
+    return {
+        "agent_processes": len(procs),
+        "vmrss_mib_per_process": [round(p.get("vmrss_kib", 0) / 1024, 1) for p in procs],
+        "pss_mib_per_agent": round(sum(p.get("pss_kib", 0) for p in procs) / 1024 / max(1, m), 2),
+        "marginal_rss_kib_per_agent": round(float(np.mean(marginal)), 1) if marginal else None,
+    }
+
+
+def _decision_cpu_ms(procs: list[dict[str, Any]]) -> dict[str, Any]:
+    """CPU per decision from the agent processes' batching counters."""
+    bat = [p.get("batching") or {} for p in procs]
+    decisions = sum(b.get("decisions", 0) for b in bat)
+    calls = sum(b.get("calls", 0) for b in bat)
+    return {
+        # every agent process' CPU over the mission, per decision (telemetry, ticks, mesh, traces, actor)
+        "all": round(1000.0 * sum(b.get("mission_cpu_s", 0.0) for b in bat) / decisions, 3) if decisions else None,
+        "actor": round(1000.0 * sum(b.get("actor_cpu_s", 0.0) for b in bat) / decisions, 3) if decisions else None,
+        "mean_rows_per_call": round(sum(b.get("rows", 0) for b in bat) / calls, 2) if calls else None,
+    }
 
 
 def run_lockstep(
@@ -399,13 +444,8 @@ def _default_checkpoint() -> Path:
 
 def run(a: argparse.Namespace) -> int:
     err = sys.stderr
-    try:
-        counts = [int(x) for x in a.counts.split(",") if x.strip()]
-    except ValueError:
-        print(f"uavlink bench flight: --counts must be comma-separated integers, got {a.counts!r}", file=err)
-        return 2
-    if not counts or min(counts) < 1:
-        print("uavlink bench flight: --counts needs positive integers", file=err)
+    counts = _parse_counts(a.counts, err)
+    if counts is None:
         return 2
     ckpt = Path(a.checkpoint) if a.checkpoint else _default_checkpoint()
     if not ckpt.is_file():
@@ -425,22 +465,66 @@ def run(a: argparse.Namespace) -> int:
         "lockstep": [],
         "out": str(root),
     }
-    rc = 0
     modes = [m.strip() for m in a.batching.split(",") if m.strip()]
     if not modes or any(m not in ("on", "off") for m in modes):
         print(f"uavlink bench flight: --batching takes on, off or on,off; got {a.batching!r}", file=err)
         return 2
+    shards = _parse_shards(a.sim_processes, err)
+    if shards is None:
+        return 2
+    rc = _realtime_sweep(a, counts if not a.no_realtime else [], modes, shards, ckpt, root, res, err)
+    ok = [r["vehicles"] for r in res["realtime"] if r.get("real_time")]
+    res["max_real_time_count"] = max(ok) if ok else 0
+    rc = max(rc, _lockstep_runs([] if a.no_lockstep else [1, 5], a.port_base, ckpt, root, res, err))
+    if a.json:
+        print(json.dumps(res))
+    else:
+        print(f"largest real-time count: {res['max_real_time_count']} (of {counts}); traces in {root}", file=err)
+    return rc
+
+
+def _parse_counts(text: str, err: Any) -> list[int] | None:
+    """``--counts``: comma-separated positive integers; None (and a one-line error on ``err``) otherwise."""
     try:
-        shards = [int(x) for x in a.sim_processes.split(",") if x.strip()]
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        print(f"uavlink bench flight: --counts must be comma-separated integers, got {text!r}", file=err)
+        return None
+    if not counts or min(counts) < 1:
+        print("uavlink bench flight: --counts needs positive integers", file=err)
+        return None
+    return counts
+
+
+def _parse_shards(text: str, err: Any) -> list[int] | None:
+    """``--sim-processes``: comma-separated whole numbers >= 0; None (and a one-line error) otherwise."""
+    try:
+        shards = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
         shards = []
     if not shards or min(shards) < 0:
         print(
-            f"uavlink bench flight: --sim-processes takes whole numbers >= 0, e.g. 0,2; got {a.sim_processes!r}",
+            f"uavlink bench flight: --sim-processes takes whole numbers >= 0, e.g. 0,2; got {text!r}",
             file=err,
         )
-        return 2
-    for n in counts if not a.no_realtime else []:
+        return None
+    return shards
+
+
+def _realtime_sweep(
+    a: argparse.Namespace,
+    counts: list[int],
+    modes: list[str],
+    shards: list[int],
+    ckpt: Path,
+    root: Path,
+    res: dict[str, Any],
+    err: Any,
+) -> int:
+    """One real-time flight per count x batching mode x sim processes, appended to ``res["realtime"]``;
+    returns 1 if any failed, else 0."""
+    rc = 0
+    for n in counts:
         for mode in modes:
             for k in shards:
                 print(
@@ -469,12 +553,17 @@ def run(a: argparse.Namespace) -> int:
                     continue
                 res["realtime"].append(r)
                 print(_rt_line(r), file=err, flush=True)
-    ok = [r["vehicles"] for r in res["realtime"] if r.get("real_time")]
-    res["max_real_time_count"] = max(ok) if ok else 0
-    for app in [] if a.no_lockstep else [1, 5]:
+    return rc
+
+
+def _lockstep_runs(apps: list[int], port_base: int, ckpt: Path, root: Path, res: dict[str, Any], err: Any) -> int:
+    """The lockstep relay_5x10 flight with each agents-per-process count, appended to ``res["lockstep"]``;
+    returns 1 if any failed, else 0."""
+    rc = 0
+    for app in apps:
         print(f"bench flight: lockstep relay_5x10, {app} agent(s) per process ...", file=err, flush=True)
         try:
-            r = run_lockstep(DEFAULT_MISSION, ckpt, root / f"lockstep-app{app}", a.port_base + 5000, app)
+            r = run_lockstep(DEFAULT_MISSION, ckpt, root / f"lockstep-app{app}", port_base + 5000, app)
         except (BenchError, subprocess.TimeoutExpired) as exc:
             print(f"bench flight: lockstep failed: {exc}", file=err)
             res["lockstep"].append({"agents_per_process": app, "error": str(exc)[:2000]})
@@ -490,10 +579,6 @@ def run(a: argparse.Namespace) -> int:
             file=err,
             flush=True,
         )
-    if a.json:
-        print(json.dumps(res))
-    else:
-        print(f"largest real-time count: {res['max_real_time_count']} (of {counts}); traces in {root}", file=err)
     return rc
 
 
