@@ -34,8 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
 from uavlink.env.vector_env import DroneConnectVectorEnv
 
@@ -54,6 +53,8 @@ from .ppo_math import (  # noqa: F401  (re-exported: policy.ppo is where callers
     sample_action,
     value_targets,
 )
+from .ppo_update import explained_variance, ppo_update
+from .rollout import Rollout, batched_critic, collect_rollout  # noqa: F401  (batched_critic: re-exported)
 
 
 def stagger_episodes(envs: DroneConnectVectorEnv, episode_steps: int, gen: torch.Generator) -> dict[str, Tensor]:
@@ -80,13 +81,6 @@ def stagger_episodes(envs: DroneConnectVectorEnv, episode_steps: int, gen: torch
         if obs is None or bool(fresh.any()):
             obs, _ = envs.reset(options={"reset_mask": fresh})
     return obs
-
-
-def batched_critic(critic: nn.Module, uav: Tensor, nodes: Tensor, chunk: int = 4096) -> Tensor:
-    """critic(uav, nodes) over a large batch in chunks (bounded memory) -> [B] (or [B, M] per agent)."""
-    if uav.shape[0] <= chunk:
-        return critic(uav, nodes)
-    return torch.cat([critic(uav[i : i + chunk], nodes[i : i + chunk]) for i in range(0, uav.shape[0], chunk)])
 
 
 @dataclass
@@ -236,36 +230,6 @@ class RunLog:
         self.csv_file.close()
 
 
-@dataclass
-class Rollout:
-    """Rollout storage; index t holds the obs/state acted on at step t."""
-
-    obs: dict[str, Tensor]
-    guav: Tensor
-    gnodes: Tensor
-    action: Tensor
-    logp: Tensor
-    value: Tensor  # denormalized V(s_t)
-    vnorm: Tensor  # critic output (normalized scale) for value clipping
-    reward: Tensor  # what is trained on: the team reward, or each UAV's difference reward
-    done: Tensor  # 1 where the episode ended at step t
-
-    @classmethod
-    def empty(cls, obs: dict[str, Tensor], T: int, B: int, M: int, N: int, per_agent: bool) -> Rollout:
-        vshape = (T, B, M) if per_agent else (T, B)  # one value and reward per UAV under 'difference'
-        return cls(
-            {k: torch.zeros((T,) + tuple(v.shape), dtype=v.dtype) for k, v in obs.items()},
-            torch.zeros(T, B, M, 4),
-            torch.zeros(T, B, N, 4),
-            torch.zeros(T, B, M, 2),
-            torch.zeros(T, B, M),
-            torch.zeros(vshape),
-            torch.zeros(vshape),
-            torch.zeros(vshape),
-            torch.zeros(T, B),
-        )
-
-
 def set_learning_rates(cfg: TrainConfig, opt_a, opt_c, update: int) -> float:
     """Linear annealing (when enabled) of both learning rates -> the actor's lr."""
     frac = 1.0 - (update - 1.0) / cfg.num_updates
@@ -278,180 +242,6 @@ def set_learning_rates(cfg: TrainConfig, opt_a, opt_c, update: int) -> float:
     return lr_a
 
 
-def collect_rollout(
-    cfg: TrainConfig,
-    envs: DroneConnectVectorEnv,
-    actor,
-    critic,
-    value_norm,
-    buf: Rollout,
-    episode: tuple[Tensor, Tensor, Tensor],
-    obs,
-    gstate,
-    f_max: float,
-    gen: torch.Generator,
-):
-    """Fill ``buf`` with ``num_steps`` steps of every env, then score them with the critic.
-
-    ``episode`` holds the running (coverage sum, return, length) of each env's episode and is updated
-    in place. Returns (obs, global state) after the last step, V of that state and the rollout's
-    chart values.
-    """
-    T, per_agent = buf.done.shape[0], cfg.reward_mode == "difference"
-    squash = cfg.action_dist == "tanh"
-    ep_cov, ep_ret, ep_len = episode
-    roll_cov = torch.zeros(())
-    roll_ovl = torch.zeros(())
-    roll_rew = torch.zeros(())
-    done_cov, done_ret = [], []
-    finals = []  # (t, done mask [B], final global state) of truncated envs
-    actor.eval()
-    critic.eval()
-    with torch.inference_mode():
-        log_std = actor.action_log_std().detach().clone()
-        std = torch.exp(log_std)
-        for t in range(T):
-            for k, v in obs.items():
-                buf.obs[k][t] = v
-            buf.guav[t], buf.gnodes[t] = gstate
-            mu = actor.forward_pre(obs)
-            sample, force = sample_action(mu, log_std, std, f_max, squash, gen)
-            buf.action[t] = sample
-            buf.logp[t] = action_logp(sample, mu, log_std, f_max, squash)
-
-            obs, reward, terminated, truncated, info = envs.step(force)
-            buf.reward[t] = info["difference_reward"] if per_agent else reward
-            ep_cov += info["coverage"]
-            ep_ret += reward
-            ep_len += 1
-            roll_cov += info["coverage"].mean()
-            roll_ovl += info["overlap_rate"].mean()
-            roll_rew += reward.mean()
-            done = terminated | truncated
-            boot = truncated & ~terminated
-            if bool(boot.any()):
-                fu, fn = info["final_global_state"]
-                finals.append((t, boot.clone(), fu[boot].clone(), fn[boot].clone()))
-            if bool(done.any()):
-                done_cov.append((ep_cov / ep_len.clamp(min=1))[done])
-                done_ret.append(ep_ret[done])
-                ep_cov[done] = 0
-                ep_ret[done] = 0
-                ep_len[done] = 0
-            buf.done[t] = done.float()
-            gstate = envs.global_state()
-        # The critic scores every state of the rollout in a few large batches (not T small ones).
-        B, M, N = buf.guav.shape[1], buf.guav.shape[2], buf.gnodes.shape[2]
-        buf.vnorm.copy_(
-            batched_critic(critic, buf.guav.reshape(T * B, M, -1), buf.gnodes.reshape(T * B, N, -1)).reshape(
-                buf.vnorm.shape
-            )
-        )
-        denorm = value_norm.denormalize if cfg.value_norm else (lambda x: x)
-        buf.value.copy_(denorm(buf.vnorm))
-        next_v = denorm(critic(*gstate))
-        # Truncation (not termination) is bootstrapped: r_t += gamma * V(final state of that episode).
-        for t, boot, fu, fn in finals:
-            buf.reward[t, boot] += cfg.gamma * denorm(batched_critic(critic, fu, fn))
-    charts = {
-        "charts/coverage": float(roll_cov / T),
-        "charts/episode_coverage": float(torch.cat(done_cov).mean()) if done_cov else float("nan"),
-        "charts/reward": float(roll_rew / T),
-        "charts/episode_return": float(torch.cat(done_ret).mean()) if done_ret else float("nan"),
-        "charts/overlap_rate": float(roll_ovl / T),
-    }
-    return obs, gstate, next_v, charts
-
-
-def ppo_update(
-    cfg: TrainConfig,
-    actor,
-    critic,
-    value_norm,
-    opt_a,
-    opt_c,
-    buf: Rollout,
-    adv: Tensor,
-    returns: Tensor,
-    f_max: float,
-    gen: torch.Generator,
-) -> dict[str, float]:
-    """``update_epochs`` epochs of clipped PPO over shuffled minibatches -> the ``losses/`` values."""
-    T, B = buf.done.shape
-    per_agent, squash = cfg.reward_mode == "difference", cfg.action_dist == "tanh"
-    flat = lambda x: x.reshape(T * B, *x.shape[2:])
-    b_obs = {k: flat(v) for k, v in buf.obs.items()}
-    b_guav, b_gnodes, b_action, b_logp = flat(buf.guav), flat(buf.gnodes), flat(buf.action), flat(buf.logp)
-    b_adv, b_ret = flat(adv), flat(returns)  # [T*B] or [T*B, M]
-    # Targets and the old predictions (for value clipping) on the same, just-updated scale:
-    # the old normalized outputs buf.vnorm were on the previous update's scale.
-    b_target, b_vold = value_targets(value_norm if cfg.value_norm else None, b_ret, flat(buf.value))
-    actor.train()
-    critic.train()
-    clipfracs, kls = [], []
-    pg_l = v_l = ent_l = gn_a = gn_c = torch.zeros(())
-    for _epoch in range(cfg.update_epochs):
-        perm = torch.randperm(T * B, generator=gen)
-        for start in range(0, T * B, cfg.minibatch_size):
-            idx = perm[start : start + cfg.minibatch_size]
-            mu = actor.forward_pre({k: v[idx] for k, v in b_obs.items()})
-            log_std = actor.action_log_std()
-            logp = action_logp(b_action[idx], mu, log_std, f_max, squash)  # [mb, M]
-            old = b_logp[idx]
-            if cfg.joint_ratio:
-                logp, old = logp.sum(-1, keepdim=True), old.sum(-1, keepdim=True)
-            logratio = logp - old
-            ratio = logratio.exp()
-            with torch.no_grad():
-                kls.append(((ratio - 1) - logratio).mean())
-                clipfracs.append(((ratio - 1.0).abs() > cfg.clip_coef).float().mean())
-            a = b_adv[idx]
-            if cfg.norm_adv:
-                a = (a - a.mean()) / (a.std() + 1e-8)
-            if not per_agent:
-                a = a[:, None]  # shared team advantage
-            pg_l = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
-            ent_l = gaussian_entropy(log_std, f_max, squash)  # per-agent Gaussian entropy
-            v = critic(b_guav[idx], b_gnodes[idx])
-            tgt = b_target[idx]
-            err = v - tgt
-            if cfg.clip_vloss:
-                v_clip = b_vold[idx] + (v - b_vold[idx]).clamp(-cfg.clip_coef, cfg.clip_coef)
-                err_c = v_clip - tgt
-                err = torch.where(err.abs() > err_c.abs(), err, err_c)  # the larger of the two losses
-            if cfg.value_loss == "huber":
-                v_l = F.huber_loss(err, torch.zeros_like(err), delta=cfg.huber_delta)
-            else:
-                v_l = 0.5 * (err * err).mean()
-            loss = pg_l - cfg.ent_coef * ent_l + cfg.vf_coef * v_l
-            opt_a.zero_grad(set_to_none=True)
-            opt_c.zero_grad(set_to_none=True)
-            loss.backward()
-            pg_l, v_l, ent_l = pg_l.detach(), v_l.detach(), ent_l.detach()
-            gn_a = nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
-            gn_c = nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
-            opt_a.step()
-            opt_c.step()
-    return {
-        "losses/policy": pg_l.item(),
-        "losses/value": v_l.item(),
-        "losses/entropy": ent_l.item(),
-        "losses/approx_kl": float(torch.stack(kls).mean()),
-        "losses/clipfrac": float(torch.stack(clipfracs).mean()),
-        "losses/actor_grad_norm": float(gn_a),
-        "losses/critic_grad_norm": float(gn_c),
-    }
-
-
-def explained_variance(returns: Tensor, values: Tensor) -> float:
-    """1 - Var(returns - values) / Var(returns) over a rollout's [T, B, ...]; nan when the returns do not vary."""
-    flat = lambda x: x.reshape(x.shape[0] * x.shape[1], *x.shape[2:])
-    returns, values = flat(returns), flat(values)
-    with torch.no_grad():
-        var_y = returns.var()
-        return float("nan") if var_y == 0 else float(1 - (returns - values).var() / var_y)
-
-
 def start_envs(cfg: TrainConfig, world, start_update: int, gen: torch.Generator):
     """The training envs, reset (and staggered when configured) -> (envs, first observation)."""
     envs = DroneConnectVectorEnv(cfg.num_envs, params=world, difference_rewards=cfg.reward_mode == "difference")
@@ -462,17 +252,48 @@ def start_envs(cfg: TrainConfig, world, start_update: int, gen: torch.Generator)
     return envs, obs
 
 
-def train(cfg: TrainConfig, resume: str | None = None) -> TrainResult:
-    # ---- setup -------------------------------------------------------------------------
+def setup_run(cfg: TrainConfig, resume: str | None):
+    """The run's config, generator and built parts (``build_run``), restored from ``resume`` when given
+    -> (cfg, gen, parts, global_step, first update to run)."""
     ckpt = load_checkpoint(resume) if resume is not None else None
     if ckpt is not None:
         cfg = resumed_config(cfg, ckpt)
     torch.set_num_threads(cfg.torch_threads)
     gen = torch.Generator().manual_seed(cfg.seed)
-    world, actor, critic, value_norm, opt_a, opt_c = build_run(cfg, gen)
+    parts = build_run(cfg, gen)
     global_step, start_update = 0, 1
     if ckpt is not None:
-        global_step, start_update = restore_run(resume, ckpt, actor, critic, value_norm, opt_a, opt_c, gen)
+        global_step, start_update = restore_run(resume, ckpt, *parts[1:], gen)
+    return cfg, gen, parts, global_step, start_update
+
+
+def progress_bar(cfg: TrainConfig, global_step: int):
+    """The tqdm bar over the run's env steps (disabled unless ``cfg.progress``)."""
+    from tqdm import tqdm
+
+    return tqdm(
+        total=cfg.num_updates * cfg.batch_size,
+        initial=global_step,
+        unit="step",
+        dynamic_ncols=True,
+        disable=not cfg.progress,
+        desc=cfg.run_name,
+    )
+
+
+def update_charts(actor, lr_a: float, losses: dict[str, float], returns: Tensor, values: Tensor) -> dict[str, float]:
+    """The progress row's values of one update, in CSV order: lr, action std, losses, explained variance."""
+    return {
+        "charts/lr": lr_a,
+        "charts/action_std": float(torch.exp(actor.action_log_std().detach()).mean()),
+        **losses,
+        "losses/explained_variance": explained_variance(returns, values),
+    }
+
+
+def train(cfg: TrainConfig, resume: str | None = None) -> TrainResult:
+    # ---- setup -------------------------------------------------------------------------
+    cfg, gen, (world, actor, critic, value_norm, opt_a, opt_c), global_step, start_update = setup_run(cfg, resume)
     run_dir = Path(cfg.out_dir) / cfg.run_name
     log = RunLog(cfg, run_dir, resumed=resume is not None)
 
@@ -482,16 +303,7 @@ def train(cfg: TrainConfig, resume: str | None = None) -> TrainResult:
     gstate = envs.global_state()
     buf = Rollout.empty(obs, T, B, M, N, per_agent)
     episode = (torch.zeros(B), torch.zeros(B), torch.zeros(B))  # running coverage sum, return, length
-    from tqdm import tqdm
-
-    bar = tqdm(
-        total=cfg.num_updates * cfg.batch_size,
-        initial=global_step,
-        unit="step",
-        dynamic_ncols=True,
-        disable=not cfg.progress,
-        desc=cfg.run_name,
-    )
+    bar = progress_bar(cfg, global_step)
     t_start = time.perf_counter()
     steps_at_start = global_step
     ckpt_path = run_dir / "checkpoints" / "latest.pt"
@@ -532,10 +344,7 @@ def train(cfg: TrainConfig, resume: str | None = None) -> TrainResult:
             "time_s": round(elapsed, 3),
             "charts/sps": sps,
             **charts,
-            "charts/lr": lr_a,
-            "charts/action_std": float(torch.exp(actor.action_log_std().detach()).mean()),
-            **losses,
-            "losses/explained_variance": explained_variance(returns, buf.value),
+            **update_charts(actor, lr_a, losses, returns, buf.value),
             "time/rollout_s": round(t_roll, 4),
             "time/update_s": round(t_upd, 4),
             "time/process_cpu_s": round(time.process_time(), 2),
@@ -557,12 +366,5 @@ def train(cfg: TrainConfig, resume: str | None = None) -> TrainResult:
     bar.close()
     log.close()
     envs.close()
-    elapsed = time.perf_counter() - t_start
-    return TrainResult(
-        run_dir,
-        ckpt_path,
-        global_step,
-        last_cov,
-        (global_step - steps_at_start) / max(elapsed, 1e-9),
-        interrupted=stop.requested,
-    )
+    sps = (global_step - steps_at_start) / max(time.perf_counter() - t_start, 1e-9)
+    return TrainResult(run_dir, ckpt_path, global_step, last_cov, sps, interrupted=stop.requested)
