@@ -108,6 +108,11 @@ def profile_train(steps: int = 9600, preset: str = "ours") -> dict[str, float]:
     finally:
         for o, n, fn in originals:
             setattr(o, n, fn)
+    return _phase_summary(rows, res, wall, totals)
+
+
+def _phase_summary(rows: list[dict[str, str]], res: Any, wall: float, totals: dict[str, float]) -> dict[str, float]:
+    """The printed JSON: the run's totals, each timed phase and the untimed remainders of each part."""
     roll = sum(float(r["time/rollout_s"]) for r in rows)
     upd = sum(float(r["time/update_s"]) for r in rows)
     out = {

@@ -89,6 +89,31 @@ def plot_snapshot(
     area = params.area_m
     pad = 0.04 * area
 
+    _draw_discs(ax, uav_xy, params)
+    if trails is not None:
+        trails = _np(trails).reshape(-1, m, 2)
+        for i in range(m):
+            ax.plot(trails[:, i, 0], trails[:, i, 1], color=uav_colour(i), linewidth=1.0, alpha=0.7, zorder=3)
+
+    links = _draw_links(ax, uav_xy, snr_db, adjacency, params, colorbar)
+    _draw_marks(ax, uav_xy, node_xy, covered)
+
+    ax.set_xlim(-pad, area + pad)
+    ax.set_ylim(-pad, area + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    if title:
+        ax.set_title(title, fontsize=10)
+    if legend:
+        _legend(ax, params, with_trails=trails is not None)
+    return links
+
+
+def _draw_discs(ax: Any, uav_xy: np.ndarray, params: WorldParams) -> None:
+    """The area frame, each UAV's coverage disc and (under PO) its dashed sensing circle."""
+    m = uav_xy.shape[0]
+    area = params.area_m
     ax.add_patch(Rectangle((0.0, 0.0), area, area, fill=False, edgecolor="black", linewidth=1.2, zorder=1))
     for i in range(m):
         c = uav_colour(i)
@@ -117,11 +142,12 @@ def plot_snapshot(
                 )
             )
 
-    if trails is not None:
-        trails = _np(trails).reshape(-1, m, 2)
-        for i in range(m):
-            ax.plot(trails[:, i, 0], trails[:, i, 1], color=uav_colour(i), linewidth=1.0, alpha=0.7, zorder=3)
 
+def _draw_links(
+    ax: Any, uav_xy: np.ndarray, snr_db: np.ndarray, adjacency: np.ndarray, params: WorldParams, colorbar: bool
+) -> Any:
+    """One line per comm-graph edge, coloured by its SNR (and the colorbar) -> the ``LineCollection``."""
+    m = uav_xy.shape[0]
     iu, ju = np.triu_indices(m, k=1)
     edge = adjacency[iu, ju]
     segments = np.stack([uav_xy[iu[edge]], uav_xy[ju[edge]]], axis=1) if edge.any() else np.zeros((0, 2, 2))
@@ -133,7 +159,12 @@ def plot_snapshot(
     if colorbar and getattr(ax, "figure", None) is not None:
         cb = ax.figure.colorbar(links, ax=ax, fraction=0.046, pad=0.03)
         cb.set_label("link SNR (dB)" + (" (UC: all pairs linked)" if params.comm == "uc" else ""))
+    return links
 
+
+def _draw_marks(ax: Any, uav_xy: np.ndarray, node_xy: np.ndarray, covered: np.ndarray) -> None:
+    """The ground nodes (covered: green dots, not: red crosses) and the numbered UAV markers."""
+    m = uav_xy.shape[0]
     if covered.any():
         ax.scatter(
             node_xy[covered, 0],
@@ -159,17 +190,6 @@ def plot_snapshot(
             zorder=6,
         )
         ax.annotate(str(i), tuple(uav_xy[i]), xytext=(5, 5), textcoords="offset points", fontsize=8, zorder=7)
-
-    ax.set_xlim(-pad, area + pad)
-    ax.set_ylim(-pad, area + pad)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east (m)")
-    ax.set_ylabel("y north (m)")
-    if title:
-        ax.set_title(title, fontsize=10)
-    if legend:
-        _legend(ax, params, with_trails=trails is not None)
-    return links
 
 
 def _legend(ax: Any, params: WorldParams, *, with_trails: bool) -> None:
