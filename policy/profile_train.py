@@ -67,7 +67,7 @@ def profile_train(steps: int = 9600, preset: str = "ours") -> dict[str, float]:
         (actor_mod.DualAttentionActor, "forward_pre"),
         (critic_mod.SetCritic, "forward"),
         (torch.Tensor, "backward"),
-        (ppo.nn.utils, "clip_grad_norm_"),
+        (torch.nn.utils, "clip_grad_norm_"),
         (torch.optim.Adam, "step"),
         (ppo, "stagger_episodes"),
     ]
@@ -93,7 +93,7 @@ def profile_train(steps: int = 9600, preset: str = "ours") -> dict[str, float]:
         )
         critic_mod.SetCritic.forward = _timed(critic_mod.SetCritic.forward, phase("critic forward"), totals)
         torch.Tensor.backward = _timed(torch.Tensor.backward, fixed("update/backward"), totals)
-        ppo.nn.utils.clip_grad_norm_ = _timed(ppo.nn.utils.clip_grad_norm_, fixed("update/grad clip"), totals)
+        torch.nn.utils.clip_grad_norm_ = _timed(torch.nn.utils.clip_grad_norm_, fixed("update/grad clip"), totals)
         torch.optim.Adam.step = _timed(torch.optim.Adam.step, fixed("update/optimizer step"), totals)
         ppo.stagger_episodes = quiet_stagger
         with tempfile.TemporaryDirectory(prefix="uavlink-profile-") as tmp:
