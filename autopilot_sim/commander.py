@@ -5,7 +5,7 @@ A state machine over the point-mass model with no socket and no clock: the recei
 message, the run loop calls :meth:`Commander.advance` with the sim time to reach. What it wants to
 tell the operator goes through the injected ``say(severity, text, now_s, key)`` (STATUSTEXT).
 
-Rules (SPEC section 4):
+Rules (design.md#mavlink-and-processes):
 
 * PX4 offboard: DO_SET_MODE(OFFBOARD) is DENIED with no recent setpoint. With a setpoint stream
   that has not yet run ``offboard_min_duration_s`` at more than ``offboard_min_rate_hz`` it is

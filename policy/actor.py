@@ -6,7 +6,8 @@ stack uses A = 1):
 
     h0 = encode(self_feat [A,4], node_feat [A,N,5], node_mask [A,N], uav_feat [A,M,5], uav_mask [A,M]) -> [A,d]
         h^a_i = f_a(S_i), e_il = f_e(x_il), e_ik = f_u(y_ik)   (one-hidden-layer ReLU MLPs, width d/2)
-        the sensed nodes and the sensed other UAVs (``uav_entities``; SPEC 3) form one entity set:
+        the sensed nodes and the sensed other UAVs (``uav_entities``; design.md#observation-and-messages)
+        form one entity set:
         q = W_q h^a, k = W_k e, v = W_v e; alpha = softmax_l(q.k / sqrt(d_k)) over sensed l
         E^agg = sum_l alpha_l v_l   (a UAV that senses nothing gets E^agg = 0, never NaN)
         h0 = [h^a; E^agg]
@@ -60,74 +61,10 @@ from .actor_layers import (  # noqa: F401
     squeeze_log_std,
 )
 from .actor_mlp import JointActor, MLPActor, padded_obs, padded_obs_dim  # noqa: F401
+from .actor_updates import GRUUpdate, MLPUpdate, ResidualLNUpdate, ResidualUpdate, make_update  # noqa: F401
 
 EDGE_DIM = 3
 """e_ij = [dx, dy, |d|] / r_s, the neighbour-attention edge feature."""
-
-
-class GRUUpdate(nn.Module):
-    """f_upd(h, m) = GRUCell(input=m, hidden=h)."""
-
-    def __init__(self, d: int, generator: torch.Generator | None) -> None:
-        super().__init__()
-        self.cell = nn.GRUCell(d, d)
-        for w in (self.cell.weight_ih, self.cell.weight_hh):
-            for chunk in w.data.chunk(3, 0):
-                nn.init.orthogonal_(chunk, generator=generator)
-        nn.init.zeros_(self.cell.bias_ih)
-        nn.init.zeros_(self.cell.bias_hh)
-
-    def forward(self, h: Tensor, m: Tensor) -> Tensor:
-        return self.cell(m, h)
-
-
-class MLPUpdate(nn.Module):
-    """f_upd(h, m) = MLP([h; m]) (one hidden ReLU layer)."""
-
-    def __init__(self, d: int, generator: torch.Generator | None) -> None:
-        super().__init__()
-        self.mlp = MLP1(2 * d, d, d, generator)
-
-    def forward(self, h: Tensor, m: Tensor) -> Tensor:
-        return self.mlp(torch.cat([h, m], dim=-1))
-
-
-class ResidualUpdate(nn.Module):
-    """f_upd(h, m) = h + MLP([h; m]) with the MLP's output layer at zero: at initialisation h_k = h_{k-1},
-    so an actor with messages starts as the one without (nocomm) and the round adds only what it learns."""
-
-    def __init__(self, d: int, generator: torch.Generator | None) -> None:
-        super().__init__()
-        self.mlp = MLP1(2 * d, d, d, generator, out_gain=0.0)
-
-    def forward(self, h: Tensor, m: Tensor) -> Tensor:
-        return h + self.mlp(torch.cat([h, m], dim=-1))
-
-
-class ResidualLNUpdate(nn.Module):
-    """f_upd(h, m) = h + W2 tanh(W1 LayerNorm([h; m])), W2 at zero: ``ResidualUpdate`` with units that
-    cannot die. The ReLU units of 'residual' went inactive on every input during training
-    (results/README.md, "Do the messages help?"); the LayerNorm keeps their inputs at unit scale and
-    tanh passes a gradient on both sides of zero."""
-
-    def __init__(self, d: int, generator: torch.Generator | None) -> None:
-        super().__init__()
-        self.norm = nn.LayerNorm(2 * d)
-        self.fc1 = init_linear(nn.Linear(2 * d, d), 1.0, generator)
-        self.fc2 = init_linear(nn.Linear(d, d), 0.0, generator)
-
-    def forward(self, h: Tensor, m: Tensor) -> Tensor:
-        return h + self.fc2(torch.tanh(self.fc1(self.norm(torch.cat([h, m], dim=-1)))))
-
-
-def make_update(update_fn: str, d: int, generator: torch.Generator | None) -> nn.Module:
-    if update_fn == "gru":
-        return GRUUpdate(d, generator)
-    if update_fn == "residual":
-        return ResidualUpdate(d, generator)
-    if update_fn == "residual_ln":
-        return ResidualLNUpdate(d, generator)
-    return MLPUpdate(d, generator)
 
 
 class NeighbourRound(nn.Module):

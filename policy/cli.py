@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .cli_args import int_at_least, parse_sets
 from .config import PRESETS
 
 
@@ -27,53 +28,8 @@ def _fail(msg: str) -> int:
     return 2
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
-
-
-def parse_sets(items: list[str]) -> dict[str, Any]:
-    """``KEY=VALUE`` overrides of TrainConfig fields, VALUE parsed as the field's type."""
-    import dataclasses
-
-    from .config import ConfigError, TrainConfig
-
-    types = {f.name: f.type for f in dataclasses.fields(TrainConfig) if f.init}
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or key not in types:
-            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE with FIELD a TrainConfig field")
-        kind = types[key] if isinstance(types[key], str) else getattr(types[key], "__name__", "str")
-        try:
-            if kind == "bool":
-                if text.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError(text)
-                out[key] = text.lower() in ("true", "1")
-            elif kind == "int":
-                out[key] = int(text)
-            elif kind == "float":
-                out[key] = float(text)
-            else:
-                out[key] = text
-        except ValueError:
-            raise ConfigError(f"--set {item!r}: {text!r} is not a valid {kind}") from None
-    return out
+_positive_int = int_at_least(1)
+_nonneg_int = int_at_least(0)
 
 
 def cmd_train(args: argparse.Namespace) -> int:

@@ -2,7 +2,7 @@
 
 A sweep file names the presets, the world, the step budget, the seeds and a
 grid over TrainConfig fields; every preset gets the same grid, which is how
-each method gets the same tuning budget (issue 9)::
+each method gets the same tuning budget::
 
     name = "screen_5x10_rc_po"
     presets = ["ours", "mappo"]
