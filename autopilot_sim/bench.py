@@ -269,7 +269,7 @@ def _table(rt: list[dict]) -> str:
     return "\n".join(rows)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="autopilot-sim bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--counts", default="50,100,200,254", help="vehicle counts to try (comma separated)")
     p.add_argument("--seconds", type=float, default=5.0, help="wall seconds per real-time run")
@@ -294,6 +294,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # child: one count, JSON out
     p.add_argument("--first", type=int, default=0, help=argparse.SUPPRESS)  # child: its first vehicle index
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     a = p.parse_args(argv)
     if not 1024 <= a.port_base <= 65535 - 3000 - MAX_COUNT:
         p.error(f"--port-base must be in 1024..{65535 - 3000 - MAX_COUNT}, got {a.port_base}")
