@@ -51,7 +51,7 @@ from uavlink.world import NODE_DIM, SELF_DIM, UAV_DIM
 
 # The shared building blocks and the actors without messages live in their own modules; they are
 # re-exported here, where checkpoints, the actor file and the flight stack look them up.
-from .actor_layers import (  # noqa: F401
+from .actor_layers import (  # noqa: F401 - re-exported (comment above)
     _MASKED_SCORE,
     MLP1,
     init_linear,

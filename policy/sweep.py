@@ -171,7 +171,7 @@ def _cached(trial: Trial, root: Path) -> dict[str, Any] | None:
 # ------------------------------------------------------------------------------ engines
 def ray_available() -> bool:
     try:
-        import ray  # noqa: F401
+        import ray  # noqa: F401 - imported only to learn whether Ray is installed
     except ImportError:
         return False
     return True

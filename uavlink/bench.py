@@ -190,7 +190,7 @@ def _gym_single(steps: int | None, repeats: int) -> tuple[float, int] | None:
 
 def _vmas_available() -> bool:
     try:
-        import vmas  # noqa: F401
+        import vmas  # noqa: F401 - imported only to learn whether VMAS is installed
     except ImportError:
         return False
     return True

@@ -57,7 +57,7 @@ DISARM_SETTLE_S = 1.2
 
 def available() -> bool:
     try:
-        import mavsdk.asyncio  # noqa: F401
+        import mavsdk.asyncio  # noqa: F401 - imported only to learn whether mavsdk is installed
     except ImportError:
         return False
     return True
