@@ -41,6 +41,7 @@ from .checkpoint import load_actor, load_checkpoint
 from .eval_bound import DEFAULT_CACHE, eval_report, snapshot_bound
 
 EVAL_SEED_BASE = 10_000
+TEST_SEED_BASE = 20_000
 DEFAULT_EPISODES = 50
 SNAPSHOT_EVERY = 10
 

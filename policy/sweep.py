@@ -63,12 +63,15 @@ ENGINES = ("auto", "ray", "inprocess")
 
 
 # ------------------------------------------------------------------------------ one trial
-def run_trial(trial: Trial, root: str, episodes: int, fresh: bool = False) -> dict[str, Any]:
+def run_trial(
+    trial: Trial, root: str, episodes: int, fresh: bool = False, seed_base: int | None = None
+) -> dict[str, Any]:
     """Train and evaluate one trial in this process; never raises (a failure is returned, with its error).
 
     A trial whose run folder already has a checkpoint of the same settings (a sweep that was stopped)
-    continues from it, unless ``fresh``. Module-level and given plain data, so that Ray can ship it to
-    a worker."""
+    continues from it, unless ``fresh``. ``seed_base`` picks the evaluation episodes (default: the
+    validation episodes of ``policy.evaluate``). Module-level and given plain data, so that Ray can
+    ship it to a worker."""
     from .evaluate import evaluate
     from .ppo import train
     from .presets import make_config
@@ -104,7 +107,7 @@ def run_trial(trial: Trial, root: str, episodes: int, fresh: bool = False) -> di
                 f"stopped at step {result.global_step} of {cfg.total_steps}; run the sweep again "
                 f"to continue it from {result.checkpoint}"
             )
-        ev = evaluate(result.checkpoint, episodes=episodes)
+        ev = evaluate(result.checkpoint, episodes=episodes, **({} if seed_base is None else {"seed_base": seed_base}))
         eval_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = eval_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(ev, indent=2, sort_keys=True) + "\n")
@@ -144,7 +147,7 @@ def _resume_point(latest: Path, cfg: Any) -> tuple[str, int]:
     return str(latest), int(data.get("global_step", 0))
 
 
-def _cached(trial: Trial, root: Path) -> dict[str, Any] | None:
+def _cached(trial: Trial, root: Path, seed_base: int | None = None) -> dict[str, Any] | None:
     path = root / "evals" / f"{trial.name}_eval.json"
     if not path.is_file():
         return None
@@ -152,6 +155,8 @@ def _cached(trial: Trial, root: Path) -> dict[str, Any] | None:
         ev = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
+    if seed_base is not None and (ev.get("seeds") or [None])[0] != seed_base:
+        return None  # scored on other episodes: evaluate it again on the ones asked for
     return {
         "name": trial.name,
         "preset": trial.preset,
@@ -177,19 +182,37 @@ def ray_available() -> bool:
     return True
 
 
-def _run_inprocess(todo: Sequence[Trial], root: Path, episodes: int, done: Callable[[dict], None], fresh: bool) -> None:
-    for t in todo:
-        done(run_trial(t, str(root), episodes, fresh))
+#: One unit of work of ``run_trials``: a trial and the folder (a sweep's root) its runs/ and evals/ go in.
+Job = tuple[Trial, str]
+
+
+def _failed(t: Trial, exc: Exception) -> dict[str, Any]:
+    return {
+        "name": t.name,
+        "preset": t.preset,
+        "seed": t.seed,
+        "grid_point": t.grid_point,
+        "ok": False,
+        "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+        "wall_s": None,
+    }
+
+
+def _run_inprocess(
+    jobs: Sequence[tuple[int, Job]], episodes: int, done: Callable[[int, dict], None], fresh: bool, seed_base: int | None
+) -> None:
+    for i, (t, root) in jobs:
+        done(i, run_trial(t, root, episodes, fresh, seed_base))
 
 
 def _run_ray(
-    todo: Sequence[Trial],
-    root: Path,
+    jobs: Sequence[tuple[int, Job]],
     episodes: int,
-    done: Callable[[dict], None],
+    done: Callable[[int, dict], None],
     address: str | None,
     max_concurrent: int | None,
     fresh: bool,
+    seed_base: int | None,
 ) -> None:
     import ray
 
@@ -203,25 +226,83 @@ def _run_ray(
     # process on two cores made training 20-50x slower).
     remote = ray.remote(num_cpus=1, max_retries=0)(run_trial)
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
-    pending = {remote.options(runtime_env=env).remote(t, str(root), episodes, fresh): t for t in todo}
+    pending = {
+        remote.options(runtime_env=env).remote(t, root, episodes, fresh, seed_base): (i, t) for i, (t, root) in jobs
+    }
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
         for ref in ready:
-            t = pending.pop(ref)
+            i, t = pending.pop(ref)
             try:
-                done(ray.get(ref))
+                done(i, ray.get(ref))
             except Exception as exc:  # noqa: BLE001 - a worker that died is a failed trial, not a failed sweep
-                done(
-                    {
-                        "name": t.name,
-                        "preset": t.preset,
-                        "seed": t.seed,
-                        "grid_point": t.grid_point,
-                        "ok": False,
-                        "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-                        "wall_s": None,
-                    }
-                )
+                done(i, _failed(t, exc))
+
+
+def use_ray(engine: str, address: str | None) -> bool:
+    """Whether ``engine`` (one of ENGINES) runs on Ray here; a SweepError when it cannot run as asked."""
+    if engine not in ENGINES:
+        raise SweepError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "ray" and not ray_available():
+        raise SweepError("engine 'ray' needs Ray: pip install -e '.[sweep]'")
+    ray = engine == "ray" or (engine == "auto" and ray_available())
+    if address and not ray:
+        raise SweepError("--address needs Ray (pip install -e '.[sweep]'); without it trials run in-process")
+    return ray
+
+
+def run_trials(
+    jobs: Sequence[Job],
+    *,
+    episodes: int,
+    engine: str = "auto",
+    address: str | None = None,
+    max_concurrent: int | None = None,
+    force: bool = False,
+    progress: bool = True,
+    seed_base: int | None = None,
+    desc: str = "trials",
+) -> list[dict[str, Any]]:
+    """Train and evaluate every job not yet evaluated (each in its own root), on Ray or in-process,
+    with a progress bar of trials on stderr -> one result per job, in the order of ``jobs``.
+
+    A job whose eval JSON (on the episodes of ``seed_base``) is already in its root is not run again;
+    one stopped part-way continues from its checkpoint (``force``: start every job over)."""
+    ray = use_ray(engine, address)
+    results: dict[int, dict[str, Any]] = {}
+    todo = []
+    for i, (t, root) in enumerate(jobs):
+        for sub in ("runs", "evals"):
+            (Path(root) / sub).mkdir(parents=True, exist_ok=True)
+        c = None if force else _cached(t, Path(root), seed_base)
+        if c is not None:
+            results[i] = c
+        else:
+            todo.append((i, (t, str(root))))
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(jobs) - len(todo),
+        unit="trial",
+        desc=desc,
+        file=sys.stderr,
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+
+    def done(i: int, r: dict[str, Any]) -> None:
+        results[i] = r
+        bar.update(1)
+        if not r["ok"]:
+            tqdm.write(f"uavlink: trial {r['name']} failed: {r['error']}", file=sys.stderr)
+
+    if ray:
+        _run_ray(todo, episodes, done, address, max_concurrent, force, seed_base)
+    else:
+        _run_inprocess(todo, episodes, done, force, seed_base)
+    bar.close()
+    return [results[i] for i in range(len(jobs))]
 
 
 def run_sweep(
@@ -234,53 +315,23 @@ def run_sweep(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run every trial not yet evaluated; write OUT/NAME/sweep.json; return its content."""
-    if engine not in ENGINES:
-        raise SweepError(f"engine must be one of {ENGINES}, got {engine!r}")
-    if engine == "ray" and not ray_available():
-        raise SweepError("engine 'ray' needs Ray: pip install -e '.[sweep]'")
-    use_ray = engine == "ray" or (engine == "auto" and ray_available())
-    if address and not use_ray:
-        raise SweepError("--address needs Ray (pip install -e '.[sweep]'); without it trials run in-process")
+    ray = use_ray(engine, address)
     root = spec.root
-    for sub in ("runs", "evals"):
-        (root / sub).mkdir(parents=True, exist_ok=True)
     trials = spec.trials()
-    results: dict[str, dict[str, Any]] = {}
-    todo = []
-    for t in trials:
-        c = None if force else _cached(t, root)
-        if c is not None:
-            results[t.name] = c
-        else:
-            todo.append(t)
-    from tqdm import tqdm
-
-    bar = tqdm(
-        total=len(trials),
-        initial=len(trials) - len(todo),
-        unit="trial",
-        desc=f"sweep {spec.name}",
-        file=sys.stderr,
-        disable=not progress,
-        dynamic_ncols=True,
-    )
-
-    def done(r: dict[str, Any]) -> None:
-        results[r["name"]] = r
-        bar.update(1)
-        if not r["ok"]:
-            tqdm.write(f"uavlink sweep: trial {r['name']} failed: {r['error']}", file=sys.stderr)
-
     t0 = time.perf_counter()
-    if use_ray:
-        _run_ray(todo, root, spec.episodes, done, address, max_concurrent, force)
-    else:
-        _run_inprocess(todo, root, spec.episodes, done, force)
-    bar.close()
-    ordered = [results[t.name] for t in trials if t.name in results]
+    ordered = run_trials(
+        [(t, str(root)) for t in trials],
+        episodes=spec.episodes,
+        engine=engine,
+        address=address,
+        max_concurrent=max_concurrent,
+        force=force,
+        progress=progress,
+        desc=f"sweep {spec.name}",
+    )
     out = {
         "name": spec.name,
-        "engine": "ray" if use_ray else "inprocess",
+        "engine": "ray" if ray else "inprocess",
         "address": address,
         "trials": ordered,
         "failed": [r["name"] for r in ordered if not r["ok"]],

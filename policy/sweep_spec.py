@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -76,9 +77,12 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def load_spec(path: str | os.PathLike) -> SweepSpec:
+def load_spec(
+    path: str | os.PathLike, rewrite_fixed: Callable[[dict[str, Any]], dict[str, Any]] | None = None
+) -> SweepSpec:
     """Read and validate a sweep file: every trial's TrainConfig is built here, so a bad value is
-    reported (with the trial) before anything runs."""
+    reported (with the trial) before anything runs. ``rewrite_fixed`` turns the file's [fixed] into
+    TrainConfig values first (`uavlink reproduce` names observation profiles there)."""
     from .config import PRESETS
 
     path = Path(path)
@@ -122,6 +126,8 @@ def load_spec(path: str | os.PathLike) -> SweepSpec:
     if extra:
         raise SweepError(f"{path}: [world] takes {list(_WORLD_KEYS)}, not {extra}")
     fixed = dict(need("fixed", dict, {}))
+    if rewrite_fixed is not None:
+        fixed = rewrite_fixed(fixed)
     grid = need("grid", dict, {})
     for k, v in grid.items():
         if not isinstance(v, list) or not v:

@@ -215,6 +215,11 @@ def markdown(rows: Sequence[Row]) -> str:
 #     <!-- json table results/bench/flight.json realtime vehicles sim_processes:"sim processes" -->
 #     <!-- end json table -->
 #
+# The paper's table of `uavlink reproduce` is a block over its table.json (``reproduce_report.table_markdown``):
+#
+#     <!-- paper table results/paper/table.json -->
+#     <!-- end paper table -->
+#
 # ``python -m policy.table --write`` regenerates every block from the committed JSON, and ``--check``
 # (which the tests run) fails when a block differs from what its command prints, so no number in a
 # table is ever typed by hand.
@@ -290,8 +295,23 @@ def json_table(args: str, root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+PAPER_START = "<!-- paper table "
+PAPER_END = "<!-- end paper table -->"
+
+
+def paper_table(args: str, root: Path) -> str:
+    """The table.md of `uavlink reproduce` (``args``: its table.json), or a line saying it has not been run."""
+    from .reproduce_report import readme_block
+
+    return readme_block(root / args.strip())
+
+
 #: (start marker, end marker, renderer) of each kind of generated block.
-KINDS = ((BLOCK_START, BLOCK_END, render_block), (JSON_START, JSON_END, json_table))
+KINDS = (
+    (BLOCK_START, BLOCK_END, render_block),
+    (JSON_START, JSON_END, json_table),
+    (PAPER_START, PAPER_END, paper_table),
+)
 
 
 def _regenerate_kind(text: str, root: Path, where: str, start: str, end: str, render) -> str:

@@ -31,6 +31,7 @@ SUBCOMMAND_MODULES = (
     "uavlink.animate",
     "policy.cli",
     "policy.sweep",
+    "policy.reproduce",
     "uavlink.flight.cli",
 )
 
@@ -54,6 +55,7 @@ COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
         "write the decentralized actor as a weights-only file (data, no code) for the flight stack",
     ),
     "sweep": (("policy.sweep",), "a grid of train + eval trials (Ray when installed, else in-process)"),
+    "reproduce": (("policy.reproduce",), "the paper's table, zero-shot study and figures -> results/paper/"),
     "launch": (("uavlink.flight.cli",), "fly a mission: autopilot_sim vehicles, world, radio and N agents"),
     "missions": (("uavlink.flight.cli",), "list the bundled missions, a line each (launch takes a name or a path)"),
     "replay": (("uavlink.flight.cli",), "re-run the agents' decisions from a run's traces and compare"),
