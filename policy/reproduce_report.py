@@ -188,7 +188,10 @@ def table_markdown(table: Mapping[str, Any]) -> str:
         "it is one row per (M, N); greedy reads the sensed nodes (PO or FO) and sends no message:",
         "",
     ]
-    lines += ["| method | M | N | comm | obs | coverage | ratio to MILP | overlap |", "|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "| method | M | N | comm | obs | coverage | ratio to MILP | overlap |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         if r["method"] in ("greedy", "replanner"):
             comm, obs = _setting(r)

@@ -195,7 +195,8 @@ QUICK = Budget(
     episodes=2,
     zero_shot_sizes=(2,),
     figure_episodes=2,
-    train={"num_envs": 4, "num_steps": 10, "num_minibatches": 1, "checkpoint_every": 1},
+    # no staggering: it steps every env through an episode first, which at this budget is most of the time
+    train={"num_envs": 4, "num_steps": 10, "num_minibatches": 1, "checkpoint_every": 1, "stagger_episodes": False},
     steps=80,
     seeds=(1,),
 )

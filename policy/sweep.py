@@ -199,7 +199,11 @@ def _failed(t: Trial, exc: Exception) -> dict[str, Any]:
 
 
 def _run_inprocess(
-    jobs: Sequence[tuple[int, Job]], episodes: int, done: Callable[[int, dict], None], fresh: bool, seed_base: int | None
+    jobs: Sequence[tuple[int, Job]],
+    episodes: int,
+    done: Callable[[int, dict], None],
+    fresh: bool,
+    seed_base: int | None,
 ) -> None:
     for i, (t, root) in jobs:
         done(i, run_trial(t, root, episodes, fresh, seed_base))
