@@ -130,6 +130,7 @@ def _plot_zero_shot(data: Mapping[str, Any], path: Path) -> None:
             ax.plot([x[0] for x in ref], [x[1] for x in ref], "s--", color="gray", label="greedy heuristic")
             ax.plot([x[0] for x in ref], [x[2] for x in ref], "^--", color="black", label="re-planner (full info)")
         ax.set_xlabel("M (UAVs)")
+        ax.xaxis.get_major_locator().set_params(integer=True)
         ax.set_ylabel("coverage (test episodes)")
         ax.set_title(title)
         ax.grid(alpha=0.3)
@@ -167,6 +168,7 @@ def coverage_per_step(
                 "actor": row,
                 "zero_shot": zs,
                 "coverage_mean": float(curve.mean()),
+                "dt_s": w.dt_s,
                 "coverage_per_step": [round(float(x), 5) for x in curve],
             }
         )
@@ -178,7 +180,7 @@ def coverage_per_step(
     ax = fig.add_subplot(1, 1, 1)
     for c in curves:
         label = f"M={c['num_uavs']}, N={c['num_nodes']}" + (f" ({c['actor']}, zero-shot)" if c["zero_shot"] else "")
-        ax.plot(np.arange(1, len(c["coverage_per_step"]) + 1) * 0.1, c["coverage_per_step"], label=label)
+        ax.plot(np.arange(1, len(c["coverage_per_step"]) + 1) * c["dt_s"], c["coverage_per_step"], label=label)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("coverage (mean over seeds and test episodes)")
     ax.set_title("Average coverage per timestep, FO+UC")
