@@ -187,6 +187,12 @@ def restore_run(
     resume: str, ckpt: dict, actor, critic, value_norm, opt_a, opt_c, gen: torch.Generator
 ) -> tuple[int, int]:
     """Load the checkpoint's state into the freshly built run -> (global_step, first update to run)."""
+    if "optim_actor" not in ckpt:
+        raise CheckpointError(
+            resume,
+            "has no optimizer state (a copy for scoring, as `uavlink reproduce` writes); "
+            "resume from the run's own checkpoints/latest.pt",
+        )
     try:
         actor.load_state_dict(ckpt["actor"])
         critic.load_state_dict(ckpt["critic"])

@@ -161,7 +161,7 @@ def _outs(quick_out):
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("reproduce_quick")  # one worker runs the module's quick pipeline once
-def test_quick_writes_every_file_with_the_table_schema(quick_out):
+def test_quick_writes_every_file_with_the_table_schema(quick_out, capsys):
     for name in ("table.json", "table.md", "zero_shot.json", "coverage_per_step.json", "snapshots.json"):
         assert (quick_out / name).is_file(), name
     for name in ("zero_shot.png", "coverage_per_step.png", "snapshots.png"):
@@ -184,6 +184,9 @@ def test_quick_writes_every_file_with_the_table_schema(quick_out):
         load_actor(data)
         ev = json.loads((quick_out / r["evals"][0]).read_text())
         assert ev["seeds"][0] == TEST_SEED_BASE and ev["checkpoint"] == r["checkpoints"][0]
+    slim = str(quick_out / rows["ours_3x6_rc_po"]["checkpoints"][0])
+    assert uavlink_main(["train", "--resume", slim, "--out", str(quick_out / "again"), "--no-progress"]) == 2
+    assert "has no optimizer state" in capsys.readouterr().err
     assert rows["ours_sensed_5x10_rc_po"]["variant"] == "sensed" and rows["ours_5x10_rc_po"]["variant"] is None
     assert rows["ours_team_5x10_rc_po"]["variant"] == "team reward"
     assert rows["ours_5x10_rc_po"]["profile"] == "paper" and rows["nocomm_sensed_5x10_rc_po"]["profile"] == "sensed"
