@@ -149,11 +149,11 @@ def coverage_per_step(
 ) -> dict[str, Any] | None:
     """The paper's coverage figure: mean coverage per timestep at each of FIGURE_SIZES under FO+UC, over
     the seeds of the row that flies it and ``episodes`` test episodes -> coverage_per_step.{json,png}."""
-    curves = []
+    curves, missing = [], []
     for size in FIGURE_SIZES:
         row, zs = _actor_for(size, COVERAGE_ROWS, COVERAGE_FALLBACK)
         if not ckpts.get(row):
-            _note(f"coverage figure: no {row} actor for M={size[0]}, N={size[1]}; that curve is left out")
+            missing.append(f"M={size[0]}, N={size[1]} ({row} was not trained)")
             continue
         per_seed = []
         for c in ckpts[row]:
@@ -172,6 +172,8 @@ def coverage_per_step(
                 "coverage_per_step": [round(float(x), 5) for x in curve],
             }
         )
+    if missing:
+        _note("coverage figure: left out " + "; ".join(missing))
     if not curves:
         return None
     out = {"episodes": episodes, "seed_base": TEST_SEED_BASE, "comm": "uc", "obs": "fo", "curves": curves}

@@ -145,7 +145,7 @@ def load_rows(sweeps_dir: Path = SWEEPS_DIR) -> list[RowSpec]:
     """Every row file, in the order of the paper's table (then the extension rows)."""
     files = sorted(Path(sweeps_dir).glob("*.toml"))
     if not files:
-        raise ReproduceError(f"{sweeps_dir}: no row files (*.toml)")
+        raise ReproduceError(f"{sweeps_dir}: no row files (*.toml); the rows are in a checkout of the repository")
     rows = [load_row(f) for f in files]
     return sorted(rows, key=_paper_order)
 
