@@ -141,10 +141,12 @@ def _done(path: Path, episodes: int, seed_base: int) -> dict[str, Any] | None:
     return data if data.get("episodes") == episodes and (data.get("seeds") or [None])[0] == seed_base else None
 
 
-def reference_rows(rows: Sequence[RowSpec], budget: Budget, out: Path, progress: bool) -> list[dict[str, Any]]:
+def reference_rows(
+    rows: Sequence[RowSpec], budget: Budget, out: Path, progress: bool, force: bool = False
+) -> list[dict[str, Any]]:
     """For every (M, N) of ``rows``: the static MILP bound and the full-information re-planner (neither
     depends on comm or obs); for every (M, N, obs): the greedy heuristic (it reads the sensed nodes, and
-    no message)."""
+    no message). One already written on these episodes is kept, unless ``force``."""
     from tqdm import tqdm
 
     from .evaluate import TEST_SEED_BASE, evaluate_reference, milp_report
@@ -158,7 +160,7 @@ def reference_rows(rows: Sequence[RowSpec], budget: Budget, out: Path, progress:
     for m, n in sizes:
         name = f"milp_{world_name(m, n)}"
         path = out / "rows" / name / "milp.json"
-        report = _done(path, eps, TEST_SEED_BASE)
+        report = None if force else _done(path, eps, TEST_SEED_BASE)
         if report is None:
             p = make_config("ours", num_uavs=m, num_nodes=n).world_params()
             report = milp_report(p, episodes=eps, seed_base=TEST_SEED_BASE, progress=progress)
@@ -169,7 +171,7 @@ def reference_rows(rows: Sequence[RowSpec], budget: Budget, out: Path, progress:
     for ref, m, n, obs in jobs:
         name = f"{ref}_{world_name(m, n)}" + (f"_{obs}" if obs else "")
         path = out / "rows" / name / f"{ref}_eval.json"
-        ev = _done(path, eps, TEST_SEED_BASE)
+        ev = None if force else _done(path, eps, TEST_SEED_BASE)
         if ev is None:
             p = make_config("ours", num_uavs=m, num_nodes=n, obs=obs or "fo").world_params()
             ev = evaluate_reference(ref, p, episodes=eps, seed_base=TEST_SEED_BASE, progress=progress)
@@ -220,7 +222,7 @@ def reproduce(rows: Sequence[RowSpec], budget: Budget, out: Path, args: argparse
         if r is not None:
             learned.append(r)
     lap("train_eval")
-    refs = reference_rows(rows, budget, out, progress)
+    refs = reference_rows(rows, budget, out, progress, args.force)
     lap("references")
     ckpts = {r["name"]: [str(out / c) for c in r["checkpoints"]] for r in learned}
     here = {
@@ -277,7 +279,9 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--max-concurrent", type=int, default=None, metavar="K", help="local Ray: trials at once (default: CPU count)"
     )
-    p.add_argument("--force", action="store_true", help="train every run again from scratch")
+    p.add_argument(
+        "--force", action="store_true", help="train every run again from scratch, and score the references again"
+    )
     p.add_argument("--rows-dir", type=Path, default=SWEEPS_DIR, help="the row files (default results/paper/sweeps)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)

@@ -145,6 +145,25 @@ def test_the_readme_block_says_the_table_was_not_run_until_it_was(tmp_path):
     assert NOT_RUN in regenerate(doc, tmp_path)
 
 
+def test_a_failed_run_is_named_and_the_rest_is_still_written(tmp_path, monkeypatch, capsys):
+    import policy.ppo
+
+    def broken(cfg, resume=None):
+        raise RuntimeError("no training today")
+
+    monkeypatch.setattr(policy.ppo, "train", broken)
+    argv = ["reproduce", "--quick", "--engine", "inprocess", "--rows", "ours_3x6_rc_po", "--out", str(tmp_path)]
+    assert uavlink_main(argv + ["--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "failed: ours_3x6_rc_po/ours_s1: RuntimeError: no training today" in err
+    assert "zero-shot study skipped" in err
+    table = json.loads((tmp_path / "table.json").read_text())
+    # no learned row, and the references of its world are there (nothing is made up for the failed run)
+    assert {r["method"] for r in table["rows"]} == {"milp", "replanner", "greedy"}
+    assert table["studies"] == {"zero_shot": None, "coverage_per_step": None, "snapshots": None}
+    assert (tmp_path / "table.md").read_text() == table_markdown(table)
+
+
 # ------------------------------------------------------------------------------ the pipeline, --quick
 @pytest.fixture(scope="module")
 def quick_out(tmp_path_factory):
