@@ -260,7 +260,9 @@ def register(sub: Any) -> None:
         help="the paper's table, zero-shot study and figures -> results/paper/",
         description="Train (or resume) and evaluate every row of the paper's table from the committed row "
         "files in results/paper/sweeps/, on the test episodes; write table.json, table.md, the zero-shot study, the "
-        "paper's two figures and each run's checkpoint (policy/reproduce.py lists the files).",
+        "paper's two figures and each run's checkpoint (policy/reproduce.py lists the files). The MILP, greedy "
+        "and re-planner rows follow from the worlds of the selected rows; the zero-shot study and the figures "
+        "from the ours rows they fly.",
     )
     p.add_argument("--quick", action="store_true", help=f"a toy budget, every stage (default --out {QUICK_OUT})")
     p.add_argument(
