@@ -68,7 +68,7 @@ def slim_checkpoint(src: Path, dst: Path) -> Path:
 
 # ------------------------------------------------------------------------------ learned rows
 def train_rows(rows: Sequence[RowSpec], budget: Budget, out: Path, args: argparse.Namespace) -> dict[str, list]:
-    """Train (or resume) and evaluate every trial of ``rows`` -> {row name: [(trial result, spec)]}."""
+    """Train (or resume) and evaluate every trial of ``rows`` -> {row name: [(trial, its root, its result)]}."""
     from .evaluate import TEST_SEED_BASE
     from .sweep import SweepError, run_trials
 
