@@ -11,6 +11,7 @@ import argparse
 import signal
 import sys
 
+from .link_faults import LinkFaults
 from .params import SimConfig, VehicleConfig, check_stream_rates
 
 __all__ = ["main", "build_parser", "config_from_args", "parse_home", "parse_stream_rate", "read_signing_key"]
@@ -83,6 +84,59 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1], got {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be a fraction in [0, 1], got {text!r}")
+    return v
+
+
+def _milliseconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected milliseconds, got {text!r}") from None
+    if not 0.0 <= v <= 60_000.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 60000] ms, got {text!r}")
+    return v
+
+
+def _add_link_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("link faults", "applied to every vehicle's MAVLink datagrams, on sim time")
+    g.add_argument("--link-loss", type=_fraction, default=0.0, metavar="P", help="drop this fraction each way")
+    g.add_argument("--link-loss-up", type=_fraction, default=None, metavar="P", help="client -> vehicle loss")
+    g.add_argument("--link-loss-down", type=_fraction, default=None, metavar="P", help="vehicle -> client loss")
+    g.add_argument("--link-latency-ms", type=_milliseconds, default=0.0, metavar="MS", help="one-way delay")
+    g.add_argument("--link-jitter-ms", type=_milliseconds, default=0.0, metavar="MS", help="delay +- MS (uniform)")
+    g.add_argument("--link-duplicate", type=_fraction, default=0.0, metavar="P", help="deliver this fraction twice")
+    g.add_argument("--link-reorder", type=_fraction, default=0.0, metavar="P", help="hold this fraction back")
+    g.add_argument(
+        "--link-seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="seed of the fault draws (default 0; same seed, same faults)",
+    )
+
+
+def link_from_args(args: argparse.Namespace) -> LinkFaults | None:
+    """The link faults the options ask for, or None for a perfect link."""
+    both = args.link_loss
+    link = LinkFaults(
+        loss_up=both if args.link_loss_up is None else args.link_loss_up,
+        loss_down=both if args.link_loss_down is None else args.link_loss_down,
+        latency_ms=args.link_latency_ms,
+        jitter_ms=args.link_jitter_ms,
+        duplicate=args.link_duplicate,
+        reorder=args.link_reorder,
+        seed=args.link_seed,
+    )
+    return link if link.active else None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="autopilot-sim",
@@ -144,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
         "still changes any of them at run time",
     )
     p.add_argument("--duration", type=_positive_float, default=None, help="stop after this many sim seconds")
+    _add_link_options(p)
     return p
 
 
@@ -163,6 +218,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         remote_base_port=args.remote_base_port,
         bind_host=args.bind_host,
         remote_host=args.remote_host,
+        link=link_from_args(args),
     )
 
 

@@ -49,6 +49,23 @@ class Counters:
     guided_timeouts: int = 0
     auto_disarms: int = 0
     battery_warnings: int = 0
+    # The link's faults (autopilot_sim.link_faults), per direction: up = client -> vehicle, down = vehicle ->
+    # client. Datagrams in, dropped, delivered with a delay > 0, extra copies, delivered out of order.
+    link_up_datagrams: int = 0
+    link_up_dropped: int = 0
+    link_up_delayed: int = 0
+    link_up_duplicated: int = 0
+    link_up_reordered: int = 0
+    link_down_datagrams: int = 0
+    link_down_dropped: int = 0
+    link_down_delayed: int = 0
+    link_down_duplicated: int = 0
+    link_down_reordered: int = 0
+
+    def note_link(self, direction: str, link: object) -> None:
+        """Copy the counters of one direction's :class:`~autopilot_sim.link_faults.LinkCounters`."""
+        for name in ("datagrams", "dropped", "delayed", "duplicated", "reordered"):
+            setattr(self, f"link_{direction}_{name}", int(getattr(link, name)))
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}

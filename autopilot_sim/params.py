@@ -42,6 +42,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
+from .link_faults import LinkFaults
+
 __all__ = [
     "VehicleConfig",
     "ParamSpec",
@@ -358,6 +360,9 @@ class SimConfig:
     """Per-vehicle start position in the shared local NED frame [m]: one ``(north_m, east_m)`` or
     ``(north_m, east_m, 0.0)`` per vehicle (they start on the ground; the home position, i.e. the NED
     origin and the geodetic home, is shared). None: every vehicle starts at the origin."""
+    link: LinkFaults | None = None
+    """Faults of every vehicle's MAVLink link (loss, latency, duplicates, reordering), applied at the
+    vehicle's UDP transport in both directions (:mod:`autopilot_sim.link_faults`). None: a perfect link."""
 
     def __post_init__(self) -> None:
         _check(
@@ -374,6 +379,7 @@ class SimConfig:
             f"must be an integer >= 0 with first_index + count <= 1000, got {self.first_index!r}",
         )
         _check(isinstance(self.vehicle, VehicleConfig), "vehicle", "must be a VehicleConfig")
+        _check(self.link is None or isinstance(self.link, LinkFaults), "link", "must be a LinkFaults or None")
         _finite("speedup", self.speedup)
         _check(0 < self.speedup <= 1000, "speedup", f"must be in (0, 1000], got {self.speedup!r}")
         _finite("control_period_s", self.control_period_s)

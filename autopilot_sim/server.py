@@ -33,6 +33,18 @@ Clock modes
   during the period is sent at the end of the advance. Commands are handled
   on receipt, at the current sim time.
 
+Link faults
+-----------
+With ``SimConfig.link`` (:mod:`autopilot_sim.link_faults`) every datagram in either direction goes
+through the vehicle's fault pipe, on sim time: a received datagram reaches the vehicle at the first
+physics tick at or after its due time (at once when it is due at once), and a sent one leaves at the
+first flush at or after its due time; in lockstep the telemetry of each tick enters the pipe at that
+tick's time and what is due leaves at the end of the advance. The lockstep barrier counts a setpoint
+when its datagram reaches the transport, lost or late (the client did its part of the period); a
+late setpoint then acts inside the next period, as it would on a real link. The discovery telemetry
+repeated before the first advance is not faulted: sim time stands still there, so a delayed copy
+would never leave.
+
 Period listeners ``cb(sim_time_s, vehicles)`` run in the sim thread at
 every control-period boundary (after each lockstep advance), holding the
 sim lock; ``vehicles`` is the list of :class:`Vehicle` objects (call
@@ -47,6 +59,7 @@ import threading
 from collections.abc import Callable
 
 from .clock import TickStats, wall_monotonic_s, wall_unix_s
+from .link_faults import FaultyPipe, frame_msgids
 from .params import SimConfig
 from .tlog import TlogWriter
 from .udp import UdpEndpoint, pack_datagrams
@@ -55,6 +68,8 @@ from .vehicle import Vehicle, VehicleTruth
 __all__ = ["AutopilotSim", "PeriodListener"]
 
 PeriodListener = Callable[[float, list[Vehicle]], None]
+_SETPOINT_ID = 84
+"""SET_POSITION_TARGET_LOCAL_NED, the message the lockstep barrier waits for."""
 
 
 class AutopilotSim:
@@ -81,6 +96,13 @@ class AutopilotSim:
         self._lockstep_silent: set = set()
         """Vehicles the barrier stopped waiting for after SimConfig.lockstep_drop_after guard expiries."""
         self._lockstep_misses: dict = {}
+        self._pipes: list[tuple[FaultyPipe, FaultyPipe] | None] = []
+        """Per vehicle (up, down) fault pipes when SimConfig.link is active."""
+        self._link_submitted: set = set()
+        """Lockstep with link faults: vehicles whose client sent this period's setpoint (delivered or not)."""
+        self._link_heard: set = set()
+        self._setpoint_submitted_s: dict = {}
+        """Sim time of the last setpoint datagram that reached each vehicle's transport (link faults only)."""
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -101,6 +123,11 @@ class AutopilotSim:
                 record_received=record,
                 spread_stream_phases=not cfg.lockstep,
             )  # see streams.py, "Phases"
+            for i in range(cfg.count)
+        ]
+        link = cfg.link if cfg.link is not None and cfg.link.active else None
+        self._pipes = [
+            (link.pipe(first + i, "up"), link.pipe(first + i, "down")) if link is not None else None
             for i in range(cfg.count)
         ]
         if cfg.initial_ned_m is not None:
@@ -195,7 +222,28 @@ class AutopilotSim:
 
     def counters(self, i: int) -> dict:
         with self._lock:
+            self._sync_link_counters()
             return self.vehicles[i].counters.as_dict()
+
+    def link_counters(self, i: int) -> dict | None:
+        """What vehicle i's link faults did, per direction ("up", "down"); None on a perfect link."""
+        with self._lock:
+            pipes = self._pipes[i] if i < len(self._pipes) else None
+            if pipes is None:
+                return None
+            return {"up": pipes[0].counters.as_dict(), "down": pipes[1].counters.as_dict()}
+
+    def setpoint_submitted_s(self, i: int) -> float | None:
+        """Link faults: sim time of the last setpoint datagram that reached vehicle i's transport, delivered
+        or not (a failsafe with a recent one was earned by the link, not by a silent client)."""
+        with self._lock:
+            return self._setpoint_submitted_s.get(i)
+
+    def _sync_link_counters(self) -> None:
+        for v, pipes in zip(self.vehicles, self._pipes):
+            if pipes is not None:
+                v.counters.note_link("up", pipes[0].counters)
+                v.counters.note_link("down", pipes[1].counters)
 
     def add_period_listener(self, cb: PeriodListener) -> None:
         self._listeners.append(cb)
@@ -232,10 +280,17 @@ class AutopilotSim:
     def lockstep_exempt(self, i: int) -> bool:
         return i in self._lockstep_exempt
 
-    def _waited_for(self) -> list[Vehicle]:
-        """The vehicles the lockstep barrier waits for (call holding the lock)."""
+    def _waited_for(self) -> list[int]:
+        """The indices of the vehicles the lockstep barrier waits for (call holding the lock)."""
         ex, silent = self._lockstep_exempt, self._lockstep_silent
-        return [v for i, v in enumerate(self.vehicles) if v.alive and i not in ex and i not in silent]
+        return [i for i, v in enumerate(self.vehicles) if v.alive and i not in ex and i not in silent]
+
+    def _has_setpoint(self, i: int) -> bool:
+        """Vehicle i's client sent this period's setpoint (through a faulted link: it reached the transport)."""
+        return self.vehicles[i].setpoint_seen or i in self._link_submitted
+
+    def _has_client(self, i: int) -> bool:
+        return self.vehicles[i].heard_client or i in self._link_heard
 
     def _note_guard_expiry(self) -> None:
         """The guard expired: count a miss for each waited-for vehicle without a setpoint (holding the lock)."""
@@ -244,7 +299,7 @@ class AutopilotSim:
         for i, v in enumerate(self.vehicles):
             if not v.alive or i in ex or i in self._lockstep_silent:
                 continue
-            if v.setpoint_seen:
+            if self._has_setpoint(i):
                 self._lockstep_misses.pop(i, None)
                 continue
             self._lockstep_misses[i] = self._lockstep_misses.get(i, 0) + 1
@@ -254,8 +309,8 @@ class AutopilotSim:
 
     def _note_advance(self) -> None:
         """A period is released (holding the lock): a vehicle that sent a setpoint is waited for again."""
-        for i, v in enumerate(self.vehicles):
-            if v.setpoint_seen:
+        for i in range(len(self.vehicles)):
+            if self._has_setpoint(i):
                 self._lockstep_misses.pop(i, None)
                 self._lockstep_silent.discard(i)
 
@@ -289,6 +344,7 @@ class AutopilotSim:
             raise
         finally:
             with self._lock:
+                self._sync_link_counters()
                 for t in self._tlogs:
                     if t is not None:
                         t.flush()
@@ -310,14 +366,45 @@ class AutopilotSim:
                 v = self.vehicles[i]
                 if ep is None or not v.alive:
                     continue
+                pipes = self._pipes[i]
                 for data, addr in ep.recv_all():
-                    if v.receive_bytes(data, now):
-                        ep.note_valid_sender(addr)  # answer only a peer that sent us a valid frame
                     n += 1
+                    if pipes is None:
+                        if v.receive_bytes(data, now):
+                            ep.note_valid_sender(addr)  # answer only a peer that sent us a valid frame
+                        continue
+                    self._note_submitted(i, data, now)
+                    for d, a in pipes[0].take(data, now, addr):
+                        if v.receive_bytes(d, now):
+                            ep.note_valid_sender(a)
                 self._flush_vehicle(i, now)
         return n
 
-    def _flush_vehicle(self, i: int, now: float) -> None:
+    def _note_submitted(self, i: int, data: bytes, now: float) -> None:
+        """A datagram reached vehicle i's faulted transport: note a client and a setpoint for the barrier."""
+        ids = frame_msgids(data)
+        if not ids:
+            return
+        self._link_heard.add(i)
+        if _SETPOINT_ID in ids:
+            self._link_submitted.add(i)
+            self._setpoint_submitted_s[i] = now
+
+    def _deliver_up(self, i: int, now: float) -> None:
+        """Hand vehicle i the received datagrams that are due at ``now`` (link faults only)."""
+        pipes = self._pipes[i]
+        if pipes is None or not pipes[0].queued:
+            return
+        ep = self._endpoints[i] if i < len(self._endpoints) else None
+        v = self.vehicles[i]
+        for d, a in pipes[0].pop_due(now):
+            if v.receive_bytes(d, now) and ep is not None:
+                ep.note_valid_sender(a)
+
+    def _flush_vehicle(self, i: int, now: float, send: bool = True, faults: bool = True) -> None:
+        """Log and send vehicle i's output. Through a faulted link the datagrams enter the down pipe at
+        ``now`` and only those due leave (``send``: False holds them all, for a lockstep tick); ``faults``
+        False sends around the pipe (lockstep discovery before the first advance)."""
         v = self.vehicles[i]
         tl = self._tlogs[i] if self._tlogs else None
         if tl is not None:
@@ -325,13 +412,22 @@ class AutopilotSim:
             if rx:
                 tl.write_many(rx, now)
         frames = v.take_output()
-        if not frames:
-            return
-        if tl is not None:
+        if frames and tl is not None:
             tl.write_many(frames, now)
         ep = self._endpoints[i] if i < len(self._endpoints) else None
-        if ep is not None and v.alive:
-            ep.send(pack_datagrams(frames))
+        pipes = self._pipes[i] if faults else None
+        if pipes is None:
+            if frames and ep is not None and v.alive:
+                ep.send(pack_datagrams(frames))
+            return
+        down = pipes[1]
+        if frames:
+            for d in pack_datagrams(frames):
+                down.push(d, now)
+        if send and down.queued:
+            due = [d for d, _ in down.pop_due(now)]
+            if due and ep is not None and v.alive:
+                ep.send(due)
 
     def _advance_one_tick(self, flush: bool) -> None:
         self._tick += 1
@@ -339,13 +435,17 @@ class AutopilotSim:
         self._sim_t = t
         for i, v in enumerate(self.vehicles):
             if v.alive:
+                self._deliver_up(i, t)
                 v.tick(t)
                 if flush:
                     self._flush_vehicle(i, t)
+                elif self._pipes[i] is not None:
+                    self._flush_vehicle(i, t, send=False)  # into the pipe at the tick's time
         self.stats.ticks += 1
 
     def _period_boundary(self) -> None:
         self.stats.periods += 1
+        self._sync_link_counters()
         for cb in list(self._listeners):
             cb(self._sim_t, self.vehicles)
         self._period_cv.notify_all()
@@ -399,7 +499,7 @@ class AutopilotSim:
         next_beacon = start + 1.0
         while not self._stop.is_set():
             with self._lock:
-                if all(v.heard_client for v in self._waited_for()):
+                if all(self._has_client(i) for i in self._waited_for()):
                     break
             now = wall_monotonic_s()
             if now - start > cfg.lockstep_startup_timeout_s:
@@ -411,7 +511,7 @@ class AutopilotSim:
                     for i, v in enumerate(self.vehicles):
                         if v.alive and not v.heard_client:
                             v.emit_all_streams(self._sim_t)
-                            self._flush_vehicle(i, self._sim_t)
+                            self._flush_vehicle(i, self._sim_t, faults=False)
             self._poll(min(0.05, max(0.0, next_beacon - now)))
         # setpoints that arrived during startup count for the first period
         next_flush = wall_monotonic_s() + 1.0
@@ -420,7 +520,7 @@ class AutopilotSim:
             while not self._stop.is_set():
                 with self._lock:
                     waited = self._waited_for()
-                    ready = all(v.setpoint_seen for v in waited)
+                    ready = all(self._has_setpoint(i) for i in waited)
                 if ready:
                     if not waited:  # nothing to wait for: take the packets in, and give clients 1 ms
                         self._poll(0.001)  # per period so a free-running clock does not starve them
@@ -438,8 +538,12 @@ class AutopilotSim:
                 self._note_advance()
                 for v in self.vehicles:
                     v.setpoint_seen = False
+                self._link_submitted.clear()
                 for _ in range(tpp):
                     self._advance_one_tick(flush=False)
+                if self._link_submitted or any(p is not None for p in self._pipes):
+                    for v in self.vehicles:  # a late setpoint delivered during the ticks is last period's
+                        v.setpoint_seen = False
                 for i in range(len(self.vehicles)):
                     self._flush_vehicle(i, self._sim_t)
                 self._period_boundary()

@@ -153,6 +153,13 @@ class Agent(PeriodLoop):
         self.jitter_ms: list[float] = []
         """Per pair of consecutive policy steps: |wall interval between their setpoints - dt| in ms."""
         self._last_sp: tuple[int, float] | None = None
+        self.lossy_link = mission.link.faults(mission.seed).active
+        """The mission's MAVLink link loses, delays, doubles or reorders datagrams: no sample is waited for
+        (the newest one held is used), and commands get more tries and heartbeat waits more time."""
+        self.telemetry_age_ms: list[float] = []
+        """Per policy step: age of the LOCAL_POSITION_NED sample used (boundary time - its time_boot_ms), sim ms."""
+        self.stale_steps = 0
+        """Policy steps whose telemetry was missing or older than STALE_TELEMETRY_S (zero-velocity setpoint)."""
 
     # ------------------------------------------------------------------ clocks and waits
     @property
@@ -227,6 +234,8 @@ class Agent(PeriodLoop):
             raise _AbortStartup()
 
     async def _command(self, what: str, cmd: int, *params: float, timeout_s: float = 0.5, tries: int = 5) -> None:
+        if self.lossy_link:  # a command or its ack lost now and then: resend more often (resends are idempotent)
+            tries *= 3
         acks = self.link.telemetry.acks
         for attempt in range(tries):
             n0 = acks.get(cmd, (None, 0))[1]
@@ -364,6 +373,9 @@ class Agent(PeriodLoop):
             "control": self.ctl.counters.as_dict(),
             "latency_ms": _pcts(self.latency_ms),
             "jitter_ms": _pcts(self.jitter_ms),
+            "telemetry_age_ms": _pcts(self.telemetry_age_ms),
+            "stale_steps": self.stale_steps,
+            "link": self.link.telemetry.link_stats(),
             "phase": self.phase,
         }
         try:
@@ -410,7 +422,7 @@ class Agent(PeriodLoop):
                 "SET_MESSAGE_INTERVAL", MAV.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1.0 if hz is None else 1e6 / hz
             )
         alt = self.p.altitude_m
-        for _ in range(5):
+        for _ in range(15 if self.lossy_link else 5):
             tel.params.pop("MIS_TAKEOFF_ALT", None)
             self.link.param_set("MIS_TAKEOFF_ALT", alt)
             try:
@@ -425,7 +437,8 @@ class Agent(PeriodLoop):
         self.phase = "arm"
         self._arm_sent = True
         await self._command("arm", MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        await self._wait(lambda: tel.armed, 2.0, "armed in HEARTBEAT", lambda: tel.armed)
+        hb_s = 3.0 if self.lossy_link else 0.0  # 1 Hz heartbeats, some lost: give a few more
+        await self._wait(lambda: tel.armed, 2.0 + hb_s, "armed in HEARTBEAT", lambda: tel.armed)
         self.phase = "takeoff"
         nan = math.nan
         self._took_off = True  # from now on a landing must be a LAND (the climb may have begun), not a disarm
@@ -439,7 +452,7 @@ class Agent(PeriodLoop):
         await self._wait(lambda: self.now_ms - t0 >= 1200, 5.0, "1.2 s of setpoints")
         self.phase = "offboard"
         await self._command("offboard", MAV.MAV_CMD_DO_SET_MODE, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)
-        await self._wait(lambda: tel.mode == "OFFBOARD", 3.0, "OFFBOARD in HEARTBEAT", lambda: tel.mode)
+        await self._wait(lambda: tel.mode == "OFFBOARD", 3.0 + hb_s, "OFFBOARD in HEARTBEAT", lambda: tel.mode)
         self.offboard = True
         self.phase = "preposition"
 

@@ -6,6 +6,13 @@ SITL's onboard link on 14540 + i) and ``udpout:HOST:PORT`` (send to a fixed
 address). :class:`Telemetry` turns decoded messages into state, with no
 I/O, so tests can feed it recorded messages.
 
+Over a lossy link (design.md#link-faults) datagrams are lost, late, doubled or
+reordered. :class:`SeqTracker` reads each sender's MAVLink sequence numbers:
+a frame seen before is a duplicate and is dropped, one older than the newest
+is late (it still counts, but it does not overwrite newer state), a jump is
+counted as lost frames. LOCAL_POSITION_NED samples are kept in time_boot_ms
+order, so ``Telemetry.latest`` is the newest sample whatever the arrival order.
+
 Exceptions::
 
     LinkError
@@ -16,8 +23,11 @@ Exceptions::
 from __future__ import annotations
 
 import asyncio
+import fcntl
 import math
 import re
+import struct
+import termios
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -69,6 +79,59 @@ def parse_url(url: str) -> tuple[str, str, int]:
     return kind, host, port
 
 
+SEQ_WINDOW = 64
+"""Sequence numbers remembered per sender: a frame up to this many behind the newest is a duplicate or
+a late (reordered) one; further behind, the sender restarted or a long outage wrapped the 8-bit number."""
+
+
+@dataclass
+class SeqTracker:
+    """Classify the frames of each (sysid, compid) by their 8-bit MAVLink sequence number, no I/O.
+
+    :meth:`classify` says ``"new"`` (in order, or after a gap: the gap counts as ``lost``), ``"late"``
+    (behind the newest, filling a gap: reordered, no longer lost) or ``"duplicate"`` (seen before)."""
+
+    lost: int = 0
+    """Frames never seen (gaps in the sequence), less those that came late."""
+    late: int = 0
+    duplicates: int = 0
+    resyncs: int = 0
+    """Jumps too far back to be a reorder (a restarted sender): taken as the new sequence."""
+    _state: dict = field(default_factory=dict)
+
+    def classify(self, src: tuple[int, int], seq: int) -> str:
+        st = self._state.get(src)
+        if st is None:
+            self._state[src] = (seq, {seq}, set())
+            return "new"
+        newest, seen, gaps = st
+        ahead = (seq - newest) & 0xFF
+        if ahead == 0 or (ahead >= 256 - SEQ_WINDOW and seq in seen):
+            self.duplicates += 1
+            return "duplicate"
+        if ahead >= 256 - SEQ_WINDOW and seq in gaps:
+            gaps.discard(seq)
+            seen.add(seq)
+            self.lost -= 1
+            self.late += 1
+            return "late"
+        if ahead >= 256 - SEQ_WINDOW:
+            self.resyncs += 1
+            self._state[src] = (seq, {seq}, set())
+            return "new"
+        for k in range(1, ahead):  # the skipped numbers: lost unless they come late
+            gaps.add((newest + k) & 0xFF)
+        self.lost += ahead - 1
+        seen.add(seq)
+        # forget what is out of the window (and so ambiguous after the 8-bit wrap)
+        keep = {(seq - k) & 0xFF for k in range(SEQ_WINDOW)}
+        self._state[src] = (seq, seen & keep, gaps & keep)
+        return "new"
+
+    def as_dict(self) -> dict[str, int]:
+        return {"lost": self.lost, "late": self.late, "duplicates": self.duplicates, "resyncs": self.resyncs}
+
+
 @dataclass
 class Sample:
     time_ms: int
@@ -95,10 +158,23 @@ class Telemetry:
     statustext: list = field(default_factory=list)
     time_ms: int = 0
     messages: int = 0
+    seq: SeqTracker = field(default_factory=SeqTracker)
+    late_samples: int = 0
+    """LOCAL_POSITION_NED samples that arrived after a newer one (kept in order, never taken as the newest)."""
+    duplicate_samples: int = 0
+    """LOCAL_POSITION_NED samples with a time_boot_ms already held (dropped)."""
+    stale_state: int = 0
+    """Late HEARTBEAT / EXTENDED_SYS_STATE frames not applied (older than the state already shown)."""
 
     def handle(self, msg: Any, rx_wall_s: float = 0.0) -> None:
         t = msg.get_type()
         self.messages += 1
+        verdict = self.seq.classify((msg.get_srcSystem(), msg.get_srcComponent()), msg.get_seq())
+        if verdict == "duplicate":
+            return
+        if verdict == "late" and t in ("HEARTBEAT", "EXTENDED_SYS_STATE"):
+            self.stale_state += 1  # a reordered old state must not overwrite a newer one
+            return
         if t == "HEARTBEAT":
             if msg.type == MAV.MAV_TYPE_GCS or msg.autopilot == MAV.MAV_AUTOPILOT_INVALID:
                 return
@@ -115,10 +191,7 @@ class Telemetry:
             return
         elif t == "LOCAL_POSITION_NED":
             s = Sample(int(msg.time_boot_ms), (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), rx_wall_s)
-            self.samples.append(s)
-            if len(self.samples) > 64:
-                del self.samples[:32]
-            self.time_ms = max(self.time_ms, s.time_ms)
+            self.add_sample(s)
         elif t == "COMMAND_ACK":
             r, n = self.acks.get(msg.command, (None, 0))
             self.acks[msg.command] = (msg.result, n + 1)
@@ -132,6 +205,33 @@ class Telemetry:
             del self.statustext[:-20]
         elif hasattr(msg, "time_boot_ms"):
             self.time_ms = max(self.time_ms, int(msg.time_boot_ms))
+
+    def add_sample(self, s: Sample) -> None:
+        """Keep ``s`` in time_boot_ms order: a late sample goes where it belongs, a repeated stamp is dropped."""
+        ss = self.samples
+        if ss and s.time_ms <= ss[-1].time_ms:
+            if any(x.time_ms == s.time_ms for x in ss):
+                self.duplicate_samples += 1
+                return
+            self.late_samples += 1
+            k = len(ss)
+            while k > 0 and ss[k - 1].time_ms > s.time_ms:
+                k -= 1
+            ss.insert(k, s)
+        else:
+            ss.append(s)
+        if len(ss) > 64:
+            del ss[:32]
+        self.time_ms = max(self.time_ms, s.time_ms)
+
+    def link_stats(self) -> dict[str, int]:
+        """What the link did, as the telemetry saw it (sequence numbers and samples)."""
+        return {
+            **self.seq.as_dict(),
+            "late_samples": self.late_samples,
+            "duplicate_samples": self.duplicate_samples,
+            "stale_state": self.stale_state,
+        }
 
     @property
     def latest(self) -> Sample | None:
@@ -187,6 +287,7 @@ class MavLink:
         self.transport: asyncio.DatagramTransport | None = None
         self.sent = 0
         self.last_rx_wall = 0.0
+        self.rx_datagrams = 0
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -201,7 +302,18 @@ class MavLink:
         except OSError as exc:
             raise LinkError(f"{self.url}: cannot open: {exc}") from exc
 
+    def pending_bytes(self) -> int:
+        """Size of the next datagram waiting in the socket (0: none), without reading it."""
+        sock = self.transport.get_extra_info("socket") if self.transport is not None else None
+        if sock is None:
+            return 0
+        try:
+            return struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0\0\0\0"))[0]
+        except OSError:
+            return 0
+
     def _on_data(self, data: bytes, addr: Any) -> None:
+        self.rx_datagrams += 1
         self.last_rx_wall = now = time.monotonic()
         if self.kind == "udpin":
             self.peer = addr

@@ -71,6 +71,9 @@ class PeriodLoop:
     rx: Any
     mission: Any
     mission_id: int
+    lossy_link: bool
+    telemetry_age_ms: list[float]
+    stale_steps: int
 
     def _setpoint(self, vn: float, ve: float, vd: float) -> None:
         self.link.velocity_setpoint(self.now_ms, vn, ve, vd)
@@ -123,8 +126,11 @@ class PeriodLoop:
         for every setpoint before it advances, so a command sent here always takes effect at ``t_ms``
         (sent after the setpoint, it would land in this period or the next, as the scheduler decides)."""
         guard = time.monotonic() + 2.0
-        while self.link.telemetry.time_ms < t_ms - 1 and time.monotonic() < guard and not self.killed:  # -1:
-            # time_boot_ms truncates (32.3 s is stamped 32299 ms)
+        if self.lossy_link:
+            await self._drain_link()
+        while (
+            not self.lossy_link and self.link.telemetry.time_ms < t_ms - 1 and time.monotonic() < guard and not self.killed
+        ):  # -1: time_boot_ms truncates (32.3 s is stamped 32299 ms)
             await self._park("sample", None, guard - time.monotonic())
         self._boundaries += 1
         waiters, self._boundary_waiters = self._boundary_waiters, []
@@ -134,11 +140,26 @@ class PeriodLoop:
         for _ in range(4):  # the sequence's reaction is synchronous up to its next wait: one turn is enough
             await asyncio.sleep(0)
 
+    async def _drain_link(self) -> None:
+        """Lockstep over a faulted link: take in every datagram the vehicle released up to this boundary, and
+        no sample is waited for (it may be lost or late). The sim sends them before the host sends the tick,
+        so they already wait in the socket: read until it is empty (a bounded number of loop turns)."""
+        for _ in range(1000):
+            if self.link.pending_bytes() == 0 or self.killed:
+                return
+            await asyncio.sleep(0)
+
     async def _sample(self, t_ms: int) -> Sample | None:
         """The LOCAL_POSITION_NED sample of the period boundary ``t_ms``. Lockstep: the one stamped t_ms (the
         stream is phase-locked to the boundaries). Free clock: the stream is not phase-locked to the control
-        period (as with PX4), so the newest sample of the last stream interval before t_ms also counts."""
+        period (as with PX4), so the newest sample of the last stream interval before t_ms also counts.
+        Over a faulted link (the mission's ``[link]``): the newest sample held, whatever its age (lockstep:
+        once the boundary's datagrams are in), as a companion computer does; its age is counted."""
         tel = self.link.telemetry
+        if self.lossy_link:
+            if self.cfg.lockstep:
+                await self._drain_link()
+            return tel.latest
         guard = 2.0 if self.cfg.lockstep else 0.5 * self.p.dt_s / self.cfg.speedup
         recent_ms = -1 if self.cfg.lockstep else int(1000.0 / STREAM_RATES_HZ[0][1]) + 1
         wall0 = time.monotonic()
@@ -164,6 +185,9 @@ class PeriodLoop:
         k, t_ms = tick.step, tick.t_ms
         s = await self._sample(t_ms)
         stale = s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
+        if s is not None:
+            self.telemetry_age_ms.append(float(t_ms - s.time_ms))
+        self.stale_steps += int(stale)
         if s is None:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
         inp = step_inputs(tick, s, self.p)

@@ -57,6 +57,7 @@ def sim_config(
     """The autopilot_sim configuration of the host's vehicles (the sim's own default startup timeout if None)."""
     from autopilot_sim.params import SimConfig
 
+    link = mission.link.faults(mission.seed)
     return SimConfig(
         count=mission.world.num_uavs,
         vehicle=vehicle_config(mission),
@@ -67,5 +68,6 @@ def sim_config(
         tlog_dir=str(out),
         initial_ned_m=initial,
         bind_host=bind_host,
+        link=link if link.active else None,
         **({} if lockstep_startup_timeout_s is None else {"lockstep_startup_timeout_s": lockstep_startup_timeout_s}),
     )

@@ -27,6 +27,10 @@ Example::
     tau_v_s = 0.01
     [mesh]
     extra_loss = 0.0
+    [link]                # MAVLink link faults, at the vehicles' UDP transport, both ways
+    loss = 0.2            # fraction dropped each way (loss_up / loss_down override one way)
+    latency_ms = 100.0    # one-way delay, sim time
+    jitter_ms = 30.0      # delay uniform in latency_ms +- jitter_ms
     [[events]]
     t_s = 8.0             # mission time (seconds after step 0)
     action = "kill_agent" # kill_agent | kill_vehicle | set_extra_loss | move_nodes
@@ -44,6 +48,7 @@ from typing import Any
 
 import tomllib
 
+from autopilot_sim.link_faults import LinkFaults
 from autopilot_sim.params import MAX_STREAM_RATE_HZ, PX4_STREAM_RATES_HZ, STREAM_NAMES
 from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldParams
 
@@ -137,6 +142,44 @@ class MeshSettings:
 
 
 @dataclass(frozen=True)
+class LinkSettings:
+    """Faults of the MAVLink links between the vehicles and their agents (autopilot_sim.link_faults), the
+    same for every vehicle, drawn independently per vehicle and direction. Up: agent -> vehicle
+    (commands, setpoints); down: vehicle -> agent (telemetry, acks)."""
+
+    loss: float = 0.0
+    """Fraction of datagrams dropped each way (unless loss_up / loss_down say otherwise for one way)."""
+    loss_up: float | None = None
+    """Fraction of agent -> vehicle datagrams dropped (None: ``loss``)."""
+    loss_down: float | None = None
+    """Fraction of vehicle -> agent datagrams dropped (None: ``loss``)."""
+    latency_ms: float = 0.0
+    """One-way delay [ms of sim time]."""
+    jitter_ms: float = 0.0
+    """The delay is uniform in latency_ms +- jitter_ms (never below 0); the link stays first in, first out."""
+    duplicate: float = 0.0
+    """Fraction of datagrams delivered twice."""
+    reorder: float = 0.0
+    """Fraction of datagrams held back ``reorder_ms`` longer, so that later ones overtake them."""
+    reorder_ms: float = 50.0
+    seed: int | None = None
+    """Seed of the fault draws; None: the mission's seed."""
+
+    def faults(self, mission_seed: int) -> LinkFaults:
+        """The vehicles' fault settings (raises ValueError naming the field if one is out of range)."""
+        return LinkFaults(
+            loss_up=self.loss if self.loss_up is None else self.loss_up,
+            loss_down=self.loss if self.loss_down is None else self.loss_down,
+            latency_ms=self.latency_ms,
+            jitter_ms=self.jitter_ms,
+            duplicate=self.duplicate,
+            reorder=self.reorder,
+            reorder_ms=self.reorder_ms,
+            seed=mission_seed if self.seed is None else self.seed,
+        )
+
+
+@dataclass(frozen=True)
 class Event:
     t_s: float
     """Mission time (seconds after step 0) at which the event fires (at the first step >= t_s)."""
@@ -169,6 +212,7 @@ class Mission:
     world_overrides: Mapping[str, Any] = field(default_factory=dict)
     vehicle: VehicleSettings = field(default_factory=VehicleSettings)
     mesh: MeshSettings = field(default_factory=MeshSettings)
+    link: LinkSettings = field(default_factory=LinkSettings)
     events: tuple[Event, ...] = ()
     stream_rates: Mapping[str, float] = field(default_factory=dict)
     """Telemetry rates the vehicles boot with [Hz] (MAVLink message name -> Hz, 0 = off); the others keep
@@ -224,6 +268,7 @@ _TOP = {
     "world",
     "vehicle",
     "mesh",
+    "link",
     "events",
     "stream_rates",
 }
@@ -286,6 +331,22 @@ def _mesh(data: Any) -> MeshSettings:
     _num("mesh.replay_window_steps", m.replay_window_steps, lo=1, integer=True)
     _num("mesh.drop_after_guards", m.drop_after_guards, lo=0, integer=True)
     return m
+
+
+def _link(data: Any) -> LinkSettings:
+    if not isinstance(data, Mapping):
+        raise MissionError("link", f"must be a table, got {type(data).__name__}")
+    _check_keys("link.", data, {f.name for f in dataclasses.fields(LinkSettings)})
+    kw: dict[str, Any] = {}
+    for k, v in data.items():
+        key = "link." + k
+        if k == "seed":
+            kw[k] = _num(key, v, lo=0, integer=True)
+        elif k in ("latency_ms", "jitter_ms", "reorder_ms"):
+            kw[k] = float(_num(key, v, lo=0.0, hi=60_000.0))
+        else:
+            kw[k] = float(_num(key, v, lo=0.0, hi=1.0))
+    return LinkSettings(**kw)
 
 
 def _stream_rates(data: Any) -> dict[str, float]:
@@ -404,6 +465,8 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
         kw["mesh"] = _mesh(data["mesh"])
     if "stream_rates" in data:
         kw["stream_rates"] = _stream_rates(data["stream_rates"])
+    if "link" in data:
+        kw["link"] = _link(data["link"])
     m = Mission(**kw)
     try:
         wp = m.world
