@@ -129,7 +129,10 @@ class PeriodLoop:
         if self.lossy_link:
             await self._drain_link()
         while (
-            not self.lossy_link and self.link.telemetry.time_ms < t_ms - 1 and time.monotonic() < guard and not self.killed
+            not self.lossy_link
+            and self.link.telemetry.time_ms < t_ms - 1
+            and time.monotonic() < guard
+            and not self.killed
         ):  # -1: time_boot_ms truncates (32.3 s is stamped 32299 ms)
             await self._park("sample", None, guard - time.monotonic())
         self._boundaries += 1
@@ -184,13 +187,15 @@ class PeriodLoop:
         tick = got.tick
         k, t_ms = tick.step, tick.t_ms
         s = await self._sample(t_ms)
-        stale = s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
+        stale = telemetry_stale(t_ms, s)
         if s is not None:
             self.telemetry_age_ms.append(float(t_ms - s.time_ms))
         self.stale_steps += int(stale)
         if s is None:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
-        inp = step_inputs(tick, s, self.p)
+        # Over a faulted link the sample is about a period old: act on the state predicted to the boundary
+        # from the sample's own timestamp, as a companion computer's estimator does (the raw sample is logged).
+        inp = step_inputs(tick, predict_sample(s, t_ms) if self.lossy_link and not stale else s, self.p)
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         obs = observation(inp, self.p)
         dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
@@ -273,6 +278,20 @@ class PeriodLoop:
         if len(self._closed) > 256:
             self._closed = {x for x in self._closed if x[0] >= k - 4}
             self._inbox = {x: v for x, v in self._inbox.items() if x[0] >= k - 4}
+
+
+def predict_sample(s: Sample, t_ms: int) -> Sample:
+    """The sample moved forward to ``t_ms`` at its own velocity (constant-velocity prediction over its age)."""
+    age_s = max(0, t_ms - s.time_ms) / 1000.0
+    if age_s == 0.0:
+        return s
+    pos = tuple(float(x + v * age_s) for x, v in zip(s.pos_ned_m, s.vel_ned_m_s))
+    return Sample(t_ms, (pos[0], pos[1], pos[2]), s.vel_ned_m_s, s.rx_wall_s)
+
+
+def telemetry_stale(t_ms: int, s: Sample | None) -> bool:
+    """No sample, or one older than STALE_TELEMETRY_S at the boundary ``t_ms``: the agent sends zero velocity."""
+    return s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
 
 
 def step_inputs(tick: Tick, s: Sample, p: Any) -> StepInputs:

@@ -50,6 +50,15 @@ from uavlink.flight.protocol.mesh import mission_id_of
 from uavlink.flight.protocol.plan import HostPlan, PlanError, RunPlan, read_run
 from uavlink.flight.protocol.ports import Ports
 
+_CAUSES = ("offboard_loss", "geofence", "battery")
+"""The failsafes a vehicle counts (Counters: offboard_losses, geofence_breaches, battery_warnings)."""
+
+
+def _cause_counts(v: Any) -> tuple[int, ...]:
+    """The failsafe counters of a vehicle (a shard's vehicle view has them only at the end: zeros)."""
+    c = v.counters
+    return tuple(int(getattr(c, k, 0)) for k in ("offboard_losses", "geofence_breaches", "battery_warnings"))
+
 
 class Host:
     def __init__(
@@ -106,6 +115,7 @@ class Host:
         self.sim = None
         self.failsafes: list[dict[str, Any]] = []
         self._prev_modes: list[str] = []
+        self._prev_causes: list[tuple[int, ...]] = []
         self.wall_start = time.monotonic()
         self._stage = ""
 
@@ -202,11 +212,15 @@ class Host:
                 if i in self.world.dead_agents or (self.world.phase == "done" and not v.armed):
                     self.sim.set_lockstep_exempt(i)
             modes = [t.mode for t in truths]
+            causes = [_cause_counts(v) for v in vehicles]
             if self._prev_modes:
                 for i, (a, b) in enumerate(zip(self._prev_modes, modes)):
                     if a == "OFFBOARD" and b != "OFFBOARD" and self.world.phase == "mission":
-                        self.failsafes.append({"uav": i, "t": sim_time_s, "step": self.world.step, "mode": b})
+                        rec = {"uav": i, "t": sim_time_s, "step": self.world.step, "mode": b}
+                        rec.update(self._failsafe_cause(i, sim_time_s, causes[i]))
+                        self.failsafes.append(rec)
             self._prev_modes = modes
+            self._prev_causes = causes
             out.record["wall_unix"] = wall_unix  # when the sim reached this boundary (benchmarks)
             self._world_log.write(json.dumps(out.record, separators=(",", ":")) + "\n")
             self._flush_deliveries()
@@ -221,6 +235,17 @@ class Host:
                 or all((not t.armed) or not t.alive or i in self.world.dead_agents for i, t in enumerate(truths))
             ):
                 self.finished.set()
+
+    def _failsafe_cause(self, i: int, sim_time_s: float, counts: tuple[int, ...]) -> dict[str, Any]:
+        """Why vehicle i left OFFBOARD: the vehicle counter that moved in this period, and whether the link
+        earned it (the agent still sent setpoints, the faulted link delivered none for COM_OF_LOSS_T)."""
+        prev = self._prev_causes[i] if i < len(self._prev_causes) else counts
+        moved = [name for name, a, b in zip(_CAUSES, prev, counts) if b > a]
+        reason = moved[0] if moved else "mode_change"
+        sent_s = getattr(self.sim, "setpoint_submitted_s", lambda _i: None)(i)
+        limit_s = self.mission.vehicle.com_of_loss_t_s + self.p.dt_s
+        earned = reason == "offboard_loss" and sent_s is not None and sim_time_s - sent_s <= limit_s
+        return {"reason": reason, "link_earned": bool(earned)}
 
     def _status(self, rec: dict[str, Any], stage: str) -> None:
         st = {

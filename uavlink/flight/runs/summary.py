@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -96,6 +97,7 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
         "setpoints_policy": len([e for e in events if "step" in e]),
         "setpoints_accepted_by_vehicles": sum(v["counters"]["setpoints_accepted"] for v in host.get("vehicles", [])),
         "failsafes": host.get("failsafes", []),
+        "failsafes_not_from_link": sum(1 for f in host.get("failsafes", []) if not f.get("link_earned", False)),
         "offboard_losses": sum(v["counters"]["offboard_losses"] for v in host.get("vehicles", [])),
         "agents": [
             {
@@ -107,6 +109,7 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
             }
             for a in agents
         ],
+        "link": link_summary(mission, host.get("vehicles", []), agents),
         "sim_time_s": host.get("sim_time_s"),
         "wall_s": host.get("wall_s"),
         "lockstep_guard_expiries": host.get("sim_stats", {}).get("lockstep_guard_expiries"),
@@ -125,6 +128,41 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
         s["coverage_minus_env"] = s["coverage_mean"] - ref["coverage_mean"]
     (out / "summary.json").write_text(json.dumps(s, indent=1))
     return s
+
+
+LINK_FATES = ("datagrams", "dropped", "delayed", "duplicated", "reordered")
+
+
+def link_summary(mission: Mission, vehicles: list[dict[str, Any]], agents: list[dict[str, Any]]) -> dict[str, Any]:
+    """What the MAVLink link faults did: the settings, per vehicle and direction the datagrams the fault model
+    dropped, delayed, duplicated and reordered (the vehicles' counters), their totals, and per agent what its
+    telemetry saw (sequence gaps, late and repeated samples, the age of the samples it acted on)."""
+    faults = mission.link.faults(mission.seed)
+    per = []
+    total = {d: dict.fromkeys(LINK_FATES, 0) for d in ("up", "down")}
+    for i, v in enumerate(vehicles):
+        c = v.get("counters", {})
+        row: dict[str, Any] = {"uav": i}
+        for d in ("up", "down"):
+            row[d] = {f: int(c.get(f"link_{d}_{f}", 0)) for f in LINK_FATES}
+            for f in LINK_FATES:
+                total[d][f] += row[d][f]
+        per.append(row)
+    return {
+        "active": faults.active,
+        "faults": dataclasses.asdict(faults),
+        "total": total,
+        "per_vehicle": per,
+        "agents": [
+            {
+                "uav": a["uav"],
+                "telemetry": a.get("link", {}),
+                "telemetry_age_ms": a.get("telemetry_age_ms", {}),
+                "stale_steps": a.get("stale_steps", 0),
+            }
+            for a in agents
+        ],
+    }
 
 
 def plot_summary(out: Path, mission: Mission) -> Path | None:
