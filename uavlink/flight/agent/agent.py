@@ -159,6 +159,8 @@ class Agent(PeriodLoop):
         self.telemetry_age_ms: list[float] = []
         """Per policy step: age of the LOCAL_POSITION_NED sample used (boundary time - its time_boot_ms), sim ms."""
         self.stale_steps = 0
+        self.last_sp_ned: tuple[float, float, float] | None = None
+        """The last velocity setpoint sent (NED m/s): the velocity a late sample is predicted with."""
         """Policy steps whose telemetry was missing or older than STALE_TELEMETRY_S (zero-velocity setpoint)."""
 
     # ------------------------------------------------------------------ clocks and waits

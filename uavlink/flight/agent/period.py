@@ -72,12 +72,14 @@ class PeriodLoop:
     mission: Any
     mission_id: int
     lossy_link: bool
+    last_sp_ned: tuple[float, float, float] | None
     telemetry_age_ms: list[float]
     stale_steps: int
 
     def _setpoint(self, vn: float, ve: float, vd: float) -> None:
         self.link.velocity_setpoint(self.now_ms, vn, ve, vd)
         self.setpoints_sent += 1
+        self.last_sp_ned = (vn, ve, vd)
 
     def _filler(self, tick: Tick) -> tuple[float, float, float]:
         """The setpoint of a period without a policy step (startup, landing)."""
@@ -195,7 +197,12 @@ class PeriodLoop:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
         # Over a faulted link the sample is about a period old: act on the state predicted to the boundary
         # from the sample's own timestamp, as a companion computer's estimator does (the raw sample is logged).
-        inp = step_inputs(tick, predict_sample(s, t_ms) if self.lossy_link and not stale else s, self.p)
+        if self.lossy_link and not stale:
+            lead_ms = int(round(self.mission.link.latency_ms))
+            s_act = predict_sample(s, t_ms, self.last_sp_ned, lead_ms)
+        else:
+            s_act = s
+        inp = step_inputs(tick, s_act, self.p)
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         obs = observation(inp, self.p)
         dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
@@ -280,13 +287,21 @@ class PeriodLoop:
             self._inbox = {x: v for x, v in self._inbox.items() if x[0] >= k - 4}
 
 
-def predict_sample(s: Sample, t_ms: int) -> Sample:
-    """The sample moved forward to ``t_ms`` at its own velocity (constant-velocity prediction over its age)."""
+def predict_sample(
+    s: Sample, t_ms: int, last_sp_ned: tuple[float, float, float] | None = None, lead_ms: int = 0
+) -> Sample:
+    """The state a setpoint sent at ``t_ms`` will act on, predicted from a late sample: the sample moved to
+    ``t_ms`` at its own velocity, then ``lead_ms`` (the link's latency: when the setpoint arrives) further at
+    the last velocity setpoint, which is the velocity the vehicle then flies (it tracks a setpoint within a
+    control period). Without a last setpoint, the sample's velocity stands in for it."""
     age_s = max(0, t_ms - s.time_ms) / 1000.0
-    if age_s == 0.0:
+    lead_s = max(0, lead_ms) / 1000.0
+    vel = s.vel_ned_m_s if last_sp_ned is None else last_sp_ned
+    if age_s == 0.0 and lead_s == 0.0:
         return s
-    pos = tuple(float(x + v * age_s) for x, v in zip(s.pos_ned_m, s.vel_ned_m_s))
-    return Sample(t_ms, (pos[0], pos[1], pos[2]), s.vel_ned_m_s, s.rx_wall_s)
+    pos = [float(x + v * age_s + w * lead_s) for x, v, w in zip(s.pos_ned_m, s.vel_ned_m_s, vel)]
+    v_out = (float(vel[0]), float(vel[1]), float(vel[2]))
+    return Sample(t_ms + lead_ms, (pos[0], pos[1], pos[2]), v_out, s.rx_wall_s)
 
 
 def telemetry_stale(t_ms: int, s: Sample | None) -> bool:

@@ -1,0 +1,52 @@
+"""missions/relay_5x10_lossy.toml in lockstep: the committed actor flies over MAVLink links that drop 20 %
+each way and delay 100 +- 30 ms. The flight completes at 10 Hz, the fault model's counters are in the
+summary, no failsafe fires, and two flights of the seed are equal (the faults are drawn on sim time)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from uavlink.flight.mission.model import MISSIONS_DIR, load_mission
+
+pytestmark = pytest.mark.slow
+MISSION = MISSIONS_DIR / "relay_5x10_lossy.toml"
+_BASE = 36000 + (os.getpid() % 40) * 100
+STEPS = 40
+
+
+def _fly(out):
+    cmd = [sys.executable, "-m", "uavlink", "launch", str(MISSION), "--lockstep", "--duration", str(STEPS / 10)]
+    cmd += ["--out", str(out), "--port-base", str(_BASE), "--agents-per-process", "5", "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_relay_over_a_lossy_link_flies_counts_its_faults_and_fires_no_failsafe(tmp_path):
+    m = load_mission(MISSION)
+    assert m.link.loss == 0.2 and m.link.latency_ms == 100.0 and m.link.jitter_ms == 30.0
+    s = _fly(tmp_path / "a")
+    assert s["steps"] == STEPS and s["interrupted"] is False
+    assert all(a["finished"] and a["error"] is None for a in s["agents"])
+    assert s["setpoints_policy"] == 5 * STEPS  # one setpoint per period: the agents kept 10 Hz
+    # the fault model's counts: about 20 % of each direction's datagrams dropped, the rest delayed
+    link = s["link"]
+    assert link["active"] and len(link["per_vehicle"]) == 5
+    for row in link["per_vehicle"]:
+        for d in ("up", "down"):
+            c = row[d]
+            assert c["datagrams"] > 0 and 0.08 < c["dropped"] / c["datagrams"] < 0.35, (row["uav"], d, c)
+            assert c["delayed"] == c["datagrams"] - c["dropped"]
+    assert s["setpoints_accepted_by_vehicles"] < s["setpoints_sent"]  # lost setpoints never reached a vehicle
+    # the agents saw it: sequence gaps, samples about a period old, never stale
+    for a in link["agents"]:
+        assert a["telemetry"]["lost"] > 0 and a["stale_steps"] == 0
+        assert 70 <= a["telemetry_age_ms"]["p50"] <= 200
+    assert s["failsafes"] == [] and s["offboard_losses"] == 0 and s["failsafes_not_from_link"] == 0
+    # lockstep over a faulted link stays deterministic
+    s2 = _fly(tmp_path / "b")
+    assert s2["coverage_per_step"] == s["coverage_per_step"]
+    assert s2["link"]["total"] == s["link"]["total"]
