@@ -38,6 +38,7 @@ nav:
   - How-to guides:
       - Split a launch across machines: how-to/split-launch.md
       - Run the vehicles in their own processes: how-to/vehicle-processes.md
+      - Fly over a lossy MAVLink link: how-to/lossy-link.md
       - Run sweeps on Ray: how-to/sweeps.md
       - Reproduce the paper: how-to/reproduce.md
       - Fuzz the stack: how-to/fuzz.md

@@ -11,10 +11,12 @@ Directions: ``up`` is client -> vehicle (commands, setpoints), ``down`` is vehic
 The fate of each datagram
 -------------------------
 Each datagram gets four uniform draws u1..u4 from a keyed hash of (seed, vehicle, direction, the
-datagram's MAVLink content, how often that content was seen before): the same datagram gets the same
-fate in every run of a seed, whatever wall-clock-paced traffic (a client's hello heartbeats) came
-before it. The content leaves out the sequence number, checksum and signature of each frame, which
-depend on what the sender sent earlier.
+datagram's key, how often that key was seen before). The key is the sim time it was sent and, per
+MAVLink frame, the sender and the message id: what a lockstep run does at the same sim time in
+every run. So the same datagram gets the same fate in every run of a seed, whatever wall-clock-paced
+traffic (a client's hello heartbeats, the discovery telemetry before the first advance) came before
+it. Sequence numbers, checksums, signatures and payloads stay out: they depend on what the sender
+sent earlier, or (SYSTEM_TIME, HOME_POSITION) on the wall clock at start.
 
 * **loss**: dropped when u1 < loss.
 * **latency**: delay = latency + jitter * (2 u2 - 1), at least 0. The link is first in, first out
@@ -42,15 +44,15 @@ __all__ = [
     "LinkFaults",
     "LinkCounters",
     "FaultyPipe",
-    "content_key",
+    "fate_key",
     "frame_msgids",
     "DIRECTIONS",
 ]
 
 DIRECTIONS = ("up", "down")
 _OCCURRENCE_MEMORY = 1024
-"""Distinct contents whose occurrence count is kept (identical datagrams, e.g. a client's heartbeats,
-are told apart by it); older contents are forgotten."""
+"""Distinct keys whose occurrence count is kept (datagrams of one key, e.g. a client's heartbeats at one
+sim time, are told apart by it); older keys are forgotten."""
 
 
 def _check_fraction(name: str, v: float) -> None:
@@ -178,21 +180,18 @@ def frame_msgids(data: bytes) -> list[int]:
     return out
 
 
-def content_key(data: bytes) -> bytes:
-    """The datagram's content without what depends on the sender's history: per frame, the header
-    without its sequence number, and the payload (no checksum, no signature). Bytes that are not
-    MAVLink frames are kept whole."""
-    parts = []
+def fate_key(data: bytes, now_s: float) -> bytes:
+    """What a datagram's fate is drawn from: its send time (whole microseconds of sim time) and, per
+    frame, version, sender and message id. Bytes that are not MAVLink frames count by their length."""
+    parts = [int(round(now_s * 1e6)).to_bytes(8, "little", signed=True)]
     last = 0
     for s, e, stx in _frames(data):
         if stx == _V2:
-            plen = data[s + 1]
-            parts.append(data[s : s + 4] + data[s + 5 : s + 10 + plen])
+            parts.append(data[s : s + 1] + data[s + 5 : s + 10])  # stx, sysid, compid, msgid (3 bytes)
         else:
-            plen = data[s + 1]
-            parts.append(data[s : s + 2] + data[s + 3 : s + 6 + plen])
+            parts.append(data[s : s + 1] + data[s + 3 : s + 6])  # stx, sysid, compid, msgid
         last = e
-    parts.append(data[last:])
+    parts.append(len(data[last:]).to_bytes(4, "little"))
     return b"|".join(parts)
 
 
@@ -225,9 +224,9 @@ class FaultyPipe:
         self._released_max = -1
         self.counters = LinkCounters()
 
-    def draws(self, data: bytes) -> tuple[float, float, float, float]:
-        """Four uniforms in [0, 1) for this datagram (counts its content as seen once more)."""
-        h = hashlib.blake2b(content_key(data), digest_size=16).digest()
+    def draws(self, data: bytes, now_s: float) -> tuple[float, float, float, float]:
+        """Four uniforms in [0, 1) for this datagram sent at ``now_s`` (counts its key as seen once more)."""
+        h = hashlib.blake2b(fate_key(data, now_s), digest_size=16).digest()
         n = self._seen.pop(h, 0)
         self._seen[h] = n + 1
         if len(self._seen) > _OCCURRENCE_MEMORY:
@@ -240,7 +239,7 @@ class FaultyPipe:
         """A datagram sent at sim time ``now_s``: drop it, or queue it (and maybe a copy) until it is due."""
         c = self.counters
         c.datagrams += 1
-        u_loss, u_delay, u_reorder, u_dup = self.draws(data)
+        u_loss, u_delay, u_reorder, u_dup = self.draws(data, now_s)
         if u_loss < self.loss:
             c.dropped += 1
             return

@@ -5,7 +5,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_sim.link_faults import FaultyPipe, LinkFaults, content_key, frame_msgids
+from autopilot_sim.link_faults import FaultyPipe, LinkFaults, fate_key, frame_msgids
 
 MAV = mavlink
 
@@ -172,11 +172,13 @@ def test_frame_parsing_of_packed_datagrams():
     assert frame_msgids(a + b) == [0, 32]
     assert frame_msgids(b"garbage") == []
     assert frame_msgids(a + b"\x00\x01") == [0]
-    # two frames that differ only in their sequence number have one content
+    # the fate does not hang on sequence numbers or payloads (wall-clock fields such as SYSTEM_TIME's),
+    # only on the send time, the senders and the message ids
     mav2 = _encoder()
     mav2.seq = 77
-    a2 = bytes(mav2.heartbeat_encode(2, 12, 0, 0, 4).pack(mav2))
-    assert a2 != a and content_key(a2) == content_key(a)
+    a2 = bytes(mav2.heartbeat_encode(2, 12, 1, 0, 4).pack(mav2))
+    assert a2 != a and fate_key(a2, 0.5) == fate_key(a, 0.5)
+    assert fate_key(a, 0.5) != fate_key(a, 0.51) and fate_key(a, 0.5) != fate_key(b, 0.5)
 
 
 @pytest.mark.parametrize(

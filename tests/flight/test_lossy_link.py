@@ -46,7 +46,13 @@ def test_relay_over_a_lossy_link_flies_counts_its_faults_and_fires_no_failsafe(t
         assert a["telemetry"]["lost"] > 0 and a["stale_steps"] == 0
         assert 70 <= a["telemetry_age_ms"]["p50"] <= 200
     assert s["failsafes"] == [] and s["offboard_losses"] == 0 and s["failsafes_not_from_link"] == 0
-    # lockstep over a faulted link stays deterministic
+    # lockstep over a faulted link stays deterministic: the same samples used, the same setpoints sent
+    # (the counters run on after the mission, while the host shuts down on the wall clock: not compared)
     s2 = _fly(tmp_path / "b")
     assert s2["coverage_per_step"] == s["coverage_per_step"]
-    assert s2["link"]["total"] == s["link"]["total"]
+    assert _decisions(tmp_path / "a") == _decisions(tmp_path / "b")
+
+
+def _decisions(out):
+    recs = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    return sorted((e["uav"], e["step"], e["telemetry_ms"], e["setpoint"]) for e in recs if "step" in e)
