@@ -59,7 +59,7 @@ import threading
 from collections.abc import Callable
 
 from .clock import TickStats, wall_monotonic_s, wall_unix_s
-from .link_faults import FaultyPipe, frame_msgids
+from .link_faults import FaultyPipe, LinkFaults, frame_msgids
 from .params import SimConfig
 from .tlog import TlogWriter
 from .udp import UdpEndpoint, pack_datagrams
@@ -232,6 +232,23 @@ class AutopilotSim:
             if pipes is None:
                 return None
             return {"up": pipes[0].counters.as_dict(), "down": pipes[1].counters.as_dict()}
+
+    def set_link_loss(self, i: int, loss: float, direction: str | None = None) -> None:
+        """Change the loss of vehicle i's link (both directions, or "up" / "down") from now on; a perfect
+        link gets fault pipes (no delay) first. Fault injection for tests and scripted missions."""
+        if not 0 <= i < len(self._pipes):
+            raise IndexError(f"vehicle index {i} out of range [0, {len(self._pipes)})")
+        if not 0.0 <= loss <= 1.0:
+            raise ValueError(f"link loss must be a fraction in [0, 1], got {loss!r}")
+        with self._lock:
+            pipes = self._pipes[i]
+            if pipes is None:
+                link = LinkFaults(seed=self.config.link.seed if self.config.link is not None else 0)
+                idx = self.config.first_index + i
+                pipes = self._pipes[i] = (link.pipe(idx, "up"), link.pipe(idx, "down"))
+            for k, d in enumerate(("up", "down")):
+                if direction in (None, d):
+                    pipes[k].loss = float(loss)
 
     def setpoint_submitted_s(self, i: int) -> float | None:
         """Link faults: sim time of the last setpoint datagram that reached vehicle i's transport, delivered

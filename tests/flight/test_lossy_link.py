@@ -9,7 +9,8 @@ import sys
 
 import pytest
 
-from uavlink.flight.mission.model import MISSIONS_DIR, load_mission
+from uavlink.flight.mission.model import MISSIONS_DIR, Event, load_mission
+from uavlink.flight.mission.writer import write_mission
 
 pytestmark = pytest.mark.slow
 MISSION = MISSIONS_DIR / "relay_5x10_lossy.toml"
@@ -17,8 +18,8 @@ _BASE = 36000 + (os.getpid() % 40) * 100
 STEPS = 40
 
 
-def _fly(out):
-    cmd = [sys.executable, "-m", "uavlink", "launch", str(MISSION), "--lockstep", "--duration", str(STEPS / 10)]
+def _fly(out, mission=MISSION, steps=STEPS):
+    cmd = [sys.executable, "-m", "uavlink", "launch", str(mission), "--lockstep", "--duration", str(steps / 10)]
     cmd += ["--out", str(out), "--port-base", str(_BASE), "--agents-per-process", "5", "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -56,3 +57,19 @@ def test_relay_over_a_lossy_link_flies_counts_its_faults_and_fires_no_failsafe(t
 def _decisions(out):
     recs = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     return sorted((e["uav"], e["step"], e["telemetry_ms"], e["setpoint"]) for e in recs if "step" in e)
+
+
+def test_a_link_dark_for_longer_than_com_of_loss_t_earns_one_failsafe(tmp_path):
+    """Vehicle 0's link drops everything from 1 s to 3 s of the mission (its agent keeps sending): the vehicle
+    fails safe to Hold after COM_OF_LOSS_T, and the trace says the link earned it; nobody else fails safe."""
+    m = load_mission(MISSION)
+    dark = (Event(t_s=1.0, action="set_link_loss", uav=0, p=1.0), Event(t_s=3.0, action="set_link_loss", uav=0, p=0.2))
+    path = tmp_path / "dark.toml"
+    write_mission(m.replace(name="relay_dark", checkpoint=str(m.checkpoint_path()), events=dark), path)
+    s = _fly(tmp_path / "run", path, steps=50)
+    assert s["interrupted"] is False and all(a["error"] is None for a in s["agents"])
+    assert [(f["uav"], f["reason"], f["link_earned"]) for f in s["failsafes"]] == [(0, "offboard_loss", True)]
+    f = s["failsafes"][0]
+    assert 1.9 <= 0.1 * f["step"] <= 2.5, f  # COM_OF_LOSS_T (1 s) after the link went dark at 1 s
+    assert s["failsafes_not_from_link"] == 0 and s["offboard_losses"] == 1
+    assert s["link"]["per_vehicle"][0]["up"]["dropped"] > s["link"]["per_vehicle"][1]["up"]["dropped"]

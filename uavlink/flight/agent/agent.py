@@ -153,7 +153,9 @@ class Agent(PeriodLoop):
         self.jitter_ms: list[float] = []
         """Per pair of consecutive policy steps: |wall interval between their setpoints - dt| in ms."""
         self._last_sp: tuple[int, float] | None = None
-        self.lossy_link = mission.link.faults(mission.seed).active
+        self.lossy_link = mission.link.faults(mission.seed).active or any(
+            e.action == "set_link_loss" for e in mission.events
+        )
         """The mission's MAVLink link loses, delays, doubles or reorders datagrams: no sample is waited for
         (the newest one held is used), and commands get more tries and heartbeat waits more time."""
         self.telemetry_age_ms: list[float] = []

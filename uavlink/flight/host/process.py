@@ -198,6 +198,12 @@ class Host:
                         self.sim.kill_vehicle(arg)
                 elif act == "extra_loss":
                     self.radio.extra_loss = float(arg)
+                elif act == "link_loss":
+                    set_loss = getattr(self.sim, "set_link_loss", None)  # the vehicles in this process only
+                    if set_loss is None:
+                        act = "link_loss_unsupported"  # vehicle shards (--sim-processes): recorded, not applied
+                    else:
+                        set_loss(arg[0], arg[1])
                 out.record.setdefault("events", []).append([act, arg])
             # the ticks first: the agents compute while the host scores the step (the radio thread waits
             # for this lock, so it sees the step's positions before any of its messages)

@@ -60,7 +60,7 @@ class PeriodOutput:
     record: dict[str, Any]
     """one line of world.jsonl."""
     actions: list[tuple[str, Any]] = field(default_factory=list)
-    """host actions from scripted events: ("kill_agent", i), ("kill_vehicle", i), ("extra_loss", p)."""
+    """host actions from scripted events: ("kill_agent", i), ("kill_vehicle", i), ("extra_loss", p), ("link_loss", (i, p))."""
     positions_ned: np.ndarray | None = None
     """[M, 3] true positions for the radio, at mission steps only."""
     score: Any = None
@@ -258,6 +258,8 @@ class WorldCore:
             return ("kill_vehicle", ev.uav)
         if ev.action == "set_extra_loss":
             return ("extra_loss", ev.p)
+        if ev.action == "set_link_loss":
+            return ("link_loss", (ev.uav, ev.p))
         if ev.action == "move_nodes":
             pos = self.node_pos.copy()
             for n, xy in zip(ev.nodes, ev.to_xy_m):

@@ -33,7 +33,7 @@ Example::
     jitter_ms = 30.0      # delay uniform in latency_ms +- jitter_ms
     [[events]]
     t_s = 8.0             # mission time (seconds after step 0)
-    action = "kill_agent" # kill_agent | kill_vehicle | set_extra_loss | move_nodes
+    action = "kill_agent" # kill_agent | kill_vehicle | set_extra_loss | set_link_loss | move_nodes
     uav = 2
 """
 
@@ -52,7 +52,7 @@ from autopilot_sim.link_faults import LinkFaults
 from autopilot_sim.params import MAX_STREAM_RATE_HZ, PX4_STREAM_RATES_HZ, STREAM_NAMES
 from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldParams
 
-EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "move_nodes")
+EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "set_link_loss", "move_nodes")
 
 
 def _missions_dir() -> Path:
@@ -385,6 +385,7 @@ def _event(i: int, data: Any, num_uavs: int, num_nodes: int, area_m: float) -> E
         "kill_agent": {"uav"},
         "kill_vehicle": {"uav"},
         "set_extra_loss": {"p"},
+        "set_link_loss": {"uav", "p"},
         "move_nodes": {"nodes", "to_xy_m"},
     }[action]
     _check_keys(pre, data, {"t_s", "action"} | need)

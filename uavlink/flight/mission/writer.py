@@ -32,6 +32,7 @@ _EVENT_KEYS = {
     "kill_agent": ("uav",),
     "kill_vehicle": ("uav",),
     "set_extra_loss": ("p",),
+    "set_link_loss": ("uav", "p"),
     "move_nodes": ("nodes", "to_xy_m"),
 }
 
