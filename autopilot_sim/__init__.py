@@ -13,6 +13,8 @@ Layers (protocol logic never owns a socket):
   telemetry framing), :mod:`~autopilot_sim.counters`
 * :mod:`autopilot_sim.tlog`    -- MAVProxy-format tlog writer
 * :mod:`autopilot_sim.udp`, :mod:`autopilot_sim.server` -- UDP endpoints and the run loop
+* :mod:`autopilot_sim.link_faults`, :mod:`autopilot_sim.link_layer` -- the seeded link fault model (loss,
+  latency, duplicates, reordering) and the vehicles' fault pipes between their endpoints and the vehicles
 * :mod:`autopilot_sim.cli`, :mod:`autopilot_sim.bench`  -- command line and benchmark
 """
 

@@ -33,17 +33,8 @@ Clock modes
   during the period is sent at the end of the advance. Commands are handled
   on receipt, at the current sim time.
 
-Link faults
------------
-With ``SimConfig.link`` (:mod:`autopilot_sim.link_faults`) every datagram in either direction goes
-through the vehicle's fault pipe, on sim time: a received datagram reaches the vehicle at the first
-physics tick at or after its due time (at once when it is due at once), and a sent one leaves at the
-first flush at or after its due time; in lockstep the telemetry of each tick enters the pipe at that
-tick's time and what is due leaves at the end of the advance. The lockstep barrier counts a setpoint
-when its datagram reaches the transport, lost or late (the client did its part of the period); a
-late setpoint then acts inside the next period, as it would on a real link. The discovery telemetry
-repeated before the first advance is not faulted: sim time stands still there, so a delayed copy
-would never leave.
+Link faults (``SimConfig.link``): every datagram goes through the vehicle's fault pipes on sim time;
+see :mod:`autopilot_sim.link_layer` for when it is delivered and what the lockstep barrier counts.
 
 Period listeners ``cb(sim_time_s, vehicles)`` run in the sim thread at
 every control-period boundary (after each lockstep advance), holding the
@@ -59,7 +50,7 @@ import threading
 from collections.abc import Callable
 
 from .clock import TickStats, wall_monotonic_s, wall_unix_s
-from .link_faults import FaultyPipe, LinkFaults, frame_msgids
+from .link_layer import FaultedLinks
 from .params import SimConfig
 from .tlog import TlogWriter
 from .udp import UdpEndpoint, pack_datagrams
@@ -68,8 +59,6 @@ from .vehicle import Vehicle, VehicleTruth
 __all__ = ["AutopilotSim", "PeriodListener"]
 
 PeriodListener = Callable[[float, list[Vehicle]], None]
-_SETPOINT_ID = 84
-"""SET_POSITION_TARGET_LOCAL_NED, the message the lockstep barrier waits for."""
 
 
 class AutopilotSim:
@@ -96,13 +85,8 @@ class AutopilotSim:
         self._lockstep_silent: set = set()
         """Vehicles the barrier stopped waiting for after SimConfig.lockstep_drop_after guard expiries."""
         self._lockstep_misses: dict = {}
-        self._pipes: list[tuple[FaultyPipe, FaultyPipe] | None] = []
-        """Per vehicle (up, down) fault pipes when SimConfig.link is active."""
-        self._link_submitted: set = set()
-        """Lockstep with link faults: vehicles whose client sent this period's setpoint (delivered or not)."""
-        self._link_heard: set = set()
-        self._setpoint_submitted_s: dict = {}
-        """Sim time of the last setpoint datagram that reached each vehicle's transport (link faults only)."""
+        self._links = FaultedLinks(None, config.count, config.first_index)
+        """The vehicles' fault pipes (SimConfig.link) and what the lockstep barrier reads of them."""
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -125,11 +109,7 @@ class AutopilotSim:
             )  # see streams.py, "Phases"
             for i in range(cfg.count)
         ]
-        link = cfg.link if cfg.link is not None and cfg.link.active else None
-        self._pipes = [
-            (link.pipe(first + i, "up"), link.pipe(first + i, "down")) if link is not None else None
-            for i in range(cfg.count)
-        ]
+        self._links = FaultedLinks(cfg.link, cfg.count, first)
         if cfg.initial_ned_m is not None:
             for v, pos in zip(self.vehicles, cfg.initial_ned_m):
                 v.state.n_m, v.state.e_m = float(pos[0]), float(pos[1])
@@ -222,45 +202,25 @@ class AutopilotSim:
 
     def counters(self, i: int) -> dict:
         with self._lock:
-            self._sync_link_counters()
+            self._links.sync(self.vehicles)
             return self.vehicles[i].counters.as_dict()
 
     def link_counters(self, i: int) -> dict | None:
         """What vehicle i's link faults did, per direction ("up", "down"); None on a perfect link."""
         with self._lock:
-            pipes = self._pipes[i] if i < len(self._pipes) else None
-            if pipes is None:
-                return None
-            return {"up": pipes[0].counters.as_dict(), "down": pipes[1].counters.as_dict()}
+            return self._links.counters(i)
 
     def set_link_loss(self, i: int, loss: float, direction: str | None = None) -> None:
-        """Change the loss of vehicle i's link (both directions, or "up" / "down") from now on; a perfect
-        link gets fault pipes (no delay) first. Fault injection for tests and scripted missions."""
-        if not 0 <= i < len(self._pipes):
-            raise IndexError(f"vehicle index {i} out of range [0, {len(self._pipes)})")
-        if not 0.0 <= loss <= 1.0:
-            raise ValueError(f"link loss must be a fraction in [0, 1], got {loss!r}")
+        """Vehicle i's link drops ``loss`` of its datagrams from now on (both ways, or "up" / "down"). Fault
+        injection for tests and scripted missions; a perfect link gets fault pipes (no delay) first."""
         with self._lock:
-            pipes = self._pipes[i]
-            if pipes is None:
-                link = LinkFaults(seed=self.config.link.seed if self.config.link is not None else 0)
-                idx = self.config.first_index + i
-                pipes = self._pipes[i] = (link.pipe(idx, "up"), link.pipe(idx, "down"))
-            for k, d in enumerate(("up", "down")):
-                if direction in (None, d):
-                    pipes[k].loss = float(loss)
+            self._links.set_loss(i, loss, direction)
 
     def setpoint_submitted_s(self, i: int) -> float | None:
         """Link faults: sim time of the last setpoint datagram that reached vehicle i's transport, delivered
         or not (a failsafe with a recent one was earned by the link, not by a silent client)."""
         with self._lock:
-            return self._setpoint_submitted_s.get(i)
-
-    def _sync_link_counters(self) -> None:
-        for v, pipes in zip(self.vehicles, self._pipes):
-            if pipes is not None:
-                v.counters.note_link("up", pipes[0].counters)
-                v.counters.note_link("down", pipes[1].counters)
+            return self._links.setpoint_s.get(i)
 
     def add_period_listener(self, cb: PeriodListener) -> None:
         self._listeners.append(cb)
@@ -304,10 +264,7 @@ class AutopilotSim:
 
     def _has_setpoint(self, i: int) -> bool:
         """Vehicle i's client sent this period's setpoint (through a faulted link: it reached the transport)."""
-        return self.vehicles[i].setpoint_seen or i in self._link_submitted
-
-    def _has_client(self, i: int) -> bool:
-        return self.vehicles[i].heard_client or i in self._link_heard
+        return self.vehicles[i].setpoint_seen or i in self._links.submitted
 
     def _note_guard_expiry(self) -> None:
         """The guard expired: count a miss for each waited-for vehicle without a setpoint (holding the lock)."""
@@ -361,7 +318,7 @@ class AutopilotSim:
             raise
         finally:
             with self._lock:
-                self._sync_link_counters()
+                self._links.sync(self.vehicles)
                 for t in self._tlogs:
                     if t is not None:
                         t.flush()
@@ -383,40 +340,14 @@ class AutopilotSim:
                 v = self.vehicles[i]
                 if ep is None or not v.alive:
                     continue
-                pipes = self._pipes[i]
+                faulted = self._links.faulted(i)
                 for data, addr in ep.recv_all():
                     n += 1
-                    if pipes is None:
-                        if v.receive_bytes(data, now):
-                            ep.note_valid_sender(addr)  # answer only a peer that sent us a valid frame
-                        continue
-                    self._note_submitted(i, data, now)
-                    for d, a in pipes[0].take(data, now, addr):
+                    for d, a in self._links.receive(i, data, addr, now) if faulted else ((data, addr),):
                         if v.receive_bytes(d, now):
-                            ep.note_valid_sender(a)
+                            ep.note_valid_sender(a)  # answer only a peer that sent us a valid frame
                 self._flush_vehicle(i, now)
         return n
-
-    def _note_submitted(self, i: int, data: bytes, now: float) -> None:
-        """A datagram reached vehicle i's faulted transport: note a client and a setpoint for the barrier."""
-        ids = frame_msgids(data)
-        if not ids:
-            return
-        self._link_heard.add(i)
-        if _SETPOINT_ID in ids:
-            self._link_submitted.add(i)
-            self._setpoint_submitted_s[i] = now
-
-    def _deliver_up(self, i: int, now: float) -> None:
-        """Hand vehicle i the received datagrams that are due at ``now`` (link faults only)."""
-        pipes = self._pipes[i]
-        if pipes is None or not pipes[0].queued:
-            return
-        ep = self._endpoints[i] if i < len(self._endpoints) else None
-        v = self.vehicles[i]
-        for d, a in pipes[0].pop_due(now):
-            if v.receive_bytes(d, now) and ep is not None:
-                ep.note_valid_sender(a)
 
     def _flush_vehicle(self, i: int, now: float, send: bool = True, faults: bool = True) -> None:
         """Log and send vehicle i's output. Through a faulted link the datagrams enter the down pipe at
@@ -432,19 +363,11 @@ class AutopilotSim:
         if frames and tl is not None:
             tl.write_many(frames, now)
         ep = self._endpoints[i] if i < len(self._endpoints) else None
-        pipes = self._pipes[i] if faults else None
-        if pipes is None:
-            if frames and ep is not None and v.alive:
-                ep.send(pack_datagrams(frames))
-            return
-        down = pipes[1]
-        if frames:
-            for d in pack_datagrams(frames):
-                down.push(d, now)
-        if send and down.queued:
-            due = [d for d, _ in down.pop_due(now)]
-            if due and ep is not None and v.alive:
-                ep.send(due)
+        datagrams = pack_datagrams(frames) if frames else []
+        if faults and self._links.faulted(i):
+            datagrams = self._links.send(i, datagrams, now, release=send)
+        if datagrams and ep is not None and v.alive:
+            ep.send(datagrams)
 
     def _advance_one_tick(self, flush: bool) -> None:
         self._tick += 1
@@ -452,17 +375,19 @@ class AutopilotSim:
         self._sim_t = t
         for i, v in enumerate(self.vehicles):
             if v.alive:
-                self._deliver_up(i, t)
+                for d, a in self._links.due_up(i, t):  # received datagrams due now (link faults)
+                    if v.receive_bytes(d, t) and self._endpoints[i] is not None:
+                        self._endpoints[i].note_valid_sender(a)
                 v.tick(t)
                 if flush:
                     self._flush_vehicle(i, t)
-                elif self._pipes[i] is not None:
+                elif self._links.faulted(i):
                     self._flush_vehicle(i, t, send=False)  # into the pipe at the tick's time
         self.stats.ticks += 1
 
     def _period_boundary(self) -> None:
         self.stats.periods += 1
-        self._sync_link_counters()
+        self._links.sync(self.vehicles)
         for cb in list(self._listeners):
             cb(self._sim_t, self.vehicles)
         self._period_cv.notify_all()
@@ -516,7 +441,7 @@ class AutopilotSim:
         next_beacon = start + 1.0
         while not self._stop.is_set():
             with self._lock:
-                if all(self._has_client(i) for i in self._waited_for()):
+                if all(self.vehicles[i].heard_client or i in self._links.heard for i in self._waited_for()):
                     break
             now = wall_monotonic_s()
             if now - start > cfg.lockstep_startup_timeout_s:
@@ -555,10 +480,10 @@ class AutopilotSim:
                 self._note_advance()
                 for v in self.vehicles:
                     v.setpoint_seen = False
-                self._link_submitted.clear()
+                self._links.submitted.clear()
                 for _ in range(tpp):
                     self._advance_one_tick(flush=False)
-                if self._link_submitted or any(p is not None for p in self._pipes):
+                if self._links.any:
                     for v in self.vehicles:  # a late setpoint delivered during the ticks is last period's
                         v.setpoint_seen = False
                 for i in range(len(self.vehicles)):

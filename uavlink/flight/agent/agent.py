@@ -153,17 +153,7 @@ class Agent(PeriodLoop):
         self.jitter_ms: list[float] = []
         """Per pair of consecutive policy steps: |wall interval between their setpoints - dt| in ms."""
         self._last_sp: tuple[int, float] | None = None
-        self.lossy_link = mission.link.faults(mission.seed).active or any(
-            e.action == "set_link_loss" for e in mission.events
-        )
-        """The mission's MAVLink link loses, delays, doubles or reorders datagrams: no sample is waited for
-        (the newest one held is used), and commands get more tries and heartbeat waits more time."""
-        self.telemetry_age_ms: list[float] = []
-        """Per policy step: age of the LOCAL_POSITION_NED sample used (boundary time - its time_boot_ms), sim ms."""
-        self.stale_steps = 0
-        self.last_sp_ned: tuple[float, float, float] | None = None
-        """The last velocity setpoint sent (NED m/s): the velocity a late sample is predicted with."""
-        """Policy steps whose telemetry was missing or older than STALE_TELEMETRY_S (zero-velocity setpoint)."""
+        self._init_link_state(mission)
 
     # ------------------------------------------------------------------ clocks and waits
     @property

@@ -76,6 +76,19 @@ class PeriodLoop:
     telemetry_age_ms: list[float]
     stale_steps: int
 
+    def _init_link_state(self, mission: Any) -> None:
+        self.lossy_link = mission.link.faults(mission.seed).active or any(
+            e.action == "set_link_loss" for e in mission.events
+        )
+        """The mission's MAVLink link loses, delays, doubles or reorders datagrams: no sample is waited for
+        (the newest one held is used, predicted forward), commands get more tries, heartbeat waits more time."""
+        self.telemetry_age_ms = []
+        """Per policy step: age of the LOCAL_POSITION_NED sample used (boundary - its time_boot_ms), sim ms."""
+        self.stale_steps = 0
+        """Policy steps whose telemetry was missing or older than STALE_TELEMETRY_S (zero-velocity setpoint)."""
+        self.last_sp_ned = None
+        """The last velocity setpoint sent (NED m/s): the velocity a late sample is predicted with."""
+
     def _setpoint(self, vn: float, ve: float, vd: float) -> None:
         self.link.velocity_setpoint(self.now_ms, vn, ve, vd)
         self.setpoints_sent += 1

@@ -48,8 +48,8 @@ from typing import Any
 
 import tomllib
 
-from autopilot_sim.link_faults import LinkFaults
 from autopilot_sim.params import MAX_STREAM_RATE_HZ, PX4_STREAM_RATES_HZ, STREAM_NAMES
+from uavlink.flight.mission.link import LinkSettings
 from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldParams
 
 EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "set_link_loss", "move_nodes")
@@ -139,44 +139,6 @@ class MeshSettings:
     waited for, until its next message (the vehicles' barrier does the same). 0: wait for ever."""
     replay_window_steps: int = 20
     """Messages older than this many steps are rejected as too old (replay protection)."""
-
-
-@dataclass(frozen=True)
-class LinkSettings:
-    """Faults of the MAVLink links between the vehicles and their agents (autopilot_sim.link_faults), the
-    same for every vehicle, drawn independently per vehicle and direction. Up: agent -> vehicle
-    (commands, setpoints); down: vehicle -> agent (telemetry, acks)."""
-
-    loss: float = 0.0
-    """Fraction of datagrams dropped each way (unless loss_up / loss_down say otherwise for one way)."""
-    loss_up: float | None = None
-    """Fraction of agent -> vehicle datagrams dropped (None: ``loss``)."""
-    loss_down: float | None = None
-    """Fraction of vehicle -> agent datagrams dropped (None: ``loss``)."""
-    latency_ms: float = 0.0
-    """One-way delay [ms of sim time]."""
-    jitter_ms: float = 0.0
-    """The delay is uniform in latency_ms +- jitter_ms (never below 0); the link stays first in, first out."""
-    duplicate: float = 0.0
-    """Fraction of datagrams delivered twice."""
-    reorder: float = 0.0
-    """Fraction of datagrams held back ``reorder_ms`` longer, so that later ones overtake them."""
-    reorder_ms: float = 50.0
-    seed: int | None = None
-    """Seed of the fault draws; None: the mission's seed."""
-
-    def faults(self, mission_seed: int) -> LinkFaults:
-        """The vehicles' fault settings (raises ValueError naming the field if one is out of range)."""
-        return LinkFaults(
-            loss_up=self.loss if self.loss_up is None else self.loss_up,
-            loss_down=self.loss if self.loss_down is None else self.loss_down,
-            latency_ms=self.latency_ms,
-            jitter_ms=self.jitter_ms,
-            duplicate=self.duplicate,
-            reorder=self.reorder,
-            reorder_ms=self.reorder_ms,
-            seed=mission_seed if self.seed is None else self.seed,
-        )
 
 
 @dataclass(frozen=True)
