@@ -33,6 +33,9 @@ Clock modes
   during the period is sent at the end of the advance. Commands are handled
   on receipt, at the current sim time.
 
+Link faults (``SimConfig.link``): every datagram goes through the vehicle's fault pipes on sim time;
+see :mod:`autopilot_sim.link_layer` for when it is delivered and what the lockstep barrier counts.
+
 Period listeners ``cb(sim_time_s, vehicles)`` run in the sim thread at
 every control-period boundary (after each lockstep advance), holding the
 sim lock; ``vehicles`` is the list of :class:`Vehicle` objects (call
@@ -47,6 +50,7 @@ import threading
 from collections.abc import Callable
 
 from .clock import TickStats, wall_monotonic_s, wall_unix_s
+from .link_layer import FaultedLinks
 from .params import SimConfig
 from .tlog import TlogWriter
 from .udp import UdpEndpoint, pack_datagrams
@@ -81,6 +85,8 @@ class AutopilotSim:
         self._lockstep_silent: set = set()
         """Vehicles the barrier stopped waiting for after SimConfig.lockstep_drop_after guard expiries."""
         self._lockstep_misses: dict = {}
+        self._links = FaultedLinks(None, config.count, config.first_index)
+        """The vehicles' fault pipes (SimConfig.link) and what the lockstep barrier reads of them."""
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -103,6 +109,7 @@ class AutopilotSim:
             )  # see streams.py, "Phases"
             for i in range(cfg.count)
         ]
+        self._links = FaultedLinks(cfg.link, cfg.count, first)
         if cfg.initial_ned_m is not None:
             for v, pos in zip(self.vehicles, cfg.initial_ned_m):
                 v.state.n_m, v.state.e_m = float(pos[0]), float(pos[1])
@@ -195,7 +202,25 @@ class AutopilotSim:
 
     def counters(self, i: int) -> dict:
         with self._lock:
+            self._links.sync(self.vehicles)
             return self.vehicles[i].counters.as_dict()
+
+    def link_counters(self, i: int) -> dict | None:
+        """What vehicle i's link faults did, per direction ("up", "down"); None on a perfect link."""
+        with self._lock:
+            return self._links.counters(i)
+
+    def set_link_loss(self, i: int, loss: float, direction: str | None = None) -> None:
+        """Vehicle i's link drops ``loss`` of its datagrams from now on (both ways, or "up" / "down"). Fault
+        injection for tests and scripted missions; a perfect link gets fault pipes (no delay) first."""
+        with self._lock:
+            self._links.set_loss(i, loss, direction)
+
+    def setpoint_submitted_s(self, i: int) -> float | None:
+        """Link faults: sim time of the last setpoint datagram that reached vehicle i's transport, delivered
+        or not (a failsafe with a recent one was earned by the link, not by a silent client)."""
+        with self._lock:
+            return self._links.setpoint_s.get(i)
 
     def add_period_listener(self, cb: PeriodListener) -> None:
         self._listeners.append(cb)
@@ -232,10 +257,14 @@ class AutopilotSim:
     def lockstep_exempt(self, i: int) -> bool:
         return i in self._lockstep_exempt
 
-    def _waited_for(self) -> list[Vehicle]:
-        """The vehicles the lockstep barrier waits for (call holding the lock)."""
+    def _waited_for(self) -> list[int]:
+        """The indices of the vehicles the lockstep barrier waits for (call holding the lock)."""
         ex, silent = self._lockstep_exempt, self._lockstep_silent
-        return [v for i, v in enumerate(self.vehicles) if v.alive and i not in ex and i not in silent]
+        return [i for i, v in enumerate(self.vehicles) if v.alive and i not in ex and i not in silent]
+
+    def _has_setpoint(self, i: int) -> bool:
+        """Vehicle i's client sent this period's setpoint (through a faulted link: it reached the transport)."""
+        return self.vehicles[i].setpoint_seen or i in self._links.submitted
 
     def _note_guard_expiry(self) -> None:
         """The guard expired: count a miss for each waited-for vehicle without a setpoint (holding the lock)."""
@@ -244,7 +273,7 @@ class AutopilotSim:
         for i, v in enumerate(self.vehicles):
             if not v.alive or i in ex or i in self._lockstep_silent:
                 continue
-            if v.setpoint_seen:
+            if self._has_setpoint(i):
                 self._lockstep_misses.pop(i, None)
                 continue
             self._lockstep_misses[i] = self._lockstep_misses.get(i, 0) + 1
@@ -254,8 +283,8 @@ class AutopilotSim:
 
     def _note_advance(self) -> None:
         """A period is released (holding the lock): a vehicle that sent a setpoint is waited for again."""
-        for i, v in enumerate(self.vehicles):
-            if v.setpoint_seen:
+        for i in range(len(self.vehicles)):
+            if self._has_setpoint(i):
                 self._lockstep_misses.pop(i, None)
                 self._lockstep_silent.discard(i)
 
@@ -289,6 +318,7 @@ class AutopilotSim:
             raise
         finally:
             with self._lock:
+                self._links.sync(self.vehicles)
                 for t in self._tlogs:
                     if t is not None:
                         t.flush()
@@ -310,14 +340,19 @@ class AutopilotSim:
                 v = self.vehicles[i]
                 if ep is None or not v.alive:
                     continue
+                faulted = self._links.faulted(i)
                 for data, addr in ep.recv_all():
-                    if v.receive_bytes(data, now):
-                        ep.note_valid_sender(addr)  # answer only a peer that sent us a valid frame
                     n += 1
+                    for d, a in self._links.receive(i, data, addr, now) if faulted else ((data, addr),):
+                        if v.receive_bytes(d, now):
+                            ep.note_valid_sender(a)  # answer only a peer that sent us a valid frame
                 self._flush_vehicle(i, now)
         return n
 
-    def _flush_vehicle(self, i: int, now: float) -> None:
+    def _flush_vehicle(self, i: int, now: float, send: bool = True, faults: bool = True) -> None:
+        """Log and send vehicle i's output. Through a faulted link the datagrams enter the down pipe at
+        ``now`` and only those due leave (``send``: False holds them all, for a lockstep tick); ``faults``
+        False sends around the pipe (lockstep discovery before the first advance)."""
         v = self.vehicles[i]
         tl = self._tlogs[i] if self._tlogs else None
         if tl is not None:
@@ -325,13 +360,14 @@ class AutopilotSim:
             if rx:
                 tl.write_many(rx, now)
         frames = v.take_output()
-        if not frames:
-            return
-        if tl is not None:
+        if frames and tl is not None:
             tl.write_many(frames, now)
         ep = self._endpoints[i] if i < len(self._endpoints) else None
-        if ep is not None and v.alive:
-            ep.send(pack_datagrams(frames))
+        datagrams = pack_datagrams(frames) if frames else []
+        if faults and self._links.faulted(i):
+            datagrams = self._links.send(i, datagrams, now, release=send)
+        if datagrams and ep is not None and v.alive:
+            ep.send(datagrams)
 
     def _advance_one_tick(self, flush: bool) -> None:
         self._tick += 1
@@ -339,13 +375,19 @@ class AutopilotSim:
         self._sim_t = t
         for i, v in enumerate(self.vehicles):
             if v.alive:
+                for d, a in self._links.due_up(i, t):  # received datagrams due now (link faults)
+                    if v.receive_bytes(d, t) and self._endpoints[i] is not None:
+                        self._endpoints[i].note_valid_sender(a)
                 v.tick(t)
                 if flush:
                     self._flush_vehicle(i, t)
+                elif self._links.faulted(i):
+                    self._flush_vehicle(i, t, send=False)  # into the pipe at the tick's time
         self.stats.ticks += 1
 
     def _period_boundary(self) -> None:
         self.stats.periods += 1
+        self._links.sync(self.vehicles)
         for cb in list(self._listeners):
             cb(self._sim_t, self.vehicles)
         self._period_cv.notify_all()
@@ -399,7 +441,7 @@ class AutopilotSim:
         next_beacon = start + 1.0
         while not self._stop.is_set():
             with self._lock:
-                if all(v.heard_client for v in self._waited_for()):
+                if all(self.vehicles[i].heard_client or i in self._links.heard for i in self._waited_for()):
                     break
             now = wall_monotonic_s()
             if now - start > cfg.lockstep_startup_timeout_s:
@@ -411,7 +453,7 @@ class AutopilotSim:
                     for i, v in enumerate(self.vehicles):
                         if v.alive and not v.heard_client:
                             v.emit_all_streams(self._sim_t)
-                            self._flush_vehicle(i, self._sim_t)
+                            self._flush_vehicle(i, self._sim_t, faults=False)
             self._poll(min(0.05, max(0.0, next_beacon - now)))
         # setpoints that arrived during startup count for the first period
         next_flush = wall_monotonic_s() + 1.0
@@ -420,7 +462,7 @@ class AutopilotSim:
             while not self._stop.is_set():
                 with self._lock:
                     waited = self._waited_for()
-                    ready = all(v.setpoint_seen for v in waited)
+                    ready = all(self._has_setpoint(i) for i in waited)
                 if ready:
                     if not waited:  # nothing to wait for: take the packets in, and give clients 1 ms
                         self._poll(0.001)  # per period so a free-running clock does not starve them
@@ -438,8 +480,12 @@ class AutopilotSim:
                 self._note_advance()
                 for v in self.vehicles:
                     v.setpoint_seen = False
+                self._links.submitted.clear()
                 for _ in range(tpp):
                     self._advance_one_tick(flush=False)
+                if self._links.any:
+                    for v in self.vehicles:  # a late setpoint delivered during the ticks is last period's
+                        v.setpoint_seen = False
                 for i in range(len(self.vehicles)):
                     self._flush_vehicle(i, self._sim_t)
                 self._period_boundary()

@@ -71,10 +71,28 @@ class PeriodLoop:
     rx: Any
     mission: Any
     mission_id: int
+    lossy_link: bool
+    last_sp_ned: tuple[float, float, float] | None
+    telemetry_age_ms: list[float]
+    stale_steps: int
+
+    def _init_link_state(self, mission: Any) -> None:
+        self.lossy_link = mission.link.faults(mission.seed).active or any(
+            e.action == "set_link_loss" for e in mission.events
+        )
+        """The mission's MAVLink link loses, delays, doubles or reorders datagrams: no sample is waited for
+        (the newest one held is used, predicted forward), commands get more tries, heartbeat waits more time."""
+        self.telemetry_age_ms = []
+        """Per policy step: age of the LOCAL_POSITION_NED sample used (boundary - its time_boot_ms), sim ms."""
+        self.stale_steps = 0
+        """Policy steps whose telemetry was missing or older than STALE_TELEMETRY_S (zero-velocity setpoint)."""
+        self.last_sp_ned = None
+        """The last velocity setpoint sent (NED m/s): the velocity a late sample is predicted with."""
 
     def _setpoint(self, vn: float, ve: float, vd: float) -> None:
         self.link.velocity_setpoint(self.now_ms, vn, ve, vd)
         self.setpoints_sent += 1
+        self.last_sp_ned = (vn, ve, vd)
 
     def _filler(self, tick: Tick) -> tuple[float, float, float]:
         """The setpoint of a period without a policy step (startup, landing)."""
@@ -123,8 +141,14 @@ class PeriodLoop:
         for every setpoint before it advances, so a command sent here always takes effect at ``t_ms``
         (sent after the setpoint, it would land in this period or the next, as the scheduler decides)."""
         guard = time.monotonic() + 2.0
-        while self.link.telemetry.time_ms < t_ms - 1 and time.monotonic() < guard and not self.killed:  # -1:
-            # time_boot_ms truncates (32.3 s is stamped 32299 ms)
+        if self.lossy_link:
+            await self._drain_link()
+        while (
+            not self.lossy_link
+            and self.link.telemetry.time_ms < t_ms - 1
+            and time.monotonic() < guard
+            and not self.killed
+        ):  # -1: time_boot_ms truncates (32.3 s is stamped 32299 ms)
             await self._park("sample", None, guard - time.monotonic())
         self._boundaries += 1
         waiters, self._boundary_waiters = self._boundary_waiters, []
@@ -134,11 +158,26 @@ class PeriodLoop:
         for _ in range(4):  # the sequence's reaction is synchronous up to its next wait: one turn is enough
             await asyncio.sleep(0)
 
+    async def _drain_link(self) -> None:
+        """Lockstep over a faulted link: take in every datagram the vehicle released up to this boundary, and
+        no sample is waited for (it may be lost or late). The sim sends them before the host sends the tick,
+        so they already wait in the socket: read until it is empty (a bounded number of loop turns)."""
+        for _ in range(1000):
+            if self.link.pending_bytes() == 0 or self.killed:
+                return
+            await asyncio.sleep(0)
+
     async def _sample(self, t_ms: int) -> Sample | None:
         """The LOCAL_POSITION_NED sample of the period boundary ``t_ms``. Lockstep: the one stamped t_ms (the
         stream is phase-locked to the boundaries). Free clock: the stream is not phase-locked to the control
-        period (as with PX4), so the newest sample of the last stream interval before t_ms also counts."""
+        period (as with PX4), so the newest sample of the last stream interval before t_ms also counts.
+        Over a faulted link (the mission's ``[link]``): the newest sample held, whatever its age (lockstep:
+        once the boundary's datagrams are in), as a companion computer does; its age is counted."""
         tel = self.link.telemetry
+        if self.lossy_link:
+            if self.cfg.lockstep:
+                await self._drain_link()
+            return tel.latest
         guard = 2.0 if self.cfg.lockstep else 0.5 * self.p.dt_s / self.cfg.speedup
         recent_ms = -1 if self.cfg.lockstep else int(1000.0 / STREAM_RATES_HZ[0][1]) + 1
         wall0 = time.monotonic()
@@ -163,10 +202,20 @@ class PeriodLoop:
         tick = got.tick
         k, t_ms = tick.step, tick.t_ms
         s = await self._sample(t_ms)
-        stale = s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
+        stale = telemetry_stale(t_ms, s)
+        if s is not None:
+            self.telemetry_age_ms.append(float(t_ms - s.time_ms))
+        self.stale_steps += int(stale)
         if s is None:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
-        inp = step_inputs(tick, s, self.p)
+        # Over a faulted link the sample is about a period old: act on the state predicted to the boundary
+        # from the sample's own timestamp, as a companion computer's estimator does (the raw sample is logged).
+        if self.lossy_link and not stale:
+            lead_ms = int(round(self.mission.link.latency_ms))
+            s_act = predict_sample(s, t_ms, self.last_sp_ned, lead_ms)
+        else:
+            s_act = s
+        inp = step_inputs(tick, s_act, self.p)
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         obs = observation(inp, self.p)
         dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
@@ -249,6 +298,28 @@ class PeriodLoop:
         if len(self._closed) > 256:
             self._closed = {x for x in self._closed if x[0] >= k - 4}
             self._inbox = {x: v for x, v in self._inbox.items() if x[0] >= k - 4}
+
+
+def predict_sample(
+    s: Sample, t_ms: int, last_sp_ned: tuple[float, float, float] | None = None, lead_ms: int = 0
+) -> Sample:
+    """The state a setpoint sent at ``t_ms`` will act on, predicted from a late sample: the sample moved to
+    ``t_ms`` at its own velocity, then ``lead_ms`` (the link's latency: when the setpoint arrives) further at
+    the last velocity setpoint, which is the velocity the vehicle then flies (it tracks a setpoint within a
+    control period). Without a last setpoint, the sample's velocity stands in for it."""
+    age_s = max(0, t_ms - s.time_ms) / 1000.0
+    lead_s = max(0, lead_ms) / 1000.0
+    vel = s.vel_ned_m_s if last_sp_ned is None else last_sp_ned
+    if age_s == 0.0 and lead_s == 0.0:
+        return s
+    pos = [float(x + v * age_s + w * lead_s) for x, v, w in zip(s.pos_ned_m, s.vel_ned_m_s, vel)]
+    v_out = (float(vel[0]), float(vel[1]), float(vel[2]))
+    return Sample(t_ms + lead_ms, (pos[0], pos[1], pos[2]), v_out, s.rx_wall_s)
+
+
+def telemetry_stale(t_ms: int, s: Sample | None) -> bool:
+    """No sample, or one older than STALE_TELEMETRY_S at the boundary ``t_ms``: the agent sends zero velocity."""
+    return s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
 
 
 def step_inputs(tick: Tick, s: Sample, p: Any) -> StepInputs:

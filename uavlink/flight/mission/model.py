@@ -27,9 +27,13 @@ Example::
     tau_v_s = 0.01
     [mesh]
     extra_loss = 0.0
+    [link]                # MAVLink link faults, at the vehicles' UDP transport, both ways
+    loss = 0.2            # fraction dropped each way (loss_up / loss_down override one way)
+    latency_ms = 100.0    # one-way delay, sim time
+    jitter_ms = 30.0      # delay uniform in latency_ms +- jitter_ms
     [[events]]
     t_s = 8.0             # mission time (seconds after step 0)
-    action = "kill_agent" # kill_agent | kill_vehicle | set_extra_loss | move_nodes
+    action = "kill_agent" # kill_agent | kill_vehicle | set_extra_loss | set_link_loss | move_nodes
     uav = 2
 """
 
@@ -45,9 +49,10 @@ from typing import Any
 import tomllib
 
 from autopilot_sim.params import MAX_STREAM_RATE_HZ, PX4_STREAM_RATES_HZ, STREAM_NAMES
+from uavlink.flight.mission.link import LinkSettings
 from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldParams
 
-EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "move_nodes")
+EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "set_link_loss", "move_nodes")
 
 
 def _missions_dir() -> Path:
@@ -169,6 +174,7 @@ class Mission:
     world_overrides: Mapping[str, Any] = field(default_factory=dict)
     vehicle: VehicleSettings = field(default_factory=VehicleSettings)
     mesh: MeshSettings = field(default_factory=MeshSettings)
+    link: LinkSettings = field(default_factory=LinkSettings)
     events: tuple[Event, ...] = ()
     stream_rates: Mapping[str, float] = field(default_factory=dict)
     """Telemetry rates the vehicles boot with [Hz] (MAVLink message name -> Hz, 0 = off); the others keep
@@ -224,6 +230,7 @@ _TOP = {
     "world",
     "vehicle",
     "mesh",
+    "link",
     "events",
     "stream_rates",
 }
@@ -288,6 +295,22 @@ def _mesh(data: Any) -> MeshSettings:
     return m
 
 
+def _link(data: Any) -> LinkSettings:
+    if not isinstance(data, Mapping):
+        raise MissionError("link", f"must be a table, got {type(data).__name__}")
+    _check_keys("link.", data, {f.name for f in dataclasses.fields(LinkSettings)})
+    kw: dict[str, Any] = {}
+    for k, v in data.items():
+        key = "link." + k
+        if k == "seed":
+            kw[k] = _num(key, v, lo=0, integer=True)
+        elif k in ("latency_ms", "jitter_ms", "reorder_ms"):
+            kw[k] = float(_num(key, v, lo=0.0, hi=60_000.0))
+        else:
+            kw[k] = float(_num(key, v, lo=0.0, hi=1.0))
+    return LinkSettings(**kw)
+
+
 def _stream_rates(data: Any) -> dict[str, float]:
     if not isinstance(data, Mapping):
         raise MissionError(
@@ -324,6 +347,7 @@ def _event(i: int, data: Any, num_uavs: int, num_nodes: int, area_m: float) -> E
         "kill_agent": {"uav"},
         "kill_vehicle": {"uav"},
         "set_extra_loss": {"p"},
+        "set_link_loss": {"uav", "p"},
         "move_nodes": {"nodes", "to_xy_m"},
     }[action]
     _check_keys(pre, data, {"t_s", "action"} | need)
@@ -404,6 +428,8 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
         kw["mesh"] = _mesh(data["mesh"])
     if "stream_rates" in data:
         kw["stream_rates"] = _stream_rates(data["stream_rates"])
+    if "link" in data:
+        kw["link"] = _link(data["link"])
     m = Mission(**kw)
     try:
         wp = m.world
