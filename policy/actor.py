@@ -6,8 +6,8 @@ stack uses A = 1):
 
     h0 = encode(self_feat [A,4], node_feat [A,N,5], node_mask [A,N], uav_feat [A,M,5], uav_mask [A,M]) -> [A,d]
         h^a_i = f_a(S_i), e_il = f_e(x_il), e_ik = f_u(y_ik)   (one-hidden-layer ReLU MLPs, width d/2)
-        the sensed nodes and the sensed other UAVs (``uav_entities``; design.md#observation-and-messages)
-        form one entity set:
+        the sensed nodes and, under the 'sensed' profile (``obs_profile``), the sensed other UAVs
+        form one entity set (design.md#observation-and-messages):
         q = W_q h^a, k = W_k e, v = W_v e; alpha = softmax_l(q.k / sqrt(d_k)) over sensed l
         E^agg = sum_l alpha_l v_l   (a UAV that senses nothing gets E^agg = 0, never NaN)
         h0 = [h^a; E^agg]
@@ -54,6 +54,7 @@ from uavlink.world import NODE_DIM, SELF_DIM, UAV_DIM
 from .actor_layers import (  # noqa: F401 - re-exported (comment above)
     _MASKED_SCORE,
     MLP1,
+    checked_profile,
     init_linear,
     masked_attention,
     raw_log_std,
@@ -211,7 +212,8 @@ class DualAttentionActor(nn.Module):
     message_dim: int
     max_force_n: float
     mean_pool: bool
-    uav_entities: bool
+    obs_profile: str
+    senses_uavs: bool
     message_pos: bool
     bounded_std: bool
     log_std_min: float
@@ -231,7 +233,7 @@ class DualAttentionActor(nn.Module):
         head_gain: float = 0.01,
         generator: torch.Generator | None = None,
         config_json: str = "{}",
-        uav_entities: bool = False,
+        obs_profile: str = "paper",
         message_pos: bool = False,
         bounded_std: bool = False,
         log_std_min: float = -3.0,
@@ -247,7 +249,9 @@ class DualAttentionActor(nn.Module):
         self.message_dim = int(d_model)
         self.max_force_n = float(max_force_n)
         self.mean_pool = entity_agg == "mean"
-        self.uav_entities = bool(uav_entities)
+        self.obs_profile = checked_profile(obs_profile)
+        self.senses_uavs = self.obs_profile == "sensed"
+        """Whether encode reads the UAV entities (the 'sensed' profile)."""
         self.message_pos = bool(message_pos) and self.num_rounds > 0
         self.bounded_std = bool(bounded_std)
         self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
@@ -267,7 +271,7 @@ class DualAttentionActor(nn.Module):
         raw = raw_log_std(init_log_std, bounded_std, log_std_min, log_std_max)
         self.log_std = nn.Parameter(torch.full((2,), raw))
         # Created last, so that a node-only actor draws exactly the first version's initial weights.
-        self.f_u = MLP1(UAV_DIM, half, half, generator) if uav_entities else nn.Identity()
+        self.f_u = MLP1(UAV_DIM, half, half, generator) if self.senses_uavs else nn.Identity()
         # After f_u for the same reason: with entity_layers = 0 nothing is drawn and the state dict is unchanged.
         self.entity_attn = nn.ModuleList([EntitySelfAttention(half, generator) for _ in range(int(entity_layers))])
 
@@ -285,7 +289,7 @@ class DualAttentionActor(nn.Module):
 
         f_e / f_u, W_k and W_v run on the sensed entities only (gathered), which is exactly
         the paper's sum over l in N_s(i) and several times cheaper under PO. A node-only actor
-        (``uav_entities`` False) ignores uav_feat and uav_mask.
+        (the 'paper' profile) ignores uav_feat and uav_mask.
         """
         lead = self_feat.shape[:-1]
         n = node_feat.shape[-2]
@@ -295,7 +299,7 @@ class DualAttentionActor(nn.Module):
         owner, slot = idx[:, 0], idx[:, 1]
         e = self.f_e(node_feat.reshape(-1, n, node_feat.shape[-1])[owner, slot])  # [S, d/2], sensed nodes only
         width = n
-        if self.uav_entities:
+        if self.senses_uavs:
             k = uav_feat.shape[-2]
             umask = uav_mask.reshape(-1, k).to(torch.bool)
             uidx = umask.nonzero()
@@ -363,7 +367,7 @@ class DualAttentionActor(nn.Module):
         """The batched path up to the squash: mu [B,M,2] (``forward`` = F_max * tanh(mu))."""
         self_feat, node_feat, node_mask = obs["self"], obs["nodes"], obs["node_mask"]
         b, m = self_feat.shape[0], self_feat.shape[1]
-        if self.uav_entities:
+        if self.senses_uavs:
             uav_feat, uav_mask = obs["uavs"].reshape(b * m, m, -1), obs["uav_mask"].reshape(b * m, m)
         else:
             uav_feat = torch.zeros(
@@ -408,7 +412,7 @@ def build_actor(
             cfg.head_gain,
             generator,
             cfg.to_json(),
-            uav_entities=cfg.uav_entities,
+            obs_profile=cfg.obs_profile,
             message_pos=cfg.message_pos,
             sensing_radius_m=sensing_radius_m,
             entity_layers=cfg.entity_layers,
@@ -426,7 +430,7 @@ def build_actor(
             generator,
             cfg.to_json(),
             num_uavs=cfg.num_uavs,
-            uav_entities=cfg.uav_entities,
+            obs_profile=cfg.obs_profile,
             **std,
         )
     if cfg.actor == "joint":
@@ -440,7 +444,7 @@ def build_actor(
             cfg.init_log_std,
             cfg.head_gain,
             generator,
-            uav_entities=cfg.uav_entities,
+            obs_profile=cfg.obs_profile,
             **std,
         )
     raise ValueError(f"unknown actor kind {cfg.actor!r}")

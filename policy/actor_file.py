@@ -6,8 +6,8 @@ weights_only=True)`` reads (nothing in it is a pickled object that could run on 
     format      "uavlink-actor"
     version     3
     config      the JSON meta: train_config (TrainConfig.to_dict()), world (WorldParams.to_dict()),
-                global_step, num_rounds, message_dim, max_force_n, uav_entities, message_pos,
-                actor_api, interface
+                global_step, num_rounds, message_dim, max_force_n, obs_profile, message_pos,
+                actor_api, interface (files written before obs_profile hold uav_entities instead)
     state_dict  the actor's float32 weights
 
 ``load_actor_file`` rebuilds the network from this package's own code (``policy.actor.build_actor``,
@@ -38,7 +38,7 @@ from uavlink.filekind import EXPORTED, TRAINING, file_kind, wrong_kind_hint
 from uavlink.world import WorldParams
 
 from .actor import build_actor
-from .config import ConfigError, TrainConfig
+from .config import LEGACY_UAV_ENTITIES, ConfigError, TrainConfig, stored_world, upgrade_stored
 
 FORMAT = "uavlink-actor"
 VERSION = 3
@@ -64,6 +64,21 @@ def save_actor_file(path: str | os.PathLike, actor: nn.Module, config: Mapping[s
     torch.save(data, tmp)
     os.replace(tmp, path)
     return path
+
+
+def upgraded_meta(meta: Mapping[str, Any]) -> dict[str, Any]:
+    """An actor file's config in today's names: the train config through ``upgrade_stored``, the world with
+    the config's ``obs_profile``, and the boolean ``uav_entities`` attribute as ``obs_profile``. The meta of
+    a file this version writes comes back unchanged."""
+    out = dict(meta)
+    cfg = TrainConfig.from_dict(meta["train_config"])
+    out["train_config"] = {**upgrade_stored(meta["train_config"])}
+    out["world"] = stored_world(cfg, meta["world"]).to_dict()
+    if "uav_entities" in out:
+        flag = out.pop("uav_entities")
+        out.setdefault("obs_profile", LEGACY_UAV_ENTITIES.get(flag, cfg.obs_profile))
+    out.setdefault("obs_profile", cfg.obs_profile)
+    return out
 
 
 def is_torchscript(path: str | os.PathLike) -> bool:
@@ -94,10 +109,14 @@ def load_actor_file(path: str | os.PathLike, extra_files: dict[str, str] | None 
     if is_torchscript(p):
         return _load_torchscript(p, extra_files)
     data = _read(p)
-    meta = data["config"]
     try:
+        meta = upgraded_meta(data["config"])
         cfg = TrainConfig.from_dict(meta["train_config"])
         world = WorldParams.from_dict(meta["world"])
+        if meta["obs_profile"] != cfg.obs_profile:
+            raise ConfigError(
+                f"obs_profile {meta['obs_profile']!r} disagrees with the train config's {cfg.obs_profile!r}"
+            )
     except (KeyError, TypeError, ValueError, ConfigError) as exc:
         raise ActorFileError(f"{p}: bad actor config ({type(exc).__name__}: {exc})") from None
     actor = build_actor(cfg, world.max_force_n, sensing_radius_m=world.sensing_radius_m)
@@ -167,4 +186,5 @@ __all__ = [
     "is_torchscript",
     "load_actor_file",
     "save_actor_file",
+    "upgraded_meta",
 ]

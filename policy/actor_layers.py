@@ -9,9 +9,18 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from uavlink.world import OBS_PROFILES
+
 #: Added to masked attention scores. Finite (not -inf), so an all-masked row
 #: gives a finite softmax, which the mask then zeroes: no NaN values or gradients.
 _MASKED_SCORE = -1e9
+
+
+def checked_profile(obs_profile: str) -> str:
+    """``obs_profile`` when it is one of ``uavlink.world.OBS_PROFILES``, else ValueError naming it."""
+    if obs_profile not in OBS_PROFILES:
+        raise ValueError(f"obs_profile must be one of {OBS_PROFILES}, got {obs_profile!r}")
+    return obs_profile
 
 
 def init_linear(layer: nn.Linear, gain: float, generator: torch.Generator | None) -> nn.Linear:

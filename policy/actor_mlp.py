@@ -10,7 +10,7 @@ from torch import Tensor, nn
 
 from uavlink.world import NODE_DIM, SELF_DIM, UAV_DIM
 
-from .actor_layers import init_linear, raw_log_std, squash_force, squeeze_log_std
+from .actor_layers import checked_profile, init_linear, raw_log_std, squash_force, squeeze_log_std
 
 
 def _mlp_stack(d_in: int, hidden: int, layers: int, generator: torch.Generator | None) -> nn.Sequential:
@@ -20,17 +20,18 @@ def _mlp_stack(d_in: int, hidden: int, layers: int, generator: torch.Generator |
     return nn.Sequential(*mods)
 
 
-def padded_obs_dim(num_uavs: int, num_nodes: int, uav_entities: bool) -> int:
-    """Size of one UAV's padded local observation [S_i; x_i1..x_iN; node mask; (y_i1..y_iM; UAV mask)]."""
-    return SELF_DIM + num_nodes * (NODE_DIM + 1) + (num_uavs * (UAV_DIM + 1) if uav_entities else 0)
+def padded_obs_dim(num_uavs: int, num_nodes: int, with_uavs: bool) -> int:
+    """Size of one UAV's padded local observation [S_i; x_i1..x_iN; node mask; (y_i1..y_iM; UAV mask)]
+    (the UAV part ``with_uavs``: the 'sensed' profile)."""
+    return SELF_DIM + num_nodes * (NODE_DIM + 1) + (num_uavs * (UAV_DIM + 1) if with_uavs else 0)
 
 
 def padded_obs(
-    self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor, uav_mask: Tensor, uav_entities: bool
+    self_feat: Tensor, node_feat: Tensor, node_mask: Tensor, uav_feat: Tensor, uav_mask: Tensor, with_uavs: bool
 ) -> Tensor:
     """The padded local observation over the leading dims (MAPPO's flat input)."""
     parts = [self_feat, node_feat.flatten(-2), node_mask.to(self_feat.dtype)]
-    if uav_entities:
+    if with_uavs:
         parts += [uav_feat.flatten(-2), uav_mask.to(self_feat.dtype)]
     return torch.cat(parts, dim=-1)
 
@@ -44,7 +45,8 @@ class MLPActor(nn.Module):
     max_force_n: float
     num_nodes: int
     num_uavs: int
-    uav_entities: bool
+    obs_profile: str
+    senses_uavs: bool
     message_pos: bool
     bounded_std: bool
     log_std_min: float
@@ -64,19 +66,21 @@ class MLPActor(nn.Module):
         generator: torch.Generator | None = None,
         config_json: str = "{}",
         num_uavs: int = 1,
-        uav_entities: bool = False,
+        obs_profile: str = "paper",
         bounded_std: bool = False,
         log_std_min: float = -3.0,
         log_std_max: float = -0.25,
     ) -> None:
         super().__init__()
-        d_in = padded_obs_dim(num_uavs, num_nodes, uav_entities)
+        d_in = padded_obs_dim(num_uavs, num_nodes, obs_profile == "sensed")
         self.num_rounds = 0
         self.message_dim = int(hidden)
         self.max_force_n = float(max_force_n)
         self.num_nodes = int(num_nodes)
         self.num_uavs = int(num_uavs)
-        self.uav_entities = bool(uav_entities)
+        self.obs_profile = checked_profile(obs_profile)
+        self.senses_uavs = self.obs_profile == "sensed"
+        """Whether encode reads the UAV entities (the 'sensed' profile)."""
         self.message_pos = False
         self.bounded_std = bool(bounded_std)
         self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
@@ -98,9 +102,9 @@ class MLPActor(nn.Module):
     ) -> Tensor:
         if node_feat.shape[-2] != self.num_nodes:
             raise RuntimeError("MLPActor: the padded observation has a fixed number of nodes")
-        if self.uav_entities and uav_feat.shape[-2] != self.num_uavs:
+        if self.senses_uavs and uav_feat.shape[-2] != self.num_uavs:
             raise RuntimeError("MLPActor: the padded observation has a fixed number of UAVs")
-        x = padded_obs(self_feat, node_feat, node_mask, uav_feat, uav_mask, self.uav_entities)
+        x = padded_obs(self_feat, node_feat, node_mask, uav_feat, uav_mask, self.senses_uavs)
         return self.body(self.norm(x))
 
     @torch.jit.export
@@ -132,7 +136,8 @@ class JointActor(nn.Module):
     num_uavs: int
     num_nodes: int
     max_force_n: float
-    uav_entities: bool
+    obs_profile: str
+    senses_uavs: bool
     bounded_std: bool
     log_std_min: float
     log_std_max: float
@@ -148,17 +153,19 @@ class JointActor(nn.Module):
         init_log_std: float = -0.5,
         head_gain: float = 0.01,
         generator: torch.Generator | None = None,
-        uav_entities: bool = False,
+        obs_profile: str = "paper",
         bounded_std: bool = False,
         log_std_min: float = -3.0,
         log_std_max: float = -0.25,
     ) -> None:
         super().__init__()
-        d_in = num_uavs * padded_obs_dim(num_uavs, num_nodes, uav_entities)
+        d_in = num_uavs * padded_obs_dim(num_uavs, num_nodes, obs_profile == "sensed")
         self.num_uavs = int(num_uavs)
         self.num_nodes = int(num_nodes)
         self.max_force_n = float(max_force_n)
-        self.uav_entities = bool(uav_entities)
+        self.obs_profile = checked_profile(obs_profile)
+        self.senses_uavs = self.obs_profile == "sensed"
+        """Whether encode reads the UAV entities (the 'sensed' profile)."""
         self.bounded_std = bool(bounded_std)
         self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
         self.norm = nn.LayerNorm(d_in) if feature_norm else nn.Identity()
@@ -180,7 +187,7 @@ class JointActor(nn.Module):
             raise ValueError(
                 f"JointActor was built for M={self.num_uavs}, N={self.num_nodes}; got M={m}, N={node_feat.shape[2]}"
             )
-        x = padded_obs(self_feat, node_feat, obs["node_mask"], obs["uavs"], obs["uav_mask"], self.uav_entities).reshape(
+        x = padded_obs(self_feat, node_feat, obs["node_mask"], obs["uavs"], obs["uav_mask"], self.senses_uavs).reshape(
             b, -1
         )
         return self.pi(self.body(self.norm(x))).reshape(b, m, 2)

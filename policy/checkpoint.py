@@ -35,7 +35,7 @@ from uavlink.filekind import TRAINING, wrong_kind_hint
 from uavlink.world import WorldParams
 
 from .actor import build_actor
-from .config import ConfigError, TrainConfig
+from .config import ConfigError, TrainConfig, stored_world
 from .critic import build_critic
 
 FORMAT = "uavlink-policy"
@@ -93,15 +93,16 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         if not isinstance(data[k], dict) or not all(isinstance(v, torch.Tensor) for v in data[k].values()):
             raise CheckpointError(p, f"'{k}' is not a state dict of tensors")
     try:
-        TrainConfig.from_dict(data["config"])
-        WorldParams.from_dict(data["world"])
+        config_of(data)
     except (ConfigError, ValueError, TypeError) as exc:
         raise CheckpointError(p, f"bad config: {exc}") from None
     return data
 
 
 def config_of(data: Mapping[str, Any]) -> tuple[TrainConfig, WorldParams]:
-    return TrainConfig.from_dict(data["config"]), WorldParams.from_dict(data["world"])
+    """The stored TrainConfig and training world (``policy.config.stored_world``: one obs_profile)."""
+    cfg = TrainConfig.from_dict(data["config"])
+    return cfg, stored_world(cfg, data["world"])
 
 
 def _load_state(module: nn.Module, state: Mapping[str, Any], what: str, path: Any) -> None:

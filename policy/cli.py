@@ -14,8 +14,18 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from uavlink.world.params import OBS_PROFILES
+
 from .cli_args import int_at_least, parse_sets
 from .config import PRESETS
+
+EPISODE_SET_CHOICES = ("validation", "test")
+"""``--episode-set``: the evaluation episodes (seeds 10000..), where choices are made, or the held-out
+test episodes (seeds 20000..), which no choice may use (``policy.evaluate.EPISODE_SETS``)."""
+EPISODE_SET_HELP = (
+    "episodes to run: validation (seeds 10000.., where screens pick winners) or test (seeds 20000.., "
+    "held out: report there, never choose there)"
+)
 
 
 def _print_json(obj: Any) -> None:
@@ -43,6 +53,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         num_nodes=args.num_nodes,
         comm=args.comm,
         obs=args.obs,
+        obs_profile=args.obs_profile,
         total_steps=args.steps,
         seed=args.seed,
         out_dir=args.out,
@@ -108,11 +119,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     import torch
 
     from .checkpoint import CheckpointError
-    from .evaluate import EvalError, evaluate, evaluate_reference
+    from .evaluate import EvalError, episode_seed_base, evaluate, evaluate_reference
 
     torch.set_num_threads(args.threads)
     cache = None if args.no_cache else Path(args.cache_dir)
     try:
+        seed_base = episode_seed_base(args.episode_set)
         if args.reference:
             from uavlink.world import WorldParams
 
@@ -129,6 +141,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 args.reference,
                 world,
                 episodes=args.episodes,
+                seed_base=seed_base,
                 milp=not args.no_milp,
                 cache_dir=cache,
                 progress=not args.no_progress,
@@ -141,6 +154,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 num_nodes=args.num_nodes,
                 comm=args.comm,
                 obs=args.obs,
+                seed_base=seed_base,
                 milp=not args.no_milp,
                 cache_dir=cache,
                 no_messages=args.no_messages,
@@ -156,7 +170,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     else:
         line = (
             f"{out['preset']} M={out['num_uavs']} N={out['num_nodes']} {out['comm'].upper()}+{out['obs'].upper()}: "
-            f"coverage {out['coverage_mean']:.3f} +- {out['coverage_std']:.3f} over {out['episodes']} episodes, "
+            f"coverage {out['coverage_mean']:.3f} +- {out['coverage_std']:.3f} over {out['episodes']} "
+            f"{out['episode_set']} episodes, "
             f"overlap {out['overlap_rate']:.3f}, reward/step {out['reward_per_step']:.3f}, "
             f"comm {out['comm_bytes_per_step']:.0f} B/step"
         )
@@ -171,23 +186,32 @@ def cmd_milp(args: argparse.Namespace) -> int:
 
     from uavlink.world import WorldParams
 
-    from .evaluate import EvalError, milp_report, planner_report
+    from .evaluate import EvalError, episode_seed_base, milp_report, planner_report
 
     torch.set_num_threads(args.threads)
     try:
+        seed_base = episode_seed_base(args.episode_set)
         p = WorldParams(
             num_uavs=args.num_uavs,
             num_nodes=args.num_nodes,
             **({"coverage_radius_m": args.r_cov} if args.r_cov is not None else {}),
         )
         cache = None if args.no_cache else Path(args.cache_dir)
-        out = milp_report(p, episodes=args.episodes, alpha=args.alpha, cache_dir=cache, progress=not args.no_progress)
+        out = milp_report(
+            p,
+            episodes=args.episodes,
+            alpha=args.alpha,
+            seed_base=seed_base,
+            cache_dir=cache,
+            progress=not args.no_progress,
+        )
         if args.planner:
             out["planner"] = planner_report(
                 p,
                 out["alpha0"]["mean_coverage"],
                 episodes=args.episodes,
                 replan_every=args.replan_every,
+                seed_base=seed_base,
                 progress=not args.no_progress,
             )
     except (ValueError, EvalError) as exc:
@@ -196,7 +220,8 @@ def cmd_milp(args: argparse.Namespace) -> int:
         _print_json(out)
     else:
         print(
-            f"M={p.num_uavs} N={p.num_nodes} r_cov={p.coverage_radius_m} m, {out['episodes']} episodes, "
+            f"M={p.num_uavs} N={p.num_nodes} r_cov={p.coverage_radius_m} m, {out['episodes']} {args.episode_set} "
+            f"episodes (seeds {seed_base}..), "
             f"snapshots every {out['snapshot_every']} steps:"
         )
         print(
@@ -314,6 +339,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="observation: fo (everything sensed) or po (only what is within the sensing radius)",
     )
     p.add_argument(
+        "--obs-profile",
+        choices=OBS_PROFILES,
+        default=None,
+        help="what a UAV observes: paper (the sensed nodes; other UAVs only through messages, the paper's "
+        "implementation) or sensed (also the other UAVs within the sensing radius) (default: the preset's, "
+        "paper; central: sensed)",
+    )
+    p.add_argument(
         "--steps",
         type=_positive_int,
         default=None,
@@ -355,7 +388,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=d,
         description="Evaluate a training checkpoint (runs/<run>/checkpoints/latest.pt, "
         "results/*.pt; not the exported actor, which `uavlink launch` flies) "
-        "with the mean action on fixed seeds 10000.., and the MILP bound of "
+        "with the mean action on fixed seeds (10000.., or the held-out 20000.. with --episode-set test), "
+        "and the MILP bound of "
         "the same episodes. M, N, comm and obs default to the training world. "
         "--reference scores the greedy heuristic or the re-planner instead, on "
         "the same episodes and bound.",
@@ -369,7 +403,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "full-information MILP re-planner (world from --num-uavs/--num-nodes/--comm/--obs, design doc "
         "defaults otherwise)",
     )
-    p.add_argument("--episodes", type=_positive_int, default=50, help="evaluation episodes (seeds 10000, 10001, ...)")
+    p.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=50,
+        help="evaluation episodes (seeds base, base + 1, ... of --episode-set)",
+    )
+    p.add_argument("--episode-set", choices=EPISODE_SET_CHOICES, default="validation", help=EPISODE_SET_HELP)
     p.add_argument(
         "--num-uavs",
         type=_positive_int,
@@ -403,7 +443,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("milp", help="MILP / greedy coverage bound on the evaluation episodes", formatter_class=d)
     p.add_argument("--num-uavs", type=_positive_int, required=True, metavar="M", help="number of UAVs")
     p.add_argument("--num-nodes", type=_positive_int, required=True, metavar="N", help="number of ground nodes")
-    p.add_argument("--episodes", type=_positive_int, default=50, help="evaluation episodes (seeds 10000, ...)")
+    p.add_argument(
+        "--episodes", type=_positive_int, default=50, help="episodes (seeds base, base + 1, ... of --episode-set)"
+    )
+    p.add_argument("--episode-set", choices=EPISODE_SET_CHOICES, default="validation", help=EPISODE_SET_HELP)
     p.add_argument("--alpha", type=float, default=0.01, help="relocation penalty (node weight per metre) for alpha > 0")
     p.add_argument("--r-cov", type=float, default=None, help="coverage radius in metres (default 12)")
     p.add_argument(

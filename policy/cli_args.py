@@ -25,12 +25,14 @@ def int_at_least(lo: int) -> Callable[[str], int]:
 
 def parse_sets(items: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` overrides of TrainConfig fields, VALUE parsed as the field's type."""
-    from .config import ConfigError, TrainConfig
+    from .config import UAV_ENTITIES_GONE, ConfigError, TrainConfig
 
     types = {f.name: f.type for f in dataclasses.fields(TrainConfig) if f.init}
     out: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")
+        if key == "uav_entities":
+            raise ConfigError(f"--set {item!r}: {UAV_ENTITIES_GONE}")
         if not sep or key not in types:
             raise ConfigError(f"--set {item!r}: expected FIELD=VALUE with FIELD a TrainConfig field")
         kind = types[key] if isinstance(types[key], str) else getattr(types[key], "__name__", "str")

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from uavlink.world import WorldParams
+from uavlink.world import OBS_PROFILES, WorldParams
 
 PRESETS = ("ours", "nocomm", "meanpool", "mappo", "central")
 ACTOR_KINDS = ("attention", "mlp", "joint")
@@ -31,11 +31,32 @@ REWARD_MODES = ("team", "difference")
 #: Fields added after the first checkpoints were written, with the value that reproduces those
 #: checkpoints when a stored config lacks them (a missing field otherwise takes today's default).
 LEGACY_DEFAULTS: dict[str, Any] = {
-    "uav_entities": False,
+    "obs_profile": "paper",
     "message_pos": False,
     "bounded_std": False,
     "reward_mode": "team",
 }
+
+#: The boolean that ``obs_profile`` replaced: a stored config with ``uav_entities`` True ran under the
+#: 'sensed' profile, with False under 'paper' (the node-only encoding), bit for bit.
+LEGACY_UAV_ENTITIES = {True: "sensed", False: "paper"}
+
+
+def upgrade_stored(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored config in today's field names: ``uav_entities`` becomes ``obs_profile``, and a field
+    added after the config was written takes its ``LEGACY_DEFAULTS`` value."""
+    out = dict(data)
+    if "uav_entities" in out:
+        flag = out.pop("uav_entities")
+        if not isinstance(flag, bool):
+            raise ConfigError(f"TrainConfig: stored uav_entities must be true or false, got {flag!r}")
+        profile = LEGACY_UAV_ENTITIES[flag]
+        if out.setdefault("obs_profile", profile) != profile:
+            raise ConfigError(f"TrainConfig: stored uav_entities={flag} contradicts obs_profile={out['obs_profile']!r}")
+    for k, v in LEGACY_DEFAULTS.items():
+        out.setdefault(k, v)
+    return out
+
 
 #: Seeds of the training envs: env i of a run with seed K resets with
 #: ``TRAIN_SEED_BASE + K * 2**32 + i`` (plus num_envs * update on resume), far
@@ -165,9 +186,11 @@ class TrainConfig:
     tanh-squashed action peaks, so more noise would only push actions to the box edges)."""
 
     # --- observation and messages (design.md#observation-and-messages) --------------------------------------------
-    uav_entities: bool = True
-    """The other UAVs within r_s (all under FO) are entities of the actor's observation, beside the
-    nodes (design.md#observation-and-messages). Off: the node-only encoding of the first version."""
+    obs_profile: str = "paper"
+    """What the actor observes besides itself (``WorldParams.obs_profile``, design.md#observation-and-messages):
+    'paper', the sensed nodes only (the other UAVs reach a UAV only through messages; the paper's
+    implementation); 'sensed', the nodes and the other UAVs within r_s (all under FO). The training
+    world is built with it, and the actor reads the UAV entities only under 'sensed'."""
     message_pos: bool = True
     """Messages carry the sender's position; the receiver uses the relative offset as an edge feature
     of the neighbour attention (design.md#observation-and-messages). Off: the paper's position-free message."""
@@ -212,6 +235,7 @@ class TrainConfig:
             ("reward_mode", REWARD_MODES),
             ("comm", ("uc", "rc")),
             ("obs", ("fo", "po")),
+            ("obs_profile", OBS_PROFILES),
         ):
             if getattr(self, name) not in choices:
                 raise bad(name, f"must be one of {choices}")
@@ -288,9 +312,14 @@ class TrainConfig:
         return TRAIN_SEED_BASE + self.seed * 2**32
 
     def world_params(self, **changes: Any) -> WorldParams:
-        """The training world (design defaults for everything but M, N, comm and obs)."""
+        """The training world (design defaults for everything but M, N, comm, obs and the profile)."""
         base = dict(
-            num_uavs=self.num_uavs, num_nodes=self.num_nodes, comm=self.comm, obs=self.obs, message_dim=self.d_model
+            num_uavs=self.num_uavs,
+            num_nodes=self.num_nodes,
+            comm=self.comm,
+            obs=self.obs,
+            obs_profile=self.obs_profile,
+            message_dim=self.d_model,
         )
         base.update(changes)
         return WorldParams(**base)
@@ -309,21 +338,40 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
-        """Rebuild from ``to_dict`` output. Unknown fields are an error; derived fields are recomputed
-        and must agree with the stored ones."""
+        """Rebuild from ``to_dict`` output (older names upgraded by ``upgrade_stored``). Unknown fields
+        are an error; derived fields are recomputed and must agree with the stored ones."""
         if not isinstance(data, Mapping):
             raise ConfigError(f"a TrainConfig must be stored as a mapping, got {type(data).__name__}")
+        data = upgrade_stored(data)
         init = {f.name for f in dataclasses.fields(cls) if f.init}
         derived = {f.name for f in dataclasses.fields(cls) if not f.init}
         unknown = sorted(set(data) - init - derived)
         if unknown:
             raise ConfigError(f"TrainConfig: unknown field(s) {unknown}")
-        values = {k: v for k, v in LEGACY_DEFAULTS.items() if k not in data}
-        values.update({k: v for k, v in data.items() if k in init})
-        cfg = cls(**values)
+        cfg = cls(**{k: v for k, v in data.items() if k in init})
         for k in derived & set(data):
             if data[k] != getattr(cfg, k):
                 raise ConfigError(
                     f"TrainConfig: stored derived field {k}={data[k]!r} disagrees with {getattr(cfg, k)!r}"
                 )
         return cfg
+
+
+def stored_world(cfg: TrainConfig, world: Mapping[str, Any]) -> WorldParams:
+    """The training world stored beside ``cfg`` (a checkpoint's or an actor file's ``world``). A world
+    written before ``obs_profile`` existed ran under its config's profile; a disagreement is an error."""
+    w = dict(world)
+    w.setdefault("obs_profile", cfg.obs_profile)
+    wp = WorldParams.from_dict(w)
+    if wp.obs_profile != cfg.obs_profile:
+        raise ConfigError(
+            f"the stored world's obs_profile {wp.obs_profile!r} disagrees with its config's {cfg.obs_profile!r}"
+        )
+    return wp
+
+
+#: The message for a caller that still names the field ``obs_profile`` replaced.
+UAV_ENTITIES_GONE = (
+    "uav_entities is replaced by obs_profile: uav_entities=false is obs_profile=paper, "
+    "uav_entities=true is obs_profile=sensed (--obs-profile or --set obs_profile=...)"
+)

@@ -19,7 +19,7 @@ DEFAULT_CACHE = Path("runs") / "cache"
 
 def _cache_key(p: WorldParams, episodes: int, seed_base: int, snapshot_every: int, kind: str, alpha: float) -> str:
     world = p.to_dict()
-    for k in ("comm", "obs", "channel", "sensing_radius_m", "message_dim", "lambda_cov", "lambda_dist"):
+    for k in ("comm", "obs", "obs_profile", "channel", "sensing_radius_m", "message_dim", "lambda_cov", "lambda_dist"):
         world.pop(k, None)  # these do not change the node snapshots or the bound
     blob = json.dumps(
         {
@@ -111,6 +111,14 @@ def snapshot_bound(
     return out
 
 
+def episode_set_of(seed_base: int) -> str:
+    """The name of the episode set that starts at ``seed_base`` (``policy.evaluate.EPISODE_SETS``), or
+    'custom' for any other first seed."""
+    from .evaluate import EPISODE_SETS
+
+    return next((name for name, base in EPISODE_SETS.items() if base == seed_base), "custom")
+
+
 def eval_report(
     preset: str,
     trained: dict[str, Any],
@@ -133,7 +141,10 @@ def eval_report(
         "num_nodes": world.num_nodes,
         "comm": world.comm,
         "obs": world.obs,
+        "obs_profile": world.obs_profile,
         "episodes": episodes,
+        "episode_set": episode_set_of(seed_base),
+        "seed_base": seed_base,
         "seeds": [seed_base, seed_base + episodes - 1],
         "coverage_mean": float(ep_cov.mean()),
         "coverage_std": float(ep_cov.std()),

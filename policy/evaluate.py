@@ -3,7 +3,8 @@
 ``evaluate(checkpoint, ...)`` runs ``episodes`` episodes (default 50) in one
 batched DroneConnectVectorEnv reset with ``seed=EVAL_SEED_BASE`` (so episode
 k is seed 10_000 + k, disjoint from every training seed), with the mean
-action (deterministic). Any M, N, comm and obs may be given (zero-shot
+action (deterministic); ``episode_set="test"`` (``seed_base=TEST_SEED_BASE``) runs the held-out
+test episodes 20_000 + k instead (``EPISODE_SETS``). Any M, N, comm and obs may be given (zero-shot
 transfer); actors that cannot take them (the MLP actor needs the training
 N, the joint actor the training M and N) raise ``EvalError``.
 
@@ -38,15 +39,28 @@ from uavlink.world.channel import pairwise_distance_m
 from uavlink.world.observation import decode_global_positions_m
 
 from .checkpoint import load_actor, load_checkpoint
-from .eval_bound import DEFAULT_CACHE, eval_report, snapshot_bound
+from .eval_bound import DEFAULT_CACHE, episode_set_of, eval_report, snapshot_bound
 
 EVAL_SEED_BASE = 10_000
+TEST_SEED_BASE = 20_000
 DEFAULT_EPISODES = 50
 SNAPSHOT_EVERY = 10
+
+#: The episode sets an evaluation runs on, by name: ``validation`` (seeds 10_000..), where screens and
+#: sweeps pick their winners, and ``test`` (seeds 20_000..), held out: no choice of method or
+#: hyperparameter may look at it, so a number reported there is not tuned on its episodes.
+EPISODE_SETS = {"validation": EVAL_SEED_BASE, "test": TEST_SEED_BASE}
 
 
 class EvalError(ValueError):
     """The evaluation cannot run as asked (e.g. an actor that cannot take this M or N)."""
+
+
+def episode_seed_base(episode_set: str) -> int:
+    """The first seed of a named episode set (``EPISODE_SETS``); EvalError for another name."""
+    if episode_set not in EPISODE_SETS:
+        raise EvalError(f"unknown episode set {episode_set!r}; choose one of {tuple(EPISODE_SETS)}")
+    return EPISODE_SETS[episode_set]
 
 
 def nodes_xy_m(nodes_global: torch.Tensor, p: WorldParams) -> np.ndarray:
@@ -222,6 +236,7 @@ def evaluate(
         "num_nodes": train_world.num_nodes,
         "comm": train_world.comm,
         "obs": train_world.obs,
+        "obs_profile": train_world.obs_profile,
         "seed": cfg.seed,
         "global_step": int(data.get("global_step", 0)),
         "config": cfg.to_dict(),
@@ -373,6 +388,8 @@ def milp_report(
         "num_nodes": p.num_nodes,
         "coverage_radius_m": p.coverage_radius_m,
         "episodes": episodes,
+        "episode_set": episode_set_of(seed_base),
+        "seed_base": seed_base,
         "seeds": [seed_base, seed_base + episodes - 1],
         "snapshot_every": snapshot_every,
         "alpha0": strip(a0),
@@ -412,6 +429,8 @@ def planner_report(
     return {
         "replan_every": replan_every,
         "episodes": episodes,
+        "episode_set": episode_set_of(seed_base),
+        "seed_base": seed_base,
         "seeds": [seed_base, seed_base + episodes - 1],
         "coverage_mean": cov,
         "coverage_std": float(per_ep.std()),

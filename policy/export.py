@@ -16,8 +16,9 @@ strictly; nothing in the file runs on load. Per vehicle (A = 1; float32 tensors)
                         pos [1,2], neigh_pos [1,J,2])                          # J >= 0 received messages
     force_n = m.head(h0, h)                  # -> [1, 2] newtons, in [-max_force_n, max_force_n]
 
-Attributes: ``num_rounds`` (K; 0 = no messages), ``message_dim`` (d), ``uav_entities`` (whether
-encode reads the UAV entities), ``message_pos`` (whether messages carry positions), ``actor_api`` (2;
+Attributes: ``num_rounds`` (K; 0 = no messages), ``message_dim`` (d), ``obs_profile`` ('paper':
+encode ignores the UAV entities; 'sensed': it reads them, and the flight world feeds the UAVs within
+r_s; earlier files hold the boolean ``uav_entities`` instead), ``message_pos`` (whether messages carry positions), ``actor_api`` (2;
 files of the first version have no such attribute and take encode(self, nodes, mask) and
 aggregate(k, h, neigh_h, neigh_mask)), ``max_force_n``, ``config_json`` (META as a JSON string).
 Features come from ``uavlink.world.observation`` (the same encoding as the env).
@@ -65,7 +66,7 @@ def export_actor(checkpoint: Any, out: str | os.PathLike) -> Path:
         "num_rounds": int(actor.num_rounds),
         "message_dim": int(actor.message_dim),
         "max_force_n": float(actor.max_force_n),
-        "uav_entities": bool(actor.uav_entities),
+        "obs_profile": str(actor.obs_profile),
         "message_pos": bool(actor.message_pos),
         "actor_api": 2,
         "interface": INTERFACE,

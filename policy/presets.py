@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .config import PRESETS, ConfigError, TrainConfig
+from .config import PRESETS, UAV_ENTITIES_GONE, ConfigError, TrainConfig
 
 # MAPPO (Yu et al. 2022). Values are the defaults of the authors' code
 # (marlbenchmark/on-policy, onpolicy/config.py), which the paper's MPE
@@ -70,22 +70,32 @@ MAPPO_HPARAMS: dict[str, Any] = dict(
 )
 
 PRESET_VALUES: dict[str, dict[str, Any]] = {
-    # lr 5e-3: the winner of results/sweeps/ours_screen.toml (lr x epochs, 1e6 steps, 2 seeds); the
-    # critic keeps 2e-3, which the screen did not vary. Difference rewards (each UAV trains on what it
-    # adds to the team reward) beat the team reward at 2e6 steps on 3 seeds (the confirm in
-    # results/sweeps/ours_difference_confirm/, tabled in docs/results/policy.md); --set reward_mode=team
-    # is the paper's shared reward.
+    # lr 2e-3: under the paper's observation profile (the default), 1e6-step runs of the lr found 2e-3
+    # best (0.598 on 2 seeds against 0.569 at 5e-3, one seed; experiments/paper_profile/README.md).
+    # 5e-3 won results/sweeps/ours_screen.toml (lr x epochs, 1e6 steps, 2 seeds) with the other UAVs
+    # sensed (obs_profile='sensed'), and the committed ours runs used it. The critic keeps 2e-3.
+    # Difference rewards (each UAV trains on what it adds to the team reward) beat the team reward at
+    # 2e6 steps on 3 seeds (the confirm in results/sweeps/ours_difference_confirm/, tabled in
+    # docs/results/policy.md); --set reward_mode=team is the paper's shared reward.
     "ours": dict(
-        actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru", lr=5e-3, reward_mode="difference"
+        actor="attention", entity_agg="attention", num_rounds=1, update_fn="gru", lr=2e-3, reward_mode="difference"
     ),
     "nocomm": dict(actor="attention", entity_agg="attention", num_rounds=0),
     "meanpool": dict(actor="attention", entity_agg="mean", num_rounds=1, update_fn="gru"),
     "mappo": MAPPO_HPARAMS,
     # The attention network, not a joint MLP: a joint MLP over the 5 concatenated observations reached
     # 0.314 at 2e6 steps (UC+FO, below the greedy heuristic's 0.611), this one 0.587 at 1e6 (seed 1;
-    # results/README.md). mlp_* are kept for --set actor=joint.
+    # results/README.md). mlp_* are kept for --set actor=joint. obs_profile 'sensed': the centralized
+    # baseline is the full-information one, so each UAV's attention sees every other UAV (all of them
+    # under FO) as well as the nodes; under 'paper' it would see no UAV at all, having no messages.
     "central": dict(
-        actor="attention", entity_agg="attention", num_rounds=0, joint_ratio=True, mlp_hidden=256, mlp_layers=2
+        actor="attention",
+        entity_agg="attention",
+        num_rounds=0,
+        joint_ratio=True,
+        mlp_hidden=256,
+        mlp_layers=2,
+        obs_profile="sensed",
     ),
 }
 assert set(PRESET_VALUES) == set(PRESETS)
@@ -95,6 +105,8 @@ def make_config(preset: str, **overrides: Any) -> TrainConfig:
     """TrainConfig for ``preset``, with ``overrides`` (any TrainConfig field) applied last."""
     if preset not in PRESET_VALUES:
         raise ConfigError(f"unknown preset {preset!r}; choose one of {PRESETS}")
+    if "uav_entities" in overrides:
+        raise ConfigError(UAV_ENTITIES_GONE)
     values = dict(PRESET_VALUES[preset])
     values.update({k: v for k, v in overrides.items() if v is not None})
     try:

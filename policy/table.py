@@ -45,6 +45,8 @@ class Row:
     bytes_per_step: float
     reference: bool = False
     """A reference controller (`uavlink eval --reference`): not trained, no seeds or steps."""
+    episode_set: str = "validation"
+    """The episodes the rows were scored on (`uavlink eval --episode-set`); one table holds one set."""
 
 
 def _mean_std(xs: Sequence[float]) -> tuple[float, float]:
@@ -105,7 +107,7 @@ REFERENCE_LABELS = {
 
 def method_overrides(config: dict[str, Any]) -> dict[str, Any]:
     """The hyperparameters where a run's stored config differs from its preset's current defaults."""
-    from .config import LEGACY_DEFAULTS
+    from .config import upgrade_stored
     from .presets import make_config
 
     base = make_config(
@@ -115,15 +117,40 @@ def method_overrides(config: dict[str, Any]) -> dict[str, Any]:
         comm=config["comm"],
         obs=config["obs"],
     ).to_dict()
-    # a config stored before a field existed ran with that field's legacy value
-    full = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in config}, **config}
+    # a config stored before a field existed ran with that field's legacy value (and older names map on)
+    full = upgrade_stored(config)
     return {k: v for k, v in sorted(full.items()) if k not in NOT_METHOD and base.get(k) != v}
+
+
+def episode_set(e: dict[str, Any]) -> str:
+    """The episode set an eval JSON was scored on: its ``episode_set``, or for a file written before that
+    field existed the set its first seed starts (``policy.eval_bound.episode_set_of``)."""
+    from .eval_bound import episode_set_of
+
+    if "episode_set" in e:
+        return str(e["episode_set"])
+    seeds = e.get("seeds") or [None]
+    return episode_set_of(seeds[0])
+
+
+def check_one_episode_set(evals: Sequence[dict[str, Any]]) -> str:
+    """The one episode set of ``evals``; TableError naming a file of each set when they mix (a validation
+    number, on which choices were made, must never sit beside a held-out test number as its equal)."""
+    by_set: dict[str, str] = {}
+    for e in evals:
+        by_set.setdefault(episode_set(e), e.get("_path", "<eval>"))
+    if len(by_set) > 1:
+        named = ", ".join(f"{k} ({v})" for k, v in sorted(by_set.items()))
+        raise TableError(f"one table holds one episode set, these evals mix {named}; table each set on its own")
+    return next(iter(by_set), "validation")
 
 
 def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
     """One Row per (method, eval world, training world, step budget), in first-seen order. The method
     is the preset plus any hyperparameter that differs from the preset's defaults, so seeds of one
-    configuration pool and a tuning variant gets a row (and a label) of its own."""
+    configuration pool and a tuning variant gets a row (and a label) of its own. The evals must share
+    one episode set (``check_one_episode_set``)."""
+    eset = check_one_episode_set(evals)
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for e in evals:
         tr = e["trained"]
@@ -176,6 +203,7 @@ def aggregate(evals: Sequence[dict[str, Any]]) -> list[Row]:
                 ratio=_mean_std(ratios) if len(ratios) == len(es) else None,
                 bytes_per_step=sum(e.get("comm_bytes_per_step", 0.0) for e in es) / len(es),
                 reference=bool(es[0]["trained"].get("reference", False)),
+                episode_set=eset,
             )
         )
     return rows

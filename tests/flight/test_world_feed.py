@@ -30,7 +30,7 @@ def _truths(xy, alive=None):
 @pytest.mark.parametrize("obs", ["po", "fo"])
 def test_ticks_carry_the_sensed_uavs(obs):
     mission = load_mission(DEFAULT_MISSION)
-    mission = dataclasses.replace(mission, obs=obs)
+    mission = dataclasses.replace(mission, obs=obs, obs_profile="sensed")
     w = WorldCore(mission)
     w.phase, w.step = "mission", 0
     xy = [(10.0, 10.0), (30.0, 10.0), (90.0, 90.0), (10.0, 35.0), (50.0, 50.0)]
@@ -44,3 +44,19 @@ def test_ticks_carry_the_sensed_uavs(obs):
     np.testing.assert_allclose(t0.uav_pos[0], xy[1], atol=1e-4)
     np.testing.assert_allclose(t0.uav_vel[0], [-0.25, 0.5], atol=1e-6)  # NED (0.5, -0.25) -> env (east, north)
     assert all(i not in out.ticks[i].uav_idx for i in out.ticks)
+
+
+@pytest.mark.parametrize("obs", ["po", "fo"])
+def test_the_paper_profile_feeds_no_uavs_but_the_same_nodes(obs):
+    """Under 'paper' the other UAVs reach an agent only through messages: its tick holds no UAV, and the
+    nodes it senses are those of the 'sensed' feed."""
+    xy = [(10.0, 10.0), (30.0, 10.0), (90.0, 90.0), (10.0, 35.0), (50.0, 50.0)]
+    ticks = {}
+    for profile in ("paper", "sensed"):
+        w = WorldCore(dataclasses.replace(load_mission(DEFAULT_MISSION), obs=obs, obs_profile=profile))
+        w.phase, w.step = "mission", 0
+        ticks[profile] = w.on_period(1.0, _truths(xy)).ticks
+    for i, t in ticks["paper"].items():
+        assert t.uav_idx.size == 0 and t.uav_pos.shape == (0, 2)
+        assert t.node_idx.tolist() == ticks["sensed"][i].node_idx.tolist()
+    assert ticks["sensed"][0].uav_idx.size > 0  # the same positions do sense UAVs under 'sensed'

@@ -9,19 +9,21 @@ from uavlink.world import WorldParams
 from uavlink.world.observation import encode_nodes, encode_self, encode_uavs
 
 VARIANTS = {
-    "ours": dict(num_rounds=1, update_fn="gru", entity_agg="attention", uav_entities=True, message_pos=True),
-    "k2_mlp": dict(num_rounds=2, update_fn="mlp", entity_agg="attention", uav_entities=True, message_pos=True),
-    "nocomm": dict(num_rounds=0, entity_agg="attention", uav_entities=True),
-    "meanpool": dict(num_rounds=1, update_fn="gru", entity_agg="mean", uav_entities=True, message_pos=True),
+    "ours": dict(num_rounds=1, update_fn="gru", entity_agg="attention", obs_profile="sensed", message_pos=True),
+    "k2_mlp": dict(num_rounds=2, update_fn="mlp", entity_agg="attention", obs_profile="sensed", message_pos=True),
+    "nocomm": dict(num_rounds=0, entity_agg="attention", obs_profile="sensed"),
+    "meanpool": dict(num_rounds=1, update_fn="gru", entity_agg="mean", obs_profile="sensed", message_pos=True),
     "nodeonly": dict(num_rounds=1, update_fn="gru", entity_agg="attention"),  # the paper's first version
     # self-attention among the sensed entities before the pooling (entity_layers, not in the paper)
     "entity_attn": dict(
-        num_rounds=1, update_fn="gru", entity_agg="attention", uav_entities=True, message_pos=True, entity_layers=1
+        num_rounds=1, update_fn="gru", entity_agg="attention", obs_profile="sensed", message_pos=True, entity_layers=1
     ),
     # h_k = h_{k-1} + MLP([h; m]) (update_fn 'residual'); its zero output layer is redrawn in make_actor
-    "residual": dict(num_rounds=2, update_fn="residual", entity_agg="attention", uav_entities=True, message_pos=True),
+    "residual": dict(
+        num_rounds=2, update_fn="residual", entity_agg="attention", obs_profile="sensed", message_pos=True
+    ),
     "residual_ln": dict(
-        num_rounds=1, update_fn="residual_ln", entity_agg="attention", uav_entities=True, message_pos=True
+        num_rounds=1, update_fn="residual_ln", entity_agg="attention", obs_profile="sensed", message_pos=True
     ),
 }
 
@@ -54,7 +56,7 @@ def world_obs(uav_xy, uav_vel, node_xy, node_vel, comm, p):
 def random_obs(b, m, n, seed=0, p_link=0.5, obs="po"):
     """Random positions in a 60 m square (so that some entities lie within r_s = 30 m and some do not)."""
     g = torch.Generator().manual_seed(seed)
-    p = WorldParams(num_uavs=m, num_nodes=n, obs=obs)
+    p = WorldParams(num_uavs=m, num_nodes=n, obs=obs, obs_profile="sensed")
     uav = torch.rand(b, m, 2, generator=g, dtype=torch.float64) * 60
     node = torch.rand(b, n, 2, generator=g, dtype=torch.float64) * 60
     uvel = torch.randn(b, m, 2, generator=g, dtype=torch.float64) * 3
@@ -200,7 +202,7 @@ def _obs_from_world(uav_xy, node_xy, p, comm, uav_vel=None):
 def test_node_outside_sensing_radius_has_no_effect(name):
     """Through the world's own PO encoding: moving a node that UAV 0 and its neighbour do not sense
     leaves UAV 0's action unchanged; the far UAV 2 that senses it reacts."""
-    p = WorldParams(num_uavs=3, num_nodes=3, obs="po")
+    p = WorldParams(num_uavs=3, num_nodes=3, obs="po", obs_profile="sensed")
     actor = make_actor(name).float()
     uav = [[10.0, 10.0], [30.0, 10.0], [90.0, 80.0]]
     comm = torch.tensor([[[False, True, False], [True, False, False], [False, False, False]]])
@@ -217,7 +219,7 @@ def test_node_outside_sensing_radius_has_no_effect(name):
 def test_uav_outside_sensing_radius_has_no_effect(name):
     """Through the world's own PO encoding, with no links: moving and turning UAV 2 outside r_s of UAV 0
     leaves UAV 0's action unchanged; moving it inside r_s changes it (so the test can fail)."""
-    p = WorldParams(num_uavs=3, num_nodes=2, obs="po")
+    p = WorldParams(num_uavs=3, num_nodes=2, obs="po", obs_profile="sensed")
     actor = make_actor(name).float()
     nodes = [[12.0, 14.0], [70.0, 70.0]]
     comm = torch.zeros(1, 3, 3, dtype=torch.bool)
@@ -300,7 +302,7 @@ def test_actions_are_newtons_within_fmax():
 
 def test_mlp_and_joint_actor_shapes_and_uav_permutation():
     g = torch.Generator().manual_seed(0)
-    mlp = MLPActor(5, generator=g, head_gain=1.0, num_uavs=4, uav_entities=True).double()
+    mlp = MLPActor(5, generator=g, head_gain=1.0, num_uavs=4, obs_profile="sensed").double()
     obs = random_obs(2, 4, 5, seed=9)
     perm = torch.tensor([2, 0, 3, 1])
     with torch.no_grad():
@@ -322,7 +324,7 @@ def test_mlp_and_joint_actor_shapes_and_uav_permutation():
         moved = random_obs(2, 4, 5, seed=9)
         moved["uavs"] = moved["uavs"] * 0.5
         assert not torch.allclose(mlp(moved), base)
-    joint = JointActor(4, 5, hidden=32, generator=g, uav_entities=True).double()
+    joint = JointActor(4, 5, hidden=32, generator=g, obs_profile="sensed").double()
     assert joint(obs).shape == (2, 4, 2)
     with pytest.raises(ValueError, match="M=4"):
         joint(random_obs(2, 3, 5))

@@ -17,6 +17,7 @@ from policy.actor_file import (
     TorchScriptActorWarning,
     is_torchscript,
     load_actor_file,
+    upgraded_meta,
 )
 from policy.checkpoint import load_actor
 from policy.export import export_actor
@@ -106,7 +107,9 @@ def test_the_committed_actor_is_the_weights_only_export_of_the_committed_checkpo
     data = torch.load(COMMITTED, map_location="cpu", weights_only=True)
     fresh = torch.load(exported, map_location="cpu", weights_only=True)
     assert data["format"] == FORMAT and data["version"] == VERSION
-    assert data["config"] == fresh["config"]
+    # the committed file predates obs_profile (it holds uav_entities = true): the same config in today's names
+    assert data["config"]["uav_entities"] is True
+    assert upgraded_meta(data["config"]) == fresh["config"] and fresh["config"]["obs_profile"] == "sensed"
     assert data["state_dict"].keys() == fresh["state_dict"].keys()
     assert all(torch.equal(data["state_dict"][k], fresh["state_dict"][k]) for k in data["state_dict"])
 

@@ -22,12 +22,15 @@ from uavlink.flight.runs.reference import sensed_inputs
 @pytest.mark.parametrize(
     "preset,overrides",
     [
-        ("ours", {}),
-        ("ours", {"num_rounds": 2, "update_fn": "mlp"}),
-        ("ours", {"uav_entities": False, "message_pos": False}),  # the first version's encoding
-        ("ours", {"entity_layers": 1}),
-        ("ours", {"update_fn": "residual"}),  # zero output layer at init: redrawn below, so messages count
-        ("ours", {"update_fn": "residual_ln"}),
+        ("ours", {}),  # the paper's observation profile: the other UAVs only through messages
+        ("ours", {"obs_profile": "sensed"}),
+        ("ours", {"num_rounds": 2, "update_fn": "mlp", "obs_profile": "sensed"}),
+        ("ours", {"message_pos": False}),  # the first version's encoding
+        ("ours", {"entity_layers": 1, "obs_profile": "sensed"}),
+        # zero output layer at init: redrawn below, so messages count
+        ("ours", {"update_fn": "residual", "obs_profile": "sensed"}),
+        ("ours", {"update_fn": "residual_ln", "obs_profile": "sensed"}),
+        ("mappo", {"obs_profile": "sensed"}),
         ("mappo", {}),
     ],
 )

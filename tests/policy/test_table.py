@@ -127,7 +127,7 @@ def test_first_version_configs_and_reference_rows_are_labelled(tmp_path):
     new = _eval(tmp_path, "new", seed=1, cov=0.6)
     old = _eval(tmp_path, "old", seed=1, cov=0.5)
     data = json.loads(old.read_text())
-    for k in ("uav_entities", "message_pos", "bounded_std"):
+    for k in ("obs_profile", "message_pos", "bounded_std"):
         del data["trained"]["config"][k]
     old.write_text(json.dumps(data))
     world = WorldParams(num_uavs=2, num_nodes=3, episode_steps=20)
@@ -141,7 +141,7 @@ def test_first_version_configs_and_reference_rows_are_labelled(tmp_path):
     rows = aggregate(load_evals([new, old, *refs]))
     assert [r.preset for r in rows] == [
         "ours",
-        "ours (bounded_std=False, message_pos=False, uav_entities=False)",
+        "ours (bounded_std=False, message_pos=False)",  # its profile, 'paper', is today's default
         "greedy heuristic (reference)",
         "full-information MILP re-planner (reference)",
     ]

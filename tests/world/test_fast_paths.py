@@ -37,16 +37,20 @@ def _equal(a, b) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and bool(torch.equal(a, b))
 
 
+SENSED = dict(obs_profile="sensed")  # the UAV entities are computed (under 'paper' they are all zero)
 CONFIGS = [
+    WorldParams(**SENSED),
+    WorldParams(obs="fo", **SENSED),
+    WorldParams(comm="uc", **SENSED),
+    WorldParams(num_uavs=3, num_nodes=6, **SENSED),
+    WorldParams(num_uavs=4, num_nodes=7, area_m=25.0, sensing_radius_m=9.0, coverage_radius_m=6.0, **SENSED),
     WorldParams(),
-    WorldParams(obs="fo"),
-    WorldParams(comm="uc"),
-    WorldParams(num_uavs=3, num_nodes=6),
-    WorldParams(num_uavs=4, num_nodes=7, area_m=25.0, sensing_radius_m=9.0, coverage_radius_m=6.0),
 ]
 
 
-@pytest.mark.parametrize("p", CONFIGS, ids=lambda p: f"M{p.num_uavs}N{p.num_nodes}-{p.comm}-{p.obs}-A{p.area_m:g}")
+@pytest.mark.parametrize(
+    "p", CONFIGS, ids=lambda p: f"M{p.num_uavs}N{p.num_nodes}-{p.comm}-{p.obs}-A{p.area_m:g}-{p.obs_profile}"
+)
 def test_fast_path_equals_plain_path_everywhere(p: WorldParams, monkeypatch: pytest.MonkeyPatch) -> None:
     """Every state, statistic, geometry and observation field (UAV entities included) of the
     batched CPU fast path equals the plain broadcast path, step by step."""
@@ -65,7 +69,9 @@ def test_fast_path_equals_plain_path_everywhere(p: WorldParams, monkeypatch: pyt
         assert o1.uav_feat.is_contiguous() and o1.node_feat.is_contiguous()
     # the rollout exercised what it should: sensed and unsensed UAVs, links up and down
     o = fast[-1][3]
-    if p.obs == "po":
+    if not p.senses_uavs:  # the paper's profile: no UAV is an entity
+        assert not o.uav_mask.any() and not o.uav_feat.any()
+    elif p.obs == "po":
         assert 0.0 < o.uav_mask.float().mean() < 0.8
     if p.comm == "rc":
         assert 0.0 < o.comm_mask.float().mean() < 0.8
@@ -74,7 +80,7 @@ def test_fast_path_equals_plain_path_everywhere(p: WorldParams, monkeypatch: pyt
 def test_uav_entities_share_the_channel_distances() -> None:
     """observe computes the UAV pair distances once: the channel's SNR and the UAV entities' distance
     feature come from the same numbers."""
-    p = WorldParams(obs="fo")
+    p = WorldParams(obs="fo", **SENSED)
     s, _, geo, o = _rollout(p, 1024, 5)[-1]
     snr, _ = comm_graph(s, p)
     dist = o.uav_feat[..., 4] * p.sensing_radius_m
@@ -91,7 +97,7 @@ def test_uav_entities_share_the_channel_distances() -> None:
 def test_held_results_are_never_overwritten() -> None:
     """Result buffers are reused only when nothing refers to them: an observation (or a view, or a
     numpy array of it) that the caller keeps stays as it was while the env runs on."""
-    p = WorldParams()
+    p = WorldParams(**SENSED)
     keys = torch.arange(1024, dtype=torch.int64)
     s = initial_state(keys, p)
     s, _, geo = step(s, torch.zeros((1024, p.num_uavs, 2)), p)

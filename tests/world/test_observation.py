@@ -93,7 +93,7 @@ def test_uav_entities_fast_path_equals_the_plain_encoding(obs):
     from uavlink.world import WorldParams
     from uavlink.world.observation import encode_uav_pairs, encode_uavs, uav_sensing_mask
 
-    p = WorldParams(obs=obs)
+    p = WorldParams(obs=obs, obs_profile="sensed")
     g = np.random.default_rng(0)
     pos = g.uniform(0, 100, (4096, 5, 2))
     vel = g.uniform(-10, 10, (4096, 5, 2))

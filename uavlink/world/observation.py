@@ -6,7 +6,9 @@ Per UAV i:
   node mask      1 where node l is sensed (always under FO, within r_s under PO)
   UAV features   y_ik = [p_kx - p_ix, p_ky - p_iy, v_kx - v_ix, v_ky - v_iy, |p_k - p_i|], scaled,
                  one slot per UAV k (the own slot i is always masked)
-  UAV mask       1 where UAV k != i is sensed (every other UAV under FO, within r_s under PO)
+  UAV mask       1 where UAV k != i is sensed (every other UAV under FO, within r_s under PO);
+                 under the 'paper' profile (the default) no UAV is sensed: these slots are all zero
+                 and the other UAVs reach UAV i only through messages (WorldParams.obs_profile)
   comm mask      the channel adjacency (no self-loop; the policy adds it)
   position       the UAV's own position in env metres (what it puts in its messages, design.md#observation-and-messages)
 Masked node and UAV slots are zeroed, so padding never leaks information.
@@ -178,8 +180,13 @@ def encode_uav_pairs(pos_m: Any, vel_m_s: Any, other_pos_m: Any, other_vel_m_s: 
 
 
 def uav_sensing_mask(dist_m: Any, p: WorldParams) -> Any:
-    """[..., M, M] bool from the UAV-UAV distances: which other UAVs each UAV senses (never itself)."""
+    """[..., M, K] bool from the UAV-UAV distances: which other UAVs each UAV senses (never itself;
+    none under the 'paper' profile)."""
     xp = backend(dist_m)
+    if not p.senses_uavs:
+        if xp is np:
+            return np.zeros(dist_m.shape, dtype=bool)
+        return xp.zeros(dist_m.shape, dtype=xp.bool, device=dist_m.device)
     m = dist_m.shape[-1]
     eye = np.eye(m, dtype=bool) if xp is np else xp.eye(m, dtype=xp.bool, device=dist_m.device)
     return sensing_mask(dist_m, p) & ~eye
@@ -193,15 +200,30 @@ def encode_uavs(
     ``pair_offset_xy`` and ``pair_dist_m`` are ``channel.pair_offset_xy`` /
     ``channel.pair_distance_m`` of ``uav_pos_m`` when the caller has them
     (``observe`` shares them with the channel); only the batched CPU path uses them.
+    Under the 'paper' profile no UAV is sensed: zero features, an all-False mask.
     """
     m = uav_pos_m.shape[-2]
     shape = tuple(uav_pos_m.shape[:-1]) + (m,)
+    if not p.senses_uavs:
+        return _no_uavs(uav_pos_m, shape)
     rows = numel(uav_pos_m) // 2 * m
     if len(shape) == 3 and gather.enabled(uav_pos_m, 5 * rows):
         return _encode_uavs_pairs(uav_pos_m, uav_vel_m_s, p, pair_offset_xy, pair_dist_m)
     feat, dist = encode_uav_pairs(uav_pos_m, uav_vel_m_s, uav_pos_m, uav_vel_m_s, p)
     mask = uav_sensing_mask(dist, p)
     return feat * astype(mask, feat.dtype)[..., None], mask
+
+
+def _no_uavs(uav_pos_m: Any, shape: tuple[int, ...]) -> tuple[Any, Any]:
+    """Zero UAV features [..., M, M, 5] and an all-False mask [..., M, M], in the positions' backend."""
+    xp = backend(uav_pos_m)
+    if xp is np:
+        return np.zeros(shape + (UAV_DIM,), uav_pos_m.dtype), np.zeros(shape, dtype=bool)
+    dev = uav_pos_m.device
+    return (
+        xp.zeros(shape + (UAV_DIM,), dtype=uav_pos_m.dtype, device=dev),
+        xp.zeros(shape, dtype=xp.bool, device=dev),
+    )
 
 
 def _encode_uavs_pairs(pos_m: Any, vel_m_s: Any, p: WorldParams, offset_xy: Any, dist_m: Any) -> tuple[Any, Any]:

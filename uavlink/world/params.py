@@ -16,6 +16,10 @@ from typing import Any
 
 COMM_MODES = ("uc", "rc")
 OBS_MODES = ("fo", "po")
+OBS_PROFILES = ("paper", "sensed")
+"""What a UAV's observation holds besides itself (design.md#observation-and-messages): 'paper', the
+sensed nodes only (the other UAVs reach it through messages); 'sensed', the nodes and the other UAVs
+within r_s (all under FO)."""
 
 
 def _positive(obj: Any, *names: str) -> None:
@@ -96,6 +100,10 @@ class WorldParams:
     """'uc' (complete graph) or 'rc' (SNR-threshold graph)."""
     obs: str = "po"
     """'fo' (every node sensed) or 'po' (nodes within sensing_radius_m)."""
+    obs_profile: str = "paper"
+    """'paper' (the entities are the sensed nodes; the other UAVs are known only from their messages)
+    or 'sensed' (the other UAVs within sensing_radius_m, all under 'fo', are entities too). 'paper' is
+    the paper's implementation and the default; see ``OBS_PROFILES``."""
     area_m: float = 100.0
     dt_s: float = 0.1
     episode_steps: int = 200
@@ -122,6 +130,8 @@ class WorldParams:
             raise ValueError(f"WorldParams.comm must be one of {COMM_MODES}, got {self.comm!r}")
         if self.obs not in OBS_MODES:
             raise ValueError(f"WorldParams.obs must be one of {OBS_MODES}, got {self.obs!r}")
+        if self.obs_profile not in OBS_PROFILES:
+            raise ValueError(f"WorldParams.obs_profile must be one of {OBS_PROFILES}, got {self.obs_profile!r}")
         _positive(
             self,
             "area_m",
@@ -145,6 +155,11 @@ class WorldParams:
             raise ValueError(f"WorldParams.channel must be a ChannelParams, got {type(self.channel).__name__}")
 
     # Derived quantities live here, in one place.
+    @property
+    def senses_uavs(self) -> bool:
+        """Whether the other UAVs are entities of a UAV's observation (``obs_profile`` 'sensed')."""
+        return self.obs_profile == "sensed"
+
     @property
     def bytes_per_message(self) -> int:
         """A float32 embedding of message_dim values (design.md: 64 * 4 bytes)."""

@@ -34,7 +34,7 @@ import numpy as np
 from uavlink.world.dynamics import clip_force, velocity_setpoint
 from uavlink.world.frames import env_vel_to_ned
 from uavlink.world.observation import encode_nodes, encode_self, encode_uav_pairs
-from uavlink.world.params import WorldParams
+from uavlink.world.params import OBS_PROFILES, WorldParams
 
 ALT_GAIN_1_S = 1.0
 """Vertical velocity per metre of altitude error (the env is 2-D; the agent holds altitude)."""
@@ -45,6 +45,18 @@ ROWS_MIN = 16
 
 class ActorLoadError(RuntimeError):
     pass
+
+
+def actor_obs_profile(m: Any) -> str:
+    """The observation profile of a loaded actor module: its ``obs_profile``, or for an actor file written
+    before that attribute existed its ``uav_entities`` boolean (True: 'sensed'); 'paper' when it has neither
+    (the node-only first version)."""
+    profile = getattr(m, "obs_profile", None)
+    if profile is None:
+        return "sensed" if bool(getattr(m, "uav_entities", False)) else "paper"
+    if profile not in OBS_PROFILES:
+        raise ActorLoadError(f"the actor's obs_profile must be one of {OBS_PROFILES}, got {profile!r}")
+    return str(profile)
 
 
 class Actor:
@@ -74,7 +86,8 @@ class Actor:
         self.num_rounds = int(self.m.num_rounds)
         self.message_dim = int(self.m.message_dim)
         self.api = int(getattr(self.m, "actor_api", 1))
-        self.uav_entities = bool(getattr(self.m, "uav_entities", False))
+        self.obs_profile = actor_obs_profile(self.m)
+        """'paper' or 'sensed' (``uavlink.world.OBS_PROFILES``): whether encode reads the UAV entities."""
         self.message_pos = bool(getattr(self.m, "message_pos", False))
         self.payload_dim = self.message_dim + (2 if self.message_pos else 0)
         """float32 values in one message: h, then the position when the actor uses it."""
@@ -115,7 +128,7 @@ class Actor:
     # for bit (tests/flight/test_batching.py checks it on the machine it runs on).
     def _pad_count(self, a: int, n: int, k: int) -> tuple[int, int]:
         full = -(-ROWS_MIN // max(n, 1))
-        if self.uav_entities and self.api >= 2 and k:
+        if self.obs_profile == "sensed" and self.api >= 2 and k:
             full = max(full, -(-ROWS_MIN // k))
         return full, max(ROWS_MIN - a - full, 0)
 

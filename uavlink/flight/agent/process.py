@@ -84,8 +84,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from uavlink.flight.agent.batching import ActorBatcher
     from uavlink.flight.agent.decision import Actor
+    from uavlink.flight.mission.model import MissionError, with_actor_profile
 
     actor = Actor(ap.checkpoint or mission.checkpoint_path())
+    try:
+        mission = with_actor_profile(mission, actor.obs_profile, str(actor.path))
+    except MissionError as exc:
+        print(f"uavlink agent: {exc}", file=sys.stderr)
+        return 2
     actor.warmup(mission.world, batch_sizes=(1, len(idx)))
     if stop_asked:
         for i in idx:

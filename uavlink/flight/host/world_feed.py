@@ -217,7 +217,8 @@ class WorldCore:
         ticks: dict[int, Tick] = {}
         dist = uav_node_distance_m(uav_xy[None], self.node_pos)[0]
         sensed = sensing_mask(dist, p)
-        # Other UAVs are sensed like nodes, from true positions (design.md#observation-and-messages); a vehicle that is down is not.
+        # Under the 'sensed' profile other UAVs are sensed like nodes, from true positions; under 'paper'
+        # none is (uav_sensing_mask; design.md#observation-and-messages). A vehicle that is down is not.
         sensed_uav = uav_sensing_mask(uav_node_distance_m(uav_xy, uav_xy), p) & flying[None, :]
         t_ms = int(round(sim_time_s * 1000))
         for i in range(count):

@@ -21,7 +21,7 @@ from typing import Any
 from uavlink.filekind import EXPORTED, wrong_kind_hint
 from uavlink.flight.agent.decision import Actor, ActorLoadError
 from uavlink.flight.mission.catalog import MissionNotFound, find_mission
-from uavlink.flight.mission.model import DEFAULT_MISSION, Mission, MissionError, load_mission
+from uavlink.flight.mission.model import DEFAULT_MISSION, Mission, MissionError, load_mission, with_actor_profile
 from uavlink.flight.mission.writer import write_mission
 from uavlink.flight.protocol.keys import MissingKey, key_id, new_master_key, read_key_file, write_key_file
 from uavlink.flight.protocol.plan import AGENT_MODULE, HOST_MODULE, AgentsPlan, HostPlan, ProcessPlan, RunPlan
@@ -341,6 +341,10 @@ def plan_run(o: LaunchOptions) -> Planned:
     master = _split_key(o, this_run(o, mission)) if o.role == "agents" else None  # the likeliest mistake first
     out = _run_dir(o, mission)
     actor, ckpt = _actor(o, mission, mission_path)
+    try:  # the world feeds the agents what the actor was trained to observe
+        mission = with_actor_profile(mission, actor.obs_profile, f"the actor {ckpt}")
+    except MissionError as exc:
+        raise PlanProblem(f"mission {mission_path}: {exc}") from None
     _clear(out)
     run_mission = out / "mission.toml"  # what the children load: the resolved checkpoint and duration
     write_mission(mission.replace(checkpoint=str(ckpt.resolve())), run_mission)

@@ -13,6 +13,7 @@ Example::
     num_nodes = 10
     comm = "rc"           # "rc" (SNR graph) or "uc" (complete graph)
     obs = "po"            # "po" (nodes within r_s) or "fo" (all nodes)
+    # obs_profile = "paper"  # optional: "paper" or "sensed"; default the actor file's, and a mismatch is an error
     seed = 0
     altitude_m = 20.0
     duration_s = 20.0     # mission time after step 0 (sim seconds)
@@ -45,7 +46,7 @@ from typing import Any
 import tomllib
 
 from autopilot_sim.params import MAX_STREAM_RATE_HZ, PX4_STREAM_RATES_HZ, STREAM_NAMES
-from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldParams
+from uavlink.world.params import COMM_MODES, OBS_MODES, OBS_PROFILES, ChannelParams, WorldParams
 
 EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "move_nodes")
 
@@ -159,6 +160,10 @@ class Mission:
     num_nodes: int = 10
     comm: str = "rc"
     obs: str = "po"
+    obs_profile: str = ""
+    """'paper' or 'sensed' (``uavlink.world.OBS_PROFILES``); '' (the default): the actor file's. A mission
+    is flown under its actor's profile (:func:`with_actor_profile`), which decides whether the world
+    feeds each agent the UAVs within r_s."""
     seed: int = 0
     altitude_m: float = 20.0
     duration_s: float = 20.0
@@ -184,6 +189,7 @@ class Mission:
             num_nodes=self.num_nodes,
             comm=self.comm,
             obs=self.obs,
+            **({"obs_profile": self.obs_profile} if self.obs_profile else {}),
             altitude_m=self.altitude_m,
             channel=self.channel,
             **dict(self.world_overrides),
@@ -216,6 +222,7 @@ _TOP = {
     "num_nodes",
     "comm",
     "obs",
+    "obs_profile",
     "seed",
     "altitude_m",
     "duration_s",
@@ -376,6 +383,12 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
         if data["obs"] not in OBS_MODES:
             raise MissionError("obs", f"must be one of {OBS_MODES}, got {data['obs']!r}")
         kw["obs"] = data["obs"]
+    if "obs_profile" in data:
+        if data["obs_profile"] not in OBS_PROFILES:
+            raise MissionError(
+                "obs_profile", f"must be one of {OBS_PROFILES} (or left out: the actor's), got {data['obs_profile']!r}"
+            )
+        kw["obs_profile"] = data["obs_profile"]
     if "seed" in data:
         kw["seed"] = _num("seed", data["seed"], lo=0, integer=True)
     if "altitude_m" in data:
@@ -421,6 +434,19 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
         if e.t_s > m.duration_s:
             raise MissionError(f"events[{i}].t_s", f"{e.t_s} s is after the mission's end ({m.duration_s} s)")
     return m.replace(events=tuple(sorted(evs, key=lambda e: e.t_s)))
+
+
+def with_actor_profile(mission: Mission, actor_profile: str, actor: str = "the actor") -> Mission:
+    """``mission`` flown by an actor of observation profile ``actor_profile``: the mission's own
+    ``obs_profile`` must be empty (then it becomes the actor's) or equal to it. ``actor`` names the actor
+    in the error."""
+    if mission.obs_profile and mission.obs_profile != actor_profile:
+        raise MissionError(
+            "obs_profile",
+            f"the mission asks for {mission.obs_profile!r} but {actor} was trained under {actor_profile!r}; "
+            f"remove the key (the actor's profile is used) or fly an actor trained under {mission.obs_profile!r}",
+        )
+    return mission.replace(obs_profile=actor_profile)
 
 
 def load_mission(path: str | Path) -> Mission:

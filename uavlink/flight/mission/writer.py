@@ -57,6 +57,8 @@ def _event(e: Event) -> dict[str, Any]:
 def mission_data(m: Mission) -> dict[str, Any]:
     """The mission file's mapping of ``m`` (sections that hold only defaults are left out)."""
     d: dict[str, Any] = {k: getattr(m, k) for k in _TOP_SCALARS}
+    if m.obs_profile:  # empty: the actor's (the key is left out)
+        d["obs_profile"] = m.obs_profile
     for name in ("channel", "vehicle", "mesh"):
         changed = _changed(getattr(m, name))
         if changed:

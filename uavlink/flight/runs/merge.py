@@ -41,7 +41,7 @@ def merge_runs(
     vehicles: Path, agents: Path, out: Path, force: bool = False, checkpoint: str | None = None
 ) -> dict[str, Any]:
     from uavlink.flight.agent.decision import Actor
-    from uavlink.flight.mission.model import load_mission
+    from uavlink.flight.mission.model import MissionError, load_mission, with_actor_profile
     from uavlink.flight.runs.summary import build_summary, drop_event_parts, plot_summary
     from uavlink.flight.runs.traces import existing_run
 
@@ -85,7 +85,10 @@ def merge_runs(
             {**arun, "role": "merged", "vehicles_run": vrun, "merged_from": [str(vehicles), str(agents)]}, default=str
         )
     )
-    mission = load_mission(out / "mission.toml")
+    try:
+        mission = with_actor_profile(load_mission(out / "mission.toml"), actor.obs_profile, str(ckpt))
+    except MissionError as exc:
+        raise MergeError(f"{out}/mission.toml: {exc}") from None
     host = json.loads((out / "host.json").read_text())
     s = build_summary(out, mission, actor, bool(host.get("interrupted")))
     drop_event_parts(out)

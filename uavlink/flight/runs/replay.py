@@ -28,7 +28,7 @@ from uavlink.flight.agent.decision import (
     f32_b64,
     neighbour_slots,
 )
-from uavlink.flight.mission.model import MissionError, load_mission
+from uavlink.flight.mission.model import MissionError, load_mission, with_actor_profile
 from uavlink.flight.runs.summary import read_jsonl
 from uavlink.flight.runs.traces import read_tlog, sample_near
 
@@ -68,6 +68,10 @@ def load_run(out: Path, checkpoint: str | None) -> tuple[Any, Actor]:
         actor = Actor(checkpoint or mission.checkpoint_path())
     except ActorLoadError as exc:
         raise ReplayError(f"{exc} (pass the actor the run flew with --checkpoint)") from None
+    try:
+        mission = with_actor_profile(mission, actor.obs_profile, str(actor.path))
+    except MissionError as exc:
+        raise ReplayError(f"{out}/mission.toml: {exc}") from None
     run_json = out / "run.json"
     flown = json.loads(run_json.read_text()).get("actor_digest") if run_json.exists() else None
     # A different actor would "mismatch" every decision; say why instead of reporting 0 reproduced.

@@ -76,6 +76,7 @@ def build_summary(out: Path, mission: Mission, actor: Any = None, interrupted: b
         "num_nodes": p.num_nodes,
         "comm": p.comm,
         "obs": p.obs,
+        "obs_profile": p.obs_profile,
         "checkpoint": str(mission.checkpoint_path()),
         "mode": "lockstep" if host.get("lockstep") else f"speedup {host.get('speedup')}",
         "steps": steps,
