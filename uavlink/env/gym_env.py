@@ -75,13 +75,17 @@ class DroneConnectEnv(gymnasium.Env):
     | "nodes"     | (M, N, 5)   | float32 | x_il = [(u_x - p_x)/r_s, (u_y - p_y)/r_s, v_lx / v_node_max, v_ly / v_node_max, abs(u_l - p_i)/r_s] |
     | "node_mask" | (M, N)      | int8    | 1 where UAV i senses node l: always under FO, abs(u_l - p_i) <= r_s under PO |
     | "uavs"      | (M, M, 5)   | float32 | y_ik = [(p_kx - p_ix)/r_s, (p_ky - p_iy)/r_s, (v_kx - v_ix)/(2 v_max), (v_ky - v_iy)/(2 v_max), abs(p_k - p_i)/r_s] |
-    | "uav_mask"  | (M, M)      | int8    | 1 where UAV i senses UAV k != i: every other UAV under FO, abs(p_k - p_i) <= r_s under PO |
+    | "uav_mask"  | (M, M)      | int8    | 1 where UAV i senses UAV k != i (obs_profile "sensed"): every other UAV under FO, abs(p_k - p_i) <= r_s under PO; all 0 under "paper", the default |
     | "comm_mask" | (M, M)      | int8    | 1 where i and j can exchange messages: SNR_ij >= tau under RC, every pair under UC; 0 on the diagonal |
     | "pos"       | (M, 2)      | float32 | p_i in m (x east, y north): what UAV i puts in its messages (design.md#observation-and-messages) |
 
     Positions p, u are in m, velocities in m/s; A = area (100 m), v_max =
     10 m/s, v_node_max = 2 m/s, r_s = sensing radius (30 m). Under PO the
-    features of unsensed nodes and UAVs are zero. The Box bounds are the exact
+    features of unsensed nodes and UAVs are zero. ``obs_profile`` (a WorldParams
+    field) says whether the other UAVs are sensed at all: "paper" (the default,
+    the paper's implementation) senses none, so "uavs" and "uav_mask" are all
+    zero and the other UAVs reach a UAV only through messages; "sensed" senses
+    them as above. The Box bounds are the exact
     feature bounds widened by 1e-5 (relative) for float32 rounding.
 
     ## Rewards

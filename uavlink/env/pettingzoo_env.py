@@ -26,7 +26,7 @@ class DroneConnectParallelEnv(ParallelEnv):
     | "nodes"     | (N, 5) | float32 | x_il for every node l (zero where not sensed) |
     | "node_mask" | (N,)   | int8    | 1 where node l is sensed |
     | "uavs"      | (M, 5) | float32 | y_ik for every UAV k (zero where not sensed, and for k = i) |
-    | "uav_mask"  | (M,)   | int8    | 1 where UAV k != i is sensed |
+    | "uav_mask"  | (M,)   | int8    | 1 where UAV k != i is sensed (never under obs_profile "paper", the default) |
     | "comm_mask" | (M,)   | int8    | 1 where UAV j is a communication neighbour (0 for j = i) |
     | "pos"       | (2,)   | float32 | own position in m (what the agent's messages carry) |
 
