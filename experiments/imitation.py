@@ -75,7 +75,7 @@ def main() -> None:
     from policy.cli import parse_sets
 
     cfg = make_config("ours", seed=a.seed, **parse_sets(a.set))
-    print(f"actor {cfg.actor}, entity_layers {cfg.entity_layers}, uav_entities {cfg.uav_entities}", flush=True)
+    print(f"actor {cfg.actor}, entity_layers {cfg.entity_layers}, obs_profile {cfg.obs_profile}", flush=True)
     gen = torch.Generator().manual_seed(a.seed)
     actor = build_actor(cfg, p.max_force_n, gen, sensing_radius_m=p.sensing_radius_m)
     opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
