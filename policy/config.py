@@ -60,7 +60,8 @@ def upgrade_stored(data: Mapping[str, Any]) -> dict[str, Any]:
 
 #: Seeds of the training envs: env i of a run with seed K resets with
 #: ``TRAIN_SEED_BASE + K * 2**32 + i`` (plus num_envs * update on resume), far
-#: from the evaluation seeds ``policy.evaluate.EVAL_SEED_BASE + k`` (10_000 .. 10_049).
+#: from the validation seeds ``policy.evaluate.EVAL_SEED_BASE + k`` (10_000 .. 10_049) and the
+#: held-out test seeds ``policy.evaluate.TEST_SEED_BASE + k`` (20_000 ..).
 TRAIN_SEED_BASE = 1_000_000
 
 
