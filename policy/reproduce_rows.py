@@ -3,8 +3,8 @@ paper's values, and the toy budget of ``--quick``.
 
 A learned row is one sweep file in ``results/paper/sweeps/`` (the format of ``policy.sweep``; its
 ``name`` is the row's name, its one preset the method). Its ``[fixed]`` table may name the observation
-profile, ``obs_profile = "paper" | "sensed"``, which ``profile_overrides`` turns into TrainConfig
-values: that function is the only place where a profile becomes config.
+profile, ``obs_profile = "paper" | "sensed"`` (a TrainConfig field; a row that names none takes its
+preset's).
 
 The reference rows follow from the learned ones: for every world (M, N, comm, obs) a selected row
 trains on, the greedy heuristic and the full-information re-planner are scored on the same episodes,
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .config import upgrade_stored
 from .sweep_spec import SweepError, SweepSpec, load_spec
 
 #: The committed sweep files, one per learned row (in the checkout this module is part of).
@@ -32,28 +33,12 @@ class ReproduceError(ValueError):
     """`uavlink reproduce` cannot run as asked (a bad row name, a malformed row file, a missing input)."""
 
 
-def profile_overrides(profile: str) -> dict[str, Any]:
-    """The TrainConfig values of an observation profile (design.md#observation-and-messages): ``paper``
-    senses the nodes only, ``sensed`` the nodes and the other UAVs within r_s."""
-    if profile not in PROFILES:
-        raise ReproduceError(f"unknown observation profile {profile!r}; choose one of {PROFILES}")
-    return {"uav_entities": profile == "sensed"}
-
-
 def profile_of(config: Mapping[str, Any]) -> str:
-    """The profile a stored TrainConfig (``to_dict()``) ran under: the one whose values it holds."""
-    for p in PROFILES:
-        if all(config.get(k) == v for k, v in profile_overrides(p).items()):
-            return p
-    raise ReproduceError(f"a config that matches no observation profile: {sorted(config)[:8]}...")
-
-
-def _rewrite_fixed(fixed: dict[str, Any]) -> dict[str, Any]:
-    """A row file's [fixed] with ``obs_profile`` replaced by the profile's TrainConfig values."""
-    if "obs_profile" not in fixed:
-        return fixed
-    rest = {k: v for k, v in fixed.items() if k != "obs_profile"}
-    return {**rest, **profile_overrides(fixed["obs_profile"])}
+    """The profile a stored TrainConfig (``to_dict()``, older field names included) ran under."""
+    profile = upgrade_stored(config)["obs_profile"]
+    if profile not in PROFILES:
+        raise ReproduceError(f"a config with an unknown observation profile {profile!r}")
+    return profile
 
 
 #: The paper's Table "relay_result" (mean, std over 3 seeds); comm None: the paper prints "--".
@@ -128,7 +113,7 @@ def load_row(path: Path) -> RowSpec:
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ReproduceError(f"{path}: cannot read the row file ({exc})") from None
     try:
-        spec = load_spec(path, rewrite_fixed=_rewrite_fixed)
+        spec = load_spec(path)
     except (SweepError, ReproduceError) as exc:
         raise ReproduceError(str(exc)) from None
     if len(spec.presets) != 1 or spec.grid or spec.points:

@@ -18,7 +18,6 @@ from policy.reproduce_rows import (
     load_rows,
     paper_value,
     profile_of,
-    profile_overrides,
     select,
 )
 from policy.table import regenerate
@@ -48,11 +47,13 @@ EXPECTED_ROWS = {
 }
 
 
-def test_profiles_map_to_config_and_back():
+def test_the_profile_of_a_stored_config_today_and_in_the_older_names():
     for p in PROFILES:
-        assert profile_of(profile_overrides(p)) == p
+        assert profile_of({"obs_profile": p}) == p
+    assert profile_of({"uav_entities": False}) == "paper"
+    assert profile_of({"uav_entities": True}) == "sensed"
     with pytest.raises(ReproduceError, match="unknown observation profile 'nodes'"):
-        profile_overrides("nodes")
+        profile_of({"obs_profile": "nodes"})
 
 
 def test_the_committed_rows_are_the_papers_at_its_budget():
