@@ -12,6 +12,7 @@ import signal
 import sys
 
 from .params import SimConfig, VehicleConfig, check_stream_rates
+from .profiles import PROFILE_NAMES
 
 __all__ = ["main", "build_parser", "config_from_args", "parse_home", "parse_stream_rate", "read_signing_key"]
 
@@ -103,6 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="autopilot the vehicles act as: PX4 or ArduCopter (default px4)",
     )
     p.add_argument(
+        "--profile",
+        choices=PROFILE_NAMES,
+        default="ideal",
+        help="how the vehicles fly a setpoint: ideal (first-order point mass, true-state telemetry) or "
+        "px4 (PX4's offboard velocity PID with acceleration feedforward, EKF2-like estimate) (default ideal)",
+    )
+    p.add_argument(
         "--home",
         type=parse_home,
         default=None,
@@ -148,7 +156,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
-    vkw = {"flavour": args.flavour, "stream_rates_hz": check_stream_rates(args.stream_rate, "--stream-rate")}
+    vkw = {
+        "flavour": args.flavour,
+        "vehicle_profile": args.profile,
+        "stream_rates_hz": check_stream_rates(args.stream_rate, "--stream-rate"),
+    }
     if args.home is not None:
         vkw.update(home_lat_deg=args.home[0], home_lon_deg=args.home[1], home_alt_m=args.home[2])
     key = read_signing_key(args.signing_key_file) if args.signing_key_file else None

@@ -30,13 +30,16 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from .counters import Counters
+from .estimator import Estimator
 from .failsafes import Failsafes
 from .geo import geodetic_to_ned
-from .model import ModelLimits, PointMassState, position_velocity_cmd
+from .model import ModelLimits, PointMassState, position_velocity_cmd, step_accel
 from .model import step as model_step
 from .modes import AP_MODES, INITIAL_MODE, PX4_MODES, ModeInfo, px4_mode_from_custom
 from .params import VehicleConfig
+from .profiles import profile_named
 from .setpoint import Setpoint
+from .velocity_loop import LoopState, loop_accel
 
 __all__ = ["Commander", "Setpoint", "FAULT_BITS", "FORCE_MAGIC"]
 
@@ -77,6 +80,17 @@ class Commander(Failsafes):
         self._mode_by_custom = {m.custom_mode: m for m in self._modes.values()}
 
         self.state = PointMassState()
+        self.profile = profile_named(config.vehicle_profile)
+        self._loop = LoopState() if self.profile.loop is not None else None
+        self._ff = (0.0, 0.0, 0.0)
+        self._estimator = (
+            Estimator(
+                self.profile.estimator, config.estimate_seed, int(params["MAV_SYS_ID"]), 1.0 / config.physics_rate_hz
+            )
+            if self.profile.estimator is not None
+            else None
+        )
+        self._estimate_live = False
         self.time_s = 0.0
         self._last_physics_s: float | None = None
         self.faults: set = set()
@@ -352,11 +366,34 @@ class Commander(Failsafes):
             self._last_physics_s = now_s
         self.time_s = now_s
 
+    @property
+    def estimate(self):
+        """What the vehicle believes (the streams report it): the true state under the ideal profile,
+        the EKF2-like estimate under px4 (see :mod:`autopilot_sim.estimator`)."""
+        if self._estimator is None:
+            return self.state
+        if not self._estimate_live:  # before the first physics step: the start position, no error yet
+            self._estimator.reset(self.state)
+        return self._estimator.current
+
     def _physics_step(self, t: float, dt: float) -> None:
         s = self.state
         self._timers(t)
+        self._ff = (0.0, 0.0, 0.0)
         vn, ve, vd, yaw = self._velocity_command(t, dt)
-        model_step(s, vn, ve, vd, yaw, self._limits(), dt, motors_on=self.armed)
+        if self._loop is None or not self.armed:
+            model_step(s, vn, ve, vd, yaw, self._limits(), dt, motors_on=self.armed, ff=self._ff)
+        else:
+            if s.on_ground:  # PX4 holds its integrators at zero until the vehicle flies
+                self._loop.reset()
+            est = self.estimate
+            an, ae, ad = loop_accel(self._loop, est.vel_ned_m_s, (vn, ve, vd), self._ff, self.profile.loop, dt)
+            step_accel(s, an, ae, ad, yaw, self._limits(), dt)
+        if self._estimator is not None:
+            if not self._estimate_live:
+                self._estimator.reset(s)
+                self._estimate_live = True
+            self._estimator.update(s, dt)
         if not s.on_ground:
             self._was_airborne = True
             if self.armed:
@@ -389,6 +426,7 @@ class Commander(Failsafes):
                 yaw = sp.yaw
                 if yaw != yaw and sp.yaw_rate == sp.yaw_rate:
                     yaw = s.yaw_rad + sp.yaw_rate * dt
+                self._ff = (sp.an, sp.ae, sp.ad)
                 if sp.kind == "velocity":
                     return sp.vn, sp.ve, sp.vd, yaw
                 vn, ve, vd = position_velocity_cmd(

@@ -5,12 +5,15 @@ home is ``-z`` and the ground is ``z = 0``.
 
 One step (dt seconds, nothing else; no clock, no I/O, deterministic)::
 
-    a_des = (v_cmd - v) / tau_v              first-order velocity tracking
+    a_des = (v_cmd - v) / tau_v + a_ff       first-order velocity tracking (+ acceleration feedforward)
     a     = clip_norm(a_des, accel_max)      acceleration limit (3-D norm)
     v    += a dt; clip_norm(v_xy, v_max); clip(v_z, -v_up, +v_down)
     p    += v dt
     ground contact: z >= 0 -> z = 0, and no downward or (while landed)
     horizontal motion
+
+:func:`step_accel` is the same step for an acceleration chosen elsewhere (the px4 profile's
+velocity loop, :mod:`autopilot_sim.velocity_loop`): speed limits, ground contact, integration.
 
 Controllers that produce ``v_cmd`` (position hold, takeoff and land
 profiles) are helper functions here too, so the state machine only picks
@@ -22,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["PointMassState", "ModelLimits", "step", "position_velocity_cmd", "wrap_pi"]
+__all__ = ["PointMassState", "ModelLimits", "step", "step_accel", "position_velocity_cmd", "wrap_pi"]
 
 
 class PointMassState:
@@ -89,11 +92,13 @@ def step(
     lim: ModelLimits,
     dt: float,
     motors_on: bool = True,
+    ff: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> PointMassState:
     """Advance ``s`` by ``dt`` seconds towards the commanded NED velocity; returns ``s``.
 
-    ``yaw_cmd_rad`` may be NaN (keep yaw). With ``motors_on`` False the vehicle
-    falls (accel_max downwards) until ground contact.
+    ``yaw_cmd_rad`` may be NaN (keep yaw). ``ff`` is the setpoint's acceleration
+    feedforward (NED). With ``motors_on`` False the vehicle falls (accel_max
+    downwards) until ground contact.
     """
     if not motors_on:
         if s.on_ground:
@@ -101,21 +106,41 @@ def step(
         else:
             vn_cmd, ve_cmd, vd_cmd = s.vn_m_s, s.ve_m_s, 1e3
         yaw_cmd_rad = math.nan
-    an, ae, ad = _limited_accel(s, vn_cmd, ve_cmd, vd_cmd, lim)
+        ff = (0.0, 0.0, 0.0)
+    an, ae, ad = _limited_accel(s, vn_cmd, ve_cmd, vd_cmd, lim, ff)
     vn, ve, vd = _next_velocity(s, an, ae, ad, vn_cmd, ve_cmd, vd_cmd, lim, dt, motors_on)
     _integrate(s, vn, ve, vd, dt)
     _track_yaw(s, yaw_cmd_rad, lim, dt)
     return s
 
 
+def step_accel(
+    s: PointMassState, an: float, ae: float, ad: float, yaw_cmd_rad: float, lim: ModelLimits, dt: float
+) -> PointMassState:
+    """Advance ``s`` by ``dt`` seconds under the NED acceleration (an, ae, ad), motors on: the speed
+    limits, ground contact and yaw tracking of :func:`step`, no first-order tracking; returns ``s``."""
+    vn, ve, vd = s.vn_m_s + an * dt, s.ve_m_s + ae * dt, s.vd_m_s + ad * dt
+    vn, ve, vd = _speed_limits(s, vn, ve, vd, lim, True)
+    _integrate(s, vn, ve, vd, dt)
+    _track_yaw(s, yaw_cmd_rad, lim, dt)
+    return s
+
+
 def _limited_accel(
-    s: PointMassState, vn_cmd: float, ve_cmd: float, vd_cmd: float, lim: ModelLimits
+    s: PointMassState,
+    vn_cmd: float,
+    ve_cmd: float,
+    vd_cmd: float,
+    lim: ModelLimits,
+    ff: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> tuple[float, float, float]:
-    """First-order velocity tracking, the 3-D acceleration norm clipped to accel_max."""
+    """First-order velocity tracking plus the feedforward, the 3-D acceleration norm clipped to accel_max."""
     inv_tau = 1.0 / lim.tau_v_s
     an = (vn_cmd - s.vn_m_s) * inv_tau
     ae = (ve_cmd - s.ve_m_s) * inv_tau
     ad = (vd_cmd - s.vd_m_s) * inv_tau
+    if ff[0] or ff[1] or ff[2]:  # (a zero feedforward leaves the ideal model's numbers as they were)
+        an, ae, ad = an + ff[0], ae + ff[1], ad + ff[2]
     a2 = an * an + ae * ae + ad * ad
     amax = lim.accel_max_m_s2
     if a2 > amax * amax:
@@ -149,6 +174,13 @@ def _next_velocity(
         ve = ve_cmd
     if (vd - vd_cmd) * (s.vd_m_s - vd_cmd) < 0:
         vd = vd_cmd
+    return _speed_limits(s, vn, ve, vd, lim, motors_on)
+
+
+def _speed_limits(
+    s: PointMassState, vn: float, ve: float, vd: float, lim: ModelLimits, motors_on: bool
+) -> tuple[float, float, float]:
+    """The horizontal and vertical speed limits; a landed vehicle moves only when it climbs."""
     h2 = vn * vn + ve * ve
     vmax = lim.v_max_m_s
     if h2 > vmax * vmax:

@@ -42,6 +42,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
+from .profiles import PROFILE_NAMES
+
 __all__ = [
     "VehicleConfig",
     "ParamSpec",
@@ -159,12 +161,19 @@ class VehicleConfig:
 
     flavour: str = "px4"
     """Wire flavour: ``"px4"`` (autopilot MAV_AUTOPILOT_PX4) or ``"ardupilot"`` (ArduCopter)."""
+    vehicle_profile: str = "ideal"
+    """How the vehicle flies a velocity setpoint and what it reports (:mod:`autopilot_sim.profiles`):
+    ``"ideal"``, the first-order point mass below with the true state as telemetry; ``"px4"``, PX4's
+    offboard velocity PID with acceleration feedforward and PX4's default gains and limits, and an
+    EKF2-like noisy, delayed local-position estimate (tau_v_s and accel_max_m_s2 then unused)."""
+    estimate_seed: int = 0
+    """Seed of the estimate's errors (profile px4); vehicle i draws from (seed, system id)."""
     physics_rate_hz: float = 100.0
     """Physics and telemetry scheduling rate [Hz]; the fastest stream cannot exceed it."""
     tau_v_s: float = 0.3
-    """Time constant of the first-order velocity tracking [s]."""
+    """Time constant of the first-order velocity tracking [s] (profile ideal)."""
     accel_max_m_s2: float = 5.0
-    """Acceleration limit (norm, 3-D) [m/s^2]."""
+    """Acceleration limit (norm, 3-D) [m/s^2] (profile ideal; also the position hold's braking)."""
     v_max_m_s: float = 10.0
     """Horizontal speed limit [m/s] (param MPC_XY_VEL_MAX)."""
     v_max_up_m_s: float = 3.0
@@ -220,6 +229,8 @@ class VehicleConfig:
     """ArduCopter GUIDED: a velocity target older than this is zeroed."""
     setpoint_speed_absurd_m_s: float = 100.0
     """Velocity setpoints faster than this are rejected (slower ones are clipped to v_max)."""
+    setpoint_accel_absurd_m_s2: float = 100.0
+    """Setpoints whose acceleration feedforward exceeds this are rejected."""
     setpoint_range_absurd_m: float = 10000.0
     """Position setpoints farther than this from home are rejected."""
     command_flood_per_s: int = 50
@@ -235,10 +246,22 @@ class VehicleConfig:
 
     def __post_init__(self) -> None:
         _check(self.flavour in ("px4", "ardupilot"), "flavour", f"must be 'px4' or 'ardupilot', got {self.flavour!r}")
+        _check(
+            self.vehicle_profile in PROFILE_NAMES,
+            "vehicle_profile",
+            f"must be one of {', '.join(PROFILE_NAMES)}, got {self.vehicle_profile!r}",
+        )
+        _check(
+            isinstance(self.estimate_seed, int)
+            and not isinstance(self.estimate_seed, bool)
+            and self.estimate_seed >= 0,
+            "estimate_seed",
+            f"must be an integer >= 0, got {self.estimate_seed!r}",
+        )
         object.__setattr__(self, "stream_rates_hz", check_stream_rates(self.stream_rates_hz))
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("flavour", "stream_rates_hz"):
+            if f.name in ("flavour", "stream_rates_hz", "vehicle_profile", "estimate_seed"):
                 continue
             if isinstance(v, tuple):
                 _check(len(v) == 2, f.name, f"must be a (min, max) pair, got {v!r}")
@@ -265,6 +288,7 @@ class VehicleConfig:
             "guided_velocity_timeout_s",
             "setpoint_speed_absurd_m_s",
             "setpoint_range_absurd_m",
+            "setpoint_accel_absurd_m_s2",
             "command_resend_window_s",
             "geofence_alt_max_m",
         )

@@ -342,12 +342,14 @@ class Receiver:
         cfg = self.config
         mask = m.type_mask
         frame = m.coordinate_frame
-        pos_bits, vel_bits = mask & 0x7, mask & 0x38
-        if pos_bits not in (0, 0x7) or vel_bits not in (0, 0x38):
+        pos_bits, vel_bits, acc_bits = mask & 0x7, mask & 0x38, mask & 0x1C0
+        if pos_bits not in (0, 0x7) or vel_bits not in (0, 0x38) or acc_bits not in (0, 0x1C0):
             return "partial type_mask unsupported"
-        pos_used, vel_used = pos_bits == 0, vel_bits == 0
+        pos_used, vel_used, acc_used = pos_bits == 0, vel_bits == 0, acc_bits == 0
         if not pos_used and not vel_used:
             return "no position or velocity in type_mask"
+        if acc_used and mask & 0x200:
+            return "force setpoints unsupported"
         yaw_used = not (mask & 0x400)
         rate_used = not (mask & 0x800)
         if frame not in (MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_BODY_NED):
@@ -359,6 +361,8 @@ class Receiver:
             vals += [m.x, m.y, m.z]
         if vel_used:
             vals += [m.vx, m.vy, m.vz]
+        if acc_used:
+            vals += [m.afx, m.afy, m.afz]
         if yaw_used:
             vals.append(m.yaw)
         if rate_used:
@@ -391,8 +395,16 @@ class Receiver:
         rate = m.yaw_rate if rate_used else math.nan
         if rate_used and abs(rate) > 20.0:
             return "yaw rate out of range"
+        an = ae = ad = 0.0
+        if acc_used:
+            an, ae, ad = m.afx, m.afy, m.afz
+            if math.sqrt(an * an + ae * ae + ad * ad) > cfg.setpoint_accel_absurd_m_s2:
+                return "acceleration absurd"
+            if frame == MAV.MAV_FRAME_BODY_NED:
+                cy, sy = math.cos(self.c.state.yaw_rad), math.sin(self.c.state.yaw_rad)
+                an, ae = cy * an - sy * ae, sy * an + cy * ae
         kind = "position" if pos_used else "velocity"
-        return Setpoint(kind, n, e, d, vn, ve, vd, yaw, rate, now_s)
+        return Setpoint(kind, n, e, d, vn, ve, vd, yaw, rate, now_s, an, ae, ad)
 
     def _param_float(self, name: str) -> tuple[float, int]:
         spec = self._param_specs[name]

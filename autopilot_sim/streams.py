@@ -258,13 +258,13 @@ class Streams:
 
     def _geo(self):
         c = self.c
-        s, cfg = c.state, self.config
+        s, cfg = c.estimate, self.config
         return ned_to_geodetic(s.n_m, s.e_m, s.d_m, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
 
     def _emit_gps_raw_int(self, now_s: float) -> None:
         c = self.c
         lat, lon, alt = self._geo()
-        s = c.state
+        s = c.estimate
         gs = math.hypot(s.vn_m_s, s.ve_m_s)
         cog = int(math.degrees(math.atan2(s.ve_m_s, s.vn_m_s)) % 360 * 100) if gs > 0.1 else 65535
         fix = 0 if "gps" in c.faults else 3
@@ -294,7 +294,7 @@ class Streams:
 
     def _emit_local_position_ned(self, now_s: float) -> None:
         c = self.c
-        s = c.state
+        s = c.estimate
         self._sendp(
             P_LOCAL_POSITION_NED, int(now_s * 1000) & 0xFFFFFFFF, s.n_m, s.e_m, s.d_m, s.vn_m_s, s.ve_m_s, s.vd_m_s
         )
@@ -302,8 +302,8 @@ class Streams:
     def _emit_global_position_int(self, now_s: float) -> None:
         c = self.c
         lat, lon, alt = self._geo()
-        s = c.state
-        hdg = int(math.degrees(s.yaw_rad) % 360 * 100)
+        s, hs = c.estimate, c.state
+        hdg = int(math.degrees(hs.yaw_rad) % 360 * 100)
         self._sendp(
             P_GLOBAL_POSITION_INT,
             int(now_s * 1000) & 0xFFFFFFFF,

@@ -21,6 +21,8 @@ def _cache_key(p: WorldParams, episodes: int, seed_base: int, snapshot_every: in
     world = p.to_dict()
     for k in ("comm", "obs", "channel", "sensing_radius_m", "message_dim", "lambda_cov", "lambda_dist"):
         world.pop(k, None)  # these do not change the node snapshots or the bound
+    for k in ("response_tau_s", "response_tau_max_s", "response_accel_max_m_s2", "reference_resync_m_s"):
+        world.pop(k, None)  # nor does the UAVs' response (a bound places the UAVs freely)
     blob = json.dumps(
         {
             "world": world,

@@ -236,7 +236,9 @@ class DroneConnectVectorEnv(gymnasium.vector.VectorEnv):
         idx = torch.as_tensor(np.flatnonzero(mask_host), device=self.device)
         fresh = initial_state(scenario_keys(self._seeds[idx], self._episodes[idx]), self.params, self.dtype)
         fields = {}
-        for name in ("uav_pos_m", "uav_vel_m_s", "node_pos_m", "node_wp_m", "node_speed_m_s", "key", "step"):
+        for name in ("uav_pos_m", "uav_vel_m_s", "node_pos_m", "node_wp_m", "node_speed_m_s", "key", "step") + (
+            ("uav_vref_m_s", "response_gain_1_s") if self.params.has_response else ()
+        ):
             x = getattr(state, name).clone()
             x[idx] = getattr(fresh, name)
             fields[name] = x

@@ -27,7 +27,7 @@ from .channel import (
     pair_offset_xy,
     pair_snr_db,
 )
-from .dynamics import node_move, node_velocity, uav_step
+from .dynamics import node_move, node_velocity, uav_response_step, uav_step
 from .metrics import CoverageStats, coverage_from_distance, uav_node_geometry
 from .observation import Observation, encode_global, encode_nodes_xy, encode_self, encode_uavs
 from .params import WorldParams
@@ -43,6 +43,8 @@ class WorldState:
     node_speed_m_s: Any  # [B, N] speed of the current leg
     key: Any  # [B] int64 scenario key (see rng.scenario_key)
     step: Any  # [B] int64 steps since reset
+    uav_vref_m_s: Any = None  # [B, M, 2] velocity reference, with a vehicle response (WorldParams.has_response)
+    response_gain_1_s: Any = None  # [B, 1, 1] 1 / tau of each episode's vehicle response
 
     def replace(self, **kw: Any) -> WorldState:
         return dataclasses.replace(self, **kw)
@@ -83,7 +85,13 @@ def initial_state(key: Any, p: WorldParams, dtype: Any = None) -> WorldState:
     node = _draw(key, rng.STREAM_NODE_INIT, zero, ni, na, dtype=dtype) * p.area_m
     wp = _draw(key, rng.STREAM_NODE_WAYPOINT, zero, ni, na, dtype=dtype) * p.area_m
     speed = _node_speed(_draw(key, rng.STREAM_NODE_SPEED, zero, _index(xp, n, dev, 1, 0), dtype=dtype), p)
-    return WorldState(uav, xp.zeros_like(uav), node, wp, speed, key, zero)
+    if not p.has_response:
+        return WorldState(uav, xp.zeros_like(uav), node, wp, speed, key, zero)
+    tau = p.response_tau_s + xp.zeros_like(uav[..., 0, 0])
+    if p.response_tau_max_s > p.response_tau_s:
+        tau = tau + (p.response_tau_max_s - p.response_tau_s) * _draw(key, rng.STREAM_RESPONSE_TAU, zero, dtype=dtype)
+    gain = xp.reshape(1.0 / tau, tuple(tau.shape) + (1, 1))
+    return WorldState(uav, xp.zeros_like(uav), node, wp, speed, key, zero, xp.zeros_like(uav), gain)
 
 
 def _node_speed(u: Any, p: WorldParams) -> Any:
@@ -206,10 +214,16 @@ def step(state: WorldState, force_n: Any, p: WorldParams) -> tuple[WorldState, C
     geometry, which ``observe`` reuses: a ``Geometry``, which also reads as
     the pair (offsets [B, M, N, 2], distances [B, M, N]).
     """
-    uav, vel = uav_step(state.uav_pos_m, state.uav_vel_m_s, force_n, p)
+    vref = None
+    if p.has_response:
+        uav, vel, vref = uav_response_step(
+            state.uav_pos_m, state.uav_vel_m_s, state.uav_vref_m_s, force_n, state.response_gain_1_s, p
+        )
+    else:
+        uav, vel = uav_step(state.uav_pos_m, state.uav_vel_m_s, force_n, p)
     nxt = state.step + 1
     node, wp, speed = step_nodes(state.node_pos_m, state.node_wp_m, state.node_speed_m_s, state.key, nxt, p)
-    new = WorldState(uav, vel, node, wp, speed, state.key, nxt)
+    new = WorldState(uav, vel, node, wp, speed, state.key, nxt, vref, state.response_gain_1_s)
     geo = _geometry(uav, node)
     return new, coverage_from_distance(geo.dist, p), geo
 

@@ -4,6 +4,13 @@
 velocity; the env integrates it and the flight stack sends it as a MAVLink
 velocity setpoint, so training and flying cannot drift apart.
 
+``velocity_response`` is the one function that turns a velocity command (and
+an acceleration feedforward) into the vehicle's next velocity, a first-order
+lag: the env's optional vehicle response (``WorldParams.response_tau_s``) and
+the ``px4`` vehicle profile of autopilot_sim both step it, and
+``reference_velocity`` is the agent's integrated velocity reference that both
+the env option and the flight stack's ``reference`` setpoint rule follow.
+
 Vectors have a trailing axis of 2 (x east, y north). Norms are taken as
 sqrt(x*x + y*y) on the two components (the same bits as a sum over the
 axis, and much cheaper than a reduction over a size-2 axis in torch).
@@ -68,6 +75,38 @@ def velocity_setpoint(vel_m_s: Any, force_n: Any, p: WorldParams) -> Any:
     return clip_norm(vel_m_s + force_n * (p.dt_s / p.uav_mass_kg), p.max_speed_m_s)
 
 
+def response_accel(vel_m_s: Any, vel_cmd_m_s: Any, accel_ff_m_s2: Any, gain_1_s: Any, accel_max_m_s2: float) -> Any:
+    """a = clip_norm(gain (v_cmd - v) + a_ff, a_max): a proportional velocity loop (time constant
+    1 / gain) plus the acceleration feedforward, its norm limited (a multicopter's tilt limit).
+
+    Vectors on the last axis (2 or 3 components); ``gain_1_s`` is a number or broadcasts against
+    the vectors' leading axes (one gain per episode: ``[B, 1, 1]``)."""
+    return clip_norm((vel_cmd_m_s - vel_m_s) * gain_1_s + accel_ff_m_s2, accel_max_m_s2)
+
+
+def velocity_response(
+    vel_m_s: Any, vel_cmd_m_s: Any, accel_ff_m_s2: Any, gain_1_s: Any, accel_max_m_s2: float, dt_s: float
+) -> Any:
+    """The velocity after ``dt_s`` of :func:`response_accel` (explicit Euler). With zero feedforward and
+    no saturation a step of the command is reached as 1 - (1 - gain dt)^n after n steps, the
+    discrete form of 1 - exp(-t / tau); a constant feedforward alone changes the velocity by a_ff dt
+    per step. A command latency is the caller's (a buffer of past commands)."""
+    return vel_m_s + response_accel(vel_m_s, vel_cmd_m_s, accel_ff_m_s2, gain_1_s, accel_max_m_s2) * dt_s
+
+
+def reference_velocity(vref_m_s: Any, vel_m_s: Any, force_n: Any, p: WorldParams) -> Any:
+    """The next integrated velocity reference: v_ref <- clip_norm(v_ref + F/m dt, v_max), re-based on
+    the measured velocity first where the two differ by more than ``p.reference_resync_m_s`` (the
+    vehicle could not follow: a wall, a saturation). The force must already be clipped.
+
+    Where the vehicle tracks its command exactly (the paper's point mass: v = v_ref) this is
+    :func:`velocity_setpoint` of the measured velocity."""
+    xp = backend(vel_m_s)
+    keep = norm_xy(vref_m_s - vel_m_s) <= p.reference_resync_m_s
+    base = xp.where(keep[..., None], vref_m_s, vel_m_s)
+    return velocity_setpoint(base, force_n, p)
+
+
 def uav_step(pos_m: Any, vel_m_s: Any, force_n: Any, p: WorldParams) -> tuple[Any, Any]:
     """One dt of the point mass; positions are clamped to the area and the
     velocity component into a wall is zeroed."""
@@ -78,6 +117,23 @@ def uav_step(pos_m: Any, vel_m_s: Any, force_n: Any, p: WorldParams) -> tuple[An
     into = lt_float(new, 0.0) * lt_float(v, 0.0) + gt_float(new, p.area_m) * gt_float(v, 0.0)
     v = v * (1.0 - into)
     return xp.clip(new, 0.0, p.area_m), v
+
+
+def uav_response_step(
+    pos_m: Any, vel_m_s: Any, vref_m_s: Any, force_n: Any, gain_1_s: Any, p: WorldParams
+) -> tuple[Any, Any, Any]:
+    """One dt of a UAV with a first-order vehicle response (``p.has_response``): the reference
+    integrates the force (``reference_velocity``), the velocity follows it through
+    ``velocity_response`` with the feedforward F/m, within v_max. The walls act as in
+    ``uav_step``, on the velocity and the reference. Returns (position, velocity, reference)."""
+    xp = backend(pos_m)
+    f = clip_force(force_n, p)
+    ref = reference_velocity(vref_m_s, vel_m_s, f, p)
+    v = velocity_response(vel_m_s, ref, f * (1.0 / p.uav_mass_kg), gain_1_s, p.response_accel_max_m_s2, p.dt_s)
+    v = clip_norm(v, p.max_speed_m_s)
+    new = pos_m + v * p.dt_s
+    into = lt_float(new, 0.0) * lt_float(v, 0.0) + gt_float(new, p.area_m) * gt_float(v, 0.0)
+    return xp.clip(new, 0.0, p.area_m), v * (1.0 - into), ref * (1.0 - into)
 
 
 def node_velocity(node_pos_m: Any, waypoint_m: Any, speed_m_s: Any) -> Any:

@@ -111,6 +111,19 @@ class WorldParams:
     lambda_dist: float = 0.1
     message_dim: int = 64
     """d of the message embedding; sets the reported bytes per step."""
+    response_tau_s: float = 0.0
+    """Vehicle response (design.md#vehicle-response): 0, the paper's point mass, whose velocity is its
+    setpoint at once. Above 0 the velocity follows an integrated reference v_ref <- clip_norm(v_ref +
+    F/m dt, v_max) with this first-order time constant plus the feedforward F/m
+    (``dynamics.velocity_response``, the function the ``px4`` vehicle profile of autopilot_sim steps)."""
+    response_tau_max_s: float = 0.0
+    """Above ``response_tau_s``: each episode draws its time constant uniformly in
+    [response_tau_s, response_tau_max_s] from its scenario key (a randomised response to train on)."""
+    response_accel_max_m_s2: float = 9.81
+    """Acceleration-norm limit of the vehicle response (PX4: g tan(MPC_TILTMAX_AIR = 45 deg))."""
+    reference_resync_m_s: float = 2.0
+    """The reference is re-based on the measured velocity where the two differ by more than this (the
+    vehicle could not follow it); also the agent's ``reference`` setpoint rule's bound."""
     channel: ChannelParams = field(default_factory=ChannelParams)
 
     def __post_init__(self) -> None:
@@ -134,6 +147,15 @@ class WorldParams:
             "sensing_radius_m",
         )
         _finite(self, "altitude_m", "lambda_cov", "lambda_dist", "node_speed_min_m_s")
+        _finite(self, "response_tau_s", "response_tau_max_s")
+        _positive(self, "response_accel_max_m_s2", "reference_resync_m_s")
+        if self.response_tau_s < 0 or (self.response_tau_max_s and self.response_tau_max_s < self.response_tau_s):
+            raise ValueError(
+                "WorldParams.response_tau_s must be >= 0 and response_tau_max_s 0 or >= it, "
+                f"got {self.response_tau_s!r} and {self.response_tau_max_s!r}"
+            )
+        if self.response_tau_max_s and self.response_tau_s <= 0:
+            raise ValueError("WorldParams.response_tau_max_s needs response_tau_s > 0 (the range's lower end)")
         if self.altitude_m < 0:
             raise ValueError(f"WorldParams.altitude_m must be >= 0, got {self.altitude_m!r}")
         if not 0 < self.node_speed_min_m_s <= self.node_speed_max_m_s:
@@ -145,6 +167,11 @@ class WorldParams:
             raise ValueError(f"WorldParams.channel must be a ChannelParams, got {type(self.channel).__name__}")
 
     # Derived quantities live here, in one place.
+    @property
+    def has_response(self) -> bool:
+        """True when the UAVs follow a first-order response instead of the point mass."""
+        return self.response_tau_s > 0
+
     @property
     def bytes_per_message(self) -> int:
         """A float32 embedding of message_dim values (design.md: 64 * 4 bytes)."""

@@ -37,6 +37,7 @@ STREAM_NODE_WAYPOINT = 3
 STREAM_NODE_SPEED = 4
 STREAM_SHADOW = 5
 STREAM_EXTRA_LOSS = 6
+STREAM_RESPONSE_TAU = 7
 
 # Box-Muller's two derived uniforms fold these keys into the hash.
 _NORMAL_KEYS = (0x51ED, 0xA5A5)

@@ -21,6 +21,8 @@ def vehicle_config(mission: Mission) -> Any:
     vs, p = mission.vehicle, mission.world
     fence_m = p.area_m / 2.0 + 10.0
     return VehicleConfig(
+        vehicle_profile=vs.vehicle_profile,
+        estimate_seed=mission.seed,
         tau_v_s=vs.tau_v_s,
         accel_max_m_s2=vs.accel_max_m_s2,
         takeoff_speed_m_s=vs.takeoff_speed_m_s,

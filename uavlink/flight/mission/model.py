@@ -25,6 +25,9 @@ Example::
     stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0 }   # Hz; 0 off; default PX4's
     [vehicle]             # autopilot_sim vehicle settings
     tau_v_s = 0.01
+    vehicle_profile = "ideal"   # "ideal" | "px4"
+    [agent]
+    setpoint_rule = "rebase"    # "rebase" | "reference"
     [mesh]
     extra_loss = 0.0
     [[events]]
@@ -45,6 +48,7 @@ from typing import Any
 import tomllib
 
 from autopilot_sim.params import MAX_STREAM_RATE_HZ, PX4_STREAM_RATES_HZ, STREAM_NAMES
+from autopilot_sim.profiles import PROFILE_NAMES as VEHICLE_PROFILES
 from uavlink.world.params import COMM_MODES, OBS_MODES, ChannelParams, WorldParams
 
 EVENT_ACTIONS = ("kill_agent", "kill_vehicle", "set_extra_loss", "move_nodes")
@@ -104,6 +108,10 @@ class VehicleSettings:
 
     flavour: str = "px4"
     """'px4' (the agent needs PX4 OFFBOARD; 'ardupilot' is not flown by this agent yet)."""
+    vehicle_profile: str = "ideal"
+    """How the simulated vehicles fly a setpoint (autopilot_sim.profiles): 'ideal', the first-order point
+    mass with tau_v_s and accel_max_m_s2 below, or 'px4', PX4's offboard velocity loop with its default
+    gains and an EKF2-like estimate (tau_v_s and accel_max_m_s2 then unused)."""
     tau_v_s: float = 0.01
     """Velocity-tracking time constant. Short, so a velocity setpoint is reached within one
     control period, as the env's point mass does (closed-loop coverage tracks the env)."""
@@ -117,6 +125,20 @@ class VehicleSettings:
     """Geodetic home = NED origin = centre of the area."""
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
+
+
+SETPOINT_RULES = ("rebase", "reference")
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """How the companion agents turn the policy's force into a setpoint (design.md#setpoint-rule)."""
+
+    setpoint_rule: str = "rebase"
+    """'rebase': v_sp = clip_norm(v_measured + F/m dt, v_max), velocity only (the env's point mass,
+    type_mask 0x9C7). 'reference': an integrated reference v_ref <- clip_norm(v_ref + F/m dt, v_max),
+    re-based on the measured velocity only beyond WorldParams.reference_resync_m_s, sent with the
+    feedforward F/m in afx/afy (type_mask 0x807): what a real autopilot's velocity loop tracks."""
 
 
 @dataclass(frozen=True)
@@ -168,6 +190,7 @@ class Mission:
     channel: ChannelParams = field(default_factory=ChannelParams)
     world_overrides: Mapping[str, Any] = field(default_factory=dict)
     vehicle: VehicleSettings = field(default_factory=VehicleSettings)
+    agent: AgentSettings = field(default_factory=AgentSettings)
     mesh: MeshSettings = field(default_factory=MeshSettings)
     events: tuple[Event, ...] = ()
     stream_rates: Mapping[str, float] = field(default_factory=dict)
@@ -223,6 +246,7 @@ _TOP = {
     "channel",
     "world",
     "vehicle",
+    "agent",
     "mesh",
     "events",
     "stream_rates",
@@ -270,11 +294,24 @@ def _vehicle(data: Any) -> VehicleSettings:
     v = _section("vehicle.", VehicleSettings, data)
     if v.flavour != "px4":
         raise MissionError("vehicle.flavour", f"only 'px4' is flown by the agent, got {v.flavour!r}")
+    if v.vehicle_profile not in VEHICLE_PROFILES:
+        raise MissionError(
+            "vehicle.vehicle_profile", f"must be one of {', '.join(VEHICLE_PROFILES)}, got {v.vehicle_profile!r}"
+        )
     for k in ("tau_v_s", "accel_max_m_s2", "takeoff_speed_m_s", "v_max_up_m_s", "com_of_loss_t_s"):
         _num("vehicle." + k, getattr(v, k), lo=0.0, lo_open=True)
     _num("vehicle.home_lat_deg", v.home_lat_deg, lo=-90, hi=90)
     _num("vehicle.home_lon_deg", v.home_lon_deg, lo=-180, hi=180)
     return v
+
+
+def _agent(data: Any) -> AgentSettings:
+    a = _section("agent.", AgentSettings, data)
+    if a.setpoint_rule not in SETPOINT_RULES:
+        raise MissionError(
+            "agent.setpoint_rule", f"must be one of {', '.join(SETPOINT_RULES)}, got {a.setpoint_rule!r}"
+        )
+    return a
 
 
 def _mesh(data: Any) -> MeshSettings:
@@ -400,6 +437,8 @@ def mission_from_dict(data: Mapping[str, Any], source: str = "") -> Mission:
         kw["world_overrides"] = dict(w)
     if "vehicle" in data:
         kw["vehicle"] = _vehicle(data["vehicle"])
+    if "agent" in data:
+        kw["agent"] = _agent(data["agent"])
     if "mesh" in data:
         kw["mesh"] = _mesh(data["mesh"])
     if "stream_rates" in data:

@@ -57,7 +57,7 @@ def _event(e: Event) -> dict[str, Any]:
 def mission_data(m: Mission) -> dict[str, Any]:
     """The mission file's mapping of ``m`` (sections that hold only defaults are left out)."""
     d: dict[str, Any] = {k: getattr(m, k) for k in _TOP_SCALARS}
-    for name in ("channel", "vehicle", "mesh"):
+    for name in ("channel", "vehicle", "agent", "mesh"):
         changed = _changed(getattr(m, name))
         if changed:
             d[name] = changed

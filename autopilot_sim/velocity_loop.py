@@ -1,0 +1,68 @@
+"""PX4's offboard velocity control as pure functions: a velocity setpoint (plus the acceleration
+feedforward) and the estimated state -> the acceleration the vehicle flies (profile ``px4``).
+
+Per axis group (horizontal 2-D norm, vertical)::
+
+    a_ff' = a_ff + I - D a_prev                  integral and derivative terms, as feedforward
+    a_xy  = clip_norm(P_xy (v_sp - v) + a_ff', a_xy_max)   uavlink.world.dynamics.response_accel
+    a_z   = clip(P_z (v_sp - v) + a_ff', -a_up_max, a_down_max)
+    I    += I_gain (v_sp - v) dt                 frozen while the output saturates (anti-windup)
+
+``a_prev`` is the acceleration of the previous physics tick: PX4's D term acts on the derivative
+of the filtered velocity estimate, which at 100 Hz is that. The gains and limits are
+:class:`autopilot_sim.profiles.VelocityLoop`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uavlink.world import dynamics
+
+from .profiles import VelocityLoop
+
+__all__ = ["LoopState", "loop_accel"]
+
+
+class LoopState:
+    """The integrators and the previous acceleration of one vehicle (NED)."""
+
+    __slots__ = ("int_n", "int_e", "int_d", "acc_n", "acc_e", "acc_d")
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.int_n = self.int_e = self.int_d = 0.0
+        self.acc_n = self.acc_e = self.acc_d = 0.0
+
+
+def loop_accel(
+    st: LoopState,
+    vel: tuple[float, float, float],
+    cmd: tuple[float, float, float],
+    ff: tuple[float, float, float],
+    g: VelocityLoop,
+    dt: float,
+) -> tuple[float, float, float]:
+    """The NED acceleration for the estimated velocity ``vel``, the command ``cmd`` and the feedforward
+    ``ff``; updates the integrators and the stored acceleration in ``st``."""
+    en, ee, ed = cmd[0] - vel[0], cmd[1] - vel[1], cmd[2] - vel[2]
+    ff_xy = np.array(
+        [ff[0] + st.int_n - g.d_xy * st.acc_n, ff[1] + st.int_e - g.d_xy * st.acc_e],
+        np.float64,
+    )
+    a_xy = dynamics.response_accel(  # the env's response function (one code path)
+        np.array(vel[:2], np.float64), np.array(cmd[:2], np.float64), ff_xy, g.p_xy, g.accel_xy_max_m_s2
+    )
+    an, ae = float(a_xy[0]), float(a_xy[1])
+    raw_d = g.p_z * ed + ff[2] + st.int_d - g.d_z * st.acc_d
+    ad = min(max(raw_d, -g.accel_up_max_m_s2), g.accel_down_max_m_s2)
+    # anti-windup: the integrators move only while their axis group is not saturated
+    if an * an + ae * ae < g.accel_xy_max_m_s2 * g.accel_xy_max_m_s2 * (1.0 - 1e-9):
+        st.int_n += g.i_xy * en * dt
+        st.int_e += g.i_xy * ee * dt
+    if ad == raw_d:
+        st.int_d += g.i_z * ed * dt
+    st.acc_n, st.acc_e, st.acc_d = an, ae, ad
+    return an, ae, ad
