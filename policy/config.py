@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -172,6 +173,16 @@ class TrainConfig:
     """Messages carry the sender's position; the receiver uses the relative offset as an edge feature
     of the neighbour attention (design.md#observation-and-messages). Off: the paper's position-free message."""
 
+    # --- vehicle response (design.md#vehicle-response) -------------------------------
+    response_tau_s: float = 0.0
+    """0: the paper's point mass. Above 0 the training world's UAVs follow an integrated velocity
+    reference through a first-order response with this time constant and the feedforward F/m
+    (WorldParams.response_tau_s; what the flight stack's px4 vehicle profile and reference setpoint
+    rule fly). A policy trained with it flies a lagging vehicle the way it learned."""
+    response_tau_max_s: float = 0.0
+    """Above ``response_tau_s``: each episode draws its time constant uniformly in [response_tau_s,
+    response_tau_max_s] (e.g. 0.3 and 0.7 around PX4's 1 / MPC_XY_VEL_P_ACC = 0.56 s)."""
+
     # --- critic ---------------------------------------------------------------------
     critic_hidden: int = 32
     """Width of the centralized critic's entity and pair embeddings."""
@@ -203,6 +214,12 @@ class TrainConfig:
 
         if self.preset not in PRESETS:
             raise bad("preset", f"must be one of {PRESETS}")
+        for name in ("response_tau_s", "response_tau_max_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise bad(name, "must be a finite number >= 0")
+        if self.response_tau_max_s and not 0 < self.response_tau_s <= self.response_tau_max_s:
+            raise bad("response_tau_max_s", "must be 0, or >= response_tau_s > 0 (the range's ends)")
         for name, choices in (
             ("actor", ACTOR_KINDS),
             ("entity_agg", ENTITY_AGGS),
@@ -290,7 +307,13 @@ class TrainConfig:
     def world_params(self, **changes: Any) -> WorldParams:
         """The training world (design defaults for everything but M, N, comm and obs)."""
         base = dict(
-            num_uavs=self.num_uavs, num_nodes=self.num_nodes, comm=self.comm, obs=self.obs, message_dim=self.d_model
+            num_uavs=self.num_uavs,
+            num_nodes=self.num_nodes,
+            comm=self.comm,
+            obs=self.obs,
+            message_dim=self.d_model,
+            response_tau_s=self.response_tau_s,
+            response_tau_max_s=self.response_tau_max_s,
         )
         base.update(changes)
         return WorldParams(**base)

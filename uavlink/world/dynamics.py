@@ -94,17 +94,20 @@ def velocity_response(
     return vel_m_s + response_accel(vel_m_s, vel_cmd_m_s, accel_ff_m_s2, gain_1_s, accel_max_m_s2) * dt_s
 
 
-def reference_velocity(vref_m_s: Any, vel_m_s: Any, force_n: Any, p: WorldParams) -> Any:
-    """The next integrated velocity reference: v_ref <- clip_norm(v_ref + F/m dt, v_max), re-based on
-    the measured velocity first where the two differ by more than ``p.reference_resync_m_s`` (the
-    vehicle could not follow: a wall, a saturation). The force must already be clipped.
+def reference_velocity(vref_m_s: Any, vel_m_s: Any, force_n: Any, p: WorldParams) -> tuple[Any, Any]:
+    """The next integrated velocity reference and its feedforward: v_ref <- clip_norm(v_ref + F/m dt,
+    v_max), re-based on the measured velocity first where the two differ by more than
+    ``p.reference_resync_m_s`` (the vehicle could not follow: a wall, a saturation); the feedforward
+    is the reference's own change over the step, (v_ref' - v_ref) / dt, which is F/m below v_max.
+    The force must already be clipped.
 
-    Where the vehicle tracks its command exactly (the paper's point mass: v = v_ref) this is
+    Where the vehicle tracks its command exactly (the paper's point mass: v = v_ref) the reference is
     :func:`velocity_setpoint` of the measured velocity."""
     xp = backend(vel_m_s)
     keep = norm_xy(vref_m_s - vel_m_s) <= p.reference_resync_m_s
     base = xp.where(keep[..., None], vref_m_s, vel_m_s)
-    return velocity_setpoint(base, force_n, p)
+    ref = velocity_setpoint(base, force_n, p)
+    return ref, (ref - base) * (1.0 / p.dt_s)
 
 
 def uav_step(pos_m: Any, vel_m_s: Any, force_n: Any, p: WorldParams) -> tuple[Any, Any]:
@@ -124,12 +127,11 @@ def uav_response_step(
 ) -> tuple[Any, Any, Any]:
     """One dt of a UAV with a first-order vehicle response (``p.has_response``): the reference
     integrates the force (``reference_velocity``), the velocity follows it through
-    ``velocity_response`` with the feedforward F/m, within v_max. The walls act as in
+    ``velocity_response`` with the reference's feedforward, within v_max. The walls act as in
     ``uav_step``, on the velocity and the reference. Returns (position, velocity, reference)."""
     xp = backend(pos_m)
-    f = clip_force(force_n, p)
-    ref = reference_velocity(vref_m_s, vel_m_s, f, p)
-    v = velocity_response(vel_m_s, ref, f * (1.0 / p.uav_mass_kg), gain_1_s, p.response_accel_max_m_s2, p.dt_s)
+    ref, accel_ff = reference_velocity(vref_m_s, vel_m_s, clip_force(force_n, p), p)
+    v = velocity_response(vel_m_s, ref, accel_ff, gain_1_s, p.response_accel_max_m_s2, p.dt_s)
     v = clip_norm(v, p.max_speed_m_s)
     new = pos_m + v * p.dt_s
     into = lt_float(new, 0.0) * lt_float(v, 0.0) + gt_float(new, p.area_m) * gt_float(v, 0.0)
