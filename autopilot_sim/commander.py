@@ -386,8 +386,11 @@ class Commander(Failsafes):
         else:
             if s.on_ground:  # PX4 holds its integrators at zero until the vehicle flies
                 self._loop.reset()
-            est = self.estimate
-            an, ae, ad = loop_accel(self._loop, est.vel_ned_m_s, (vn, ve, vd), self._ff, self.profile.loop, dt)
+            if s.on_ground and vd >= 0.0:  # landed and no climb asked: no corrections (PX4's takeoff state)
+                an = ae = ad = 0.0
+            else:
+                est = self.estimate
+                an, ae, ad = loop_accel(self._loop, est.vel_ned_m_s, (vn, ve, vd), self._ff, self.profile.loop, dt)
             step_accel(s, an, ae, ad, yaw, self._limits(), dt)
         if self._estimator is not None:
             if not self._estimate_live:

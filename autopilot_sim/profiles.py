@@ -65,12 +65,13 @@ class EstimatorNoise:
     """Errors of the local-position estimate: Gauss-Markov processes (standard deviation, correlation
     time) on position and velocity, and the age of the estimate when it is used and streamed."""
 
-    pos_sigma_m: float = 0.05
-    """EKF2 with GNSS: centimetre-level jitter of a smooth estimate (its slow GNSS drift is common to a
-    swarm flying in one place and is left out)."""
+    pos_sigma_m: float = 0.02
+    """EKF2 fusing GNSS with the IMU: centimetre-level wander of a smooth estimate (the slow GNSS drift,
+    common to a swarm flying in one place, is left out). Small enough that the flight stack's start
+    check (0.1 m, 0.1 m/s on the true state) is met while the agents steer by the estimate."""
     pos_corr_s: float = 1.0
-    vel_sigma_m_s: float = 0.03
-    vel_corr_s: float = 0.2
+    vel_sigma_m_s: float = 0.02
+    vel_corr_s: float = 0.5
     latency_s: float = 0.02
     """EKF2's output predictor brings the estimate to the IMU time; what remains is the uORB-to-MAVLink
     path (tens of milliseconds): two physics ticks at 100 Hz."""

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from uavlink.world.dynamics import clip_force, velocity_setpoint
+from uavlink.world.dynamics import clip_force, clip_norm, reference_velocity, velocity_setpoint
 from uavlink.world.frames import env_vel_to_ned
 from uavlink.world.observation import encode_nodes, encode_self, encode_uav_pairs
 from uavlink.world.params import WorldParams
@@ -187,6 +187,9 @@ class StepInputs:
     uav_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # [u] int, sensed other UAVs
     uav_pos_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))  # [u, 2]
     uav_vel_m_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))  # [u, 2]
+    vref_xy_m_s: np.ndarray | None = None
+    """[2] the velocity reference carried from the last step (setpoint rule 'reference'); None: the
+    'rebase' rule, the setpoint built on the measured velocity."""
 
     def to_json(self) -> dict[str, Any]:
         pairs = lambda a: [[float(x), float(y)] for x, y in a]
@@ -201,7 +204,7 @@ class StepInputs:
             "uav_idx": [int(i) for i in self.uav_idx],
             "uav_pos_m": pairs(self.uav_pos_m),
             "uav_vel_m_s": pairs(self.uav_vel_m_s),
-        }
+        } | ({} if self.vref_xy_m_s is None else {"vref_xy_m_s": [float(v) for v in self.vref_xy_m_s]})
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> StepInputs:
@@ -217,6 +220,7 @@ class StepInputs:
             np.asarray(d.get("uav_idx", []), np.int64),
             np.asarray(d.get("uav_pos_m", []), np.float32).reshape(u, 2),
             np.asarray(d.get("uav_vel_m_s", []), np.float32).reshape(u, 2),
+            np.asarray(d["vref_xy_m_s"], np.float32) if "vref_xy_m_s" in d else None,
         )
 
 
@@ -314,6 +318,7 @@ class Decision:
     v_sp_xy_m_s: np.ndarray  # [2] env frame
     v_sp_ned_m_s: np.ndarray  # [3] float32, what is sent
     h_sent: list  # per round, the embedding this agent sent (h_0 .. h_{K-1})
+    accel_ned_m_s2: np.ndarray | None = None  # [3] float32 feedforward sent with it (rule 'reference')
 
 
 class AgentDecision:
@@ -362,11 +367,23 @@ class AgentDecision:
         assert self.round == self.actor.num_rounds, "finish() before all rounds"
         raw = self.actor.head(self.h0, self.h) if force is None else force
         f = clip_force(raw.reshape(1, 2).astype(np.float32), self.p)
-        v = velocity_setpoint(self.inp.vel_xy_m_s.reshape(1, 2).astype(np.float32), f, self.p)[0]
-        v = wall_guard(self.inp.pos_xy_m.astype(np.float32), v.astype(np.float32), self.p)
+        vel = self.inp.vel_xy_m_s.reshape(1, 2).astype(np.float32)
+        if self.inp.vref_xy_m_s is None:
+            v = velocity_setpoint(vel, f, self.p)[0]
+            accel = None
+        else:
+            ref, ff = reference_velocity(self.inp.vref_xy_m_s.reshape(1, 2).astype(np.float32), vel, f, self.p)
+            v, accel = ref[0], ff[0]
+        guarded = wall_guard(self.inp.pos_xy_m.astype(np.float32), v.astype(np.float32), self.p)
         vd = altitude_hold_vd(self.inp.alt_m, self.p.altitude_m)
-        ned = env_vel_to_ned(v.reshape(1, 2), np.float32(vd))[0].astype(np.float32)
-        return Decision(f[0], v, ned, self.sent)
+        ned = env_vel_to_ned(guarded.reshape(1, 2), np.float32(vd))[0].astype(np.float32)
+        acc_ned = None
+        if accel is not None:
+            # the wall guard's cut is part of the reference's change; the sum stays within the response's limit
+            accel = accel + (guarded - v) * np.float32(1.0 / self.p.dt_s)
+            accel = clip_norm(accel.reshape(1, 2).astype(np.float32), self.p.response_accel_max_m_s2)[0]
+            acc_ned = env_vel_to_ned(accel.reshape(1, 2), np.float32(0.0))[0].astype(np.float32)
+        return Decision(f[0], guarded, ned, self.sent, acc_ned)
 
 
 def neighbour_slots(

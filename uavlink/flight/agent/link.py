@@ -32,6 +32,10 @@ which vehicle 189 of a 254-vehicle swarm owns: that vehicle took its agent's com
 LEGACY_AGENT_SYSIDS = (190,)
 """Agent system ids of older runs' tlogs (``uavlink replay`` of a run recorded before the change)."""
 AGENT_COMPID = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
+VEL_MASK = 0x9C7
+"""SET_POSITION_TARGET_LOCAL_NED: velocity and yaw used (what MAVSDK's set_velocity_ned sends)."""
+VEL_ACCEL_MASK = 0x807
+"""Velocity, acceleration (feedforward, not force) and yaw used: PX4 and ArduPilot take both."""
 
 PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
 PX4_AUTO = {1: "AUTO.READY", 2: "AUTO.TAKEOFF", 3: "AUTO.LOITER", 4: "AUTO.MISSION", 5: "AUTO.RTL", 6: "AUTO.LAND"}
@@ -245,23 +249,25 @@ class MavLink:
     def param_set(self, name: str, value: float) -> None:
         self.send(self.mav.param_set_encode(*self.target, name.encode(), float(value), MAV.MAV_PARAM_TYPE_REAL32))
 
-    def velocity_setpoint(self, time_ms: int, vn: float, ve: float, vd: float, yaw_rad: float = 0.0) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, velocity + yaw (type_mask 0x9C7)."""
+    def velocity_setpoint(
+        self, time_ms: int, vn: float, ve: float, vd: float, yaw_rad: float = 0.0, accel: Any = None
+    ) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED: velocity + yaw (type_mask 0x9C7), or with
+        ``accel`` (NED m/s^2) velocity + acceleration feedforward + yaw (type_mask 0x807)."""
+        a = (0.0, 0.0, 0.0) if accel is None else tuple(float(x) for x in accel)
         self.send(
             self.mav.set_position_target_local_ned_encode(
                 time_ms & 0xFFFFFFFF,
                 *self.target,
                 MAV.MAV_FRAME_LOCAL_NED,
-                0x9C7,
+                VEL_MASK if accel is None else VEL_ACCEL_MASK,
                 0.0,
                 0.0,
                 0.0,
                 float(vn),
                 float(ve),
                 float(vd),
-                0.0,
-                0.0,
-                0.0,
+                *a,
                 float(yaw_rad),
                 0.0,
             )

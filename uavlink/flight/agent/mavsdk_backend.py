@@ -141,7 +141,11 @@ class MavsdkLink:
     def heartbeat(self) -> None:
         """MAVSDK sends its own heartbeats."""
 
-    def velocity_setpoint(self, time_ms: int, vn: float, ve: float, vd: float, yaw_rad: float = 0.0) -> None:
+    def velocity_setpoint(
+        self, time_ms: int, vn: float, ve: float, vd: float, yaw_rad: float = 0.0, accel: Any = None
+    ) -> None:
+        """MAVSDK's set_velocity_ned. Its offboard API has no velocity + acceleration setpoint (only
+        position + velocity + acceleration), so a feedforward ``accel`` is not sent through it."""
         if self.offboard is None or not self.streaming:
             return
         from mavsdk.plugins.offboard import VelocityNedYaw

@@ -71,9 +71,10 @@ class PeriodLoop:
     rx: Any
     mission: Any
     mission_id: int
+    v_ref: np.ndarray | None
 
-    def _setpoint(self, vn: float, ve: float, vd: float) -> None:
-        self.link.velocity_setpoint(self.now_ms, vn, ve, vd)
+    def _setpoint(self, vn: float, ve: float, vd: float, accel: Any = None) -> None:
+        self.link.velocity_setpoint(self.now_ms, vn, ve, vd, accel=accel)
         self.setpoints_sent += 1
 
     def _filler(self, tick: Tick) -> tuple[float, float, float]:
@@ -113,6 +114,7 @@ class PeriodLoop:
                 await self._control_step(got)
             else:
                 self.batcher.leave(self.i)
+                self.v_ref = None  # out of the mission: the reference starts again from the measurement
                 if self.cfg.lockstep:
                     await self._at_boundary(tick.t_ms)
                 self._setpoint(*self._filler(tick))
@@ -166,7 +168,7 @@ class PeriodLoop:
         stale = s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
         if s is None:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
-        inp = step_inputs(tick, s, self.p)
+        inp = step_inputs(tick, s, self.p, self._reference_in(stale, s))
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         obs = observation(inp, self.p)
         dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
@@ -179,7 +181,9 @@ class PeriodLoop:
         if self.killed:
             return
         sp = np.zeros(3, np.float32) if stale else d.v_sp_ned_m_s
-        self._setpoint(float(sp[0]), float(sp[1]), float(sp[2]))
+        acc = None if stale or d.accel_ned_m_s2 is None else d.accel_ned_m_s2
+        self._setpoint(float(sp[0]), float(sp[1]), float(sp[2]), acc)
+        self.v_ref = None if acc is None else d.v_sp_xy_m_s.copy()
         sp_mono, sp_unix = time.monotonic(), time.time()
         self.steps_done += 1
         tel_to_sp_ms = self._record_timing(k, s, sp_mono)
@@ -196,6 +200,7 @@ class PeriodLoop:
                 "obs_digest": d_digest(dec),
                 "action": [float(v) for v in d.force_n],
                 "setpoint": [float(v) for v in sp],
+                **({} if acc is None else {"accel_ff": [float(v) for v in acc]}),
                 "v_sp_xy": [float(v) for v in d.v_sp_xy_m_s],
                 "neighbours": heard,
                 "dropped": {
@@ -214,6 +219,16 @@ class PeriodLoop:
             },
             deferred=True,
         )
+
+    def _reference_in(self, stale: bool, s: Sample) -> np.ndarray | None:
+        """The velocity reference this step's decision starts from: None under the 'rebase' rule; under
+        'reference' the last step's reference, or the measured velocity at the mission's start and after
+        stale telemetry (the rule re-bases it on divergence itself)."""
+        if self.mission.agent.setpoint_rule != "reference" or stale:
+            return None
+        if self.v_ref is None:
+            return ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32)).astype(np.float32)
+        return self.v_ref
 
     async def _mesh_rounds(self, dec: AgentDecision, k: int) -> tuple[list[dict[str, str]], list[list[int]]]:
         """Run the K mesh rounds of step ``k``: send, wait for the round to close, aggregate what came in.
@@ -251,8 +266,9 @@ class PeriodLoop:
             self._inbox = {x: v for x, v in self._inbox.items() if x[0] >= k - 4}
 
 
-def step_inputs(tick: Tick, s: Sample, p: Any) -> StepInputs:
-    """The policy step's inputs: own telemetry in env coordinates plus what the tick says was sensed."""
+def step_inputs(tick: Tick, s: Sample, p: Any, vref_xy_m_s: np.ndarray | None = None) -> StepInputs:
+    """The policy step's inputs: own telemetry in env coordinates plus what the tick says was sensed
+    (and the velocity reference of the 'reference' setpoint rule)."""
     xy, alt = ned_to_env(np.asarray(s.pos_ned_m, np.float32), p.area_m)
     vel = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32))
     return StepInputs(
@@ -266,6 +282,7 @@ def step_inputs(tick: Tick, s: Sample, p: Any) -> StepInputs:
         tick.uav_idx,
         tick.uav_pos,
         tick.uav_vel,
+        vref_xy_m_s,
     )
 
 
