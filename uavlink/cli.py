@@ -59,6 +59,10 @@ COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
     "replay": (("uavlink.flight.cli",), "re-run the agents' decisions from a run's traces and compare"),
     "merge": (("uavlink.flight.cli",), "join the two run directories of a launch split across machines"),
     "fuzz": (("uavlink.flight.cli",), "hostile inputs to vehicles, mesh and radio during a lockstep flight"),
+    "fidelity": (
+        ("uavlink.flight.cli",),
+        "flight vs env: coverage gap, position RMS and velocity response, per vehicle profile and setpoint rule",
+    ),
 }
 
 

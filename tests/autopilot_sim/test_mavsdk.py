@@ -4,7 +4,7 @@ import asyncio
 
 import pytest
 
-from autopilot_sim import AutopilotSim, SimConfig
+from autopilot_sim import AutopilotSim, SimConfig, VehicleConfig
 
 mavsdk = pytest.importorskip("mavsdk")
 # noqa E402 below: these imports must follow importorskip, so that the module skips where mavsdk is missing.
@@ -14,6 +14,9 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw  # noq
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
 VEL_TOL_M_S = 0.3  # telemetry velocity must be within this of the command after settling
+SETTLE_S = {"ideal": 2.5, "px4": 4.5}
+"""ideal: > 5 tau plus the accel-limited ramp; px4: PX4's velocity PID (90 % in 1.1 s, then its integral's
+overshoot decays)."""
 
 
 async def _wait_for(pred, timeout_s, what):
@@ -27,18 +30,20 @@ async def _wait_for(pred, timeout_s, what):
 
 
 @pytest.mark.timeout(120)
-def test_mavsdk_full_flight(port_base):
+@pytest.mark.parametrize("profile", ["ideal", "px4"])
+def test_mavsdk_full_flight(port_base, profile):
     listen, remote = port_base
-    sim = AutopilotSim(SimConfig(count=1, listen_base_port=listen, remote_base_port=remote))
+    vehicle = VehicleConfig(vehicle_profile=profile)
+    sim = AutopilotSim(SimConfig(count=1, listen_base_port=listen, remote_base_port=remote, vehicle=vehicle))
     with sim:
-        asyncio.run(_flight(sim, remote))
+        asyncio.run(_flight(sim, remote, SETTLE_S[profile]))
         assert sim.wait_sim_time(sim.sim_time_s + 0.2)
     c = sim.counters(0)
     assert c["auto_disarms"] == 1
     assert c["commands_denied"] == 0 and c["commands_unsupported"] == 0
 
 
-async def _flight(sim, remote):
+async def _flight(sim, remote, settle_s):
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as drone:
         await drone.add_any_connection(f"udpin://0.0.0.0:{remote}")
@@ -85,7 +90,7 @@ async def _flight(sim, remote):
 
         await _wait_for(in_offboard, 3, "OFFBOARD in the heartbeat")
         await offboard.set_velocity_ned(VelocityNedYaw(2.0, 1.0, 0.0, 90.0))
-        await asyncio.sleep(2.5)  # > 5 tau plus the accel-limited ramp
+        await asyncio.sleep(settle_s)
         v = await tel.velocity_ned()
         assert abs(v.north_m_s - 2.0) < VEL_TOL_M_S, v
         assert abs(v.east_m_s - 1.0) < VEL_TOL_M_S, v

@@ -10,7 +10,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from autopilot_sim import AutopilotSim, SimConfig
+from autopilot_sim import AutopilotSim, SimConfig, VehicleConfig
 
 KEY = bytes(range(32))
 
@@ -136,9 +136,11 @@ def test_modes_params_intervals_and_tlog(sim_and_link):
     assert srcs == {1, 245}
 
 
-def test_stopping_setpoints_gives_hold_within_loss_timeout_plus_one_heartbeat(port_base):
+@pytest.mark.parametrize("profile", ["ideal", "px4"])
+def test_stopping_setpoints_gives_hold_within_loss_timeout_plus_one_heartbeat(port_base, profile):
     listen, remote = port_base
-    with AutopilotSim(SimConfig(count=1, listen_base_port=listen, remote_base_port=remote)) as sim:
+    vehicle = VehicleConfig(vehicle_profile=profile)
+    with AutopilotSim(SimConfig(count=1, listen_base_port=listen, remote_base_port=remote, vehicle=vehicle)) as sim:
         m = connect(remote)
         assert cmd(m, 400, 1) == 0
         assert cmd(m, 22, *([math.nan] * 7)) == 0

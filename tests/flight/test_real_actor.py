@@ -45,3 +45,24 @@ def test_default_launch_flies_the_committed_actor_and_tracks_the_env(tmp_path):
     ref = s["env_reference"]["coverage_mean"]
     assert abs(s["coverage_mean"] - ref) <= 0.03, (s["coverage_mean"], ref)
     assert s["mesh"]["delivered"] > 0 and s["setpoints_policy"] == 5 * 80
+
+
+def test_px4_vehicles_with_the_reference_rule_track_the_env(tmp_path):
+    """missions/relay_5x10_px4.toml: PX4's velocity loop and a noisy estimate, flown with the reference
+    setpoint rule; the coverage stays within the PX4-like target of 0.02 and every decision replays."""
+    out = tmp_path / "px4"
+    cmd = [sys.executable, "-m", "uavlink", "launch", "relay_5x10_px4", "--lockstep", "--duration", "8"]
+    cmd += ["--out", str(out), "--port-base", str(_BASE + 50), "--agents-per-process", "5", "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["steps"] == 80 and s["failsafes"] == []
+    ref = s["env_reference"]["coverage_mean"]
+    assert abs(s["coverage_mean"] - ref) <= 0.02, (s["coverage_mean"], ref)
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    assert all("accel_ff" in e and "vref_xy_m_s" in e["inputs"] for e in events if "step" in e)
+    rep = subprocess.run(
+        [sys.executable, "-m", "uavlink", "replay", str(out), "--json"], capture_output=True, text=True, timeout=300
+    )
+    assert rep.returncode == 0, rep.stderr[-2000:]
+    assert json.loads(rep.stdout)["reproduced"] == 5 * 80

@@ -1,5 +1,5 @@
 """Subcommands of the flight stack: ``uavlink launch``, ``uavlink missions``, ``uavlink replay``,
-``uavlink merge``, ``uavlink bench flight`` and ``uavlink fuzz``."""
+``uavlink merge``, ``uavlink bench flight``, ``uavlink fuzz`` and ``uavlink fidelity``."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ def register(sub: Any) -> None:
     from uavlink.flight.launch import launch
     from uavlink.flight.mission import catalog
     from uavlink.flight.runs import merge, replay
-    from uavlink.flight.tools import bench, fuzz
+    from uavlink.flight.tools import bench, fidelity, fuzz
 
     launch.register(sub)
     catalog.register(sub)
@@ -18,3 +18,4 @@ def register(sub: Any) -> None:
     merge.register(sub)
     bench.register(sub)
     fuzz.register(sub)
+    fidelity.register(sub)

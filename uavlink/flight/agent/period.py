@@ -224,7 +224,7 @@ class PeriodLoop:
         """The velocity reference this step's decision starts from: None under the 'rebase' rule; under
         'reference' the last step's reference, or the measured velocity at the mission's start and after
         stale telemetry (the rule re-bases it on divergence itself)."""
-        if self.mission.agent.setpoint_rule != "reference" or stale:
+        if self.mission.setpoint_rule != "reference" or stale:
             return None
         if self.v_ref is None:
             return ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32)).astype(np.float32)

@@ -27,7 +27,7 @@ Example::
     tau_v_s = 0.01
     vehicle_profile = "ideal"   # "ideal" | "px4"
     [agent]
-    setpoint_rule = "rebase"    # "rebase" | "reference"
+    setpoint_rule = "auto"      # "auto" | "rebase" | "reference"
     [mesh]
     extra_loss = 0.0
     [[events]]
@@ -127,15 +127,16 @@ class VehicleSettings:
     home_alt_m: float = 488.0
 
 
-SETPOINT_RULES = ("rebase", "reference")
+SETPOINT_RULES = ("auto", "rebase", "reference")
 
 
 @dataclass(frozen=True)
 class AgentSettings:
     """How the companion agents turn the policy's force into a setpoint (design.md#setpoint-rule)."""
 
-    setpoint_rule: str = "rebase"
-    """'rebase': v_sp = clip_norm(v_measured + F/m dt, v_max), velocity only (the env's point mass,
+    setpoint_rule: str = "auto"
+    """'auto' (the default): 'rebase' on the ideal vehicle profile, 'reference' on px4, the better
+    of the two on each (``uavlink fidelity`` measures them). 'rebase': v_sp = clip_norm(v_measured + F/m dt, v_max), velocity only (the env's point mass,
     type_mask 0x9C7). 'reference': an integrated reference v_ref <- clip_norm(v_ref + F/m dt, v_max),
     re-based on the measured velocity only beyond WorldParams.reference_resync_m_s, sent with the
     feedforward F/m in afx/afy (type_mask 0x807): what a real autopilot's velocity loop tracks."""
@@ -215,6 +216,14 @@ class Mission:
     @property
     def steps(self) -> int:
         return int(round(self.duration_s / self.world.dt_s))
+
+    @property
+    def setpoint_rule(self) -> str:
+        """The agents' setpoint rule, 'auto' resolved by the vehicle profile."""
+        rule = self.agent.setpoint_rule
+        if rule != "auto":
+            return rule
+        return "rebase" if self.vehicle.vehicle_profile == "ideal" else "reference"
 
     def checkpoint_path(self) -> Path:
         p = Path(self.checkpoint)

@@ -1,0 +1,212 @@
+"""``uavlink fidelity [MISSION]``: how closely a MAVLink flight follows the env, per vehicle profile.
+
+For each flight seed, each vehicle profile (``ideal``, ``px4``) and each setpoint rule (``rebase``,
+``reference``) the mission's actor flies in lockstep (``uavlink launch --lockstep``, a run directory
+each under ``--out``), and the flight is compared with the env reference of the same actor, scenario
+and seed (:func:`uavlink.flight.runs.reference.reference_rollout`, the paper's point mass):
+
+* coverage: the flight's mean coverage, the env's, and their difference (flight - env);
+* position RMS: the distance between the env's and the flown (true) UAV positions at every mission
+  step, root mean square over the steps and UAVs;
+* velocity response: the 90 % rise time and the overshoot of each profile's response to a velocity
+  step of 1 and 5 m/s, flown through MAVLink with no socket (:mod:`.step_response`).
+
+Output: a table on stdout, or one JSON object with ``--json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PROFILES = ("ideal", "px4")
+RULES = ("rebase", "reference")
+STEPS_M_S = (1.0, 5.0)
+
+
+class FidelityError(RuntimeError):
+    """A flight of the comparison failed (its launch's stderr tail says why)."""
+
+
+def flight_positions(run_dir: Path, steps: int) -> np.ndarray:
+    """[steps, M, 2] true env-frame UAV positions at the mission steps 0 .. steps-1 (world.jsonl)."""
+    rows = {}
+    for line in (run_dir / "world.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        k = r.get("step", -1)
+        if r.get("phase") == "mission" and 0 <= k < steps and k not in rows:
+            rows[k] = r["uav_xy"]
+    missing = [k for k in range(steps) if k not in rows]
+    if missing:
+        raise FidelityError(f"{run_dir}/world.jsonl has no mission row for step(s) {missing[:5]}")
+    return np.asarray([rows[k] for k in range(steps)], np.float64)
+
+
+def position_rms_m(flown: np.ndarray, env: np.ndarray) -> float:
+    """RMS of the per-step, per-UAV distance between two [steps, M, 2] trajectories."""
+    d = flown - env
+    return float(math.sqrt(np.mean(np.sum(d * d, axis=-1))))
+
+
+def variant(mission: Any, profile: str, rule: str, seed: int) -> Any:
+    """The mission with one profile, rule and seed (its checkpoint made absolute, so it loads from anywhere)."""
+    return mission.replace(
+        seed=seed,
+        checkpoint=str(mission.checkpoint_path()),
+        vehicle=dataclasses.replace(mission.vehicle, vehicle_profile=profile),
+        agent=dataclasses.replace(mission.agent, setpoint_rule=rule),
+        source="",
+    )
+
+
+def fly(m: Any, run_dir: Path, duration_s: float | None, port_base: int | None) -> dict[str, Any]:
+    """Launch ``m`` in lockstep into ``run_dir``; its summary."""
+    from uavlink.flight.mission.writer import write_mission
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir.parent / f"{run_dir.name}.toml"
+    write_mission(m, path)
+    cmd = [sys.executable, "-m", "uavlink", "launch", str(path), "--lockstep", "--out", str(run_dir), "--force"]
+    cmd += ["--quiet"] + ([] if duration_s is None else ["--duration", str(duration_s)])
+    cmd += [] if port_base is None else ["--port-base", str(port_base)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    summary = run_dir / "summary.json"
+    if r.returncode != 0 or not summary.is_file():
+        raise FidelityError(f"the flight {run_dir.name} failed (exit {r.returncode}): {r.stderr.strip()[-600:]}")
+    return json.loads(summary.read_text())
+
+
+def compare(mission: Any, seeds: list[int], out: Path, duration_s: float | None, port_base: int | None) -> dict:
+    from uavlink.flight.agent.decision import Actor
+    from uavlink.flight.runs.reference import reference_rollout
+
+    actor = Actor(mission.checkpoint_path())
+    rows = []
+    for seed in seeds:
+        steps = mission.steps if duration_s is None else int(round(duration_s / mission.world.dt_s))
+        ref = reference_rollout(actor, mission.world, seed, steps)
+        env_xy = np.asarray(ref["uav_xy"][:steps], np.float64)
+        for profile in PROFILES:
+            for rule in RULES:
+                name = f"{profile}-{rule}-s{seed}"
+                s = fly(variant(mission, profile, rule, seed), out / name, duration_s, port_base)
+                flown = flight_positions(out / name, s["steps"])
+                rows.append(
+                    {
+                        "profile": profile,
+                        "rule": rule,
+                        "seed": seed,
+                        "coverage": s["coverage_mean"],
+                        "env_coverage": ref["coverage_mean"],
+                        "gap": s["coverage_mean"] - ref["coverage_mean"],
+                        "position_rms_m": position_rms_m(flown, env_xy[: s["steps"]]),
+                        "failsafes": len(s["failsafes"]),
+                        "run": str(out / name),
+                    }
+                )
+    return {"mission": mission.name, "seeds": seeds, "rows": rows, "mean": means(rows), "step": step_table(mission)}
+
+
+def means(rows: list[dict]) -> list[dict]:
+    out = []
+    for profile in PROFILES:
+        for rule in RULES:
+            rs = [r for r in rows if r["profile"] == profile and r["rule"] == rule]
+            if rs:
+                out.append(
+                    {
+                        "profile": profile,
+                        "rule": rule,
+                        **{k: float(np.mean([r[k] for r in rs])) for k in ("coverage", "env_coverage", "gap")},
+                        "abs_gap_max": float(max(abs(r["gap"]) for r in rs)),
+                        "position_rms_m": float(np.mean([r["position_rms_m"] for r in rs])),
+                    }
+                )
+    return out
+
+
+def step_table(mission: Any) -> dict[str, list[dict]]:
+    """Per profile: the rise time and overshoot of velocity steps, with the mission's vehicle settings."""
+    from uavlink.flight.host.sim_setup import vehicle_config
+    from uavlink.flight.tools.step_response import step_response
+
+    out: dict[str, list[dict]] = {}
+    for profile in PROFILES:
+        cfg = vehicle_config(mission.replace(vehicle=dataclasses.replace(mission.vehicle, vehicle_profile=profile)))
+        out[profile] = [{k: v for k, v in step_response(cfg, st).items() if k != "curve"} for st in STEPS_M_S]
+    return out
+
+
+def format_table(r: dict) -> str:
+    lines = [
+        f"uavlink fidelity {r['mission']}: lockstep flights vs the env reference (seeds {r['seeds']})",
+        f"{'profile':<8} {'rule':<10} {'coverage':>9} {'env':>7} {'gap':>8} {'max|gap|':>9} {'pos RMS m':>10}",
+    ]
+    for m in r["mean"]:
+        lines.append(
+            f"{m['profile']:<8} {m['rule']:<10} {m['coverage']:>9.3f} {m['env_coverage']:>7.3f} "
+            f"{m['gap']:>+8.3f} {m['abs_gap_max']:>9.3f} {m['position_rms_m']:>10.2f}"
+        )
+    lines.append("velocity step response (90 % rise time, overshoot):")
+    for profile, steps in r["step"].items():
+        cells = ", ".join(
+            f"{s['step_m_s']:g} m/s: {s['rise_time_s'] if s['rise_time_s'] is not None else float('nan'):.2f} s"
+            f" (+{s['overshoot_m_s']:.2f} m/s)"
+            for s in steps
+        )
+        lines.append(f"  {profile:<8} {cells}")
+    return "\n".join(lines)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "fidelity",
+        help="flight vs env: coverage gap, position RMS and velocity response, per vehicle profile and setpoint rule",
+    )
+    p.add_argument("mission", nargs="?", default="relay_5x10", help="mission TOML or bundled name (default relay_5x10)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="flight seeds (default: 0)")
+    p.add_argument(
+        "--duration", type=float, default=None, help="mission time of each flight, s (default: the mission's)"
+    )
+    p.add_argument("--out", default=None, help="keep the run directories here (default: a temporary folder)")
+    p.add_argument("--port-base", type=int, default=None, help="the launches' --port-base")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout, nothing else")
+
+    def run(a: Any) -> int:
+        from uavlink.flight.mission.catalog import MissionNotFound, find_mission
+        from uavlink.flight.mission.model import MissionError, load_mission
+
+        try:
+            mission = load_mission(find_mission(a.mission))
+        except (MissionNotFound, MissionError) as exc:
+            print(f"uavlink fidelity: {exc}", file=sys.stderr)
+            return 2
+        if a.duration is not None and not 0 < a.duration <= mission.duration_s:
+            print(
+                f"uavlink fidelity: --duration must be in (0, {mission.duration_s}], got {a.duration}", file=sys.stderr
+            )
+            return 2
+        if any(s < 0 for s in a.seeds):
+            print("uavlink fidelity: --seeds must be >= 0", file=sys.stderr)
+            return 2
+        try:
+            if a.out is None:
+                with tempfile.TemporaryDirectory(prefix="uavlink-fidelity-") as tmp:
+                    r = compare(mission, a.seeds, Path(tmp), a.duration, a.port_base)
+            else:
+                r = compare(mission, a.seeds, Path(a.out), a.duration, a.port_base)
+        except FidelityError as exc:
+            print(f"uavlink fidelity: {exc}", file=sys.stderr)
+            return 1
+        print(json.dumps(r) if a.json else format_table(r))
+        return 0
+
+    p.set_defaults(func=run)
