@@ -41,6 +41,7 @@ nav:
       - Run sweeps on Ray: how-to/sweeps.md
       - Reproduce the paper: how-to/reproduce.md
       - Fuzz the stack: how-to/fuzz.md
+      - Measure flight fidelity: how-to/fidelity.md
   - Reference:
       - Command line: reference/cli.md
       - Mission files: reference/missions.md
