@@ -324,8 +324,14 @@ class TrainConfig:
         return TrainConfig(**kept)
 
     def to_dict(self) -> dict[str, Any]:
-        """All fields (derived ones included), JSON-able."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        """All fields (derived ones included), JSON-able; the vehicle-response fields only when set, so
+        the stored config of a point-mass run (a checkpoint, an actor file and its digest) is what it
+        was before they existed (``from_dict`` fills their defaults back in)."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if not (f.name in ("response_tau_s", "response_tau_max_s") and getattr(self, f.name) == 0.0)
+        }
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 COMM_MODES = ("uc", "rc")
+_RESPONSE_FIELDS = ("response_tau_s", "response_tau_max_s", "response_accel_max_m_s2", "reference_resync_m_s")
 OBS_MODES = ("fo", "po")
 
 
@@ -181,7 +182,13 @@ class WorldParams:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """All fields; the vehicle-response ones only when they differ from the point mass's defaults, so a
+        stored world of a point-mass run is what it was before they existed (``from_dict`` fills them in)."""
+        d = dataclasses.asdict(self)
+        for f in dataclasses.fields(self):
+            if f.name in _RESPONSE_FIELDS and d[f.name] == f.default:
+                del d[f.name]
+        return d
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> WorldParams:
