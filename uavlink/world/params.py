@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 COMM_MODES = ("uc", "rc")
+_RESPONSE_FIELDS = ("response_tau_s", "response_tau_max_s", "response_accel_max_m_s2", "reference_resync_m_s")
 OBS_MODES = ("fo", "po")
 OBS_PROFILES = ("paper", "sensed")
 """What a UAV's observation holds besides itself (design.md#observation-and-messages): 'paper', the
@@ -119,6 +120,19 @@ class WorldParams:
     lambda_dist: float = 0.1
     message_dim: int = 64
     """d of the message embedding; sets the reported bytes per step."""
+    response_tau_s: float = 0.0
+    """Vehicle response (design.md#vehicle-response): 0, the paper's point mass, whose velocity is its
+    setpoint at once. Above 0 the velocity follows an integrated reference v_ref <- clip_norm(v_ref +
+    F/m dt, v_max) with this first-order time constant plus the feedforward F/m
+    (``dynamics.velocity_response``, the function the ``px4`` vehicle profile of autopilot_sim steps)."""
+    response_tau_max_s: float = 0.0
+    """Above ``response_tau_s``: each episode draws its time constant uniformly in
+    [response_tau_s, response_tau_max_s] from its scenario key (a randomised response to train on)."""
+    response_accel_max_m_s2: float = 9.81
+    """Acceleration-norm limit of the vehicle response (PX4: g tan(MPC_TILTMAX_AIR = 45 deg))."""
+    reference_resync_m_s: float = 2.0
+    """The reference is re-based on the measured velocity where the two differ by more than this (the
+    vehicle could not follow it); also the agent's ``reference`` setpoint rule's bound."""
     channel: ChannelParams = field(default_factory=ChannelParams)
 
     def __post_init__(self) -> None:
@@ -144,6 +158,15 @@ class WorldParams:
             "sensing_radius_m",
         )
         _finite(self, "altitude_m", "lambda_cov", "lambda_dist", "node_speed_min_m_s")
+        _finite(self, "response_tau_s", "response_tau_max_s")
+        _positive(self, "response_accel_max_m_s2", "reference_resync_m_s")
+        if self.response_tau_s < 0 or (self.response_tau_max_s and self.response_tau_max_s < self.response_tau_s):
+            raise ValueError(
+                "WorldParams.response_tau_s must be >= 0 and response_tau_max_s 0 or >= it, "
+                f"got {self.response_tau_s!r} and {self.response_tau_max_s!r}"
+            )
+        if self.response_tau_max_s and self.response_tau_s <= 0:
+            raise ValueError("WorldParams.response_tau_max_s needs response_tau_s > 0 (the range's lower end)")
         if self.altitude_m < 0:
             raise ValueError(f"WorldParams.altitude_m must be >= 0, got {self.altitude_m!r}")
         if not 0 < self.node_speed_min_m_s <= self.node_speed_max_m_s:
@@ -161,6 +184,11 @@ class WorldParams:
         return self.obs_profile == "sensed"
 
     @property
+    def has_response(self) -> bool:
+        """True when the UAVs follow a first-order response instead of the point mass."""
+        return self.response_tau_s > 0
+
+    @property
     def bytes_per_message(self) -> int:
         """A float32 embedding of message_dim values (design.md: 64 * 4 bytes)."""
         return 4 * self.message_dim
@@ -169,7 +197,13 @@ class WorldParams:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """All fields; the vehicle-response ones only when they differ from the point mass's defaults, so a
+        stored world of a point-mass run is what it was before they existed (``from_dict`` fills them in)."""
+        d = dataclasses.asdict(self)
+        for f in dataclasses.fields(self):
+            if f.name in _RESPONSE_FIELDS and d[f.name] == f.default:
+                del d[f.name]
+        return d
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> WorldParams:

@@ -60,7 +60,7 @@ def mission_data(m: Mission) -> dict[str, Any]:
     d: dict[str, Any] = {k: getattr(m, k) for k in _TOP_SCALARS}
     if m.obs_profile:  # empty: the actor's (the key is left out)
         d["obs_profile"] = m.obs_profile
-    for name in ("channel", "vehicle", "mesh", "link"):
+    for name in ("channel", "vehicle", "agent", "mesh", "link"):
         changed = _changed(getattr(m, name))
         if changed:
             d[name] = changed
