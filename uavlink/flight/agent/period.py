@@ -212,10 +212,10 @@ class PeriodLoop:
         if s is None:
             s = Sample(0, (0.0, 0.0, -self.p.altitude_m), (0.0, 0.0, 0.0))
         # Over a faulted link the sample is about a period old: act on the state predicted to the boundary
-        # from the sample's own timestamp, as a companion computer's estimator does (the raw sample is logged).
+        # from the sample's own timestamp, as a companion computer's estimator does (the raw sample is logged),
+        # and on to when the setpoint lands, by a latency the agent measures, not one it is told.
         if self.lossy_link and not stale:
-            lead_ms = int(round(self.mission.link.latency_ms))
-            s_act = predict_sample(s, t_ms, self.last_sp_ned, lead_ms)
+            s_act = predict_sample(s, t_ms, self.last_sp_ned, uplink_estimate_ms(self.telemetry_age_ms))
         else:
             s_act = s
         inp = step_inputs(tick, s_act, self.p, self._reference_in(stale, s_act))
@@ -331,6 +331,18 @@ def predict_sample(
     pos = [float(x + v * age_s + w * lead_s) for x, v, w in zip(s.pos_ned_m, s.vel_ned_m_s, vel)]
     v_out = (float(vel[0]), float(vel[1]), float(vel[2]))
     return Sample(t_ms + lead_ms, (pos[0], pos[1], pos[2]), v_out, s.rx_wall_s)
+
+
+#: Telemetry ages the uplink estimate looks back over (policy steps): 5 s at 10 Hz.
+UPLINK_WINDOW = 50
+
+
+def uplink_estimate_ms(ages_ms: list[float]) -> int:
+    """How late a setpoint sent now reaches the vehicle, from what the agent can measure: the median age
+    of the recent telemetry samples it acted on (the downlink's delay plus the sample's phase), taking the
+    link as symmetric. 0 before any sample."""
+    recent = ages_ms[-UPLINK_WINDOW:]
+    return int(round(float(np.median(recent)))) if recent else 0
 
 
 def telemetry_stale(t_ms: int, s: Sample | None) -> bool:
