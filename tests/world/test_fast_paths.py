@@ -161,3 +161,25 @@ def test_interleave_is_the_scaled_stack_bit_for_bit() -> None:
         got = gather.interleave(planes, scale, name=name)
         assert got.shape == (64, 5, 10, 5) and got.is_contiguous()
         assert torch.equal(got.view(torch.int32), want.view(torch.int32))
+
+
+def test_paper_profile_uav_slots_are_fresh_zeros_each_step() -> None:
+    """Under 'paper' the UAV slots come from pooled buffers: what a caller writes into one
+    observation's slots never shows in a later observation, and a held one is never reused."""
+    p = WorldParams()
+    batch = 1024
+    s = initial_state(torch.arange(batch, dtype=torch.int64), p)
+    o = observe(s, p)
+    held = o.uav_feat
+    held.fill_(7.0)
+    o.uav_mask.fill_(True)
+    del o
+    for _ in range(2 * gather.RESULT_POOL):
+        o2 = observe(s, p)
+        assert o2.uav_feat.shape == (batch, p.num_uavs, p.num_uavs, 5) and o2.uav_feat.dtype == torch.float32
+        assert o2.uav_mask.dtype == torch.bool and o2.uav_mask.shape == (batch, p.num_uavs, p.num_uavs)
+        assert not o2.uav_feat.any() and not o2.uav_mask.any()
+        assert o2.uav_feat.data_ptr() != held.data_ptr()
+        o2.uav_feat.fill_(3.0)
+        o2.uav_mask.fill_(True)
+    assert bool((held == 7.0).all())

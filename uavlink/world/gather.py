@@ -90,7 +90,7 @@ def _use_count(t: Any) -> int:
     return count(t.untyped_storage()._cdata) if count is not None else 1 << 30
 
 
-def result(name: str, shape: tuple[int, ...], like: Any) -> Any:
+def result(name: str, shape: tuple[int, ...], like: Any, dtype: Any = None) -> Any:
     """A buffer for a result that is handed to the caller: one that no live tensor shares, else a new one.
 
     A result is as fresh as ``torch.empty``: a pooled buffer is reused only
@@ -98,16 +98,17 @@ def result(name: str, shape: tuple[int, ...], like: Any) -> Any:
     numpy array of it is alive anywhere) and the storage was never moved to
     shared memory, so no value the caller can still see is ever overwritten.
     Reuse spares the allocator a fresh multi-MB block, and its page faults,
-    every step.
+    every step. ``dtype`` defaults to ``like``'s.
     """
     import torch
 
+    dtype = like.dtype if dtype is None else dtype
     if RESULT_POOL <= 0:
-        return torch.empty(shape, dtype=like.dtype, device=like.device)
+        return torch.empty(shape, dtype=dtype, device=like.device)
     pools = getattr(_SCRATCH, "results", None)
     if pools is None:
         pools = _SCRATCH.results = {}
-    ck = (name, shape, like.dtype, str(like.device))
+    ck = (name, shape, dtype, str(like.device))
     if ck not in pools and len(pools) >= 16:  # many shapes (tests, changing batch sizes): start afresh
         pools.clear()
     pool = pools.setdefault(ck, [])
@@ -116,7 +117,7 @@ def result(name: str, shape: tuple[int, ...], like: Any) -> Any:
         # 2 (the pool's tensor and the temporary storage object of this check) once all are gone.
         if _use_count(buf) <= 2 and not buf.untyped_storage().is_shared():
             return buf.view(shape)
-    buf = torch.empty(shape, dtype=like.dtype, device=like.device)
+    buf = torch.empty(shape, dtype=dtype, device=like.device)
     if len(pool) < RESULT_POOL:
         pool.append(buf)
         return buf.view(shape)

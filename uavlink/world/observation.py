@@ -25,7 +25,7 @@ from . import gather
 from .channel import _pair_slot, pair_distance_m, pair_offset_xy
 from .metrics import hypot_xy, uav_node_geometry, uav_node_offset_xy
 from .params import WorldParams
-from .xp import astype, backend, float_to_bool, le_float, numel
+from .xp import astype, backend, float_to_bool, is_cpu_torch, le_float, numel
 
 SELF_DIM = 4
 NODE_DIM = 5
@@ -220,6 +220,12 @@ def _no_uavs(uav_pos_m: Any, shape: tuple[int, ...]) -> tuple[Any, Any]:
     if xp is np:
         return np.zeros(shape + (UAV_DIM,), uav_pos_m.dtype), np.zeros(shape, dtype=bool)
     dev = uav_pos_m.device
+    if len(shape) == 3 and is_cpu_torch(uav_pos_m) and numel(uav_pos_m) * shape[-1] >= gather.MIN_ELEMENTS:
+        # Zeroing a pooled result buffer (gather.result: one that nothing else refers to) spares the
+        # fresh multi-MB allocation's page faults, most of what torch.zeros costs at large batches;
+        # it is refilled every step, so what a caller wrote into an earlier result never shows.
+        feat = gather.result("uav_feat_zero", shape + (UAV_DIM,), uav_pos_m).fill_(0.0)
+        return feat, gather.result("uav_mask_zero", shape, uav_pos_m, xp.bool).fill_(False)
     return (
         xp.zeros(shape + (UAV_DIM,), dtype=uav_pos_m.dtype, device=dev),
         xp.zeros(shape, dtype=xp.bool, device=dev),
