@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from uavlink.world import WorldParams, initial_state, observe, step
+from uavlink.world.params import OBS_PROFILES
 
 DEFAULT_BATCHES = (1, 64, 1024, 4096)
 NUM_UAVS, NUM_NODES = 5, 10
@@ -88,6 +89,12 @@ def register(subparsers: Any) -> None:
     )
     env.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
     env.add_argument("--no-vmas", action="store_true", help="skip VMAS even when installed")
+    env.add_argument(
+        "--obs-profile",
+        choices=OBS_PROFILES,
+        default=WorldParams().obs_profile,
+        help="the worlds' WorldParams.obs_profile (default: the WorldParams default)",
+    )
     env.set_defaults(func=_run_env)
 
 
@@ -166,12 +173,12 @@ def _ours_torch(p: WorldParams, batch: int, device: str, steps: int | None, repe
     return _time_loop(one, steps, repeats, _sync_fn(device))
 
 
-def _gym_single(steps: int | None, repeats: int) -> tuple[float, int] | None:
+def _gym_single(p: WorldParams, steps: int | None, repeats: int) -> tuple[float, int] | None:
     try:
         from uavlink.env.gym_env import DroneConnectEnv
     except ImportError:
         return None
-    env = DroneConnectEnv(num_uavs=NUM_UAVS, num_nodes=NUM_NODES, comm="rc", obs="po")
+    env = DroneConnectEnv(params=p)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     low, high = env.action_space.low, env.action_space.high
@@ -247,7 +254,7 @@ def _run_env(args: argparse.Namespace) -> int:
     if args.steps is not None and args.steps < 1:
         print("--steps must be >= 1", file=sys.stderr)
         return 2
-    p = WorldParams(num_uavs=NUM_UAVS, num_nodes=NUM_NODES, comm="rc", obs="po")
+    p = WorldParams(num_uavs=NUM_UAVS, num_nodes=NUM_NODES, comm="rc", obs="po", obs_profile=args.obs_profile)
     rows: list[dict[str, Any]] = []
 
     def note(msg: str) -> None:
@@ -256,7 +263,7 @@ def _run_env(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     note("bench env: numpy B=1")
     rows.append(_row("uavlink-numpy", 1, NUM_UAVS, *_ours_numpy(p, args.steps, args.repeats)))
-    gym = _gym_single(args.steps, args.repeats)
+    gym = _gym_single(p, args.steps, args.repeats)
     if gym is not None:
         note("bench env: gym DroneConnectEnv B=1")
         rows.append(_row("uavlink-gym", 1, NUM_UAVS, *gym))
@@ -283,6 +290,7 @@ def _run_env(args: argparse.Namespace) -> int:
             "num_nodes": NUM_NODES,
             "comm": "rc",
             "obs": "po",
+            "obs_profile": p.obs_profile,
             "device": args.device,
             "steps": args.steps,
             "repeats": args.repeats,
@@ -314,7 +322,8 @@ def _run_env(args: argparse.Namespace) -> int:
 def _table(result: dict[str, Any]) -> str:
     cfg = result["config"]
     lines = [
-        f"DroneConnect env throughput: M={cfg['num_uavs']} N={cfg['num_nodes']} RC+PO, step + observe, "
+        f"DroneConnect env throughput: M={cfg['num_uavs']} N={cfg['num_nodes']} RC+PO "
+        f"(obs_profile {cfg.get('obs_profile', 'paper')}), step + observe, "
         f"random actions, device {cfg['device']}, torch threads {cfg['torch_threads']}",
         f"{'impl':18s} {'B':>6s} {'agents':>6s} {'ms/step':>10s} {'agent-steps/s':>15s} {'ours/VMAS':>10s}",
     ]
