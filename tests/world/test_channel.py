@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from uavlink.world import ChannelParams, WorldParams, comm_graph, initial_state
-from uavlink.world.channel import adjacency, pair_shadowing_db, shadowing_db, snr_db
+from uavlink.world import ChannelParams, WorldParams, channel, comm_graph, initial_state
+from uavlink.world.channel import adjacency, pair_shadowing_db, pair_shadowing_db_pairs, shadowing_db, snr_db
 
 # The design constants, written out again here so the test does not trust params.py.
 F_C_HZ = 60.48e9
@@ -139,3 +139,19 @@ def test_shadowing_statistics():
     assert abs(float(np.corrcoef(x01, x01_next)[0, 1])) < 0.03
     # Roughly Gaussian tails: P(|X| > 2 sigma) = 0.0455.
     assert float(np.mean(np.abs(x01) > 2 * 3.56)) == pytest.approx(0.0455, abs=0.006)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_one_env_shadow_blocks_equal_the_per_step_draw(dtype, monkeypatch: pytest.MonkeyPatch) -> None:
+    """One numpy env draws its shadowing a block of steps at a time: each step's values are the
+    per-step draw's bit for bit, across block edges, keys and shapes ((1,), and scalar arrays)."""
+    ch = ChannelParams()
+    steps = list(range(0, 5)) + list(range(250, 262)) + [511, 512, 1000, 70_000]
+    cases = [(np.array([k], dtype=np.int64), np.array([t], dtype=np.int64)) for k in (0, 7, 2**31 + 5) for t in steps]
+    cases += [(np.int64(123), np.int64(t)) for t in (0, 255, 256)]
+    blocked = [pair_shadowing_db_pairs(k, t, 5, ch, np.empty(0, dtype)) for k, t in cases]
+    monkeypatch.setattr(channel, "SHADOW_BLOCK_STEPS", 0)
+    for (k, t), got in zip(cases, blocked):
+        want = pair_shadowing_db_pairs(k, t, 5, ch, np.empty(0, dtype))
+        assert got.dtype == want.dtype and got.shape == want.shape and got.flags.writeable, (k, t)
+        assert np.array_equal(got, want), (k, t)

@@ -135,7 +135,19 @@ def pair_shadowing_db_pairs(key: Any, step: Any, num_uavs: int, ch: ChannelParam
         prefix = hash_keys(key, STREAM_SHADOW, step)[..., None]
         h = combine(combine(prefix, lo), hi)
         return ch.shadow_sigma_db * normal_from_hash(h, like.dtype)
-    # numpy and CPU torch: the same bits from the uint32 hash.
+    if not is_torch(key) and not is_torch(like):
+        block = _one_env_block(key, step)
+        if block is not None:
+            return (
+                _shadow_block(block[0], block[1], m, ch, np.dtype(like.dtype))[block[2]]
+                .reshape(block[3] + (-1,))
+                .copy()
+            )
+    return _pair_shadowing_u32(key, step, m, ch, like)
+
+
+def _pair_shadowing_u32(key: Any, step: Any, m: int, ch: ChannelParams, like: Any) -> Any:
+    """``pair_shadowing_db_pairs`` on numpy and CPU torch: the same bits from the uint32 hash."""
     lo_k, hi_k = _cached_index("u32", m, key)
     prefix = rng.hash_keys_u32(key, STREAM_SHADOW, step)
     h = rng.combine_u32(prefix[..., None], lo_k)
@@ -146,6 +158,42 @@ def pair_shadowing_db_pairs(key: Any, step: Any, num_uavs: int, ch: ChannelParam
 
         u = torch.from_numpy(u)
     return ch.shadow_sigma_db * rng.box_muller(u[0], u[1])
+
+
+SHADOW_BLOCK_STEPS = 256
+"""Steps of one episode's shadowing that the single-env path draws at once (0: draw every step)."""
+
+_SHADOW_BLOCKS: dict[tuple, np.ndarray] = {}
+
+
+def _one_env_block(key: Any, step: Any) -> tuple[int, int, int, tuple[int, ...]] | None:
+    """(key, first step of the block, row in it, result's leading shape) for one numpy env, else None."""
+    if SHADOW_BLOCK_STEPS <= 0 or np.size(key) != 1 or np.size(step) != 1:
+        return None
+    k, t = int(np.asarray(key).reshape(-1)[0]), int(np.asarray(step).reshape(-1)[0])
+    if t < 0:
+        return None
+    lead = np.broadcast_shapes(np.shape(key), np.shape(step))
+    return k, t - t % SHADOW_BLOCK_STEPS, t % SHADOW_BLOCK_STEPS, lead
+
+
+def _shadow_block(key: int, first_step: int, m: int, ch: ChannelParams, dtype: np.dtype) -> np.ndarray:
+    """X of every pair at steps first_step .. first_step + SHADOW_BLOCK_STEPS - 1 of ``key``, [steps, P].
+
+    A single env draws the shadowing of a whole block of steps in one vectorised hash
+    (elementwise, so each value is the per-step draw's) instead of a dozen small numpy calls
+    every step. The block is read-only; the caller gets a fresh array."""
+    ck = (key, first_step, m, ch.shadow_sigma_db, dtype)
+    tab = _SHADOW_BLOCKS.get(ck)
+    if tab is None:
+        if len(_SHADOW_BLOCKS) >= 64:
+            _SHADOW_BLOCKS.clear()
+        n = SHADOW_BLOCK_STEPS
+        steps = np.arange(first_step, first_step + n, dtype=np.int64)
+        tab = _pair_shadowing_u32(np.full(n, key, dtype=np.int64), steps, m, ch, np.empty(0, dtype))
+        tab.flags.writeable = False
+        _SHADOW_BLOCKS[ck] = tab
+    return tab
 
 
 def pair_offset_xy(pos_m: Any) -> tuple[Any, Any]:
