@@ -10,6 +10,7 @@ import numpy as np
 from uavlink.world import WorldParams, comm_graph, coverage_stats, global_state, initial_state, observe, scenario_key
 from uavlink.world import step as world_step
 from uavlink.world.core import WorldState
+from uavlink.world.xp import mean_last
 
 from . import spaces as dc_spaces
 
@@ -252,7 +253,7 @@ class DroneConnectEnv(gymnasium.Env):
         return {
             "coverage": float(stats.coverage[0]),
             "overlap_rate": float(stats.overlap_rate[0]),
-            "mean_distance_m": float(stats.nearest_m[0].mean()),
+            "mean_distance_m": float(mean_last(stats.nearest_m[0])),  # np.mean's bits, without its overhead
             "covered": stats.covered[0],
             "num_links": directed // 2,
             "bytes_per_step": self._bytes_per_directed_edge * directed,

@@ -168,13 +168,13 @@ _SHADOW_BLOCKS: dict[tuple, np.ndarray] = {}
 
 def _one_env_block(key: Any, step: Any) -> tuple[int, int, int, tuple[int, ...]] | None:
     """(key, first step of the block, row in it, result's leading shape) for one numpy env, else None."""
-    if SHADOW_BLOCK_STEPS <= 0 or np.size(key) != 1 or np.size(step) != 1:
+    ks, ts = np.shape(key), np.shape(step)
+    if SHADOW_BLOCK_STEPS <= 0 or ks not in ((), (1,)) or ts not in ((), (1,)):
         return None
-    k, t = int(np.asarray(key).reshape(-1)[0]), int(np.asarray(step).reshape(-1)[0])
+    k, t = int(key[0] if ks else key), int(step[0] if ts else step)
     if t < 0:
         return None
-    lead = np.broadcast_shapes(np.shape(key), np.shape(step))
-    return k, t - t % SHADOW_BLOCK_STEPS, t % SHADOW_BLOCK_STEPS, lead
+    return k, t - t % SHADOW_BLOCK_STEPS, t % SHADOW_BLOCK_STEPS, (1,) if ks or ts else ()
 
 
 def _shadow_block(key: int, first_step: int, m: int, ch: ChannelParams, dtype: np.dtype) -> np.ndarray:
