@@ -9,7 +9,19 @@ import numpy as np
 
 from . import gather
 from .params import WorldParams
-from .xp import astype, backend, clip_min, count_axis, float_to_bool, gt_float, le_float, mean_last, min_axis, numel
+from .xp import (
+    astype,
+    backend,
+    clip_min,
+    count_axis,
+    float_to_bool,
+    gt_float,
+    le_float,
+    mean_last,
+    min_axis,
+    numel,
+    sum_axis,
+)
 
 
 def uav_node_offset_m(uav_pos_m: Any, node_pos_m: Any) -> Any:
@@ -124,9 +136,9 @@ def coverage_from_distance(dist_m: Any, p: WorldParams) -> CoverageStats:
     count_f = count_over_uavs(le_float(dist_m, rc, out=_scratch_like("cover_f", dist_m)))
     nearest = min_axis(dist_m, -2)
     cov_f = le_float(nearest, rc)
-    n_cov = xp.sum(cov_f, -1)
+    n_cov = sum_axis(cov_f, -1)
     coverage = mean_last(cov_f)
-    n_overlap = xp.sum(gt_float(count_f, 1.0), -1)
+    n_overlap = sum_axis(gt_float(count_f, 1.0), -1)
     overlap = n_overlap / clip_min(n_cov, 1.0)
     reward = p.lambda_cov * coverage - p.lambda_dist * mean_last(nearest) / rc
     return CoverageStats(nearest, float_to_bool(cov_f), astype(count_f, xp.int64), coverage, overlap, reward)

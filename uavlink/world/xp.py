@@ -176,7 +176,8 @@ def min_axis(x: Any, axis: int) -> Any:
         for q in parts[1:]:
             out = _torch.minimum(out, q)
         return out if len(parts) > 1 else out.clone()
-    return x.amin(axis) if isinstance(x, _Tensor) else np.min(x, axis)
+    # numpy: the ufunc's reduce, which np.min calls, without np.min's per-call wrapper
+    return x.amin(axis) if isinstance(x, _Tensor) else np.minimum.reduce(x, axis)
 
 
 def count_axis(x01: Any, axis: int) -> Any:
@@ -187,4 +188,11 @@ def count_axis(x01: Any, axis: int) -> Any:
         for q in parts[1:]:
             out += q
         return out
-    return x01.sum(axis) if isinstance(x01, _Tensor) else np.sum(x01, axis)
+    return x01.sum(axis) if isinstance(x01, _Tensor) else np.add.reduce(x01, axis)
+
+
+def sum_axis(x: Any, axis: int) -> Any:
+    """Sum over ``axis`` (numpy: np.sum's ufunc reduce, without its per-call wrapper)."""
+    if isinstance(x, _Tensor):
+        return _torch.sum(x, axis)
+    return np.add.reduce(x, axis)
