@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from policy.config import upgrade_stored
 from policy.sweep import load_spec
 
 SWEEPS = Path(__file__).resolve().parents[2] / "results" / "sweeps"
@@ -28,7 +29,7 @@ def test_a_committed_sweep_file_parses_and_matches_its_evals(path):
         assert name in trials, f"{ev} is not a trial of {path.name}"
         trial = trials[name]
         data = json.loads(ev.read_text())
-        cfg = data["trained"]["config"]
+        cfg = upgrade_stored(data["trained"]["config"])  # older runs stored uav_entities, not obs_profile
         assert (data["preset"], cfg["seed"]) == (trial.preset, trial.seed)
         # The env steps trained, not the budget asked: ours_screen asked for 1e6, which the trainer
         # floored to the same 312 updates (998,400 steps) that the file now asks for exactly.
