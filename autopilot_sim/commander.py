@@ -39,7 +39,7 @@ from .modes import AP_MODES, INITIAL_MODE, PX4_MODES, ModeInfo, px4_mode_from_cu
 from .params import VehicleConfig
 from .profiles import profile_named
 from .setpoint import Setpoint
-from .velocity_loop import LoopState, loop_accel
+from .velocity_loop import LoopState, loop_accel, position_loop_velocity
 
 __all__ = ["Commander", "Setpoint", "FAULT_BITS", "FORCE_MAGIC"]
 
@@ -432,6 +432,17 @@ class Commander(Failsafes):
                 self._ff = (sp.an, sp.ae, sp.ad)
                 if sp.kind == "velocity":
                     return sp.vn, sp.ve, sp.vd, yaw
+                if self._loop is not None:  # px4: PX4's position loop on the estimate
+                    vn, ve, vd = position_loop_velocity(
+                        self.estimate.pos_ned_m,
+                        (sp.n, sp.e, sp.d),
+                        (sp.vn, sp.ve, sp.vd),
+                        self.profile.loop,
+                        vxy,
+                        p["MPC_Z_VEL_MAX_UP"],
+                        p["MPC_Z_VEL_MAX_DN"],
+                    )
+                    return vn, ve, vd, yaw
                 vn, ve, vd = position_velocity_cmd(
                     s,
                     sp.n,

@@ -29,6 +29,10 @@ class Estimate:
         self.vn_m_s, self.ve_m_s, self.vd_m_s = vn, ve, vd
 
     @property
+    def pos_ned_m(self) -> tuple[float, float, float]:
+        return (self.n_m, self.e_m, self.d_m)
+
+    @property
     def vel_ned_m_s(self) -> tuple[float, float, float]:
         return (self.vn_m_s, self.ve_m_s, self.vd_m_s)
 

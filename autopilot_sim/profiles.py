@@ -10,6 +10,8 @@ offboard with PX4's default gains (parameter reference, multicopter_position_con
 =====================  =======  ===================================================================
 parameter              default  use here
 =====================  =======  ===================================================================
+MPC_XY_P               0.95     horizontal position P gain [m/s per m] (a setpoint with a position)
+MPC_Z_P                1.0      vertical position P gain
 MPC_XY_VEL_P_ACC       1.8      horizontal velocity P gain [m/s^2 per m/s] (time constant 0.56 s)
 MPC_XY_VEL_I_ACC       0.4      horizontal velocity I gain [m/s^2 per m]
 MPC_XY_VEL_D_ACC       0.2      horizontal velocity D gain [m/s^2 per m/s^2], on the measured
@@ -21,6 +23,11 @@ MPC_TILTMAX_AIR        45 deg   the horizontal acceleration limit, g tan(45 deg)
 MPC_THR_HOVER          0.5      with MPC_THR_MAX 1.0 / MPC_THR_MIN 0.12: at most g (1/0.5 - 1) =
                                 9.81 m/s^2 up and g (1 - 0.12/0.5) = 7.46 m/s^2 down
 =====================  =======  ===================================================================
+
+A SET_POSITION_TARGET_LOCAL_NED with a position (and a velocity, an acceleration) is a trajectory
+point: PositionControl::_positionControl adds MPC_XY_P / MPC_Z_P times the position error to the
+velocity setpoint (the feedforward), the position part first within the speed limits
+(:func:`autopilot_sim.velocity_loop.position_loop_velocity`), and the velocity loop flies the sum.
 
 The acceleration setpoint of a SET_POSITION_TARGET_LOCAL_NED (afx, afy, afz) is added as
 feedforward, as PositionControl::_velocityControl adds the PID output to ``_acc_sp``. In offboard
@@ -47,8 +54,11 @@ GRAVITY_M_S2 = 9.80665
 
 @dataclass(frozen=True)
 class VelocityLoop:
-    """PX4's velocity PID with acceleration feedforward (gains in acceleration units)."""
+    """PX4's velocity PID with acceleration feedforward (gains in acceleration units), and the position
+    P loop above it."""
 
+    pos_p_xy: float = 0.95
+    pos_p_z: float = 1.0
     p_xy: float = 1.8
     i_xy: float = 0.4
     d_xy: float = 0.2

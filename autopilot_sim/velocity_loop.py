@@ -8,6 +8,15 @@ Per axis group (horizontal 2-D norm, vertical)::
     a_z   = clip(P_z (v_sp - v) + a_ff', -a_up_max, a_down_max)
     I    += I_gain (v_sp - v) dt                 frozen while the output saturates (anti-windup)
 
+A setpoint with a position goes through PX4's position loop first
+(PositionControl::_positionControl, :func:`position_loop_velocity`)::
+
+    v_p   = (MPC_XY_P, MPC_XY_P, MPC_Z_P) * (p_sp - p)      p: the estimate
+    v_sp  = constrain_xy(v_p, v_ff, v_xy_max), clip(v_p,z + v_ff,z, -v_up, v_down)
+
+``constrain_xy`` (ControlMath::constrainXY) keeps the position part and adds as much of the
+feedforward as the horizontal limit leaves, along its direction.
+
 ``a_prev`` is the acceleration of the previous physics tick: PX4's D term acts on the derivative
 of the filtered velocity estimate, which at 100 Hz is that. The gains and limits are
 :class:`autopilot_sim.profiles.VelocityLoop`.
@@ -15,13 +24,15 @@ of the filtered velocity estimate, which at 100 Hz is that. The gains and limits
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from uavlink.world import dynamics
 
 from .profiles import VelocityLoop
 
-__all__ = ["LoopState", "loop_accel"]
+__all__ = ["LoopState", "loop_accel", "position_loop_velocity", "constrain_xy"]
 
 
 class LoopState:
@@ -66,3 +77,37 @@ def loop_accel(
         st.int_d += g.i_z * ed * dt
     st.acc_n, st.acc_e, st.acc_d = an, ae, ad
     return an, ae, ad
+
+
+def constrain_xy(v0: tuple[float, float], v1: tuple[float, float], vmax: float) -> tuple[float, float]:
+    """ControlMath::constrainXY: v0 + s v1 with the largest s in [0, 1] whose norm is at most ``vmax``;
+    v0 alone scaled to ``vmax`` where it is already beyond it (the position part has priority)."""
+    sx, sy = v0[0] + v1[0], v0[1] + v1[1]
+    if sx * sx + sy * sy <= vmax * vmax:
+        return sx, sy
+    n0 = math.hypot(v0[0], v0[1])
+    if n0 >= vmax:
+        return v0[0] * vmax / n0, v0[1] * vmax / n0
+    # |v0 + s v1| = vmax: a s^2 + b s + c = 0 with a > 0, c < 0, so one positive root (s < 1 here)
+    a = v1[0] * v1[0] + v1[1] * v1[1]
+    b = 2.0 * (v0[0] * v1[0] + v0[1] * v1[1])
+    c = n0 * n0 - vmax * vmax
+    s = (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+    return v0[0] + s * v1[0], v0[1] + s * v1[1]
+
+
+def position_loop_velocity(
+    pos: tuple[float, float, float],
+    pos_sp: tuple[float, float, float],
+    vel_ff: tuple[float, float, float],
+    g: VelocityLoop,
+    v_xy_max: float,
+    v_up_max: float,
+    v_down_max: float,
+) -> tuple[float, float, float]:
+    """PX4's position P loop (PositionControl::_positionControl): the NED velocity setpoint for the
+    estimated position ``pos``, a position setpoint and the velocity feedforward ``vel_ff``."""
+    vp = (g.pos_p_xy * (pos_sp[0] - pos[0]), g.pos_p_xy * (pos_sp[1] - pos[1]))
+    vn, ve = constrain_xy(vp, (vel_ff[0], vel_ff[1]), v_xy_max)
+    vd = g.pos_p_z * (pos_sp[2] - pos[2]) + vel_ff[2]
+    return vn, ve, min(max(vd, -v_up_max), v_down_max)

@@ -9,7 +9,9 @@ an acceleration feedforward) into the vehicle's next velocity, a first-order
 lag: the env's optional vehicle response (``WorldParams.response_tau_s``) and
 the ``px4`` vehicle profile of autopilot_sim both step it, and
 ``reference_velocity`` is the agent's integrated velocity reference that both
-the env option and the flight stack's ``reference`` setpoint rule follow.
+the env option and the flight stack's ``reference`` setpoint rule follow;
+``reference_trajectory`` adds the position reference of the ``trajectory``
+rule, moved by ``wall_move`` as ``uav_step`` moves the env's point mass.
 
 Vectors have a trailing axis of 2 (x east, y north). Norms are taken as
 sqrt(x*x + y*y) on the two components (the same bits as a sum over the
@@ -110,16 +112,46 @@ def reference_velocity(vref_m_s: Any, vel_m_s: Any, force_n: Any, p: WorldParams
     return ref, (ref - base) * (1.0 / p.dt_s)
 
 
+def wall_move(pos_m: Any, v_m_s: Any, p: WorldParams) -> tuple[Any, Any]:
+    """The point mass's move at the velocity ``v_m_s`` for one dt: the position clamped to the area and
+    the velocity component into a wall zeroed."""
+    xp = backend(pos_m)
+    new = pos_m + v_m_s * p.dt_s
+    # into a wall: (new < 0 and v < 0) or (new > area and v > 0); the two never both hold.
+    into = lt_float(new, 0.0) * lt_float(v_m_s, 0.0) + gt_float(new, p.area_m) * gt_float(v_m_s, 0.0)
+    return xp.clip(new, 0.0, p.area_m), v_m_s * (1.0 - into)
+
+
 def uav_step(pos_m: Any, vel_m_s: Any, force_n: Any, p: WorldParams) -> tuple[Any, Any]:
     """One dt of the point mass; positions are clamped to the area and the
     velocity component into a wall is zeroed."""
+    return wall_move(pos_m, velocity_setpoint(vel_m_s, clip_force(force_n, p), p), p)
+
+
+#: The agent's position reference (setpoint rule 'trajectory') is re-based on the measured position where
+#: the two are further apart than this, m: the vehicle could not follow (a wall, a saturation, a gust);
+#: the position loop would otherwise fly a long way back at full speed. Several times the px4 profile's
+#: tracking error under the velocity-only rules (about 1.4 m RMS), well below the area.
+TRAJECTORY_RESYNC_M = 3.0
+
+
+def reference_trajectory(
+    pref_m: Any, vref_m_s: Any, pos_m: Any, vel_m_s: Any, force_n: Any, p: WorldParams
+) -> tuple[Any, Any, Any, Any]:
+    """The agent's trajectory reference one dt on: the velocity reference of :func:`reference_velocity`
+    (re-based on the measured velocity beyond ``p.reference_resync_m_s``) and a position reference moved
+    by it through :func:`wall_move`, re-based on the measured position beyond ``TRAJECTORY_RESYNC_M``
+    first. Where the reference is not re-based this is exactly :func:`uav_step` of (p_ref, v_ref): the
+    env's point mass flown by the agent beside the vehicle. The force must already be clipped.
+
+    Returns (position reference, velocity reference after the walls, velocity setpoint before the
+    walls, its feedforward)."""
     xp = backend(pos_m)
-    v = velocity_setpoint(vel_m_s, clip_force(force_n, p), p)
-    new = pos_m + v * p.dt_s
-    # into a wall: (new < 0 and v < 0) or (new > area and v > 0); the two never both hold.
-    into = lt_float(new, 0.0) * lt_float(v, 0.0) + gt_float(new, p.area_m) * gt_float(v, 0.0)
-    v = v * (1.0 - into)
-    return xp.clip(new, 0.0, p.area_m), v
+    keep = norm_xy(pref_m - pos_m) <= TRAJECTORY_RESYNC_M
+    base = xp.where(keep[..., None], pref_m, pos_m)
+    ref, accel_ff = reference_velocity(vref_m_s, vel_m_s, force_n, p)
+    pos_next, vref_next = wall_move(base, ref, p)
+    return pos_next, vref_next, ref, accel_ff
 
 
 def uav_response_step(

@@ -142,6 +142,7 @@ class Agent(PeriodLoop):
         self.error: str | None = None
         self.setpoints_sent = 0
         self.v_ref: np.ndarray | None = None  # the reference setpoint rule's velocity reference (env frame)
+        self.p_ref: np.ndarray | None = None  # the trajectory setpoint rule's position reference (env frame)
         self.steps_done = 0
         self.overruns = 0
         self.phase = "connect"

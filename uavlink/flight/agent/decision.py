@@ -31,8 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from uavlink.world.dynamics import clip_force, clip_norm, reference_velocity, velocity_setpoint
-from uavlink.world.frames import env_vel_to_ned
+from uavlink.world.dynamics import (
+    clip_force,
+    clip_norm,
+    reference_trajectory,
+    reference_velocity,
+    velocity_setpoint,
+)
+from uavlink.world.frames import env_to_ned, env_vel_to_ned
 from uavlink.world.observation import encode_nodes, encode_self, encode_uav_pairs
 from uavlink.world.params import OBS_PROFILES, WorldParams
 
@@ -203,6 +209,9 @@ class StepInputs:
     vref_xy_m_s: np.ndarray | None = None
     """[2] the velocity reference carried from the last step (setpoint rule 'reference'); None: the
     'rebase' rule, the setpoint built on the measured velocity."""
+    pref_xy_m: np.ndarray | None = None
+    """[2] the position reference carried from the last step (setpoint rule 'trajectory', with
+    ``vref_xy_m_s``); None: no position in the setpoint."""
 
     def to_json(self) -> dict[str, Any]:
         pairs = lambda a: [[float(x), float(y)] for x, y in a]
@@ -217,7 +226,10 @@ class StepInputs:
             "uav_idx": [int(i) for i in self.uav_idx],
             "uav_pos_m": pairs(self.uav_pos_m),
             "uav_vel_m_s": pairs(self.uav_vel_m_s),
-        } | ({} if self.vref_xy_m_s is None else {"vref_xy_m_s": [float(v) for v in self.vref_xy_m_s]})
+        } | (
+            ({} if self.vref_xy_m_s is None else {"vref_xy_m_s": [float(v) for v in self.vref_xy_m_s]})
+            | ({} if self.pref_xy_m is None else {"pref_xy_m": [float(v) for v in self.pref_xy_m]})
+        )
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> StepInputs:
@@ -234,6 +246,7 @@ class StepInputs:
             np.asarray(d.get("uav_pos_m", []), np.float32).reshape(u, 2),
             np.asarray(d.get("uav_vel_m_s", []), np.float32).reshape(u, 2),
             np.asarray(d["vref_xy_m_s"], np.float32) if "vref_xy_m_s" in d else None,
+            np.asarray(d["pref_xy_m"], np.float32) if "pref_xy_m" in d else None,
         )
 
 
@@ -332,6 +345,9 @@ class Decision:
     v_sp_ned_m_s: np.ndarray  # [3] float32, what is sent
     h_sent: list  # per round, the embedding this agent sent (h_0 .. h_{K-1})
     accel_ned_m_s2: np.ndarray | None = None  # [3] float32 feedforward sent with it (rule 'reference')
+    pos_sp_xy_m: np.ndarray | None = None  # [2] env frame position reference (rule 'trajectory')
+    pos_sp_ned_m: np.ndarray | None = None  # [3] float32 position setpoint sent with it (rule 'trajectory')
+    vref_next_xy_m_s: np.ndarray | None = None  # [2] the velocity reference after the walls (rule 'trajectory')
 
 
 class AgentDecision:
@@ -381,14 +397,22 @@ class AgentDecision:
         raw = self.actor.head(self.h0, self.h) if force is None else force
         f = clip_force(raw.reshape(1, 2).astype(np.float32), self.p)
         vel = self.inp.vel_xy_m_s.reshape(1, 2).astype(np.float32)
+        pos_xy = pos_ned = vref_next = None
         if self.inp.vref_xy_m_s is None:
             v = velocity_setpoint(vel, f, self.p)[0]
             accel = None
-        else:
+        elif self.inp.pref_xy_m is None:
             ref, ff = reference_velocity(self.inp.vref_xy_m_s.reshape(1, 2).astype(np.float32), vel, f, self.p)
             v, accel = ref[0], ff[0]
+        else:
+            pos_xy, vref_next, v, accel = self._trajectory(vel, f)
         guarded = wall_guard(self.inp.pos_xy_m.astype(np.float32), v.astype(np.float32), self.p)
-        vd = altitude_hold_vd(self.inp.alt_m, self.p.altitude_m)
+        if pos_xy is None:
+            vd = altitude_hold_vd(self.inp.alt_m, self.p.altitude_m)
+        else:  # the vehicle's vertical position loop holds the mission altitude of the position setpoint
+            vd = 0.0
+            pos_ned = env_to_ned(pos_xy.reshape(1, 2), np.float32(self.p.altitude_m), self.p.area_m)[0]
+            pos_ned = pos_ned.astype(np.float32)
         ned = env_vel_to_ned(guarded.reshape(1, 2), np.float32(vd))[0].astype(np.float32)
         acc_ned = None
         if accel is not None:
@@ -396,7 +420,18 @@ class AgentDecision:
             accel = accel + (guarded - v) * np.float32(1.0 / self.p.dt_s)
             accel = clip_norm(accel.reshape(1, 2).astype(np.float32), self.p.response_accel_max_m_s2)[0]
             acc_ned = env_vel_to_ned(accel.reshape(1, 2), np.float32(0.0))[0].astype(np.float32)
-        return Decision(f[0], guarded, ned, self.sent, acc_ned)
+        return Decision(f[0], guarded, ned, self.sent, acc_ned, pos_xy, pos_ned, vref_next)
+
+    def _trajectory(self, vel: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Rule 'trajectory': the next position and velocity references, the velocity setpoint and its
+        feedforward
+        (:func:`uavlink.world.dynamics.reference_trajectory`, the env's point mass beside the vehicle)."""
+        row = lambda a: a.reshape(1, 2).astype(np.float32)
+        assert self.inp.vref_xy_m_s is not None and self.inp.pref_xy_m is not None
+        pos, vref, ref, ff = reference_trajectory(
+            row(self.inp.pref_xy_m), row(self.inp.vref_xy_m_s), row(self.inp.pos_xy_m), vel, f, self.p
+        )
+        return pos[0].astype(np.float32), vref[0].astype(np.float32), ref[0], ff[0]
 
 
 def neighbour_slots(

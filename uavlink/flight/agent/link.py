@@ -46,6 +46,9 @@ VEL_MASK = 0x9C7
 """SET_POSITION_TARGET_LOCAL_NED: velocity and yaw used (what MAVSDK's set_velocity_ned sends)."""
 VEL_ACCEL_MASK = 0x807
 """Velocity, acceleration (feedforward, not force) and yaw used: PX4 and ArduPilot take both."""
+POS_VEL_ACCEL_MASK = 0x800
+"""Position, velocity, acceleration and yaw used (a trajectory point): PX4's position loop adds
+MPC_XY_P (p_sp - p) to the velocity feedforward."""
 
 PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
 PX4_AUTO = {1: "AUTO.READY", 2: "AUTO.TAKEOFF", 3: "AUTO.LOITER", 4: "AUTO.MISSION", 5: "AUTO.RTL", 6: "AUTO.LAND"}
@@ -362,20 +365,28 @@ class MavLink:
         self.send(self.mav.param_set_encode(*self.target, name.encode(), float(value), MAV.MAV_PARAM_TYPE_REAL32))
 
     def velocity_setpoint(
-        self, time_ms: int, vn: float, ve: float, vd: float, yaw_rad: float = 0.0, accel: Any = None
+        self,
+        time_ms: int,
+        vn: float,
+        ve: float,
+        vd: float,
+        yaw_rad: float = 0.0,
+        accel: Any = None,
+        pos: Any = None,
     ) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED: velocity + yaw (type_mask 0x9C7), or with
-        ``accel`` (NED m/s^2) velocity + acceleration feedforward + yaw (type_mask 0x807)."""
+        ``accel`` (NED m/s^2) velocity + acceleration feedforward + yaw (type_mask 0x807), or with
+        ``pos`` (NED m) and ``accel`` too position + velocity + acceleration + yaw (type_mask 0x800)."""
         a = (0.0, 0.0, 0.0) if accel is None else tuple(float(x) for x in accel)
+        x = (0.0, 0.0, 0.0) if pos is None else tuple(float(v) for v in pos)
+        mask = VEL_MASK if accel is None else VEL_ACCEL_MASK if pos is None else POS_VEL_ACCEL_MASK
         self.send(
             self.mav.set_position_target_local_ned_encode(
                 time_ms & 0xFFFFFFFF,
                 *self.target,
                 MAV.MAV_FRAME_LOCAL_NED,
-                VEL_MASK if accel is None else VEL_ACCEL_MASK,
-                0.0,
-                0.0,
-                0.0,
+                mask,
+                *x,
                 float(vn),
                 float(ve),
                 float(vd),

@@ -142,10 +142,18 @@ class MavsdkLink:
         """MAVSDK sends its own heartbeats."""
 
     def velocity_setpoint(
-        self, time_ms: int, vn: float, ve: float, vd: float, yaw_rad: float = 0.0, accel: Any = None
+        self,
+        time_ms: int,
+        vn: float,
+        ve: float,
+        vd: float,
+        yaw_rad: float = 0.0,
+        accel: Any = None,
+        pos: Any = None,
     ) -> None:
         """MAVSDK's set_velocity_ned. Its offboard API has no velocity + acceleration setpoint (only
-        position + velocity + acceleration), so a feedforward ``accel`` is not sent through it."""
+        position + velocity + acceleration), so a feedforward ``accel`` is not sent through it, nor a
+        trajectory rule's ``pos``: this backend flies the velocity alone."""
         if self.offboard is None or not self.streaming:
             return
         from mavsdk.plugins.offboard import VelocityNedYaw

@@ -90,9 +90,10 @@ class PeriodLoop:
         """The last velocity setpoint sent (NED m/s): the velocity a late sample is predicted with."""
 
     v_ref: np.ndarray | None
+    p_ref: np.ndarray | None
 
-    def _setpoint(self, vn: float, ve: float, vd: float, accel: Any = None) -> None:
-        self.link.velocity_setpoint(self.now_ms, vn, ve, vd, accel=accel)
+    def _setpoint(self, vn: float, ve: float, vd: float, accel: Any = None, pos: Any = None) -> None:
+        self.link.velocity_setpoint(self.now_ms, vn, ve, vd, accel=accel, pos=pos)
         self.setpoints_sent += 1
         self.last_sp_ned = (vn, ve, vd)
 
@@ -133,7 +134,7 @@ class PeriodLoop:
                 await self._control_step(got)
             else:
                 self.batcher.leave(self.i)
-                self.v_ref = None  # out of the mission: the reference starts again from the measurement
+                self.v_ref = self.p_ref = None  # out of the mission: the references start again from the measurement
                 if self.cfg.lockstep:
                     await self._at_boundary(tick.t_ms)
                 self._setpoint(*self._filler(tick))
@@ -218,7 +219,7 @@ class PeriodLoop:
             s_act = predict_sample(s, t_ms, self.last_sp_ned, uplink_estimate_ms(self.telemetry_age_ms))
         else:
             s_act = s
-        inp = step_inputs(tick, s_act, self.p, self._reference_in(stale, s_act))
+        inp = step_inputs(tick, s_act, self.p, *self._reference_in(stale, s_act))
         c0 = dict(late=self.rx.counters.late, rejected=self.rx.counters.rejected)
         obs = observation(inp, self.p)
         dec = AgentDecision(self.actor, self.p, self.i, inp, obs=obs, h0=await self.batcher.encode(*obs.rows()))
@@ -232,8 +233,13 @@ class PeriodLoop:
             return
         sp = np.zeros(3, np.float32) if stale else d.v_sp_ned_m_s
         acc = None if stale or d.accel_ned_m_s2 is None else d.accel_ned_m_s2
-        self._setpoint(float(sp[0]), float(sp[1]), float(sp[2]), acc)
+        pos = None if stale or d.pos_sp_ned_m is None else d.pos_sp_ned_m
+        self._setpoint(float(sp[0]), float(sp[1]), float(sp[2]), acc, pos)
         self.v_ref = None if acc is None else d.v_sp_xy_m_s.copy()
+        if pos is not None and d.pos_sp_xy_m is not None and d.vref_next_xy_m_s is not None:
+            self.p_ref, self.v_ref = d.pos_sp_xy_m.copy(), d.vref_next_xy_m_s.copy()
+        else:
+            self.p_ref = None
         sp_mono, sp_unix = time.monotonic(), time.time()
         self.steps_done += 1
         tel_to_sp_ms = self._record_timing(k, s, sp_mono)
@@ -251,6 +257,7 @@ class PeriodLoop:
                 "action": [float(v) for v in d.force_n],
                 "setpoint": [float(v) for v in sp],
                 **({} if acc is None else {"accel_ff": [float(v) for v in acc]}),
+                **({} if pos is None else {"pos_sp": [float(v) for v in pos]}),
                 "v_sp_xy": [float(v) for v in d.v_sp_xy_m_s],
                 "neighbours": heard,
                 "dropped": {
@@ -270,15 +277,23 @@ class PeriodLoop:
             deferred=True,
         )
 
-    def _reference_in(self, stale: bool, s: Sample) -> np.ndarray | None:
-        """The velocity reference this step's decision starts from: None under the 'rebase' rule; under
-        'reference' the last step's reference, or the measured velocity at the mission's start and after
-        stale telemetry (the rule re-bases it on divergence itself)."""
-        if self.mission.setpoint_rule != "reference" or stale:
-            return None
-        if self.v_ref is None:
-            return ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32)).astype(np.float32)
-        return self.v_ref
+    def _reference_in(self, stale: bool, s: Sample) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The velocity and position references this step's decision starts from: None under the 'rebase'
+        rule; under 'reference' (velocity) and 'trajectory' (velocity and position) the last step's
+        references, or the measured state at the mission's start and after stale telemetry (the rules
+        re-base them on divergence themselves)."""
+        rule = self.mission.setpoint_rule
+        if rule not in ("reference", "trajectory") or stale:
+            return None, None
+        v_ref = self.v_ref
+        if v_ref is None:
+            v_ref = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32)).astype(np.float32)
+        if rule == "reference":
+            return v_ref, None
+        p_ref = self.p_ref
+        if p_ref is None:
+            p_ref = ned_to_env(np.asarray(s.pos_ned_m, np.float32), self.p.area_m)[0].astype(np.float32)
+        return v_ref, p_ref
 
     async def _mesh_rounds(self, dec: AgentDecision, k: int) -> tuple[list[dict[str, str]], list[list[int]]]:
         """Run the K mesh rounds of step ``k``: send, wait for the round to close, aggregate what came in.
@@ -350,9 +365,11 @@ def telemetry_stale(t_ms: int, s: Sample | None) -> bool:
     return s is None or (t_ms - s.time_ms) / 1000.0 > STALE_TELEMETRY_S
 
 
-def step_inputs(tick: Tick, s: Sample, p: Any, vref_xy_m_s: np.ndarray | None = None) -> StepInputs:
+def step_inputs(
+    tick: Tick, s: Sample, p: Any, vref_xy_m_s: np.ndarray | None = None, pref_xy_m: np.ndarray | None = None
+) -> StepInputs:
     """The policy step's inputs: own telemetry in env coordinates plus what the tick says was sensed
-    (and the velocity reference of the 'reference' setpoint rule)."""
+    (and the references of the 'reference' and 'trajectory' setpoint rules)."""
     xy, alt = ned_to_env(np.asarray(s.pos_ned_m, np.float32), p.area_m)
     vel = ned_vel_to_env(np.asarray(s.vel_ned_m_s, np.float32))
     return StepInputs(
@@ -367,6 +384,7 @@ def step_inputs(tick: Tick, s: Sample, p: Any, vref_xy_m_s: np.ndarray | None = 
         tick.uav_pos,
         tick.uav_vel,
         vref_xy_m_s,
+        pref_xy_m,
     )
 
 

@@ -28,7 +28,7 @@ Example::
     tau_v_s = 0.01
     vehicle_profile = "ideal"   # "ideal" | "px4"
     [agent]
-    setpoint_rule = "auto"      # "auto" | "rebase" | "reference"
+    setpoint_rule = "auto"      # "auto" | "rebase" | "reference" | "trajectory"
     [mesh]
     extra_loss = 0.0
     [link]                # MAVLink link faults, at the vehicles' UDP transport, both ways
@@ -133,7 +133,7 @@ class VehicleSettings:
     home_alt_m: float = 488.0
 
 
-SETPOINT_RULES = ("auto", "rebase", "reference")
+SETPOINT_RULES = ("auto", "rebase", "reference", "trajectory")
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,11 @@ class AgentSettings:
     of the two on each (``uavlink fidelity`` measures them). 'rebase': v_sp = clip_norm(v_measured + F/m dt, v_max), velocity only (the env's point mass,
     type_mask 0x9C7). 'reference': an integrated reference v_ref <- clip_norm(v_ref + F/m dt, v_max),
     re-based on the measured velocity only beyond WorldParams.reference_resync_m_s, sent with the
-    feedforward F/m in afx/afy (type_mask 0x807): what a real autopilot's velocity loop tracks."""
+    feedforward F/m in afx/afy (type_mask 0x807): what a real autopilot's velocity loop tracks.
+    'trajectory': 'reference' plus a position reference p_ref <- p_ref + v_ref dt (the env's point
+    mass, walls included: uavlink.world.dynamics.reference_trajectory), re-based on the measured
+    position beyond TRAJECTORY_RESYNC_M, sent with the velocity and the feedforward (type_mask
+    0x800): the autopilot's position loop corrects the drift the velocity loop leaves."""
 
 
 @dataclass(frozen=True)

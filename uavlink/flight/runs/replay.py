@@ -113,12 +113,16 @@ def replay_decision(e: dict[str, Any], actor: Actor, p: Any, sent: dict, res: di
     sp = np.zeros(3, f32) if e["stale"] else d.v_sp_ned_m_s
     acc = None if e["stale"] or d.accel_ned_m_s2 is None else d.accel_ned_m_s2.astype(f32)
     want_acc = e.get("accel_ff")
+    pos = None if e["stale"] or d.pos_sp_ned_m is None else d.pos_sp_ned_m.astype(f32)
+    want_pos = e.get("pos_sp")
     ok = (
         dec.digest == e["obs_digest"]
         and np.array_equal(d.force_n.astype(f32), np.asarray(e["action"], f32))
         and np.array_equal(sp.astype(f32), np.asarray(e["setpoint"], f32))
         and (acc is None) == (want_acc is None)
         and (acc is None or np.array_equal(acc, np.asarray(want_acc, f32)))
+        and (pos is None) == (want_pos is None)
+        and (pos is None or np.array_equal(pos, np.asarray(want_pos, f32)))
         and [emb_digest(h) for h in d.h_sent] == e["sent_digest"]
     )
     if ok:
@@ -144,9 +148,11 @@ def check_tlog(e: dict[str, Any], tr: Any, sp_index: tuple[list[int], list], per
     t0 = int(e["t_ms"])
     cands = sps[bisect.bisect_left(stamps, t0) : bisect.bisect_left(stamps, t0 + period_ms)]
     acc = [f32(v) for v in e.get("accel_ff", (0.0, 0.0, 0.0))]  # what the setpoint carried (0: none)
+    pos = [f32(v) for v in e.get("pos_sp", (0.0, 0.0, 0.0))]
     if not any(
         [f32(c.vx), f32(c.vy), f32(c.vz)] == [f32(v) for v in e["setpoint"]]
         and [f32(c.afx), f32(c.afy), f32(c.afz)] == acc
+        and [f32(c.x), f32(c.y), f32(c.z)] == pos
         for c in cands
     ):
         res["tlog_setpoint_mismatches"].append({"uav": i, "step": k})

@@ -1,7 +1,7 @@
 """``uavlink fidelity [MISSION]``: how closely a MAVLink flight follows the env, per vehicle profile.
 
 For each flight seed, each vehicle profile (``ideal``, ``px4``) and each setpoint rule (``rebase``,
-``reference``) the mission's actor flies in lockstep (``uavlink launch --lockstep``, a run directory
+``reference``, ``trajectory``) the mission's actor flies in lockstep (``uavlink launch --lockstep``, a run directory
 each under ``--out``), and the flight is compared with the env reference of the same actor, scenario
 and seed (:func:`uavlink.flight.runs.reference.reference_rollout`, the paper's point mass):
 
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 PROFILES = ("ideal", "px4")
-RULES = ("rebase", "reference")
+RULES = ("rebase", "reference", "trajectory")
 STEPS_M_S = (1.0, 5.0)
 
 
