@@ -66,3 +66,34 @@ def test_px4_vehicles_with_the_reference_rule_track_the_env(tmp_path):
     )
     assert rep.returncode == 0, rep.stderr[-2000:]
     assert json.loads(rep.stdout)["reproduced"] == 5 * 80
+
+
+def test_px4_vehicles_with_the_trajectory_rule_replay_exactly(tmp_path):
+    """relay_5x10_px4 flown with the trajectory setpoint rule (position + velocity + acceleration):
+    every decision carries its position reference, sends that position, and replays bit for bit,
+    the position found in the vehicle's tlog."""
+    from uavlink.flight.mission.catalog import find_mission
+
+    src = find_mission("relay_5x10_px4")
+    text = src.read_text().replace('setpoint_rule = "reference"', 'setpoint_rule = "trajectory"')
+    text = text.replace('checkpoint = "../results/', f'checkpoint = "{ACTOR.parent}/')
+    assert 'setpoint_rule = "trajectory"' in text
+    mission = tmp_path / "traj.toml"
+    mission.write_text(text)
+    out = tmp_path / "traj"
+    cmd = [sys.executable, "-m", "uavlink", "launch", str(mission), "--lockstep", "--duration", "5"]
+    cmd += ["--out", str(out), "--port-base", str(_BASE + 60), "--agents-per-process", "5", "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["steps"] == 50 and s["failsafes"] == []
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    steps = [e for e in events if "step" in e]
+    assert steps and all("pos_sp" in e and "pref_xy_m" in e["inputs"] for e in steps)
+    rep = subprocess.run(
+        [sys.executable, "-m", "uavlink", "replay", str(out), "--json"], capture_output=True, text=True, timeout=300
+    )
+    assert rep.returncode == 0, rep.stderr[-2000:]
+    res = json.loads(rep.stdout)
+    assert res["reproduced"] == 5 * 50 and res["tlog_setpoints_checked"] == 5 * 50
+    assert res["tlog_setpoint_mismatches"] == []
