@@ -86,13 +86,16 @@ def fly(m: Any, run_dir: Path, duration_s: float | None, port_base: int | None) 
 
 def compare(mission: Any, seeds: list[int], out: Path, duration_s: float | None, port_base: int | None) -> dict:
     from uavlink.flight.agent.decision import Actor
+    from uavlink.flight.mission.model import with_actor_profile
     from uavlink.flight.runs.reference import reference_rollout
 
     actor = Actor(mission.checkpoint_path())
+    # the env the flights are compared with observes as the actor does, as a launch's env reference
+    world = with_actor_profile(mission, actor.obs_profile, f"the actor {actor.path}").world
     rows = []
     for seed in seeds:
-        steps = mission.steps if duration_s is None else int(round(duration_s / mission.world.dt_s))
-        ref = reference_rollout(actor, mission.world, seed, steps)
+        steps = mission.steps if duration_s is None else int(round(duration_s / world.dt_s))
+        ref = reference_rollout(actor, world, seed, steps)
         env_xy = np.asarray(ref["uav_xy"][:steps], np.float64)
         for profile in PROFILES:
             for rule in RULES:
@@ -203,7 +206,7 @@ def register(sub: Any) -> None:
                     r = compare(mission, a.seeds, Path(tmp), a.duration, a.port_base)
             else:
                 r = compare(mission, a.seeds, Path(a.out), a.duration, a.port_base)
-        except FidelityError as exc:
+        except (FidelityError, MissionError) as exc:
             print(f"uavlink fidelity: {exc}", file=sys.stderr)
             return 1
         print(json.dumps(r) if a.json else format_table(r))
