@@ -162,7 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=PROFILE_NAMES,
         default="ideal",
         help="how the vehicles fly a setpoint: ideal (first-order point mass, true-state telemetry) or "
-        "px4 (PX4's offboard velocity PID with acceleration feedforward, EKF2-like estimate) (default ideal)",
+        "px4 (PX4's offboard velocity PID with acceleration feedforward, EKF2-like estimate) or "
+        "ardupilot (ArduCopter's jerk-limited shaper before its velocity PID, same estimate) (default ideal)",
     )
     p.add_argument(
         "--home",

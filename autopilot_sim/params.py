@@ -166,9 +166,10 @@ class VehicleConfig:
     """How the vehicle flies a velocity setpoint and what it reports (:mod:`autopilot_sim.profiles`):
     ``"ideal"``, the first-order point mass below with the true state as telemetry; ``"px4"``, PX4's
     offboard velocity PID with acceleration feedforward and PX4's default gains and limits, and an
-    EKF2-like noisy, delayed local-position estimate (tau_v_s and accel_max_m_s2 then unused)."""
+    EKF2-like noisy, delayed local-position estimate (tau_v_s and accel_max_m_s2 then unused);
+    ``"ardupilot"``, ArduCopter's jerk-limited shaper before its velocity PID, with the same estimate."""
     estimate_seed: int = 0
-    """Seed of the estimate's errors (profile px4); vehicle i draws from (seed, system id)."""
+    """Seed of the estimate's errors (profiles px4, ardupilot); vehicle i draws from (seed, system id)."""
     physics_rate_hz: float = 100.0
     """Physics and telemetry scheduling rate [Hz]; the fastest stream cannot exceed it."""
     tau_v_s: float = 0.3

@@ -37,6 +37,26 @@ of the position and auto modes and do not limit an offboard velocity setpoint; o
 thrust limits above do. The proportional part with the feedforward and the norm limit is
 ``uavlink.world.dynamics.response_accel``, the function the env's optional response steps too.
 
+``ardupilot`` follows ArduCopter's GUIDED velocity control (AC_PosControl): the commanded horizontal
+velocity and acceleration pass a jerk-limited kinematic shaper (``shape_vel_accel_xy``,
+:func:`autopilot_sim.velocity_loop.shape_vel_accel`) before the same velocity PID, with ArduCopter's
+defaults (AC_PosControl's POSCONTROL_* defines; the last two as documented in ArduPilot's parameter
+list, not verified here):
+
+=====================  ==========  ================================================================
+parameter              default     use here
+=====================  ==========  ================================================================
+PSC_POSXY_P            1.0         horizontal position P gain
+PSC_VELXY_P / _I / _D  2.0/1.0/0.5 horizontal velocity PID
+PSC_POSZ_P, PSC_VELZ_P 1.0, 5.0    vertical position and velocity P gains
+PSC_JERK_XY            5 m/s^3     the shaper's jerk limit (POSCONTROL_JERK_NE_MSSS)
+WPNAV_ACCEL            250 cm/s^2  the shaper's acceleration limit
+ANGLE_MAX              30 deg      the PID output limit, g tan(30 deg) = 5.66 m/s^2
+=====================  ==========  ================================================================
+
+The D term acts on the measured acceleration as under px4 (ArduPilot differentiates the velocity
+error; with the shaped command's acceleration as feedforward the two agree in the steady state).
+
 The estimate (LOCAL_POSITION_NED, GLOBAL_POSITION_INT, GPS_RAW_INT and the controller's feedback) is
 EKF2-like: the true state ``latency_s`` ago plus first-order Gauss-Markov errors, seeded per vehicle
 (:mod:`autopilot_sim.estimator`), so a lockstep run stays deterministic.
@@ -68,6 +88,11 @@ class VelocityLoop:
     accel_xy_max_m_s2: float = GRAVITY_M_S2 * math.tan(math.radians(45.0))
     accel_up_max_m_s2: float = GRAVITY_M_S2 * (1.0 / 0.5 - 1.0)
     accel_down_max_m_s2: float = GRAVITY_M_S2 * (1.0 - 0.12 / 0.5)
+    shape_accel_xy_m_s2: float | None = None
+    """ArduPilot's kinematic shaper ahead of the PID (:func:`autopilot_sim.velocity_loop.shape_vel_accel`):
+    the horizontal acceleration limit of the shaped command; None: no shaping (PX4 in offboard)."""
+    shape_jerk_xy_m_s3: float | None = None
+    """The shaper's horizontal jerk limit; set together with ``shape_accel_xy_m_s2``."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +124,23 @@ class VehicleProfile:
 PROFILES: dict[str, VehicleProfile] = {
     "ideal": VehicleProfile("ideal"),
     "px4": VehicleProfile("px4", VelocityLoop(), EstimatorNoise()),
+    "ardupilot": VehicleProfile(
+        "ardupilot",
+        VelocityLoop(
+            pos_p_xy=1.0,  # PSC_POSXY_P
+            pos_p_z=1.0,  # PSC_POSZ_P
+            p_xy=2.0,  # PSC_VELXY_P
+            i_xy=1.0,  # PSC_VELXY_I
+            d_xy=0.5,  # PSC_VELXY_D
+            p_z=5.0,  # PSC_VELZ_P (the vertical velocity loop is P only; PSC_ACCZ_* sit below it)
+            i_z=0.0,
+            d_z=0.0,
+            accel_xy_max_m_s2=GRAVITY_M_S2 * math.tan(math.radians(30.0)),  # ANGLE_MAX 30 deg
+            shape_accel_xy_m_s2=2.5,  # WPNAV_ACCEL 250 cm/s^2
+            shape_jerk_xy_m_s3=5.0,  # PSC_JERK_XY
+        ),
+        EstimatorNoise(),
+    ),
 }
 PROFILE_NAMES = tuple(PROFILES)
 

@@ -17,6 +17,10 @@ A setpoint with a position goes through PX4's position loop first
 ``constrain_xy`` (ControlMath::constrainXY) keeps the position part and adds as much of the
 feedforward as the horizontal limit leaves, along its direction.
 
+Under a profile with a kinematic shaper (``ardupilot``) the horizontal command and feedforward first
+pass :func:`shape_vel_accel` (ArduPilot's ``shape_vel_accel_xy``): the loop flies the shaped velocity
+with the shaped acceleration as feedforward.
+
 ``a_prev`` is the acceleration of the previous physics tick: PX4's D term acts on the derivative
 of the filtered velocity estimate, which at 100 Hz is that. The gains and limits are
 :class:`autopilot_sim.profiles.VelocityLoop`.
@@ -32,13 +36,13 @@ from uavlink.world import dynamics
 
 from .profiles import VelocityLoop
 
-__all__ = ["LoopState", "loop_accel", "position_loop_velocity", "constrain_xy"]
+__all__ = ["LoopState", "loop_accel", "shape_vel_accel", "sqrt_controller", "position_loop_velocity", "constrain_xy"]
 
 
 class LoopState:
     """The integrators and the previous acceleration of one vehicle (NED)."""
 
-    __slots__ = ("int_n", "int_e", "int_d", "acc_n", "acc_e", "acc_d")
+    __slots__ = ("int_n", "int_e", "int_d", "acc_n", "acc_e", "acc_d", "shaped_v", "shaped_a")
 
     def __init__(self) -> None:
         self.reset()
@@ -46,6 +50,48 @@ class LoopState:
     def reset(self) -> None:
         self.int_n = self.int_e = self.int_d = 0.0
         self.acc_n = self.acc_e = self.acc_d = 0.0
+        self.shaped_v = (0.0, 0.0)  # the shaper's horizontal velocity and acceleration (NE)
+        self.shaped_a = (0.0, 0.0)
+
+
+def sqrt_controller(error: float, p: float, second_ord_lim: float) -> float:
+    """ArduPilot's sqrt_controller: ``p * error`` near zero, and beyond ``second_ord_lim / p^2`` the
+    output that stops the error at the rate limit ``second_ord_lim`` (sqrt of twice limit times error)."""
+    linear = second_ord_lim / (p * p)
+    if abs(error) <= linear:
+        return p * error
+    return math.copysign(math.sqrt(2.0 * second_ord_lim * (abs(error) - 0.5 * linear)), error)
+
+
+def shape_vel_accel(
+    v: tuple[float, float],
+    a: tuple[float, float],
+    v_target: tuple[float, float],
+    a_target: tuple[float, float],
+    accel_max: float,
+    jerk_max: float,
+    dt: float,
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """One tick of a jerk-limited kinematic shaper (ArduPilot's shape_vel_accel_xy) from the shaped
+    velocity ``v`` and acceleration ``a`` toward ``v_target`` with the feedforward ``a_target``:
+    the acceleration wanted is the feedforward plus a sqrt controller on the velocity error (gain
+    jerk / accel, so the error closes without overshoot), its norm at most ``accel_max``; the
+    acceleration moves toward it by at most ``jerk_max * dt``. Returns the new (v, a)."""
+    en, ee = v_target[0] - v[0], v_target[1] - v[1]
+    err = math.hypot(en, ee)
+    want_n, want_e = a_target
+    if err > 0.0:
+        corr = sqrt_controller(err, jerk_max / accel_max, jerk_max) / err
+        want_n, want_e = want_n + corr * en, want_e + corr * ee
+    norm = math.hypot(want_n, want_e)
+    if norm > accel_max:
+        want_n, want_e = want_n * accel_max / norm, want_e * accel_max / norm
+    dn, de = want_n - a[0], want_e - a[1]
+    step = math.hypot(dn, de)
+    if step > jerk_max * dt:
+        dn, de = dn * jerk_max * dt / step, de * jerk_max * dt / step
+    an, ae = a[0] + dn, a[1] + de
+    return (v[0] + an * dt, v[1] + ae * dt), (an, ae)
 
 
 def loop_accel(
@@ -57,7 +103,14 @@ def loop_accel(
     dt: float,
 ) -> tuple[float, float, float]:
     """The NED acceleration for the estimated velocity ``vel``, the command ``cmd`` and the feedforward
-    ``ff``; updates the integrators and the stored acceleration in ``st``."""
+    ``ff``; updates the integrators and the stored acceleration in ``st``. With a shaper in ``g``
+    the horizontal command and feedforward are shaped first (:func:`shape_vel_accel`)."""
+    if g.shape_accel_xy_m_s2 is not None and g.shape_jerk_xy_m_s3 is not None:
+        st.shaped_v, st.shaped_a = shape_vel_accel(
+            st.shaped_v, st.shaped_a, (cmd[0], cmd[1]), (ff[0], ff[1]), g.shape_accel_xy_m_s2, g.shape_jerk_xy_m_s3, dt
+        )
+        cmd = (st.shaped_v[0], st.shaped_v[1], cmd[2])
+        ff = (st.shaped_a[0], st.shaped_a[1], ff[2])
     en, ee, ed = cmd[0] - vel[0], cmd[1] - vel[1], cmd[2] - vel[2]
     ff_xy = np.array(
         [ff[0] + st.int_n - g.d_xy * st.acc_n, ff[1] + st.int_e - g.d_xy * st.acc_e],

@@ -76,7 +76,7 @@ def test_vertical_limits_are_pxs_thrust_limits():
     assert out_up[2] == pytest.approx(-9.80665) and out_dn[2] == pytest.approx(9.80665 * (1 - 0.12 / 0.5))
 
 
-@pytest.mark.parametrize("profile", ["ideal", "px4"])
+@pytest.mark.parametrize("profile", ["ideal", "px4", "ardupilot"])
 def test_acceleration_feedforward_setpoints_are_accepted_and_flown(profile):
     link = flying_px4(vehicle_profile=profile)
     ff = 1.5

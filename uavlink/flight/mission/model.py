@@ -26,7 +26,7 @@ Example::
     stream_rates = { LOCAL_POSITION_NED = 10, ATTITUDE = 0 }   # Hz; 0 off; default PX4's
     [vehicle]             # autopilot_sim vehicle settings
     tau_v_s = 0.01
-    vehicle_profile = "ideal"   # "ideal" | "px4"
+    vehicle_profile = "ideal"   # "ideal" | "px4" | "ardupilot"
     [agent]
     setpoint_rule = "auto"      # "auto" | "rebase" | "reference" | "trajectory"
     [mesh]
@@ -117,7 +117,8 @@ class VehicleSettings:
     vehicle_profile: str = "ideal"
     """How the simulated vehicles fly a setpoint (autopilot_sim.profiles): 'ideal', the first-order point
     mass with tau_v_s and accel_max_m_s2 below, or 'px4', PX4's offboard velocity loop with its default
-    gains and an EKF2-like estimate (tau_v_s and accel_max_m_s2 then unused)."""
+    gains and an EKF2-like estimate (tau_v_s and accel_max_m_s2 then unused), or 'ardupilot',
+    ArduCopter's jerk-limited shaper before its velocity PID, with the same estimate."""
     tau_v_s: float = 0.01
     """Velocity-tracking time constant. Short, so a velocity setpoint is reached within one
     control period, as the env's point mass does (closed-loop coverage tracks the env)."""
@@ -141,7 +142,7 @@ class AgentSettings:
     """How the companion agents turn the policy's force into a setpoint (design.md#setpoint-rule)."""
 
     setpoint_rule: str = "auto"
-    """'auto' (the default): 'rebase' on the ideal vehicle profile, 'reference' on px4, the better
+    """'auto' (the default): 'rebase' on the ideal vehicle profile, 'reference' on px4 and ardupilot, the better
     of the two on each (``uavlink fidelity`` measures them). 'rebase': v_sp = clip_norm(v_measured + F/m dt, v_max), velocity only (the env's point mass,
     type_mask 0x9C7). 'reference': an integrated reference v_ref <- clip_norm(v_ref + F/m dt, v_max),
     re-based on the measured velocity only beyond WorldParams.reference_resync_m_s, sent with the

@@ -1,6 +1,6 @@
 """``uavlink fidelity [MISSION]``: how closely a MAVLink flight follows the env, per vehicle profile.
 
-For each flight seed, each vehicle profile (``ideal``, ``px4``) and each setpoint rule (``rebase``,
+For each flight seed, each vehicle profile (``ideal``, ``px4``, ``ardupilot``) and each setpoint rule (``rebase``,
 ``reference``, ``trajectory``) the mission's actor flies in lockstep (``uavlink launch --lockstep``, a run directory
 each under ``--out``), and the flight is compared with the env reference of the same actor, scenario
 and seed (:func:`uavlink.flight.runs.reference.reference_rollout`, the paper's point mass):
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-PROFILES = ("ideal", "px4")
+PROFILES = ("ideal", "px4", "ardupilot")
 RULES = ("rebase", "reference", "trajectory")
 STEPS_M_S = (1.0, 5.0)
 
@@ -151,11 +151,11 @@ def step_table(mission: Any) -> dict[str, list[dict]]:
 def format_table(r: dict) -> str:
     lines = [
         f"uavlink fidelity {r['mission']}: lockstep flights vs the env reference (seeds {r['seeds']})",
-        f"{'profile':<8} {'rule':<10} {'coverage':>9} {'env':>7} {'gap':>8} {'max|gap|':>9} {'pos RMS m':>10}",
+        f"{'profile':<9} {'rule':<10} {'coverage':>9} {'env':>7} {'gap':>8} {'max|gap|':>9} {'pos RMS m':>10}",
     ]
     for m in r["mean"]:
         lines.append(
-            f"{m['profile']:<8} {m['rule']:<10} {m['coverage']:>9.3f} {m['env_coverage']:>7.3f} "
+            f"{m['profile']:<9} {m['rule']:<10} {m['coverage']:>9.3f} {m['env_coverage']:>7.3f} "
             f"{m['gap']:>+8.3f} {m['abs_gap_max']:>9.3f} {m['position_rms_m']:>10.2f}"
         )
     lines.append("velocity step response (90 % rise time, overshoot):")
