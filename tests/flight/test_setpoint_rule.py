@@ -85,6 +85,8 @@ def test_mission_keys_choose_profile_and_rule():
     assert m.vehicle.vehicle_profile == "ideal" and m.agent.setpoint_rule == "auto" and m.setpoint_rule == "rebase"
     px4 = mission_from_dict({**base, "vehicle": {"vehicle_profile": "px4"}})
     assert px4.setpoint_rule == "reference"
+    ardupilot = mission_from_dict({**base, "vehicle": {"vehicle_profile": "ardupilot"}})
+    assert ardupilot.setpoint_rule == "reference"
     forced = mission_from_dict({**base, "vehicle": {"vehicle_profile": "px4"}, "agent": {"setpoint_rule": "rebase"}})
     assert forced.setpoint_rule == "rebase"
     with pytest.raises(MissionError, match="agent.setpoint_rule"):
