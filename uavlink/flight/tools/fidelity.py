@@ -165,7 +165,7 @@ def format_table(r: dict) -> str:
             f" (+{s['overshoot_m_s']:.2f} m/s)"
             for s in steps
         )
-        lines.append(f"  {profile:<8} {cells}")
+        lines.append(f"  {profile:<9} {cells}")
     return "\n".join(lines)
 
 
