@@ -14,9 +14,9 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw  # noq
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
 VEL_TOL_M_S = 0.3  # telemetry velocity must be within this of the command after settling
-SETTLE_S = {"ideal": 2.5, "px4": 4.5}
+SETTLE_S = {"ideal": 2.5, "px4": 4.5, "ardupilot": 5.5}
 """ideal: > 5 tau plus the accel-limited ramp; px4: PX4's velocity PID (90 % in 1.1 s, then its integral's
-overshoot decays)."""
+overshoot decays); ardupilot: the jerk-limited shaper first (90 % of a 5 m/s step in 2.4 s)."""
 
 
 async def _wait_for(pred, timeout_s, what):
@@ -30,7 +30,7 @@ async def _wait_for(pred, timeout_s, what):
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("profile", ["ideal", "px4"])
+@pytest.mark.parametrize("profile", ["ideal", "px4", "ardupilot"])
 def test_mavsdk_full_flight(port_base, profile):
     listen, remote = port_base
     vehicle = VehicleConfig(vehicle_profile=profile)

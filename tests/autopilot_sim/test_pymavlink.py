@@ -136,7 +136,7 @@ def test_modes_params_intervals_and_tlog(sim_and_link):
     assert srcs == {1, 245}
 
 
-@pytest.mark.parametrize("profile", ["ideal", "px4"])
+@pytest.mark.parametrize("profile", ["ideal", "px4", "ardupilot"])
 def test_stopping_setpoints_gives_hold_within_loss_timeout_plus_one_heartbeat(port_base, profile):
     listen, remote = port_base
     vehicle = VehicleConfig(vehicle_profile=profile)
