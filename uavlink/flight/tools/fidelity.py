@@ -1,7 +1,7 @@
 """``uavlink fidelity [MISSION]``: how closely a MAVLink flight follows the env, per vehicle profile.
 
 For each flight seed, each vehicle profile (``ideal``, ``px4``, ``ardupilot``) and each setpoint rule (``rebase``,
-``reference``, ``trajectory``) the mission's actor flies in lockstep (``uavlink launch --lockstep``, a run directory
+``reference``, ``trajectory``; ``--profiles`` and ``--rules`` pick fewer) the mission's actor flies in lockstep (``uavlink launch --lockstep``, a run directory
 each under ``--out``), and the flight is compared with the env reference of the same actor, scenario
 and seed (:func:`uavlink.flight.runs.reference.reference_rollout`, the paper's point mass):
 
@@ -84,7 +84,15 @@ def fly(m: Any, run_dir: Path, duration_s: float | None, port_base: int | None) 
     return json.loads(summary.read_text())
 
 
-def compare(mission: Any, seeds: list[int], out: Path, duration_s: float | None, port_base: int | None) -> dict:
+def compare(
+    mission: Any,
+    seeds: list[int],
+    out: Path,
+    duration_s: float | None,
+    port_base: int | None,
+    profiles: tuple[str, ...] = PROFILES,
+    rules: tuple[str, ...] = RULES,
+) -> dict:
     from uavlink.flight.agent.decision import Actor
     from uavlink.flight.mission.model import with_actor_profile
     from uavlink.flight.runs.reference import reference_rollout
@@ -97,8 +105,8 @@ def compare(mission: Any, seeds: list[int], out: Path, duration_s: float | None,
         steps = mission.steps if duration_s is None else int(round(duration_s / world.dt_s))
         ref = reference_rollout(actor, world, seed, steps)
         env_xy = np.asarray(ref["uav_xy"][:steps], np.float64)
-        for profile in PROFILES:
-            for rule in RULES:
+        for profile in profiles:
+            for rule in rules:
                 name = f"{profile}-{rule}-s{seed}"
                 s = fly(variant(mission, profile, rule, seed), out / name, duration_s, port_base)
                 flown = flight_positions(out / name, s["steps"])
@@ -115,7 +123,13 @@ def compare(mission: Any, seeds: list[int], out: Path, duration_s: float | None,
                         "run": str(out / name),
                     }
                 )
-    return {"mission": mission.name, "seeds": seeds, "rows": rows, "mean": means(rows), "step": step_table(mission)}
+    return {
+        "mission": mission.name,
+        "seeds": seeds,
+        "rows": rows,
+        "mean": means(rows),
+        "step": step_table(mission, profiles),
+    }
 
 
 def means(rows: list[dict]) -> list[dict]:
@@ -136,13 +150,13 @@ def means(rows: list[dict]) -> list[dict]:
     return out
 
 
-def step_table(mission: Any) -> dict[str, list[dict]]:
+def step_table(mission: Any, profiles: tuple[str, ...] = PROFILES) -> dict[str, list[dict]]:
     """Per profile: the rise time and overshoot of velocity steps, with the mission's vehicle settings."""
     from uavlink.flight.host.sim_setup import vehicle_config
     from uavlink.flight.tools.step_response import step_response
 
     out: dict[str, list[dict]] = {}
-    for profile in PROFILES:
+    for profile in profiles:
         cfg = vehicle_config(mission.replace(vehicle=dataclasses.replace(mission.vehicle, vehicle_profile=profile)))
         out[profile] = [{k: v for k, v in step_response(cfg, st).items() if k != "curve"} for st in STEPS_M_S]
     return out
@@ -181,6 +195,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--out", default=None, help="keep the run directories here (default: a temporary folder)")
     p.add_argument("--port-base", type=int, default=None, help="the launches' --port-base")
+    p.add_argument(
+        "--profiles", nargs="+", choices=PROFILES, default=list(PROFILES), help="vehicle profiles to fly (default: all)"
+    )
+    p.add_argument(
+        "--rules", nargs="+", choices=RULES, default=list(RULES), help="setpoint rules to fly (default: all)"
+    )
     p.add_argument("--json", action="store_true", help="one JSON object on stdout, nothing else")
 
     def run(a: Any) -> int:
@@ -200,12 +220,15 @@ def register(sub: Any) -> None:
         if any(s < 0 for s in a.seeds):
             print("uavlink fidelity: --seeds must be >= 0", file=sys.stderr)
             return 2
+        # in the table's order, each once
+        picked = tuple(p for p in PROFILES if p in a.profiles)
+        rules = tuple(r for r in RULES if r in a.rules)
         try:
             if a.out is None:
                 with tempfile.TemporaryDirectory(prefix="uavlink-fidelity-") as tmp:
-                    r = compare(mission, a.seeds, Path(tmp), a.duration, a.port_base)
+                    r = compare(mission, a.seeds, Path(tmp), a.duration, a.port_base, picked, rules)
             else:
-                r = compare(mission, a.seeds, Path(a.out), a.duration, a.port_base)
+                r = compare(mission, a.seeds, Path(a.out), a.duration, a.port_base, picked, rules)
         except (FidelityError, MissionError) as exc:
             print(f"uavlink fidelity: {exc}", file=sys.stderr)
             return 1
