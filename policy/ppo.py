@@ -165,11 +165,21 @@ def save_checkpoints(run_dir: Path, payload: dict) -> Path:
     return save_checkpoint(run_dir / "checkpoints" / "latest.pt", payload)
 
 
-def resumed_config(cfg: TrainConfig, ckpt: dict) -> TrainConfig:
-    """The stored run's config with the new step budget, progress bar and thread count."""
+def resumed_config(cfg: TrainConfig, ckpt: dict, resume: str | None = None) -> TrainConfig:
+    """The stored run's config with the new step budget, progress bar and thread count.
+
+    A checkpoint under a run folder's ``checkpoints/`` continues in that folder, wherever it now is:
+    a run folder copied or moved elsewhere resumes there, not where it was first trained."""
     cfg_stored, _ = config_of(ckpt)
+    where = {}
+    if resume is not None and Path(resume).parent.name == "checkpoints":
+        run_dir = Path(resume).parent.parent
+        where = dict(out_dir=str(run_dir.parent), run_name=run_dir.name)
     cfg = cfg_stored.replace(
-        total_steps=max(cfg.total_steps, cfg_stored.total_steps), progress=cfg.progress, torch_threads=cfg.torch_threads
+        total_steps=max(cfg.total_steps, cfg_stored.total_steps),
+        progress=cfg.progress,
+        torch_threads=cfg.torch_threads,
+        **where,
     )
     if cfg.anneal_lr and cfg.num_updates > cfg_stored.num_updates:
         # the linear schedule is stretched over the new total, so the lr steps up here; say so
@@ -263,7 +273,7 @@ def setup_run(cfg: TrainConfig, resume: str | None):
     -> (cfg, gen, parts, global_step, first update to run)."""
     ckpt = load_checkpoint(resume) if resume is not None else None
     if ckpt is not None:
-        cfg = resumed_config(cfg, ckpt)
+        cfg = resumed_config(cfg, ckpt, resume)
     torch.set_num_threads(cfg.torch_threads)
     gen = torch.Generator().manual_seed(cfg.seed)
     parts = build_run(cfg, gen)

@@ -385,3 +385,34 @@ def test_eval_link_length_is_the_mean_distance_of_the_linked_pairs():
     want = d.sum() / (d.shape[0] * d.shape[1] * 3 * 2)  # 6 directed pairs
     assert r["edges"].mean() == pytest.approx(6.0)
     assert r["link_m"].sum() / r["edges"].sum() == pytest.approx(want, rel=1e-5)
+
+
+def test_a_moved_run_folder_resumes_in_its_new_place(tmp_path):
+    """A run folder copied elsewhere (a sweep's run moved into another sweep's folder) continues there:
+    its checkpoints and progress CSV grow in the copy, and the original folder is left as it was."""
+    import shutil
+    from pathlib import Path
+
+    cfg = make_config(
+        "ours",
+        num_uavs=3,
+        num_nodes=4,
+        total_steps=64,
+        num_envs=2,
+        num_steps=32,
+        num_minibatches=2,
+        update_epochs=1,
+        progress=False,
+        out_dir=str(tmp_path / "first"),
+        torch_threads=1,
+        run_name="r",
+    )
+    r = train(cfg)
+    moved = tmp_path / "second" / "copied"
+    shutil.copytree(r.run_dir, moved)
+    before = sorted(p.name for p in (r.run_dir / "checkpoints").iterdir())
+    r2 = train(cfg.replace(total_steps=128), resume=str(moved / "checkpoints" / "latest.pt"))
+    assert Path(r2.run_dir) == moved and Path(r2.checkpoint) == moved / "checkpoints" / "latest.pt"
+    assert r2.global_step == 128 and load_checkpoint(r2.checkpoint)["global_step"] == 128
+    assert sorted(p.name for p in (r.run_dir / "checkpoints").iterdir()) == before
+    assert load_checkpoint(r.checkpoint)["global_step"] == 64
