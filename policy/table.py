@@ -318,7 +318,11 @@ def json_table(args: str, root: Path) -> str:
                 v = _lookup(row, field)
             except TableError as exc:
                 raise TableError(f"{parts[0]}: row {i}: {exc}") from None
-            cells.append(format(v, fmt) if fmt and isinstance(v, (int, float)) and not isinstance(v, bool) else str(v))
+            try:
+                numeric = isinstance(v, (int, float)) and not isinstance(v, bool)
+                cells.append(format(v, fmt) if fmt and numeric else str(v))
+            except ValueError as exc:  # a bad format spec, or a header with a ':' read as one
+                raise TableError(f"{parts[0]}: column {field!r}: {exc}") from None
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
