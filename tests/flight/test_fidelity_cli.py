@@ -35,6 +35,8 @@ def test_fidelity_flies_only_the_picked_profile_and_rule_and_tracks_the_env():
     assert row["failsafes"] == 0
     # 30 steps of a px4 vehicle on the reference rule: the flight keeps to the env within the target
     assert abs(row["gap"]) <= 0.02 and row["position_rms_m"] < 1.0
+    # the lag of a real velocity loop shows in the 1-s prediction, but the reference rule keeps it small
+    assert 0.01 < row["prediction_rms_m"] < 0.5
     (mean,) = out["mean"]
     assert mean["coverage"] == row["coverage"] and mean["abs_gap_max"] == abs(row["gap"])
 

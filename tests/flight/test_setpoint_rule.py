@@ -112,3 +112,37 @@ def test_fidelity_position_rms_and_positions(tmp_path):
     assert flight_positions(tmp_path, 3)[:, 0, 0].tolist() == [0.0, 1.0, 2.0]
     with pytest.raises(Exception, match="step"):
         flight_positions(tmp_path, 4)
+
+
+def test_fidelity_prediction_rms_is_zero_on_the_point_mass_and_counts_only_the_vehicles_strays():
+    from uavlink.flight.tools.fidelity import prediction_rms_m
+    from uavlink.world.dynamics import uav_step
+
+    rng = np.random.default_rng(3)
+    steps, m = 40, 2
+    force = rng.uniform(-P.max_force_n, P.max_force_n, (steps, m, 2))
+    pos, vel = np.zeros((steps, m, 2)), np.zeros((steps, m, 2))
+    pos[0] = [[30.0, 40.0], [60.0, 50.0]]
+    for k in range(steps - 1):
+        pos[k + 1], vel[k + 1] = uav_step(pos[k], vel[k], force[k], P)
+    assert prediction_rms_m(pos, vel, force, P, 10) == pytest.approx(0.0, abs=1e-9)
+    # one UAV's vehicle drifts 1 cm per step off the point mass: 10 cm after a 10-step horizon
+    strayed = pos.copy()
+    strayed[:, 0, 0] += 0.01 * np.arange(steps)
+    got = prediction_rms_m(strayed, vel, force, P, 10)
+    assert got == pytest.approx(0.10 / np.sqrt(2.0), rel=1e-6)
+    # a window with a missing decision is left out, not counted as zero
+    holes = force.copy()
+    holes[5:] = np.nan
+    assert np.isnan(prediction_rms_m(pos, vel, holes, P, 10))
+
+
+def test_fidelity_forces_from_the_events(tmp_path):
+    from uavlink.flight.tools.fidelity import flight_forces
+
+    rows = [{"step": 0, "uav": 1, "action": [1.0, -2.0]}, {"step": 1, "uav": 0, "action": [3.0, 0.5]}]
+    rows += [{"step": 1, "uav": 0, "event": "telemetry"}, {"step": 9, "uav": 0, "action": [9.0, 9.0]}]
+    (tmp_path / "events.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+    f = flight_forces(tmp_path, 2, 2)
+    assert f[0, 1].tolist() == [1.0, -2.0] and f[1, 0].tolist() == [3.0, 0.5]
+    assert np.isnan(f[0, 0]).all() and np.isnan(f[1, 1]).all()

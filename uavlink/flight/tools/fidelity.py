@@ -8,6 +8,11 @@ and seed (:func:`uavlink.flight.runs.reference.reference_rollout`, the paper's p
 * coverage: the flight's mean coverage, the env's, and their difference (flight - env);
 * position RMS: the distance between the env's and the flown (true) UAV positions at every mission
   step, root mean square over the steps and UAVs;
+* prediction RMS: from the flown (true) state at each step, the env's point mass flies the forces the
+  agents decided for the next second; the distance between where it ends and where the vehicles
+  went, root mean square. Unlike the position RMS it does not count the policy's own divergence (a
+  centimetre that flips a later decision parts the trajectories for good), only how far the vehicle
+  strays from what the env would do with the same commands;
 * velocity response: the 90 % rise time and the overshoot of each profile's response to a velocity
   step of 1 and 5 m/s, flown through MAVLink with no socket (:mod:`.step_response`).
 
@@ -28,6 +33,8 @@ from typing import Any
 import numpy as np
 
 PROFILES = ("ideal", "px4", "ardupilot")
+PREDICTION_HORIZON_S = 1.0
+"""How far ahead the prediction RMS lets the env's point mass fly the decided forces from the flown state."""
 RULES = ("rebase", "reference", "trajectory")
 STEPS_M_S = (1.0, 5.0)
 
@@ -38,16 +45,51 @@ class FidelityError(RuntimeError):
 
 def flight_positions(run_dir: Path, steps: int) -> np.ndarray:
     """[steps, M, 2] true env-frame UAV positions at the mission steps 0 .. steps-1 (world.jsonl)."""
+    return flight_states(run_dir, steps)[0]
+
+
+def flight_states(run_dir: Path, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """([steps, M, 2] true positions, [steps, M, 2] true velocities) at the mission steps (world.jsonl)."""
     rows = {}
     for line in (run_dir / "world.jsonl").read_text().splitlines():
         r = json.loads(line)
         k = r.get("step", -1)
         if r.get("phase") == "mission" and 0 <= k < steps and k not in rows:
-            rows[k] = r["uav_xy"]
+            rows[k] = r
     missing = [k for k in range(steps) if k not in rows]
     if missing:
         raise FidelityError(f"{run_dir}/world.jsonl has no mission row for step(s) {missing[:5]}")
-    return np.asarray([rows[k] for k in range(steps)], np.float64)
+    pos = np.asarray([rows[k]["uav_xy"] for k in range(steps)], np.float64)
+    # a row without velocities (an older trace) reads as at rest
+    vel = np.asarray([rows[k].get("uav_vel") or np.zeros_like(pos[k]) for k in range(steps)], np.float64)
+    return pos, vel
+
+
+def flight_forces(run_dir: Path, steps: int, num_uavs: int) -> np.ndarray:
+    """[steps, M, 2] the force each agent decided at each mission step (events.jsonl; NaN where none)."""
+    out = np.full((steps, num_uavs, 2), np.nan)
+    for line in (run_dir / "events.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        k, i, a = r.get("step"), r.get("uav"), r.get("action")
+        if a is not None and isinstance(k, int) and isinstance(i, int) and 0 <= k < steps and 0 <= i < num_uavs:
+            out[k, i] = a
+    return out
+
+
+def prediction_rms_m(pos: np.ndarray, vel: np.ndarray, force: np.ndarray, world: Any, horizon: int) -> float:
+    """RMS over the steps k and UAVs of |point mass after ``horizon`` steps from the flown state at k with
+    the decided forces k .. k+horizon-1  -  the flown position at k+horizon| (windows with a missing
+    force are left out; NaN when none is whole)."""
+    from uavlink.world.dynamics import uav_step
+
+    steps = pos.shape[0]
+    ks = [k for k in range(steps - horizon) if np.isfinite(force[k : k + horizon]).all()]
+    if not ks:
+        return float("nan")
+    p, v = pos[ks], vel[ks]  # every window at once: [K, M, 2]
+    for j in range(horizon):
+        p, v = uav_step(p, v, force[[k + j for k in ks]], world)
+    return position_rms_m(p, pos[[k + horizon for k in ks]])
 
 
 def position_rms_m(flown: np.ndarray, env: np.ndarray) -> float:
@@ -109,7 +151,9 @@ def compare(
             for rule in rules:
                 name = f"{profile}-{rule}-s{seed}"
                 s = fly(variant(mission, profile, rule, seed), out / name, duration_s, port_base)
-                flown = flight_positions(out / name, s["steps"])
+                flown, flown_vel = flight_states(out / name, s["steps"])
+                forces = flight_forces(out / name, s["steps"], flown.shape[1])
+                horizon = max(1, int(round(PREDICTION_HORIZON_S / world.dt_s)))
                 rows.append(
                     {
                         "profile": profile,
@@ -119,6 +163,7 @@ def compare(
                         "env_coverage": ref["coverage_mean"],
                         "gap": s["coverage_mean"] - ref["coverage_mean"],
                         "position_rms_m": position_rms_m(flown, env_xy[: s["steps"]]),
+                        "prediction_rms_m": prediction_rms_m(flown, flown_vel, forces, world, horizon),
                         "failsafes": len(s["failsafes"]),
                         "run": str(out / name),
                     }
@@ -144,7 +189,7 @@ def means(rows: list[dict]) -> list[dict]:
                         "rule": rule,
                         **{k: float(np.mean([r[k] for r in rs])) for k in ("coverage", "env_coverage", "gap")},
                         "abs_gap_max": float(max(abs(r["gap"]) for r in rs)),
-                        "position_rms_m": float(np.mean([r["position_rms_m"] for r in rs])),
+                        **{k: float(np.mean([r[k] for r in rs])) for k in ("position_rms_m", "prediction_rms_m")},
                     }
                 )
     return out
@@ -165,12 +210,13 @@ def step_table(mission: Any, profiles: tuple[str, ...] = PROFILES) -> dict[str, 
 def format_table(r: dict) -> str:
     lines = [
         f"uavlink fidelity {r['mission']}: lockstep flights vs the env reference (seeds {r['seeds']})",
-        f"{'profile':<9} {'rule':<10} {'coverage':>9} {'env':>7} {'gap':>8} {'max|gap|':>9} {'pos RMS m':>10}",
+        f"{'profile':<9} {'rule':<10} {'coverage':>9} {'env':>7} {'gap':>8} {'max|gap|':>9} {'pos RMS m':>10}"
+        f" {'1-s pred m':>11}",
     ]
     for m in r["mean"]:
         lines.append(
             f"{m['profile']:<9} {m['rule']:<10} {m['coverage']:>9.3f} {m['env_coverage']:>7.3f} "
-            f"{m['gap']:>+8.3f} {m['abs_gap_max']:>9.3f} {m['position_rms_m']:>10.2f}"
+            f"{m['gap']:>+8.3f} {m['abs_gap_max']:>9.3f} {m['position_rms_m']:>10.2f} {m['prediction_rms_m']:>11.2f}"
         )
     lines.append("velocity step response (90 % rise time, overshoot):")
     for profile, steps in r["step"].items():
