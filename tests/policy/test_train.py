@@ -393,20 +393,8 @@ def test_a_moved_run_folder_resumes_in_its_new_place(tmp_path):
     import shutil
     from pathlib import Path
 
-    cfg = make_config(
-        "ours",
-        num_uavs=3,
-        num_nodes=4,
-        total_steps=64,
-        num_envs=2,
-        num_steps=32,
-        num_minibatches=2,
-        update_epochs=1,
-        progress=False,
-        out_dir=str(tmp_path / "first"),
-        torch_threads=1,
-        run_name="r",
-    )
+    small = dict(TINY, total_steps=64, num_envs=2, num_steps=32, num_minibatches=2, update_epochs=1)
+    cfg = make_config("ours", out_dir=str(tmp_path / "first"), run_name="r", **small)
     r = train(cfg)
     moved = tmp_path / "second" / "copied"
     shutil.copytree(r.run_dir, moved)
