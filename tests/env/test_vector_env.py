@@ -5,6 +5,8 @@ transcendental functions (log/cos in the shadowing draw, sqrt in distances) may
 round differently by an ulp; features are compared to 1e-5 and masks exactly.
 """
 
+import gc
+
 import numpy as np
 import pytest
 import torch
@@ -13,6 +15,7 @@ from gymnasium.vector import AutoresetMode
 from uavlink.env.gym_env import DroneConnectEnv
 from uavlink.env.vector_env import DroneConnectVectorEnv, scenario_keys
 from uavlink.world import scenario_key
+from uavlink.world.params import WorldParams
 
 ATOL = 1e-5
 KW = dict(num_uavs=3, num_nodes=6, episode_steps=7)
@@ -193,3 +196,26 @@ def test_difference_rewards_ride_in_info_only_when_asked():
     solo.reset(seed=1)
     _, r1, _, _, i1 = solo.step(torch.ones(2, 1, 2))
     assert torch.equal(i1["difference_reward"][:, 0], r1)  # one UAV: its difference reward is R
+
+
+def test_an_env_runs_outside_inference_mode_after_one_ran_inside():
+    """Step buffers first made under ``torch.inference_mode`` (an evaluation's rollout, or a pool
+    refilled there after many shapes) are inference tensors; a later env of the same shape outside
+    it (the next evaluation's reset, a training) must not be handed them, or its first in-place
+    write fails. And the other way round."""
+    # big enough for the gathered paths (gather.MIN_ELEMENTS), a shape no other test here uses
+    p = WorldParams(num_uavs=10, num_nodes=20)
+    with torch.inference_mode():
+        env = DroneConnectVectorEnv(50, params=p)
+        env.reset(seed=0)
+        env.step(torch.zeros(50, p.num_uavs, 2))
+    env.close()
+    del env  # its buffers go back to the pools
+    gc.collect()
+    again = DroneConnectVectorEnv(50, params=p)
+    again.reset(seed=0)
+    obs, *_ = again.step(torch.zeros(50, p.num_uavs, 2))
+    assert not obs["nodes"].is_inference()
+    with torch.inference_mode():
+        obs, *_ = again.step(torch.zeros(50, p.num_uavs, 2))
+    assert obs["nodes"].is_inference() or not obs["nodes"].requires_grad

@@ -34,6 +34,15 @@ def enabled(x: Any, elements: int) -> bool:
     return is_cpu_torch(x) and elements >= MIN_ELEMENTS and x.dtype.is_floating_point and exact_cpu_matmul()
 
 
+def _inference() -> bool:
+    """Whether torch's inference mode is on. A tensor made under it is an inference tensor, which
+    may not be written in place outside it (nor saved for backward), so each pool keeps its
+    buffers apart by the mode they were made in."""
+    import torch
+
+    return torch.is_inference_mode_enabled()
+
+
 def _matrix(
     name: str,
     shape: tuple[int, int],
@@ -41,7 +50,7 @@ def _matrix(
     like: Any,
     key: tuple = (),
 ) -> Any:
-    ck = (name, shape, key, like.dtype, str(like.device))
+    ck = (name, shape, key, like.dtype, str(like.device), _inference())
     w = _CACHE.get(ck)
     if w is None:
         import torch
@@ -70,7 +79,7 @@ def scratch(name: str, shape: tuple[int, ...], like: Any) -> Any:
     pool = getattr(_SCRATCH, "pool", None)
     if pool is None:
         pool = _SCRATCH.pool = {}
-    ck = (name, shape, like.dtype, str(like.device))
+    ck = (name, shape, like.dtype, str(like.device), _inference())
     buf = pool.get(ck)
     if buf is None:
         if len(pool) > 16:
@@ -108,7 +117,7 @@ def result(name: str, shape: tuple[int, ...], like: Any, dtype: Any = None) -> A
     pools = getattr(_SCRATCH, "results", None)
     if pools is None:
         pools = _SCRATCH.results = {}
-    ck = (name, shape, dtype, str(like.device))
+    ck = (name, shape, dtype, str(like.device), _inference())
     if ck not in pools and len(pools) >= 16:  # many shapes (tests, changing batch sizes): start afresh
         pools.clear()
     pool = pools.setdefault(ck, [])
