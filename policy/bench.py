@@ -22,6 +22,13 @@ packages. For each thread count T of --threads (default 1 then) it runs
 reports this / REV: a speed claim checked on a noisy machine, where only a
 ratio of runs made at the same time means anything.
 
+With ``--variant LABEL:FIELD=VALUE[,FIELD=VALUE...]`` (repeatable) the cases
+are the preset and each variant (the preset with those ``--set`` values),
+at each thread count of --threads (default 1 then), interleaved over
+--repeats, and each variant is reported against the preset: the cost of
+a hyperparameter (fewer epochs, fewer minibatches) measured side by side.
+``--set FIELD=VALUE`` (repeatable) applies to every case.
+
 The acceptance: the default runs at least 0.8 x as fast as one
 thread, also with both cores busy. Every case carries the 1-minute load
 average before and after it. Output: a table on stdout, or one JSON object
@@ -114,7 +121,10 @@ def run_case(
     wall = time.perf_counter() - t0
     row = _last_row(scratch / run / "progress.csv")
     cfg_path = scratch / run / "config.json"
-    used = json.loads(cfg_path.read_text()).get("torch_threads") if cfg_path.is_file() else threads
+    cfg = json.loads(cfg_path.read_text()) if cfg_path.is_file() else {}
+    used = cfg.get("torch_threads", threads)
+    # the run's own values of the fields that --set overrode (read back: what the case really trained with)
+    fields = [extra[i + 1].partition("=")[0] for i, a in enumerate(extra[:-1]) if a == "--set"]
     out: dict[str, Any] = {
         "case": label,
         "threads_arg": threads,
@@ -129,9 +139,93 @@ def run_case(
         "loadavg_before": load0,
         "loadavg_after": _loadavg(),
     }
+    if fields:
+        out["set"] = {f: cfg.get(f) for f in fields}
     if proc.returncode != 0 and not timed_out:
         out["error"] = (scratch / f"{run}.log").read_text()[-500:]
     return out
+
+
+def _fastest(
+    plan: list[tuple[str, int | None, list[str]]],
+    steps: int,
+    timeout_s: float,
+    extra: list[str],
+    repeats: int,
+    note: Any,
+    prefix: str,
+) -> list[dict[str, Any]]:
+    """Every case of ``plan`` (label, threads, its own extra arguments) ``repeats`` times, the cases
+    interleaved (so a change of load hits all of them) -> each case's fastest run."""
+    best: dict[str, dict[str, Any]] = {}
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        for r in range(repeats):
+            for label, t, own in plan:
+                if note:
+                    note(f"bench train: {label}, {steps} steps (round {r + 1} of {repeats})")
+                c = run_case(label, t, steps, Path(tmp) / f"r{r}", timeout_s, extra + own)
+                old = best.get(label)
+                if old is None or (c["env_steps_per_s"] or 0) > (old["env_steps_per_s"] or 0):
+                    best[label] = c
+    return list(best.values())
+
+
+def variant_sets(text: str) -> tuple[str, list[str]]:
+    """``LABEL:FIELD=VALUE[,FIELD=VALUE...]`` -> (LABEL, the ``--set`` arguments of ``uavlink train``).
+
+    The values are checked as ``uavlink train --set`` checks them, so a typo fails before any run."""
+    from .cli_args import parse_sets
+    from .config import ConfigError
+
+    label, sep, body = text.partition(":")
+    items = [i.strip() for i in body.split(",") if i.strip()]
+    if not sep or not label or not items or not all(ch.isalnum() or ch in "-_." for ch in label):
+        raise argparse.ArgumentTypeError(
+            f"expected LABEL:FIELD=VALUE[,FIELD=VALUE...] with LABEL of letters, digits, '-', '_' or '.', got {text!r}"
+        )
+    try:
+        parse_sets(items)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return label, [a for i in items for a in ("--set", i)]
+
+
+def bench_variants(
+    variants: list[tuple[str, list[str]]],
+    steps: int,
+    threads: list[int],
+    timeout_s: float,
+    extra: list[str] | None = None,
+    repeats: int = 1,
+    note: Any = None,
+) -> dict[str, Any]:
+    """The preset and each variant (label, ``--set`` arguments) at each thread count, interleaved;
+    each variant's fastest run against the preset's."""
+    labels = [label for label, _ in variants]
+    if "preset" in labels or len(set(labels)) != len(labels):
+        raise ValueError(f"variant labels must be distinct and not 'preset', got {labels}")
+    plan: list[tuple[str, int | None, list[str]]] = []
+    for t in threads:
+        plan += [(f"preset threads={t}", t, [])] + [(f"{label} threads={t}", t, own) for label, own in variants]
+    cases = _fastest(plan, steps, timeout_s, list(extra or []), repeats, note, "uavlink-bench-variants-")
+    by = {c["case"]: c["env_steps_per_s"] for c in cases}
+    ratios: dict[str, dict[str, float | None]] = {}
+    for label, _ in variants:
+        ratios[label] = {}
+        for t in threads:
+            a, b = by.get(f"{label} threads={t}"), by.get(f"preset threads={t}")
+            ratios[label][str(t)] = None if a is None or not b else a / b
+    return {
+        "bench": "train-variants",
+        "steps": steps,
+        "timeout_s": timeout_s,
+        "repeats": repeats,
+        "variants": {label: own[1::2] for label, own in variants},
+        "cases": cases,
+        "ratio_variant_vs_preset": ratios,
+        "cpu_count": os.cpu_count(),
+        "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
+    }
 
 
 def bench_train(
@@ -139,18 +233,8 @@ def bench_train(
 ) -> dict[str, Any]:
     """Every case ``repeats`` times, the cases interleaved (so a change of load hits all of them);
     each case reports its fastest run."""
-    best: dict[str, dict[str, Any]] = {}
-    with tempfile.TemporaryDirectory(prefix="uavlink-bench-train-") as tmp:
-        scratch = Path(tmp)
-        for r in range(repeats):
-            for label, t in [("default", None)] + [(f"threads={t}", t) for t in threads]:
-                if note:
-                    note(f"bench train: {label}, {steps} steps (round {r + 1} of {repeats})")
-                c = run_case(label, t, steps, scratch / f"r{r}", timeout_s, list(extra or []))
-                old = best.get(label)
-                if old is None or (c["env_steps_per_s"] or 0) > (old["env_steps_per_s"] or 0):
-                    best[label] = c
-    cases = list(best.values())
+    plan: list[tuple[str, int | None, list[str]]] = [("default", None, [])] + [(f"threads={t}", t, []) for t in threads]
+    cases = _fastest(plan, steps, timeout_s, list(extra or []), repeats, note, "uavlink-bench-train-")
     by = {c["case"]: c for c in cases}
     one = by.get("threads=1", {}).get("env_steps_per_s")
 
@@ -315,6 +399,27 @@ def compare_table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def variants_table(res: dict[str, Any]) -> str:
+    lines = [
+        f"uavlink bench train --variant: preset ours 5x10 RC+PO, {res['steps']:,} env steps per case "
+        f"(each a `uavlink train` process, best of {res['repeats']}), {res['cpu_count']} CPUs",
+        f"{'case':<34} {'env-steps/s':>12} {'steps done':>10} {'wall s':>7} {'load avg before/after':>22}",
+    ]
+    la = lambda v: "-" if not v else f"{v[0]:.2f}"
+    for c in res["cases"]:
+        sps = c["env_steps_per_s"]
+        flag = " (timed out)" if c["timed_out"] else (" (failed)" if c["rc"] else "")
+        lines.append(
+            f"{c['case']:<34} {'-' if sps is None else f'{sps:,.0f}':>12} {c['steps_done']:>10,} "
+            f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>22}{flag}"
+        )
+    for label, by_t in res["ratio_variant_vs_preset"].items():
+        sets = " ".join(res["variants"][label])
+        for t, r in by_t.items():
+            lines.append(f"{label} ({sets}) / preset at {t} thread(s): {'-' if r is None else f'{r:.2f}x'}")
+    return "\n".join(lines)
+
+
 def table(res: dict[str, Any]) -> str:
     lines = [
         f"uavlink bench train: preset ours 5x10 RC+PO, {res['steps']:,} env steps per case "
@@ -351,6 +456,18 @@ def _threads_list(text: str) -> list[int]:
     return out
 
 
+def _checked_set(text: str) -> str:
+    """An argparse type: one ``--set FIELD=VALUE`` checked as ``uavlink train`` checks it."""
+    from .cli_args import parse_sets
+    from .config import ConfigError
+
+    try:
+        parse_sets([text])
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _positive(kind: type):
     def parse(text: str):
         try:
@@ -366,8 +483,23 @@ def _positive(kind: type):
 
 def run(args: argparse.Namespace) -> int:
     extra = ["--num-envs", str(args.num_envs)] if args.num_envs else []
+    extra += [a for item in args.set or [] for a in ("--set", item)]
     note = lambda m: print(m, file=sys.stderr, flush=True)
-    if args.compare is not None:
+    if args.variant and args.compare is not None:
+        print(
+            "uavlink bench train: --variant and --compare do not combine; run them one after the other", file=sys.stderr
+        )
+        return 2
+    if args.variant:
+        try:
+            res = bench_variants(
+                args.variant, args.steps, args.threads or [1], args.timeout_s, extra, repeats=args.repeats, note=note
+            )
+        except ValueError as exc:
+            print(f"uavlink bench train: --variant: {exc}", file=sys.stderr)
+            return 2
+        render = variants_table
+    elif args.compare is not None:
         try:
             res = bench_compare(
                 args.compare, args.steps, args.threads or [1], args.timeout_s, extra, repeats=args.repeats, note=note
@@ -432,6 +564,21 @@ def register(sub: Any) -> None:
         default=None,
         metavar="REV",
         help="run this checkout against git revision REV (a scratch worktree), case by case",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        type=_checked_set,
+        metavar="FIELD=VALUE",
+        help="a TrainConfig override for every case, as in uavlink train (repeatable)",
+    )
+    p.add_argument(
+        "--variant",
+        action="append",
+        type=variant_sets,
+        metavar="LABEL:FIELD=VALUE[,...]",
+        help="also run the preset with these --set values, side by side with the preset, and report "
+        "variant / preset (repeatable; --threads default 1 then)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     p.set_defaults(func=run)

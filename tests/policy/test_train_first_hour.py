@@ -148,3 +148,41 @@ def test_bench_train_compare_rejects_an_unknown_revision():
     assert r.returncode == 2
     assert r.stderr.strip().splitlines()[-1].startswith("uavlink bench train: --compare no-such-revision-xyz: ")
     assert "Traceback" not in r.stderr
+
+
+def test_bench_train_variant_runs_the_preset_and_the_variant_side_by_side():
+    # two updates of 8 envs x 50 steps per case; the variant's values are read back from its run's config
+    r = _uavlink(
+        "bench", "train", "--variant", "ep1:update_epochs=1,num_minibatches=4", "--set", "num_steps=50",
+        "--steps", "800", "--num-envs", "8", "--json", timeout=400,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout)
+    cases = {c["case"]: c for c in res["cases"]}
+    assert set(cases) == {"preset threads=1", "ep1 threads=1"}
+    for c in cases.values():
+        assert c["rc"] == 0 and c["steps_done"] == 800 and c["env_steps_per_s"] > 0 and c["torch_threads"] == 1
+    assert cases["preset threads=1"]["set"] == {"num_steps": 50}
+    assert cases["ep1 threads=1"]["set"] == {"num_steps": 50, "update_epochs": 1, "num_minibatches": 4}
+    assert res["variants"] == {"ep1": ["update_epochs=1", "num_minibatches=4"]}
+    ratio = cases["ep1 threads=1"]["env_steps_per_s"] / cases["preset threads=1"]["env_steps_per_s"]
+    assert res["ratio_variant_vs_preset"]["ep1"]["1"] == pytest.approx(ratio)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--variant", "ep1"], "expected LABEL:FIELD=VALUE"),
+        (["--variant", "ep1:update_epochs=one"], "'one' is not a valid int"),
+        (["--variant", "ep1:no_such_field=1"], "FIELD a TrainConfig field"),
+        (["--set", "no_such_field=1"], "FIELD a TrainConfig field"),
+        (["--variant", "preset:update_epochs=1"], "not 'preset'"),
+        (["--variant", "a:update_epochs=1", "--variant", "a:num_minibatches=4"], "must be distinct"),
+        (["--variant", "a:update_epochs=1", "--compare", "HEAD"], "do not combine"),
+    ],
+)
+def test_bench_train_variant_rejects_bad_input_in_one_line(args, message):
+    r = _uavlink("bench", "train", *args, "--steps", "800", timeout=60)
+    assert r.returncode == 2
+    assert message in r.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in r.stderr
