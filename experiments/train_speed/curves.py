@@ -1,7 +1,7 @@
 """The training curves of runs side by side, as a Markdown table: per progress CSV, the mean of a few
 columns over windows of updates, and the last row's env-steps/s and training time. Run from the
 repository root:
-    python experiments/train_speed/curves.py CSV [CSV ...] [--windows 1-50,100-200,264-313]
+    python experiments/train_speed/curves.py CSV [CSV ...] [--windows 101-200,264-313]
 """
 
 import argparse
@@ -57,7 +57,7 @@ def table(paths: list[Path], wins: list[tuple[int, int]]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("csvs", nargs="+", type=Path, help="progress.csv files")
-    ap.add_argument("--windows", type=windows, default=windows("1-50,100-200,264-313"), help="update windows")
+    ap.add_argument("--windows", type=windows, default=windows("101-200,264-313"), help="update windows")
     args = ap.parse_args()
     print(table(args.csvs, args.windows))
 
