@@ -215,6 +215,9 @@ def bench_variants(
         for t in threads:
             a, b = by.get(f"{label} threads={t}"), by.get(f"preset threads={t}")
             ratios[label][str(t)] = None if a is None or not b else a / b
+    for c in cases:  # each case against the preset at its thread count (the preset's own row: 1)
+        ref = by.get(f"preset threads={c['threads_arg']}")
+        c["vs_preset"] = None if c["env_steps_per_s"] is None or not ref else c["env_steps_per_s"] / ref
     return {
         "bench": "train-variants",
         "steps": steps,

@@ -167,6 +167,7 @@ def test_bench_train_variant_runs_the_preset_and_the_variant_side_by_side():
     assert res["variants"] == {"ep1": ["update_epochs=1", "num_minibatches=4"]}
     ratio = cases["ep1 threads=1"]["env_steps_per_s"] / cases["preset threads=1"]["env_steps_per_s"]
     assert res["ratio_variant_vs_preset"]["ep1"]["1"] == pytest.approx(ratio)
+    assert cases["ep1 threads=1"]["vs_preset"] == pytest.approx(ratio) and cases["preset threads=1"]["vs_preset"] == 1
 
 
 @pytest.mark.parametrize(
