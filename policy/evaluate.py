@@ -314,20 +314,26 @@ def evaluate_reference(
         cfg: dict[str, Any] = {"controller": "uavlink.env.heuristics.greedy_forces"}
     else:
         from .planner import PlannerConfig
+        from .reference_cache import cached_arrays
 
         pc = PlannerConfig()
-        pr = _fly_planner(world, list(range(seed_base, seed_base + episodes)), pc, progress)
-        idx = np.arange(snapshot_every - 1, world.episode_steps, snapshot_every)
-        r = {
-            "coverage": pr.coverage_per_step,
-            "overlap": pr.overlap_rate,
-            "reward": pr.reward,
-            "snapshots": pr.node_snapshots[:, idx],
-        }
         cfg = {
             "controller": "policy.planner.rollout_planner",
             **{k: getattr(pc, k) for k in ("replan_every", "spacing_m", "brake_margin", "alpha", "placement")},
         }
+
+        def fly() -> dict[str, np.ndarray]:
+            pr = _fly_planner(world, list(range(seed_base, seed_base + episodes)), pc, progress)
+            idx = np.arange(snapshot_every - 1, world.episode_steps, snapshot_every)
+            return {
+                "coverage": pr.coverage_per_step,
+                "overlap": pr.overlap_rate,
+                "reward": pr.reward,
+                "snapshots": pr.node_snapshots[:, idx],
+            }
+
+        key = {"world": world.to_dict(), "episodes": episodes, "seed_base": seed_base, "every": snapshot_every, **cfg}
+        r, _ = cached_arrays("replanner", key, fly, cache_dir)
     trained = {
         "reference": True,
         "num_uavs": world.num_uavs,
