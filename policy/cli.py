@@ -433,8 +433,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="fly the trained actor with every link down (an eval-time ablation of communication)",
     )
     p.add_argument("--threads", type=_positive_int, default=1, help=THREADS_HELP)
-    p.add_argument("--cache-dir", default="runs/cache", help="where MILP solves are cached")
-    p.add_argument("--no-cache", action="store_true", help="neither read nor write the MILP cache")
+    p.add_argument("--cache-dir", default="runs/cache", help="where MILP solves and re-planner rollouts are cached")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write that cache")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON to FILE")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
