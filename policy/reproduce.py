@@ -200,8 +200,16 @@ def command(a: argparse.Namespace) -> str:
     return shlex.join(words)
 
 
-def reproduce(rows: Sequence[RowSpec], budget: Budget, out: Path, args: argparse.Namespace) -> dict[str, Any]:
-    """Train, evaluate and report ``rows``; write every file of the module docstring; -> table.json."""
+def reproduce(
+    rows: Sequence[RowSpec],
+    budget: Budget,
+    out: Path,
+    args: argparse.Namespace,
+    not_run: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Train, evaluate and report ``rows``; write every file of the module docstring; -> table.json.
+    ``not_run`` names the committed rows left out of this run, which table.md lists, so a table of
+    some rows never reads as the whole."""
     from . import reproduce_figures as figs
     from .evaluate import TEST_SEED_BASE
     from .reproduce_report import table_markdown
@@ -244,6 +252,7 @@ def reproduce(rows: Sequence[RowSpec], budget: Budget, out: Path, args: argparse
         "steps": _steps(rows, budget),
         "seeds": sorted({s for r in rows for s in budget.seeds or r.spec.seeds}),
         "rows": learned + refs,
+        "not_run": sorted(not_run),
         "failed": failed,
         "studies": {k: (f"{k}.json" if v is not None else None) for k, v in studies.items()},
         "wall_s": round(time.perf_counter() - t0, 1),
@@ -296,8 +305,10 @@ def run(a: argparse.Namespace) -> int:
     budget = QUICK if a.quick else FULL
     out = a.out or (QUICK_OUT if a.quick else DEFAULT_OUT)
     try:
-        rows = select(load_rows(a.rows_dir), a.rows)
-        table = reproduce(rows, budget, out, a)
+        every = load_rows(a.rows_dir)
+        rows = select(every, a.rows)
+        picked = {r.name for r in rows}
+        table = reproduce(rows, budget, out, a, not_run=[r.name for r in every if r.name not in picked])
     except ReproduceError as exc:
         print(f"uavlink reproduce: {exc}", file=sys.stderr)
         return 2

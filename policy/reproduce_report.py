@@ -161,6 +161,12 @@ def table_markdown(table: Mapping[str, Any]) -> str:
         "MILP bound on the same episodes; greedy and re-planner: the reference controllers on the same world "
         "and episodes."
     )
+    not_run = table.get("not_run") or []
+    if not_run:
+        head += (
+            f" This run has {len(not_run)} of the committed rows fewer; not run: {', '.join(not_run)} "
+            "(`uavlink reproduce` with no --rows runs them all)."
+        )
     lines = [
         head,
         "",

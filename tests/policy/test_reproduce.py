@@ -137,7 +137,19 @@ def test_a_row_is_the_mean_and_population_std_of_its_seeds():
         {"rows": [r], "episodes": 2, "episode_set": "test", "seed_base": TEST_SEED_BASE, "steps": 80, "quick": True}
     )
     assert "| Ours | - | paper | 5 | 10 | RC | PO | 1,2 | 0.700 ± 0.100 | 0.76 ± 0.02 | 0.500 |" in md
-    assert "toy budget" in md
+    assert "toy budget" in md and "not run" not in md
+    md = table_markdown(
+        {
+            "rows": [r],
+            "episodes": 2,
+            "episode_set": "test",
+            "seed_base": TEST_SEED_BASE,
+            "steps": 80,
+            "quick": False,
+            "not_run": ["mappo_5x10_rc_po", "nocomm_5x10_rc_po"],
+        }
+    )
+    assert "2 of the committed rows fewer; not run: mappo_5x10_rc_po, nocomm_5x10_rc_po" in md
 
 
 def test_the_readme_block_says_the_table_was_not_run_until_it_was(tmp_path):
@@ -161,6 +173,7 @@ def test_a_failed_run_is_named_and_the_rest_is_still_written(tmp_path, monkeypat
     table = json.loads((tmp_path / "table.json").read_text())
     # no learned row, and the references of its world are there (nothing is made up for the failed run)
     assert {r["method"] for r in table["rows"]} == {"milp", "replanner", "greedy"}
+    assert len(table["not_run"]) == len(load_rows(SWEEPS_DIR)) - 1 and "ours_3x6_rc_po" not in table["not_run"]
     assert table["studies"] == {"zero_shot": None, "coverage_per_step": None, "snapshots": None}
     assert (tmp_path / "table.md").read_text() == table_markdown(table)
 
@@ -188,7 +201,7 @@ def test_quick_writes_every_file_with_the_table_schema(quick_out, capsys):
         assert (quick_out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     table = json.loads((quick_out / "table.json").read_text())
     assert table["quick"] and table["episode_set"] == "test" and table["seed_base"] == TEST_SEED_BASE
-    assert table["failed"] == [] and table["steps"] == 80 and table["episodes"] == 2
+    assert table["failed"] == [] and table["not_run"] == [] and table["steps"] == 80 and table["episodes"] == 2
     rows = {r["name"]: r for r in table["rows"]}
     assert EXPECTED_ROWS <= set(rows)
     assert {"milp_3x6", "milp_5x10", "replanner_3x6", "replanner_5x10", "greedy_5x10_po", "greedy_3x6_fo"} <= set(rows)
