@@ -382,21 +382,27 @@ def bench_compare(
     }
 
 
+def _case_lines(cases: list[dict[str, Any]], width: int) -> list[str]:
+    """The header and one line per case of a side-by-side table (``width``: the case column)."""
+    la = lambda v: "-" if not v else f"{v[0]:.2f}"  # noqa: E731
+    lines = [f"{'case':<{width}} {'env-steps/s':>12} {'steps done':>10} {'wall s':>7} {'load avg before/after':>22}"]
+    for c in cases:
+        sps = c["env_steps_per_s"]
+        flag = " (timed out)" if c["timed_out"] else (" (failed)" if c["rc"] else "")
+        lines.append(
+            f"{c['case']:<{width}} {'-' if sps is None else f'{sps:,.0f}':>12} {c['steps_done']:>10,} "
+            f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>22}{flag}"
+        )
+    return lines
+
+
 def compare_table(res: dict[str, Any]) -> str:
     lines = [
         f"uavlink bench train --compare {res['ref']} ({res['ref_commit'][:10]}): preset ours 5x10 RC+PO, "
         f"{res['steps']:,} env steps per case (each a `uavlink train` process, best of {res['repeats']}), "
         f"{res['cpu_count']} CPUs",
-        f"{'case':<28} {'env-steps/s':>12} {'steps done':>10} {'wall s':>7} {'load avg before/after':>22}",
+        *_case_lines(res["cases"], 28),
     ]
-    la = lambda v: "-" if not v else f"{v[0]:.2f}"
-    for c in res["cases"]:
-        sps = c["env_steps_per_s"]
-        flag = " (timed out)" if c["timed_out"] else (" (failed)" if c["rc"] else "")
-        lines.append(
-            f"{c['case']:<28} {'-' if sps is None else f'{sps:,.0f}':>12} {c['steps_done']:>10,} "
-            f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>22}{flag}"
-        )
     for t, r in res["ratio_this_vs_ref"].items():
         lines.append(f"this / {res['ref']} at {t} thread(s): {'-' if r is None else f'{r:.2f}x'}")
     return "\n".join(lines)
@@ -406,16 +412,8 @@ def variants_table(res: dict[str, Any]) -> str:
     lines = [
         f"uavlink bench train --variant: preset ours 5x10 RC+PO, {res['steps']:,} env steps per case "
         f"(each a `uavlink train` process, best of {res['repeats']}), {res['cpu_count']} CPUs",
-        f"{'case':<34} {'env-steps/s':>12} {'steps done':>10} {'wall s':>7} {'load avg before/after':>22}",
+        *_case_lines(res["cases"], 34),
     ]
-    la = lambda v: "-" if not v else f"{v[0]:.2f}"
-    for c in res["cases"]:
-        sps = c["env_steps_per_s"]
-        flag = " (timed out)" if c["timed_out"] else (" (failed)" if c["rc"] else "")
-        lines.append(
-            f"{c['case']:<34} {'-' if sps is None else f'{sps:,.0f}':>12} {c['steps_done']:>10,} "
-            f"{c['wall_s']:>7.1f} {la(c['loadavg_before']) + ' / ' + la(c['loadavg_after']):>22}{flag}"
-        )
     for label, by_t in res["ratio_variant_vs_preset"].items():
         sets = " ".join(res["variants"][label])
         for t, r in by_t.items():
